@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Neighbours.msg"
   "msg/MapState.msg"
   "msg/MotionCommand.msg"
+  "msg/CoveragePiece.msg"
   "srv/TakeTurn.srv"
   "srv/GetMap.srv"
   "srv/GetReport.srv"

@@ -1,0 +1,110 @@
+"""Translate between MASLAM's pure data (numpy, dataclasses) and ROS 2 messages.
+
+Large float64 arrays go through ``array.array.frombytes`` on the numpy buffer (one
+memcpy, ~1 ms for 8 MB) instead of element-by-element assignment (~50 ms); reading
+back uses ``np.frombuffer`` on the message's array (zero-copy, then copied once so the
+result owns its memory).
+"""
+from __future__ import annotations
+
+import array
+
+import numpy as np
+
+from .exchange import MapReply, MapRequest
+from .fusion import GaussianMap
+
+
+def to_float64_array(values) -> array.array:
+    a = array.array("d")
+    a.frombytes(memoryview(np.ascontiguousarray(values, dtype=np.float64)).cast("B"))
+    return a
+
+
+def to_int64_array(values) -> array.array:
+    a = array.array("q")
+    a.frombytes(memoryview(np.ascontiguousarray(values, dtype=np.int64)).cast("B"))
+    return a
+
+
+def from_float64(values) -> np.ndarray:
+    if isinstance(values, array.array) and values.typecode == "d":
+        return np.frombuffer(values, dtype=np.float64).copy()
+    return np.asarray(values, dtype=np.float64)
+
+
+def from_int64(values) -> np.ndarray:
+    if isinstance(values, array.array) and values.typecode == "q":
+        return np.frombuffer(values, dtype=np.int64).copy()
+    return np.asarray(values, dtype=np.int64)
+
+
+def map_to_msg(M: GaussianMap, msg_cls, stamp=None, frame_id=""):
+    msg = msg_cls()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.robot_id = int(M.robot_id)
+    msg.version = int(M.version)
+    msg.ids = to_int64_array(M.ids)
+    msg.kinds = np.asarray(M.kinds, dtype=np.uint8).tobytes()
+    msg.x = to_float64_array(M.x)
+    msg.covariance = to_float64_array(M.P.reshape(-1))
+    msg.shapes = to_float64_array(M.shapes.reshape(-1))
+    return msg
+
+
+def map_from_msg(msg) -> GaussianMap:
+    """MapState -> GaussianMap. Raises ValueError on inconsistent sizes (never indexes blindly)."""
+    ids = from_int64(msg.ids)
+    kinds = np.frombuffer(bytes(msg.kinds), dtype=np.uint8).copy() if not isinstance(
+        msg.kinds, np.ndarray) else msg.kinds.astype(np.uint8)
+    x = from_float64(msg.x)
+    P = from_float64(msg.covariance)
+    shapes = from_float64(msg.shapes)
+    m = ids.size
+    n = 3 + 2 * m
+    if kinds.size != m:
+        raise ValueError(f"{kinds.size} kinds for {m} ids")
+    if x.size != n:
+        raise ValueError(f"x has {x.size} values, {n} expected for {m} ids")
+    if P.size != n * n:
+        raise ValueError(f"covariance has {P.size} values, {n * n} expected")
+    if shapes.size != 3 * m:
+        raise ValueError(f"shapes has {shapes.size} values, {3 * m} expected")
+    return GaussianMap(int(msg.robot_id), int(msg.version), x, P.reshape(n, n), ids, kinds,
+                       shapes.reshape(m, 3))
+
+
+def request_to_msg(req: MapRequest, srv_cls):
+    msg = srv_cls.Request()
+    msg.requester_id = int(req.requester_id)
+    msg.hard = bool(req.hard)
+    msg.sighting_round = int(req.sighting_round)
+    rids = sorted(req.have)
+    msg.have_robot_ids = to_int64_array([r for r in rids])
+    msg.have_versions = to_int64_array([req.have[r][0] for r in rids])
+    msg.have_entry_counts = to_int64_array([req.have[r][1] for r in rids])
+    return msg
+
+
+def request_from_msg(msg) -> MapRequest:
+    rids = from_int64(msg.have_robot_ids)
+    versions = from_int64(msg.have_versions)
+    counts = from_int64(msg.have_entry_counts)
+    if not (rids.size == versions.size == counts.size):
+        raise ValueError("have_robot_ids, have_versions and have_entry_counts lengths differ")
+    have = {int(r): (int(v), int(c)) for r, v, c in zip(rids, versions, counts)}
+    return MapRequest(int(msg.requester_id), bool(msg.hard), int(msg.sighting_round), have)
+
+
+def reply_to_msg(reply: MapReply, srv_cls, map_cls, stamp=None):
+    msg = srv_cls.Response()
+    msg.answered = bool(reply.answered)
+    msg.reason = reply.reason
+    msg.maps = [map_to_msg(M, map_cls, stamp, f"robot{M.robot_id}/map") for M in reply.maps]
+    return msg
+
+
+def reply_from_msg(msg) -> MapReply:
+    return MapReply(bool(msg.answered), str(msg.reason), [map_from_msg(m) for m in msg.maps])

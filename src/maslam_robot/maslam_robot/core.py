@@ -1,0 +1,334 @@
+"""One robot's turn: sense, talk, fuse, decide, predict. Pure Python, no ROS.
+
+The same :class:`RobotCore` runs inside the ``slam_robot`` node (peers reached over
+ROS services) and inside the in-process runner (peers called directly), so both modes
+give the same numbers for the same world and seed.
+
+A turn (paper 3.3.1), in the order the testbed drives it:
+
+1. the testbed hands over this turn's detections and radio neighbours;
+2. own EKF update with the detections (landmarks; robot sightings become
+   ``SIGHTING`` points, see :mod:`maslam_robot.entries`);
+3. map exchange with every neighbour: a hard request on first sight, else a
+   conditional one (:mod:`maslam_robot.exchange`);
+4. the fused map is recomputed (:mod:`maslam_robot.fusion`);
+5. one motion command (scripted, or exploration) and the EKF prediction for it.
+
+Fusion policies (parameter ``fusion``):
+
+- ``exact`` (default): two layers. The EKF holds only what this robot's own sensors
+  saw, and that is the only map it builds and sends; it relays the latest copy of other
+  robots' own maps. A receiver *replaces* its copy of robot ``b``'s map (newest version
+  wins) and recomputes its fused map from scratch from independent pieces: nothing is
+  ever counted twice, so fused covariances are exact, not merely bounded.
+  Cost: each fused map is a batch over all held maps (cubic in their total size), done
+  once per turn; bandwidth grows with the number of relayed maps.
+- ``naive``: the paper's: the reply is fused as a measurement into the running EKF,
+  which is then sent on. Kept as a negative control: it over-counts (data incest).
+- ``none``: no exchange at all (``--no-share``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import entries
+from .ekf import EkfSlam
+from .exchange import MapReply, MapRequest, is_new_for
+from .fusion import GaussianMap, MapError, fuse, fuse_all, how_learned, validate_map
+from .models import MOVE, NONE, TURN, MotionNoise
+
+FUSION_POLICIES = ("exact", "naive", "none")
+
+
+@dataclass
+class RobotConfig:
+    robot_id: int
+    heading: float  # rad, start heading given by the testbed (compass)
+    motion: MotionNoise
+    sensor_sigma: float  # m, std of this robot's (dx, dy) noise per axis
+    sensor_range: float = 6.0  # m
+    robot_radius: float = 0.2  # m
+    commands: tuple = None  # ((kind, amount), ...) or None: explore
+    repeat: bool = False
+    fusion: str = "exact"
+    sighting_interval: int = 10  # rounds between sightings of the same robot
+    resend_interval: int = 10  # rounds before a conditional request gets a refresh
+    gate_probability: float = 0.999
+    arena_in_own: tuple = None  # (xmin, ymin, xmax, ymax) walls in the own frame
+    explore_step: float = 1.0  # m
+
+    def __post_init__(self):
+        if self.fusion not in FUSION_POLICIES:
+            raise ValueError(f"fusion must be one of {FUSION_POLICIES}, got {self.fusion!r}")
+        if not self.sensor_sigma > 0:
+            raise ValueError(f"sensor_sigma must be > 0, got {self.sensor_sigma}")
+
+
+@dataclass
+class HeldMap:
+    map: GaussianMap
+    via: int  # robot that sent it to us (== map.robot_id when direct)
+
+
+@dataclass
+class Stats:
+    hard: int = 0
+    conditional: int = 0
+    answered: int = 0
+    timeouts: int = 0
+    bytes_sent: int = 0
+    bytes_received: int = 0
+    rejected: int = 0
+    rejected_reasons: list = field(default_factory=list)
+    gated_out: int = 0
+    updates: int = 0
+
+
+class RobotCore:
+    def __init__(self, config: RobotConfig):
+        self.config = config
+        self.id = int(config.robot_id)
+        self.ekf = EkfSlam(self.id, config.motion, heading=config.heading,
+                           gate_probability=config.gate_probability)
+        self.round = -1
+        self.neighbours: tuple = ()
+        self.held: dict = {}  # robot_id -> HeldMap (exact policy)
+        self.seen_robots: set = set()
+        self.last_sighting: dict = {}
+        self.stats = Stats()
+        self._command_index = 0
+        self._fused = None
+        self._anchors = {}
+        self.origin_how: dict = {}
+        self.path_in_own = [self.ekf.x[:3].copy()]
+        self.landmarks_own: set = set()
+        self.nis: list = []
+        self.lost_peers: set = set()
+
+    # ------------------------------------------------------------------ maps
+    def own_map(self) -> GaussianMap:
+        e = self.ekf
+        return GaussianMap(self.id, max(self.round, 0), e.x.copy(), e.P.copy(),
+                           np.asarray(e.ids, dtype=np.int64), np.asarray(e.kinds, dtype=np.uint8),
+                           np.asarray(e.shapes, dtype=float).reshape(-1, 3))
+
+    def fused_map(self) -> GaussianMap:
+        if self._fused is None:
+            self._refuse()
+        return self._fused
+
+    def _refuse(self):
+        own = self.own_map()
+        if self.config.fusion == "exact":
+            self._fused, self._anchors = fuse_all(own, [h.map for h in self.held.values()])
+            for rid, anchor in self._anchors.items():
+                direct = self.held[rid].via == rid
+                how = how_learned(anchor, own)
+                # A map that only ever came through a third robot was learned by relay,
+                # whatever point tied it in.
+                self.origin_how[rid] = how if direct or how == "relay" else "relay"
+        else:
+            self._fused = own
+            for e, k in zip(own.ids.tolist(), own.kinds.tolist()):
+                if k == entries.ORIGIN and e != entries.origin_id(self.id):
+                    self.origin_how.setdefault(-e, "sight")
+
+    # ------------------------------------------------------------------ turn
+    def take_turn(self, round_: int, detections, neighbours, peers=None):
+        """Run one turn; returns the motion command ``(kind, amount)``."""
+        self.round = int(round_)
+        self.neighbours = tuple(sorted(int(r) for r in neighbours))
+        sightings = self._sense(detections)
+        if self.config.fusion != "none" and peers is not None:
+            self._talk(peers, sightings)
+        self._fused = None
+        kind, amount = self._decide()
+        self._predict(kind, amount)
+        return kind, amount
+
+    def _sense(self, detections):
+        """EKF update with this turn's detections; returns {robot_id: sighting round}."""
+        R = self.config.sensor_sigma ** 2 * np.eye(2)
+        ids, kinds, zs, Rs, shapes = [], [], [], [], []
+        sightings = {}
+        for d in detections:
+            z = np.array([float(d.dx), float(d.dy)])
+            if not np.all(np.isfinite(z)):
+                self._reject(f"non-finite detection of {int(d.id)}")
+                continue
+            if int(d.kind) == 1:  # a robot
+                other = int(d.id)
+                if other == self.id or self.config.fusion == "none":
+                    continue
+                first = other not in self.seen_robots
+                due = self.round - self.last_sighting.get(other, -10**9) >= self.config.sighting_interval
+                if first or due:
+                    sid = entries.sighting_id(other, self.round)
+                    ids.append(sid)
+                    kinds.append(entries.SIGHTING)
+                    zs.append(z)
+                    Rs.append(R)
+                    shapes.append((float(d.radius), 0.0, 0.0))
+                    sightings[other] = (self.round, first)
+                    self.last_sighting[other] = self.round
+                    self.seen_robots.add(other)
+                continue
+            if int(d.id) <= 0:
+                self._reject(f"landmark id {int(d.id)} must be > 0")
+                continue
+            ids.append(int(d.id))
+            kinds.append(entries.UNIQUE_LANDMARK if bool(d.unique) else entries.LANDMARK)
+            zs.append(z)
+            Rs.append(R)
+            shapes.append((float(d.radius), float(d.half_extent_x), float(d.half_extent_y)))
+        if ids:
+            before = self.ekf.gated_out
+            self.ekf.observe(ids, kinds, np.array(zs), np.array(Rs), np.array(shapes))
+            self.stats.gated_out += self.ekf.gated_out - before
+            self.stats.updates += 1
+            self.nis.extend(float(v) for v in self.ekf.last_nis)
+            for e, k in zip(ids, kinds):
+                if entries.is_landmark_kind(k):
+                    self.landmarks_own.add(e)
+        return sightings
+
+    def _reject(self, reason: str):
+        self.stats.rejected += 1
+        if len(self.stats.rejected_reasons) < 100:
+            self.stats.rejected_reasons.append(reason)
+
+    # ------------------------------------------------------------------ exchange
+    def _have(self) -> dict:
+        if self.config.fusion == "exact":
+            return {rid: (h.map.version, h.map.m) for rid, h in self.held.items()}
+        return {}
+
+    def _talk(self, peers, sightings):
+        for other in self.neighbours:
+            if other == self.id:
+                continue
+            sight = sightings.get(other)
+            hard = bool(sight and sight[1])
+            request = MapRequest(self.id, hard=hard,
+                                 sighting_round=sight[0] if sight else -1, have=self._have())
+            if hard:
+                self.stats.hard += 1
+            else:
+                self.stats.conditional += 1
+            reply = peers.request(other, request)
+            if reply is None:
+                self.stats.timeouts += 1
+                self.lost_peers.add(other)
+                continue
+            self.lost_peers.discard(other)
+            self.stats.bytes_received += reply.payload_bytes()
+            if reply.answered:
+                self.stats.answered += 1
+                self.receive(other, reply)
+
+    def receive(self, sender: int, reply: MapReply):
+        """Take a reply in. Invalid maps are rejected whole and change nothing."""
+        for M in reply.maps:
+            try:
+                validate_map(M)
+                if M.robot_id == self.id:
+                    raise MapError("our own map sent back to us")
+            except MapError as exc:
+                self._reject(f"map of robot {M.robot_id} from robot {sender}: {exc}")
+                continue
+            if self.config.fusion == "exact":
+                held = self.held.get(M.robot_id)
+                if held is None or M.version > held.map.version or (
+                        M.version == held.map.version and M.m > held.map.m):
+                    # Once heard first hand, a robot's map stays "direct" (for `how`).
+                    direct = sender == M.robot_id or (held is not None and held.via == M.robot_id)
+                    self.held[M.robot_id] = HeldMap(M.copy(), M.robot_id if direct else sender)
+            elif self.config.fusion == "naive":
+                result = fuse(self.own_map(), M)
+                if result is not None:
+                    F = result[0]
+                    self.ekf.set_state(F.x, F.P, F.ids.tolist(), F.kinds.tolist(), F.shapes)
+        self._fused = None
+
+    def handle_request(self, request: MapRequest) -> MapReply:
+        """Answer another robot's request (hard or conditional)."""
+        rid = int(request.requester_id)
+        if rid == self.id:
+            return MapReply(False, "request from self")
+        if rid not in self.neighbours:
+            return MapReply(False, f"robot {rid} is not in radio range")
+        if self.config.fusion == "none":
+            return MapReply(False, "sharing disabled")
+        if request.sighting_round >= 0:
+            if abs(int(request.sighting_round) - self.round) > 1:
+                return MapReply(False, f"sighting round {request.sighting_round} is not now")
+            sid = entries.sighting_id(self.id, int(request.sighting_round))
+            if self.ekf.index(sid) is None:
+                self.ekf.clone_position(sid, entries.SIGHTING)
+                self._fused = None
+        candidates = [self.own_map()]
+        if self.config.fusion == "exact":
+            candidates += [h.map for r, h in sorted(self.held.items()) if r != rid]
+        if request.hard or request.sighting_round >= 0:
+            maps = [M for M in candidates if M.robot_id != rid]
+        else:
+            maps = [M for M in candidates
+                    if M.robot_id != rid and is_new_for(M, request.have, self.config.resend_interval)]
+        if not maps:
+            return MapReply(False, "nothing new")
+        reply = MapReply(True, "", maps)
+        self.stats.bytes_sent += reply.payload_bytes()
+        return reply
+
+    # ------------------------------------------------------------------ control
+    def _decide(self):
+        cmds = self.config.commands
+        if cmds is not None:
+            if not cmds:
+                return NONE, 0.0
+            if self._command_index >= len(cmds):
+                if not self.config.repeat:
+                    return NONE, 0.0
+                self._command_index = 0
+            kind, amount = cmds[self._command_index]
+            self._command_index += 1
+            return int(kind), float(amount)
+        return self._explore()
+
+    def _explore(self):
+        return NONE, 0.0
+
+    def _predict(self, kind, amount):
+        if kind == MOVE:
+            self.ekf.predict_move(amount)
+        elif kind == TURN:
+            self.ekf.predict_turn(amount)
+        self.path_in_own.append(self.ekf.x[:3].copy())
+
+    # ------------------------------------------------------------------ report
+    def report(self) -> dict:
+        fused = self.fused_map()
+        origins = []
+        for e, k in zip(fused.ids.tolist(), fused.kinds.tolist()):
+            if k == entries.ORIGIN and e != entries.origin_id(self.id):
+                origins.append({"of": -e, "how": self.origin_how.get(-e, "sight")})
+        s = self.stats
+        landmark_ids = {e for e, k in zip(fused.ids.tolist(), fused.kinds.tolist())
+                        if entries.is_landmark_kind(k)}
+        return {
+            "id": self.id,
+            "fusion": self.config.fusion,
+            "landmarks_own": len(self.landmarks_own),
+            "landmarks_received": len(landmark_ids - self.landmarks_own),
+            "origins": origins,
+            "exchanges": {"hard": s.hard, "conditional": s.conditional, "answered": s.answered,
+                          "timeouts": s.timeouts, "bytes_sent": s.bytes_sent,
+                          "bytes_received": s.bytes_received},
+            "rejected": s.rejected,
+            "rejected_reasons": list(s.rejected_reasons),
+            "gated_out": s.gated_out,
+            "lost_peers": sorted(self.lost_peers),
+        }

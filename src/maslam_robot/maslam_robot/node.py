@@ -1,0 +1,271 @@
+"""slam_robot: the ROS 2 adapter around :class:`maslam_robot.core.RobotCore`.
+
+One process per robot, namespace ``/robot<id>``, all names relative:
+
+- service ``take_turn`` (maslam_msgs_py/srv/TakeTurn): the testbed's "your turn".
+- service ``get_map`` (maslam_msgs_py/srv/GetMap): other robots' hard/conditional requests.
+- service ``get_report`` (maslam_msgs_py/srv/GetReport): end-of-run report.
+- clients ``/robot<j>/get_map`` for the robots in radio range.
+- topics out: ``map_markers`` (visualization_msgs/MarkerArray, frame ``robot<id>/map``),
+  ``covariance`` (std_msgs/Float64MultiArray, labelled rows/cols), ``pose``
+  (geometry_msgs/PoseWithCovarianceStamped), ``state`` and ``fused_state``
+  (maslam_msgs_py/MapState: own-sensor EKF and fused map).
+
+The node only translates messages and calls the core; all math is in pure modules.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: same bits in every process
+
+import json
+import math
+import threading
+
+import numpy as np
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
+from maslam_msgs_py.msg import MapState
+from maslam_msgs_py.srv import GetMap, GetReport, TakeTurn
+
+from . import entries
+from .conversions import (map_to_msg, reply_from_msg, reply_to_msg, request_from_msg,
+                          request_to_msg, to_float64_array)
+from .core import RobotCore
+from .exchange import MapReply
+from .params import ROBOT_PARAMETERS, config_from_params
+
+CHI2_2DOF_95 = 5.991464547107979
+
+
+class RosPeers:
+    """Reach other robots' ``get_map`` services; a silent peer costs at most ``timeout``."""
+
+    def __init__(self, node: "SlamRobotNode", timeout: float):
+        self.node = node
+        self.timeout = timeout
+        self.clients = {}
+
+    def _client(self, robot_id: int):
+        if robot_id not in self.clients:
+            self.clients[robot_id] = self.node.create_client(
+                GetMap, f"/robot{robot_id}/get_map", callback_group=self.node.client_group)
+        return self.clients[robot_id]
+
+    def request(self, robot_id: int, request):
+        client = self._client(robot_id)
+        if not client.service_is_ready() and not client.wait_for_service(timeout_sec=self.timeout):
+            return None
+        msg = request_to_msg(request, GetMap)
+        future = client.call_async(msg)
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(self.timeout):
+            client.remove_pending_request(future)  # no pending request leaks
+            return None
+        try:
+            return reply_from_msg(future.result())
+        except ValueError as exc:
+            self.node.core._reject(f"malformed reply from robot {robot_id}: {exc}")
+            return MapReply(False, str(exc))
+
+
+class SlamRobotNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("slam_robot", **kwargs)
+        for name, (default, meaning) in ROBOT_PARAMETERS.items():
+            self.declare_parameter(name, default)
+        params = {name: self.get_parameter(name).value for name in ROBOT_PARAMETERS}
+        self.core = RobotCore(config_from_params(params))
+        self.robot_id = self.core.id
+        self.frame_id = f"robot{self.robot_id}/map"
+        self.lock = threading.Lock()
+        self.turn_group = MutuallyExclusiveCallbackGroup()
+        self.serve_group = MutuallyExclusiveCallbackGroup()
+        self.client_group = ReentrantCallbackGroup()
+        self.peers = RosPeers(self, float(params["exchange_timeout"]))
+
+        self.pub_markers = self.create_publisher(MarkerArray, "map_markers", 1)
+        self.pub_cov = self.create_publisher(Float64MultiArray, "covariance", 1)
+        self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, "pose", 1)
+        self.pub_state = self.create_publisher(MapState, "state", 1)
+        self.pub_fused = self.create_publisher(MapState, "fused_state", 1)
+        self.create_service(TakeTurn, "take_turn", self.on_take_turn, callback_group=self.turn_group)
+        self.create_service(GetMap, "get_map", self.on_get_map, callback_group=self.serve_group)
+        self.create_service(GetReport, "get_report", self.on_get_report,
+                            callback_group=self.serve_group)
+        self.get_logger().info(f"robot {self.robot_id} ready, fusion={self.core.config.fusion}")
+
+    # -------------------------------------------------------------- services
+    def on_take_turn(self, request, response):
+        with self.lock:
+            try:
+                kind, amount = self.core.take_turn(
+                    request.round, request.detections.detections,
+                    request.neighbours.robot_ids, self.peers)
+            except Exception as exc:  # a turn must never kill the node
+                self.get_logger().error(f"turn {request.round} failed: {exc!r}")
+                response.ok = False
+                response.message = repr(exc)
+                return response
+        response.ok = True
+        response.command.kind = int(kind)
+        response.command.amount = float(amount)
+        self.publish_outputs()
+        return response
+
+    def on_get_map(self, request, response):
+        try:
+            req = request_from_msg(request)
+        except ValueError as exc:
+            with self.lock:
+                self.core._reject(f"malformed request: {exc}")
+            response.answered = False
+            response.reason = f"malformed request: {exc}"
+            return response
+        # Turns are sequential, but a late peer must not wait on us forever.
+        if not self.lock.acquire(timeout=self.peers.timeout):
+            response.answered = False
+            response.reason = "busy"
+            return response
+        try:
+            reply = self.core.handle_request(req)
+        finally:
+            self.lock.release()
+        return reply_to_msg(reply, GetMap, MapState, self.get_clock().now().to_msg())
+
+    def on_get_report(self, request, response):
+        with self.lock:
+            stamp = self.get_clock().now().to_msg()
+            response.own = map_to_msg(self.core.own_map(), MapState, stamp, self.frame_id)
+            response.fused = map_to_msg(self.core.fused_map(), MapState, stamp, self.frame_id)
+            report = self.core.report()
+            report["path_in_own"] = [list(map(float, p)) for p in self.core.path_in_own]
+            response.stats_json = json.dumps(report)
+        return response
+
+    # -------------------------------------------------------------- outputs
+    def publish_outputs(self):
+        with self.lock:
+            own = self.core.own_map()
+            fused = self.core.fused_map()
+        stamp = self.get_clock().now().to_msg()
+        self.pub_state.publish(map_to_msg(own, MapState, stamp, self.frame_id))
+        self.pub_fused.publish(map_to_msg(fused, MapState, stamp, self.frame_id))
+        self.pub_cov.publish(covariance_msg(own))
+        self.pub_pose.publish(pose_msg(fused, stamp, self.frame_id))
+        self.pub_markers.publish(markers_msg(fused, stamp, self.frame_id))
+
+
+def state_labels(M) -> list:
+    labels = ["x", "y", "heading"]
+    for e, k in zip(M.ids.tolist(), M.kinds.tolist()):
+        name = {entries.ORIGIN: f"origin{-e}", entries.SIGHTING: f"sighting{e}"}.get(k, f"landmark{e}")
+        labels += [f"{name}.x", f"{name}.y"]
+    return labels
+
+
+def covariance_msg(M) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    n = M.n
+    labels = ",".join(state_labels(M))
+    msg.layout.dim = [MultiArrayDimension(label=f"rows:{labels}", size=n, stride=n * n),
+                      MultiArrayDimension(label=f"cols:{labels}", size=n, stride=n)]
+    msg.data = to_float64_array(M.P.reshape(-1))
+    return msg
+
+
+def _yaw_quaternion(yaw: float):
+    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+def pose_msg(M, stamp, frame_id) -> PoseWithCovarianceStamped:
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.pose.pose.position.x = float(M.x[0])
+    msg.pose.pose.position.y = float(M.x[1])
+    q = _yaw_quaternion(float(M.x[2]))
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = q
+    cov = np.zeros((6, 6))
+    idx = [0, 1, 5]  # x, y, yaw in the 6x6 (x y z roll pitch yaw) layout
+    for a in range(3):
+        for b in range(3):
+            cov[idx[a], idx[b]] = M.P[a, b]
+    msg.pose.covariance = cov.reshape(-1).tolist()
+    return msg
+
+
+def ellipse_95(P2):
+    """Axes (full lengths) and angle of the 95% ellipse of a 2x2 covariance."""
+    w, v = np.linalg.eigh(0.5 * (P2 + P2.T))
+    w = np.clip(w, 0.0, None)
+    axes = 2.0 * np.sqrt(CHI2_2DOF_95 * w)
+    angle = math.atan2(v[1, 1], v[0, 1])
+    return axes[1], axes[0], angle
+
+
+def markers_msg(M, stamp, frame_id) -> MarkerArray:
+    out = MarkerArray()
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    out.markers.append(clear)
+    robot = Marker()
+    robot.header.stamp = stamp
+    robot.header.frame_id = frame_id
+    robot.ns, robot.id, robot.type, robot.action = "robot", 0, Marker.ARROW, Marker.ADD
+    robot.pose.position.x, robot.pose.position.y = float(M.x[0]), float(M.x[1])
+    q = _yaw_quaternion(float(M.x[2]))
+    robot.pose.orientation.x, robot.pose.orientation.y, robot.pose.orientation.z, robot.pose.orientation.w = q
+    robot.scale.x, robot.scale.y, robot.scale.z = 0.5, 0.1, 0.1
+    robot.color.r, robot.color.g, robot.color.b, robot.color.a = 0.1, 0.3, 0.9, 1.0
+    out.markers.append(robot)
+    for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+        if k == entries.SIGHTING:
+            continue
+        s = slice(3 + 2 * i, 5 + 2 * i)
+        major, minor, angle = ellipse_95(M.P[s, s])
+        mk = Marker()
+        mk.header.stamp = stamp
+        mk.header.frame_id = frame_id
+        mk.ns = "origins" if k == entries.ORIGIN else "landmarks"
+        mk.id = int(abs(e))
+        mk.type, mk.action = Marker.CYLINDER, Marker.ADD
+        mk.pose.position.x, mk.pose.position.y = float(M.x[s][0]), float(M.x[s][1])
+        q = _yaw_quaternion(angle)
+        mk.pose.orientation.x, mk.pose.orientation.y, mk.pose.orientation.z, mk.pose.orientation.w = q
+        mk.scale.x, mk.scale.y, mk.scale.z = max(major, 0.01), max(minor, 0.01), 0.05
+        if k == entries.ORIGIN:
+            mk.color.r, mk.color.g, mk.color.b, mk.color.a = 0.9, 0.2, 0.2, 0.6
+        else:
+            mk.color.r, mk.color.g, mk.color.b, mk.color.a = 0.2, 0.8, 0.2, 0.6
+        out.markers.append(mk)
+    return out
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SlamRobotNode()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,254 @@
+"""``maslam``: the user's entry point (``./maslam --help``).
+
+Subcommands: ``run`` (a world, over DDS or in-process), ``montecarlo`` (consistency),
+``bench`` (filter speed), ``demo`` (the showcase), ``test`` (the test suite).
+Bad arguments and bad world files end with a one-line message and exit status 2.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+TOP = pathlib.Path(os.environ.get("MASLAM_TOP", pathlib.Path.cwd()))
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # exit 2 with one line, no traceback, as argparse does
+        self.print_usage(sys.stderr)
+        self.exit(2, f"maslam: error: {message}\n")
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _nonneg_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return v
+
+
+def executable(package: str, name: str) -> str:
+    """Resolve an executable the way ``ros2 run`` does: ament index prefix, lib/<pkg>/<exe>."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        prefix = get_package_prefix(package)
+    except PackageNotFoundError:
+        raise UsageError(f"package {package!r} not found: is install/setup.bash sourced?")
+    path = pathlib.Path(prefix) / "lib" / package / name
+    if not os.access(path, os.X_OK):
+        raise UsageError(f"executable {path} not found")
+    return str(path)
+
+
+def fusion_overrides(args) -> dict:
+    fusion = "none" if getattr(args, "no_share", False) else args.fusion
+    return {"fusion": fusion}
+
+
+def load(world_path):
+    from .world import load_world
+    return load_world(world_path)
+
+
+def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: int,
+                 progress: bool = True):
+    from .runner import robot_parameters
+    pdir = out / "params"
+    pdir.mkdir(parents=True, exist_ok=True)
+    robots = {f"/robot{spec.id}/slam_robot": {"ros__parameters": robot_parameters(world, spec, overrides)}
+              for spec in world.robots}
+    (pdir / "robots.yaml").write_text(yaml.safe_dump(robots, sort_keys=True))
+    testbed = {"/testbed": {"ros__parameters": {
+        "world_file": str(pathlib.Path(world.path).resolve()), "seed": int(seed),
+        "rounds": int(rounds), "out_dir": str(out.resolve()), "progress": bool(progress)}}}
+    (pdir / "testbed.yaml").write_text(yaml.safe_dump(testbed, sort_keys=True))
+    return pdir
+
+
+def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
+            robot_extra_args=None) -> dict:
+    """One process for the testbed and one per robot, over DDS. Returns the summary."""
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    out.mkdir(parents=True, exist_ok=True)
+    pdir = write_params(out, world, overrides, seed, rounds, progress)
+    defaults = TOP / "config" / "robot.yaml"
+    robot_exe = executable("maslam_robot", "slam_robot")
+    testbed_exe = executable("maslam_testbed", "testbed")
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    robots = []
+    try:
+        for spec in world.robots:
+            cmd = [robot_exe, "--ros-args", "-r", f"__ns:=/robot{spec.id}"]
+            if defaults.exists():
+                cmd += ["--params-file", str(defaults)]
+            cmd += ["--params-file", str(pdir / "robots.yaml")] + list(robot_extra_args or [])
+            log = open(logs / f"robot{spec.id}.log", "w")
+            robots.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
+        tb_log = open(logs / "testbed.log", "w")
+        testbed = subprocess.Popen(
+            [testbed_exe, "--ros-args", "--params-file", str(pdir / "testbed.yaml")],
+            stdout=tb_log, stderr=None if progress else tb_log)
+        code = testbed.wait()
+    finally:
+        for p in robots:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 10
+        for p in robots:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+    if code != 0:
+        raise UsageError(f"testbed exited with status {code}; see {logs}/testbed.log")
+    return json.loads((out / "summary.json").read_text())
+
+
+def run_in_process_cmd(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True):
+    from .outputs import Progress, write_outputs
+    from .runner import build_summary, core_result, run_in_process
+    bar = Progress(rounds, enabled=progress)
+    t0 = time.monotonic()
+    loop, cores = run_in_process(world, seed, rounds, overrides, progress=bar)
+    bar.close()
+    wall = time.monotonic() - t0
+    results = {rid: core_result(c) for rid, c in cores.items()}
+    summary = build_summary(world, seed, rounds, "in-process", wall, loop, results)
+    write_outputs(out, summary, world, loop, results)
+    return summary
+
+
+def cmd_run(args):
+    from .outputs import format_table
+    world = load(args.world)
+    out = pathlib.Path(args.out)
+    overrides = fusion_overrides(args)
+    if args.in_process:
+        summary = run_in_process_cmd(world, args.seed, args.rounds, out, overrides)
+    else:
+        summary = run_dds(world, args.seed, args.rounds, out, overrides)
+    print(format_table(summary))
+    print(f"wrote {out / 'summary.json'} and {out / 'map.png'}")
+    return 0
+
+
+def cmd_montecarlo(args):
+    from .montecarlo import run_montecarlo
+    world = load(args.world)
+    result = run_montecarlo(world, args.runs, args.rounds, args.seed, pathlib.Path(args.out),
+                            fusion_overrides(args))
+    print(result["text"])
+    return 0
+
+
+def cmd_bench(args):
+    from maslam_robot.bench import format_table, run_filter_bench
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_filter_bench(quick=args.quick)
+    (out / "bench.json").write_text(json.dumps(result, indent=2))
+    print(format_table(result))
+    print(f"wrote {out / 'bench.json'}")
+    return 0
+
+
+def cmd_demo(args):
+    args.world = str(TOP / "config" / "worlds" / "courtyard.yaml")
+    args.in_process = False
+    args.fusion, args.no_share = "exact", False
+    print(f"MASLAM demo: {args.world}, {args.rounds} rounds, one process per robot over DDS")
+    return cmd_run(args)
+
+
+def cmd_test(args):
+    cmd = [sys.executable, "-m", "pytest", str(TOP / "tests"), "-q"] + list(args.pytest_args)
+    return subprocess.call(cmd, cwd=TOP)
+
+
+def build_parser():
+    p = _Parser(prog="maslam", description="MASLAM: multi-robot EKF-SLAM on ROS 2 Jazzy.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    def fusion_flags(sp):
+        sp.add_argument("--fusion", choices=["exact", "naive"], default="exact",
+                        help="map fusion policy (default exact: consistent; naive: the paper's)")
+        sp.add_argument("--no-share", action="store_true", help="robots exchange nothing")
+
+    r = sub.add_parser("run", help="run a world and write summary.json and map.png")
+    r.add_argument("--world", required=True, help="world YAML file")
+    r.add_argument("--seed", type=_nonneg_int, default=0)
+    r.add_argument("--rounds", type=_positive_int, default=100)
+    r.add_argument("--out", default="runs/latest")
+    r.add_argument("--in-process", action="store_true", help="run without ROS, same numbers")
+    fusion_flags(r)
+    r.set_defaults(func=cmd_run)
+
+    m = sub.add_parser("montecarlo", help="seeded runs in-process; NEES/NIS consistency")
+    m.add_argument("--world", required=True)
+    m.add_argument("--runs", type=_positive_int, default=50)
+    m.add_argument("--rounds", type=_positive_int, default=500)
+    m.add_argument("--seed", type=_nonneg_int, default=0)
+    m.add_argument("--out", default="runs/montecarlo")
+    fusion_flags(m)
+    m.set_defaults(func=cmd_montecarlo)
+
+    b = sub.add_parser("bench", help="filter speed and memory against dense references")
+    b.add_argument("--quick", action="store_true")
+    b.add_argument("--out", default="runs/bench")
+    b.set_defaults(func=cmd_bench)
+
+    d = sub.add_parser("demo", help="the showcase: the multi-robot world over DDS")
+    d.add_argument("--rounds", type=_positive_int, default=150)
+    d.add_argument("--seed", type=_nonneg_int, default=0)
+    d.add_argument("--out", default="runs/latest")
+    d.set_defaults(func=cmd_demo)
+
+    t = sub.add_parser("test", help="run the test suite (pytest)")
+    t.add_argument("pytest_args", nargs=argparse.REMAINDER)
+    t.set_defaults(func=cmd_test)
+    return p
+
+
+def main(argv=None):
+    from .world import WorldError
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (WorldError, UsageError) as exc:
+        print(f"maslam: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

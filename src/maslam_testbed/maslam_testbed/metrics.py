@@ -1,0 +1,83 @@
+"""Errors and consistency of a robot's estimate against the testbed's truth. Pure numpy.
+
+Every robot estimates in its own frame: origin at its TRUE start, world-aligned axes.
+So the truth of a point ``p_in_world`` in robot ``a``'s frame is ``p_in_world - start_a``;
+of robot ``b``'s origin, ``start_b - start_a``; of a sighting of robot ``r`` at round
+``k``, ``r``'s true position then minus ``start_a`` (the turn loop records it).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from maslam_robot import entries
+from maslam_robot.consistency import nees
+from maslam_robot.models import wrap_angle
+
+
+def truth_of_entry(entry_id: int, kind: int, world, sighting_truth: dict):
+    """True position of an entry in the WORLD frame, or None if unknown."""
+    try:
+        if entries.is_landmark_kind(kind):
+            return np.asarray(world.landmark_by_id(int(entry_id)).point, dtype=float)
+        if kind == entries.ORIGIN:
+            return np.asarray(world.robot_by_id(-int(entry_id)).start, dtype=float)
+    except KeyError:  # an id the world does not have: nothing to compare with
+        return None
+    if kind == entries.SIGHTING:
+        p = sighting_truth.get(int(entry_id))
+        return None if p is None else np.asarray(p, dtype=float)
+    return None
+
+
+def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) -> dict:
+    """Errors and NEES of map ``M`` (robot ``robot_id``'s frame) against the truth."""
+    start = np.asarray(world.robot_by_id(robot_id).start, dtype=float)
+    true_pose_own = np.array([true_pose_in_world[0] - start[0], true_pose_in_world[1] - start[1],
+                              true_pose_in_world[2]])
+    err_pose = M.x[:3] - true_pose_own
+    err_pose[2] = wrap_angle(err_pose[2])
+    pose_nees, pose_dof = nees(err_pose, M.P[:3, :3])
+    lm_cols, lm_err, lm_sq = [], [], []
+    map_cols, map_err = [], []
+    origins = []
+    own_origin = entries.origin_id(robot_id)
+    for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+        if e == own_origin:
+            continue
+        truth = truth_of_entry(e, k, world, sighting_truth)
+        if truth is None:
+            continue
+        cols = [3 + 2 * i, 4 + 2 * i]
+        err = M.x[cols] - (truth - start)
+        if entries.is_landmark_kind(k):
+            lm_cols += cols
+            lm_err += err.tolist()
+            lm_sq.append(float(err @ err))
+        if k in (entries.ORIGIN, entries.LANDMARK, entries.UNIQUE_LANDMARK):
+            map_cols += cols
+            map_err += err.tolist()
+        if k == entries.ORIGIN:
+            o_nees, o_dof = nees(err, M.P[np.ix_(cols, cols)])
+            origins.append({"of": -e, "error": float(math.hypot(*err)), "nees": o_nees,
+                            "nees_dof": o_dof})
+    out = {
+        "pose_error": {"xy": float(math.hypot(err_pose[0], err_pose[1])),
+                       "heading": float(abs(err_pose[2]))},
+        "landmarks_known": len(lm_sq),
+        "landmark_rmse": float(math.sqrt(np.mean(lm_sq))) if lm_sq else None,
+        "nees": {"pose": pose_nees, "pose_dof": pose_dof},
+        "origins": origins,
+    }
+    if lm_cols:
+        v, d = nees(np.array(lm_err), M.P[np.ix_(lm_cols, lm_cols)])
+        out["nees"]["landmarks"], out["nees"]["landmarks_dof"] = v, d
+    else:
+        out["nees"]["landmarks"], out["nees"]["landmarks_dof"] = None, 0
+    if map_cols:
+        v, d = nees(np.array(map_err), M.P[np.ix_(map_cols, map_cols)])
+        out["nees"]["map"], out["nees"]["map_dof"] = v, d
+    else:
+        out["nees"]["map"], out["nees"]["map_dof"] = None, 0
+    return out

@@ -1,0 +1,198 @@
+"""testbed: the ROS 2 node that holds the true world and moderates the turns.
+
+Names (the testbed node is ``/testbed``; robots live under ``/robot<id>``):
+
+- clients ``/robot<id>/take_turn`` (maslam_msgs_py/srv/TakeTurn) and
+  ``/robot<id>/get_report`` (maslam_msgs_py/srv/GetReport);
+- topics out ``/robot<id>/detections`` (maslam_msgs_py/Detections),
+  ``/robot<id>/neighbours`` (maslam_msgs_py/Neighbours): what it hands each robot in its
+  turn, for ROS tools; ``/testbed/ground_truth`` (visualization_msgs/MarkerArray, frame
+  ``world``).
+
+The turn loop itself is :class:`maslam_testbed.runner.TurnLoop`, the same code as the
+in-process mode. The node calls services from its main loop, never from a callback.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import json
+import sys
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from maslam_msgs_py.msg import Detection as DetectionMsg
+from maslam_msgs_py.msg import Detections, Neighbours
+from maslam_msgs_py.srv import GetReport, TakeTurn
+from visualization_msgs.msg import Marker, MarkerArray
+
+from maslam_robot.conversions import map_from_msg
+
+from .outputs import Progress, write_outputs
+from .runner import TurnLoop, build_summary
+from .world import WorldError, load_world
+
+TESTBED_PARAMETERS = {
+    "world_file": ("", "path of the world YAML"),
+    "seed": (0, "seed of all testbed noise"),
+    "rounds": (100, "rounds to run (a round is one turn of every robot)"),
+    "out_dir": ("runs/latest", "where summary.json and map.png go"),
+    "turn_timeout": (10.0, "s, a robot that has not answered its turn by then is skipped"),
+    "startup_timeout": (60.0, "s, wait this long for every robot's services"),
+    "progress": (True, "draw a progress bar on stderr"),
+}
+
+
+class TestbedNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("testbed", **kwargs)
+        for name, (default, _) in TESTBED_PARAMETERS.items():
+            self.declare_parameter(name, default)
+        p = {name: self.get_parameter(name).value for name in TESTBED_PARAMETERS}
+        self.params = p
+        self.world = load_world(p["world_file"])
+        self.loop = TurnLoop(self.world, int(p["seed"]))
+        self.turn_clients = {}
+        self.report_clients = {}
+        self.pub_detections = {}
+        self.pub_neighbours = {}
+        for spec in self.world.robots:
+            ns = f"/robot{spec.id}"
+            self.turn_clients[spec.id] = self.create_client(TakeTurn, f"{ns}/take_turn")
+            self.report_clients[spec.id] = self.create_client(GetReport, f"{ns}/get_report")
+            self.pub_detections[spec.id] = self.create_publisher(Detections, f"{ns}/detections", 10)
+            self.pub_neighbours[spec.id] = self.create_publisher(Neighbours, f"{ns}/neighbours", 10)
+        self.pub_truth = self.create_publisher(MarkerArray, "ground_truth", 1)
+
+    def wait_for_robots(self) -> list:
+        deadline = time.monotonic() + float(self.params["startup_timeout"])
+        missing = list(self.turn_clients)
+        while missing and time.monotonic() < deadline:
+            missing = [r for r in missing if not self.turn_clients[r].service_is_ready()]
+            rclpy.spin_once(self, timeout_sec=0.1)
+        return missing
+
+    def _call(self, client, request, timeout):
+        if not client.service_is_ready():
+            return None
+        future = client.call_async(request)
+        rclpy.spin_until_future_complete(self, future, timeout_sec=timeout)
+        if not future.done():
+            client.remove_pending_request(future)
+            return None
+        return future.result()
+
+    def turn_fn(self, rid, round_, detections, neighbours):
+        stamp = self.get_clock().now().to_msg()
+        req = TakeTurn.Request()
+        req.round = int(round_)
+        d = req.detections
+        d.header.stamp = stamp
+        d.header.frame_id = f"robot{rid}/base_link"
+        d.robot_id, d.round = int(rid), int(round_)
+        d.sigma = float(self.world.robot_by_id(rid).sensor.sigma)
+        for det in detections:
+            m = DetectionMsg()
+            m.kind, m.id, m.unique = int(det.kind), int(det.id), bool(det.unique)
+            m.dx, m.dy = float(det.dx), float(det.dy)
+            m.radius = float(det.radius)
+            m.half_extent_x, m.half_extent_y = float(det.half_extent_x), float(det.half_extent_y)
+            d.detections.append(m)
+        nb = req.neighbours
+        nb.header.stamp = stamp
+        nb.robot_id, nb.round = int(rid), int(round_)
+        nb.robot_ids = [int(r) for r in neighbours]
+        self.pub_detections[rid].publish(d)
+        self.pub_neighbours[rid].publish(nb)
+        resp = self._call(self.turn_clients[rid], req, float(self.params["turn_timeout"]))
+        if resp is None or not resp.ok:
+            if resp is not None:
+                self.get_logger().warning(f"robot {rid} turn {round_}: {resp.message}")
+            return None
+        return int(resp.command.kind), float(resp.command.amount)
+
+    def publish_truth(self):
+        out = MarkerArray()
+        stamp = self.get_clock().now().to_msg()
+        for lm in self.world.landmarks:
+            mk = Marker()
+            mk.header.stamp, mk.header.frame_id = stamp, "world"
+            mk.ns, mk.id, mk.action = "landmarks", int(lm.id), Marker.ADD
+            mk.pose.position.x, mk.pose.position.y = float(lm.point[0]), float(lm.point[1])
+            mk.pose.orientation.w = 1.0
+            mk.type = Marker.CYLINDER
+            size = 2 * float(lm.radius) if lm.radius > 0 else 0.1
+            mk.scale.x = mk.scale.y = size
+            mk.scale.z = 0.3
+            mk.color.r = mk.color.g = mk.color.b = 0.4
+            mk.color.a = 1.0
+            out.markers.append(mk)
+        for spec in self.world.robots:
+            x, y, phi = self.loop.sim.pose(spec.id)
+            mk = Marker()
+            mk.header.stamp, mk.header.frame_id = stamp, "world"
+            mk.ns, mk.id, mk.type, mk.action = "robots", int(spec.id), Marker.ARROW, Marker.ADD
+            mk.pose.position.x, mk.pose.position.y = float(x), float(y)
+            import math
+            mk.pose.orientation.z, mk.pose.orientation.w = math.sin(phi / 2), math.cos(phi / 2)
+            mk.scale.x, mk.scale.y, mk.scale.z = 0.5, 0.1, 0.1
+            mk.color.r, mk.color.a = 1.0, 1.0
+            out.markers.append(mk)
+        self.pub_truth.publish(out)
+
+    def collect(self) -> dict:
+        results = {}
+        for rid, client in self.report_clients.items():
+            resp = self._call(client, GetReport.Request(), float(self.params["turn_timeout"]))
+            if resp is None:
+                continue
+            results[rid] = {"own": map_from_msg(resp.own), "fused": map_from_msg(resp.fused),
+                            "stats": json.loads(resp.stats_json)}
+        return results
+
+    def run(self) -> int:
+        missing = self.wait_for_robots()
+        if missing:
+            self.get_logger().error(f"robots {missing} never came up; running without them")
+        rounds = int(self.params["rounds"])
+        progress = Progress(rounds, enabled=bool(self.params["progress"]))
+        t0 = time.monotonic()
+        for r in range(rounds):
+            self.loop.play_round(r, self.turn_fn)
+            self.publish_truth()
+            progress(r + 1, rounds)
+        progress.close()
+        wall = time.monotonic() - t0
+        results = self.collect()
+        summary = build_summary(self.world, int(self.params["seed"]), rounds, "dds", wall,
+                                self.loop, results)
+        write_outputs(self.params["out_dir"], summary, self.world, self.loop, results)
+        return 0
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = TestbedNode()
+        code = node.run()
+    except WorldError as exc:
+        print(f"testbed: {exc}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

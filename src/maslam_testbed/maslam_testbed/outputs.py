@@ -1,0 +1,148 @@
+"""What a run leaves behind: summary.json, map.png, a progress bar and a table."""
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import sys
+
+import numpy as np
+
+from maslam_robot import entries
+
+CHI2_2DOF_95 = 5.991464547107979
+
+
+class Progress:
+    """A plain progress bar on stderr (no dependency); silent when disabled."""
+
+    def __init__(self, total: int, enabled: bool = True, label: str = "rounds"):
+        self.total = max(int(total), 1)
+        self.enabled = enabled
+        self.label = label
+        self._last = -1
+        self._tty = sys.stderr.isatty()
+
+    def __call__(self, done: int, total: int | None = None):
+        if not self.enabled:
+            return
+        total = total or self.total
+        # On a terminal redraw in place; in a log, one line per 10 %.
+        pct = int(100 * done / total) if self._tty else 10 * int(10 * done / total)
+        if pct == self._last and done != total:
+            return
+        self._last = pct
+        width = 30
+        filled = int(width * done / total)
+        end = "" if self._tty else "\n"
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {self.label}{end}")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.enabled and self._tty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _ellipse_points(center, P2, k=CHI2_2DOF_95, n=48):
+    w, v = np.linalg.eigh(0.5 * (P2 + P2.T))
+    w = np.sqrt(np.clip(w, 0.0, None) * k)
+    t = np.linspace(0.0, 2.0 * math.pi, n)
+    circle = np.stack([np.cos(t), np.sin(t)])
+    return (v @ (w[:, None] * circle)).T + center
+
+
+def plot_map(path, world, loop, results: dict):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 10 * (world.bounds[3] - world.bounds[1]) /
+                                    max(world.bounds[2] - world.bounds[0], 1e-9) + 0.5))
+    xmin, ymin, xmax, ymax = world.bounds
+    ax.plot([xmin, xmax, xmax, xmin, xmin], [ymin, ymin, ymax, ymax, ymin], "k-", lw=2)
+    for lm in world.landmarks:
+        if lm.shape == "circle":
+            ax.add_patch(plt.Circle(lm.point, lm.radius, color="0.6", zorder=1))
+        else:
+            ax.plot([lm.start[0], lm.end[0]], [lm.start[1], lm.end[1]], "-", color="0.45", lw=3, zorder=1)
+        ax.plot(*lm.point, "k+", ms=6, zorder=2)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n, spec in enumerate(world.robots):
+        c = colors[n % len(colors)]
+        true_path = np.array(loop.sim.path(spec.id))
+        ax.plot(true_path[:, 0], true_path[:, 1], "-", color=c, lw=1.0, alpha=0.5,
+                label=f"robot {spec.id} true path")
+        res = results.get(spec.id)
+        if res is None:
+            continue
+        start = np.asarray(spec.start, dtype=float)
+        est_path = np.array(res["stats"].get("path_in_own", []))
+        if len(est_path):
+            ax.plot(est_path[:, 0] + start[0], est_path[:, 1] + start[1], "--", color=c, lw=1.0,
+                    label=f"robot {spec.id} estimated path")
+        M = res["fused"]
+        for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+            if k == entries.SIGHTING:
+                continue
+            s = slice(3 + 2 * i, 5 + 2 * i)
+            center = M.x[s] + start
+            pts = _ellipse_points(center, M.P[s, s])
+            style = "-" if k != entries.ORIGIN else ":"
+            ax.plot(pts[:, 0], pts[:, 1], style, color=c, lw=0.8)
+            marker = "x" if k != entries.ORIGIN else "s"
+            ax.plot(*center, marker, color=c, ms=4)
+            if k == entries.ORIGIN and e != entries.origin_id(spec.id):
+                ax.annotate(f"O{-e} by {spec.id}", center, fontsize=7, color=c)
+        ax.plot(*(M.x[:2] + start), "o", color=c, ms=7, mfc="none")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (world)")
+    ax.set_ylabel("y [m] (world)")
+    ax.set_title(f"{world.name}: truth (grey), each robot's fused map with 95% ellipses")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_outputs(out_dir, summary: dict, world, loop, results: dict):
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    plot_map(out / "map.png", world, loop, results)
+    return out
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def format_table(summary: dict) -> str:
+    head = f"{'robot':>5} {'pose xy m':>9} {'head rad':>8} {'lm':>4} {'lm rmse m':>9} " \
+           f"{'NEES pose':>9} {'NEES lm':>8} {'coll':>4} {'origins (m, how)':<30}"
+    lines = [f"world {summary['world']}  seed {summary['seed']}  rounds {summary['rounds']}  "
+             f"mode {summary['mode']}  {summary['wall_s']:.1f} s", head]
+
+    def f(v, fmt):
+        return format(v, fmt) if isinstance(v, (int, float)) else "-"
+
+    for r in summary["robots"]:
+        if "pose_error" not in r:
+            lines.append(f"{r['id']:>5}  lost")
+            continue
+        nees = r["nees"]
+        origins = ", ".join(f"O{o['of']} {o['error']:.2f} {o.get('how', '')}" for o in r["origins"])
+        lines.append(
+            f"{r['id']:>5} {f(r['pose_error']['xy'], '9.3f')} {f(r['pose_error']['heading'], '8.4f')} "
+            f"{r['landmarks_known']:>4} {f(r['landmark_rmse'], '9.3f')} "
+            f"{f(nees['pose'] / max(nees['pose_dof'], 1), '9.2f')} "
+            f"{f(nees['landmarks'] / max(nees['landmarks_dof'], 1) if nees['landmarks'] is not None else None, '8.2f')} "
+            f"{r['collisions']:>4} {origins:<30}")
+    lines.append("NEES columns are normalised by their dimension (about 1 when consistent).")
+    return "\n".join(lines)

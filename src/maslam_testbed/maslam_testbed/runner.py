@@ -1,0 +1,155 @@
+"""The testbed's turn loop and the in-process runner, shared by both run modes.
+
+:class:`TurnLoop` runs the paper's turns (3.3.1): robots act one at a time in id order;
+for each, the testbed computes its detections and radio neighbours from the truth,
+hands them over through ``turn_fn`` (a direct call in-process, a ROS service call over
+DDS) and applies the motion command it gets back with noise. The loop's random draws
+come from per-robot streams, so the two modes give the same run for a seed.
+"""
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from maslam_robot import entries
+from maslam_robot.core import RobotCore
+from maslam_robot.models import NONE
+from maslam_robot.params import config_from_params, commands_to_params
+
+from .metrics import evaluate
+from .sim import Simulator
+
+
+def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
+    """Parameters of robot ``spec`` in ``world`` (the YAML the node gets, as a dict)."""
+    kinds, amounts = commands_to_params(spec.commands)
+    xmin, ymin, xmax, ymax = world.bounds
+    sx, sy = float(spec.start[0]), float(spec.start[1])
+    p = {
+        "robot_id": int(spec.id),
+        "heading": float(spec.heading),
+        "motion_forward": float(world.motion.forward),
+        "motion_turn": float(world.motion.turn),
+        "sensor_sigma": float(spec.sensor.sigma),
+        "sensor_range": float(spec.sensor.range),
+        "robot_radius": float(world.robot_radius),
+        "command_kinds": kinds,
+        "command_amounts": amounts,
+        "repeat": bool(spec.repeat),
+        "arena": [xmin - sx, ymin - sy, xmax - sx, ymax - sy],
+    }
+    p.update(overrides or {})
+    return p
+
+
+@dataclass
+class TurnLoop:
+    world: object
+    seed: int
+    sim: Simulator = None
+    sighting_truth: dict = field(default_factory=dict)
+    lost: set = field(default_factory=set)
+    turn_failures: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.sim is None:
+            self.sim = Simulator(self.world, self.seed)
+
+    def play_round(self, round_: int, turn_fn):
+        for spec in self.world.robots:
+            rid = spec.id
+            detections = self.sim.detections(rid)
+            neighbours = self.sim.neighbours(rid)
+            for d in detections:
+                if int(d.kind) == 1:
+                    self.sighting_truth[entries.sighting_id(int(d.id), round_)] = \
+                        self.sim.pose(int(d.id))[:2].copy()
+            command = turn_fn(rid, round_, detections, neighbours)
+            if command is None:  # robot did not answer its turn
+                self.turn_failures[rid] = self.turn_failures.get(rid, 0) + 1
+                self.lost.add(rid)
+                continue
+            self.lost.discard(rid)
+            kind, amount = command
+            if kind != NONE:
+                self.sim.apply(rid, kind, amount)
+
+
+class InProcessPeers:
+    """Peers called directly; messages are deep-copied as they would be on the wire."""
+
+    def __init__(self, cores: dict):
+        self.cores = cores
+
+    def request(self, target: int, request):
+        core = self.cores.get(target)
+        if core is None:
+            return None
+        return copy.deepcopy(core.handle_request(copy.deepcopy(request)))
+
+
+def make_cores(world, overrides=None) -> dict:
+    return {spec.id: RobotCore(config_from_params(robot_parameters(world, spec, overrides)))
+            for spec in world.robots}
+
+
+def run_in_process(world, seed: int, rounds: int, overrides=None, progress=None,
+                   on_round=None):
+    """Run ``rounds`` rounds without ROS. Returns ``(loop, cores)``."""
+    cores = make_cores(world, overrides)
+    peers = InProcessPeers(cores)
+    loop = TurnLoop(world, seed)
+
+    def turn_fn(rid, round_, detections, neighbours):
+        return cores[rid].take_turn(round_, detections, neighbours, peers)
+
+    for r in range(rounds):
+        loop.play_round(r, turn_fn)
+        if on_round is not None:
+            on_round(r, loop, cores)
+        if progress is not None:
+            progress(r + 1, rounds)
+    return loop, cores
+
+
+def core_result(core: RobotCore) -> dict:
+    """What the summary needs from a robot (the DDS mode gets it from get_report)."""
+    report = core.report()
+    report["path_in_own"] = [list(map(float, p)) for p in core.path_in_own]
+    return {"own": core.own_map(), "fused": core.fused_map(), "stats": report}
+
+
+def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: dict) -> dict:
+    """summary.json content from the truth and each robot's final result."""
+    robots = []
+    for spec in world.robots:
+        rid = spec.id
+        res = results.get(rid)
+        entry = {"id": rid, "collisions": int(loop.sim.collisions.get(rid, 0)),
+                 "lost": res is None or rid in loop.lost,
+                 "turn_failures": int(loop.turn_failures.get(rid, 0))}
+        if res is not None:
+            ev = evaluate(res["fused"], world, rid, loop.sim.pose(rid), loop.sighting_truth)
+            stats = res["stats"]
+            how = {o["of"]: o["how"] for o in stats.get("origins", [])}
+            for o in ev["origins"]:
+                o["how"] = how.get(o["of"], "sight")
+            entry.update({
+                "pose_error": ev["pose_error"],
+                "landmarks_known": ev["landmarks_known"],
+                "landmark_rmse": ev["landmark_rmse"],
+                "nees": ev["nees"],
+                "origins": ev["origins"],
+                "landmarks_own": stats.get("landmarks_own"),
+                "landmarks_received": stats.get("landmarks_received"),
+                "exchanges": stats.get("exchanges"),
+                "rejected": stats.get("rejected", 0),
+                "gated_out": stats.get("gated_out", 0),
+                "fusion": stats.get("fusion"),
+            })
+        robots.append(entry)
+    return {"world": world.name, "world_file": str(world.path), "seed": int(seed),
+            "rounds": int(rounds), "mode": mode, "wall_s": float(wall_s), "robots": robots}

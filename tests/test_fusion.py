@@ -1,0 +1,222 @@
+"""Map fusion against an independent reference: generalised least squares (GLS).
+
+Robot maps are independent Gaussian estimates of points in their own frames; frames
+differ by the translation t_b = O_b^a. The GLS solution over all maps, with no prior on
+the translations, is the exact fused estimate; :func:`fusion.fuse` must equal it.
+"""
+import numpy as np
+import pytest
+
+from maslam_robot import entries
+from maslam_robot.fusion import GaussianMap, MapError, fuse, fuse_all, how_learned, validate_map
+
+
+def random_spd(rng, n, scale=0.05):
+    A = rng.standard_normal((n, n)) * scale
+    return A @ A.T + scale**2 * np.eye(n)
+
+
+def make_map(rng, robot_id, start, pose_truth_world, points_world: dict, kinds: dict):
+    """A map of robot `robot_id`: pose + own origin + given points, noisy with a random P.
+
+    The own origin is exact (zero variance, zero correlation), as in a real EKF.
+    """
+    ids = [entries.origin_id(robot_id)] + sorted(points_world)
+    ks = [entries.ORIGIN] + [kinds[e] for e in sorted(points_world)]
+    m = len(ids)
+    n = 3 + 2 * m
+    truth = np.zeros(n)
+    truth[:3] = [pose_truth_world[0] - start[0], pose_truth_world[1] - start[1], pose_truth_world[2]]
+    for i, e in enumerate(ids[1:], start=1):
+        truth[3 + 2 * i: 5 + 2 * i] = np.asarray(points_world[e]) - start
+    free = [0, 1, 2] + list(range(5, n))  # everything but the own origin
+    P = np.zeros((n, n))
+    P[np.ix_(free, free)] = random_spd(rng, len(free))
+    x = truth.copy()
+    x[free] += np.linalg.cholesky(P[np.ix_(free, free)]) @ rng.standard_normal(len(free))
+    return GaussianMap(robot_id, 5, x, P, ids, ks), truth
+
+
+def gls_reference(maps_and_starts, frame_start, ids_order):
+    """GLS over all maps: unknowns = pose of map 0 + points (in map 0's frame) + origins."""
+    own = maps_and_starts[0][0]
+    # unknown layout: pose(3), then each id in ids_order (2 each)
+    col = {e: 3 + 2 * k for k, e in enumerate(ids_order)}
+    nth = 3 + 2 * len(ids_order)
+    rows_G, ys, Ws = [], [], []
+    for M, _ in maps_and_starts:
+        is_own = M.robot_id == own.robot_id
+        sel, G_blocks = [], []
+        idx_keep = []
+        if is_own:
+            idx_keep += [0, 1, 2]
+        for i, e in enumerate(M.ids.tolist()):
+            if e == entries.origin_id(M.robot_id):
+                continue  # exact by definition (0 in its own frame)
+            idx_keep += [3 + 2 * i, 4 + 2 * i]
+        G = np.zeros((len(idx_keep), nth))
+        r = 0
+        if is_own:
+            G[0:3, 0:3] = np.eye(3)
+            r = 3
+        for i, e in enumerate(M.ids.tolist()):
+            if e == entries.origin_id(M.robot_id):
+                continue
+            G[r:r + 2, col[e]:col[e] + 2] = np.eye(2)
+            if not is_own:  # y_e = e^a - t_b, t_b = position of entry -b
+                tb = col[entries.origin_id(M.robot_id)]
+                G[r:r + 2, tb:tb + 2] -= np.eye(2)
+            r += 2
+        rows_G.append(G)
+        ys.append(M.x[idx_keep])
+        Ws.append(np.linalg.inv(M.P[np.ix_(idx_keep, idx_keep)]))
+    info = sum(G.T @ W @ G for G, W in zip(rows_G, Ws))
+    vec = sum(G.T @ W @ y for G, W, y in zip(rows_G, Ws, ys))
+    cov = np.linalg.inv(info)
+    return cov @ vec, cov, col
+
+
+def compare(fused, ref_x, ref_P, col, skip_id):
+    f_idx = fused.index()
+    keep_f, keep_r = [0, 1, 2], [0, 1, 2]
+    for e, c in col.items():
+        i = f_idx[e]
+        keep_f += [3 + 2 * i, 4 + 2 * i]
+        keep_r += [c, c + 1]
+    np.testing.assert_allclose(fused.x[keep_f], ref_x[keep_r], atol=1e-9, rtol=1e-7)
+    np.testing.assert_allclose(fused.P[np.ix_(keep_f, keep_f)], ref_P[np.ix_(keep_r, keep_r)],
+                               atol=1e-11, rtol=1e-7)
+
+
+def world_points(rng, n):
+    return {i: rng.uniform(0, 20, 2) for i in range(1, n + 1)}
+
+
+@pytest.mark.parametrize("anchor_kind", [entries.SIGHTING, entries.UNIQUE_LANDMARK])
+def test_two_maps_equal_gls(anchor_kind):
+    rng = np.random.default_rng(1)
+    pts = world_points(rng, 8)
+    anchor = entries.sighting_id(2, 7) if anchor_kind == entries.SIGHTING else 100
+    pts[anchor] = rng.uniform(0, 20, 2)
+    start_a, start_b = np.array([1.0, 2.0]), np.array([15.0, 3.0])
+    kinds = {e: entries.LANDMARK for e in pts}
+    kinds[anchor] = anchor_kind
+    a_pts = {e: pts[e] for e in [1, 2, 3, 4, 5, anchor]}
+    b_pts = {e: pts[e] for e in [4, 5, 6, 7, 8, anchor]}
+    Ma, _ = make_map(rng, 1, start_a, [3, 3, 0.1], a_pts, kinds)
+    Mb, _ = make_map(rng, 2, start_b, [10, 4, 1.0], b_pts, kinds)
+    fused, c0 = fuse(Ma, Mb)
+    assert c0 == anchor
+    order = [1, 2, 3, 4, 5, anchor, 6, 7, 8, entries.origin_id(2)]
+    ref_x, ref_P, col = gls_reference([(Ma, start_a), (Mb, start_b)], start_a, order)
+    compare(fused, ref_x, ref_P, col, entries.origin_id(1))
+    assert how_learned(c0, Ma) == ("sight" if anchor_kind == entries.SIGHTING else "landmark")
+
+
+def test_no_anchor_means_no_fusion():
+    """Ordinary landmarks in common are not enough to tie two frames (paper 2.2.1)."""
+    rng = np.random.default_rng(2)
+    pts = world_points(rng, 5)
+    kinds = {e: entries.LANDMARK for e in pts}
+    Ma, _ = make_map(rng, 1, np.zeros(2), [1, 1, 0], {e: pts[e] for e in [1, 2, 3]}, kinds)
+    Mb, _ = make_map(rng, 2, np.ones(2), [2, 2, 0], {e: pts[e] for e in [2, 3, 4]}, kinds)
+    assert fuse(Ma, Mb) is None
+
+
+def test_relay_through_third_map_equals_gls():
+    """a meets c, c meets b: a learns O_b only through c's map (second way)."""
+    rng = np.random.default_rng(3)
+    pts = world_points(rng, 9)
+    s_ac, s_cb = entries.sighting_id(3, 4), entries.sighting_id(2, 9)
+    pts[s_ac] = rng.uniform(0, 20, 2)
+    pts[s_cb] = rng.uniform(0, 20, 2)
+    kinds = {e: entries.LANDMARK for e in pts}
+    kinds[s_ac] = kinds[s_cb] = entries.SIGHTING
+    starts = {1: np.array([0.0, 0.0]), 2: np.array([18.0, 1.0]), 3: np.array([9.0, 12.0])}
+    Ma, _ = make_map(rng, 1, starts[1], [2, 2, 0], {e: pts[e] for e in [1, 2, 3, s_ac]}, kinds)
+    Mc, _ = make_map(rng, 3, starts[3], [8, 8, 0], {e: pts[e] for e in [3, 4, 5, s_ac, s_cb]}, kinds)
+    Mb, _ = make_map(rng, 2, starts[2], [15, 5, 0], {e: pts[e] for e in [5, 6, 7, s_cb]}, kinds)
+    fused, anchors = fuse_all(Ma, [Mb, Mc])
+    assert anchors == {3: s_ac, 2: s_cb}
+    assert how_learned(anchors[3], Ma) == "sight"
+    assert how_learned(anchors[2], Ma) == "relay"
+    order = [1, 2, 3, s_ac, 4, 5, s_cb, entries.origin_id(3), 6, 7, entries.origin_id(2)]
+    ref_x, ref_P, col = gls_reference([(Ma, starts[1]), (Mc, starts[3]), (Mb, starts[2])],
+                                      starts[1], order)
+    compare(fused, ref_x, ref_P, col, entries.origin_id(1))
+
+
+def test_fused_estimate_is_consistent_monte_carlo():
+    """Average NEES of the fused map over independent draws ~ its dimension."""
+    rng = np.random.default_rng(4)
+    pts = world_points(rng, 6)
+    sid = entries.sighting_id(2, 3)
+    pts[sid] = rng.uniform(0, 20, 2)
+    kinds = {e: entries.LANDMARK for e in pts}
+    kinds[sid] = entries.SIGHTING
+    starts = {1: np.array([0.0, 0.0]), 2: np.array([12.0, 4.0])}
+    values = []
+    for _ in range(300):
+        Ma, ta = make_map(rng, 1, starts[1], [2, 2, 0], {e: pts[e] for e in [1, 2, 3, 4, sid]}, kinds)
+        Mb, _ = make_map(rng, 2, starts[2], [9, 9, 0], {e: pts[e] for e in [3, 4, 5, 6, sid]}, kinds)
+        fused, _ = fuse(Ma, Mb)
+        idx = fused.index()
+        cols, err = [], []
+        for e in [1, 2, 3, 4, 5, 6, entries.origin_id(2)]:
+            i = idx[e]
+            truth = (starts[2] if e == entries.origin_id(2) else pts[e]) - starts[1]
+            cols += [3 + 2 * i, 4 + 2 * i]
+            err += list(fused.x[3 + 2 * i: 5 + 2 * i] - truth)
+        err = np.array(err)
+        values.append(err @ np.linalg.solve(fused.P[np.ix_(cols, cols)], err))
+    dim = 14
+    mean = np.mean(values) / dim
+    # 300 runs: two-sided 99.9% interval of chi2(300*14)/(300*14) is about [0.94, 1.06]
+    assert 0.93 < mean < 1.07, mean
+
+
+def test_naive_double_fusion_is_over_confident_and_exact_replace_is_idempotent():
+    rng = np.random.default_rng(5)
+    pts = world_points(rng, 5)
+    sid = entries.sighting_id(2, 1)
+    pts[sid] = rng.uniform(0, 20, 2)
+    kinds = {e: entries.LANDMARK for e in pts}
+    kinds[sid] = entries.SIGHTING
+    Ma, _ = make_map(rng, 1, np.zeros(2), [1, 1, 0], {e: pts[e] for e in [1, 2, 3, sid]}, kinds)
+    Mb, _ = make_map(rng, 2, np.ones(2), [2, 2, 0], {e: pts[e] for e in [2, 3, 4, sid]}, kinds)
+    once, _ = fuse(Ma, Mb)
+    twice, _ = fuse(once, Mb)  # the same reply fused again, as the naive policy does
+    i = once.index()[2]
+    s = slice(3 + 2 * i, 5 + 2 * i)
+    assert np.trace(twice.P[s, s]) < 0.95 * np.trace(once.P[s, s])
+    # exact policy: the fused map is a function of the held copies, so a repeat is a no-op
+    f1, _ = fuse_all(Ma, [Mb])
+    f2, _ = fuse_all(Ma, [Mb.copy()])
+    np.testing.assert_allclose(f1.x, f2.x, atol=1e-12)
+    np.testing.assert_allclose(f1.P, f2.P, atol=1e-12)
+
+
+def test_validate_map_rejects_bad_maps():
+    rng = np.random.default_rng(6)
+    M, _ = make_map(rng, 2, np.zeros(2), [0, 0, 0], {1: [1.0, 1.0]}, {1: entries.LANDMARK})
+    validate_map(M)
+    bad = M.copy()
+    bad.x = bad.x[:-1]
+    with pytest.raises(MapError, match="x has"):
+        validate_map(bad)
+    bad = M.copy()
+    bad.P[3, 4] += 1.0
+    with pytest.raises(MapError, match="symmetric"):
+        validate_map(bad)
+    bad = M.copy()
+    bad.P[5, 5] = -1.0
+    with pytest.raises(MapError, match="positive semi-definite"):
+        validate_map(bad)
+    bad = M.copy()
+    bad.x[0] = np.nan
+    with pytest.raises(MapError, match="non-finite"):
+        validate_map(bad)
+    bad = M.copy()
+    bad.ids[1] = -bad.ids[1]
+    with pytest.raises(MapError, match="must be > 0"):
+        validate_map(bad)
