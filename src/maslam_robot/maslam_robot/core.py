@@ -106,6 +106,7 @@ class RobotCore:
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
         self.nis: list = []
+        self.last_nis: list = []
         self.lost_peers: set = set()
 
     # ------------------------------------------------------------------ maps
@@ -154,6 +155,7 @@ class RobotCore:
         R = self.config.sensor_sigma ** 2 * np.eye(2)
         ids, kinds, zs, Rs, shapes = [], [], [], [], []
         sightings = {}
+        self.last_nis = []
         for d in detections:
             z = np.array([float(d.dx), float(d.dy)])
             if not np.all(np.isfinite(z)):
@@ -189,7 +191,8 @@ class RobotCore:
             self.ekf.observe(ids, kinds, np.array(zs), np.array(Rs), np.array(shapes))
             self.stats.gated_out += self.ekf.gated_out - before
             self.stats.updates += 1
-            self.nis.extend(float(v) for v in self.ekf.last_nis)
+            self.last_nis = [float(v) for v in self.ekf.last_nis]
+            self.nis.extend(self.last_nis)
             for e, k in zip(ids, kinds):
                 if entries.is_landmark_kind(k):
                     self.landmarks_own.add(e)

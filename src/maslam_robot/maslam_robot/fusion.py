@@ -229,18 +229,15 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
         JP = J_D @ P_Z
         P_dd = JP @ J_D.T
         P_Ud = J_U @ JP.T
-        # Gain through a Cholesky solve; P_dd is PD whenever the common entries carry
-        # measurement noise (they always do: every point was first measured).
-        try:
-            L = np.linalg.cholesky(P_dd)
-            W = np.linalg.solve(L, P_Ud.T).T  # P_Ud L^-T
-            nu = np.linalg.solve(L, d)
-            U = U - W @ nu
-            P_U = P_U - W @ W.T
-        except np.linalg.LinAlgError:
-            G = P_Ud @ np.linalg.pinv(P_dd)
-            U = U - G @ d
-            P_U = P_U - G @ P_Ud.T
+        # Gain through a square-root factor of P_dd = V w V^T, on its support: a
+        # direction of d with zero variance is a constraint both maps already satisfy
+        # exactly (e.g. a point both copied from the same source), and carries nothing.
+        w, V = np.linalg.eigh(0.5 * (P_dd + P_dd.T))
+        keep = w > 1e-12 * max(float(w[-1]), 1e-300)
+        factor = V[:, keep] / np.sqrt(w[keep])  # P_dd^+ = factor factor^T
+        W = P_Ud @ factor
+        U = U - W @ (factor.T @ d)
+        P_U = P_U - W @ W.T
     P_U = 0.5 * (P_U + P_U.T)
     fused = GaussianMap(
         F.robot_id, F.version, U, P_U,

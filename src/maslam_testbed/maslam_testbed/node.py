@@ -67,7 +67,7 @@ class TestbedNode(Node):
             self.report_clients[spec.id] = self.create_client(GetReport, f"{ns}/get_report")
             self.pub_detections[spec.id] = self.create_publisher(Detections, f"{ns}/detections", 10)
             self.pub_neighbours[spec.id] = self.create_publisher(Neighbours, f"{ns}/neighbours", 10)
-        self.pub_truth = self.create_publisher(MarkerArray, "ground_truth", 1)
+        self.pub_truth = self.create_publisher(MarkerArray, "~/ground_truth", 1)
 
     def wait_for_robots(self) -> list:
         deadline = time.monotonic() + float(self.params["startup_timeout"])

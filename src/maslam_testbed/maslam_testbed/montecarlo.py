@@ -1,0 +1,174 @@
+"""Monte Carlo consistency check: M seeded in-process runs of one world.
+
+Per round k and robot, over runs i (seed = base seed + i):
+
+- ``pose``: NEES of the (fused) pose estimate, dim 3 (rank of P when smaller);
+- ``landmarks``: NEES of the block of all landmarks the robot knows, dim 2L_k;
+- ``map``: NEES of landmarks and estimated origins together, only once the robot has
+  fused another robot's map (after first contact);
+- ``origin<b>``: NEES of the estimated origin of robot b, dim 2;
+- ``nis``: the NIS of that round's accepted detections, normalised by 2 per detection.
+
+The ANEES (sum NEES / sum dof) is compared with the two-sided 95 % chi-square interval
+for that many dof (:mod:`maslam_robot.consistency`). ``over`` is the fraction of rounds
+at or below the upper bound: the "never over-confident" criterion.
+"""
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import time
+
+import numpy as np
+
+from maslam_robot import entries
+from maslam_robot.consistency import anees_series
+
+from .metrics import evaluate
+from .outputs import Progress
+from .runner import run_in_process
+
+
+def _series_stats(series: dict) -> dict:
+    valid = series["dof"] > 0
+    below_hi = valid & (series["anees"] <= series["hi"])
+    n_valid = int(np.count_nonzero(valid))
+    return {
+        "steps": n_valid,
+        "fraction_inside": series["fraction_inside"],
+        "fraction_not_over": float(np.count_nonzero(below_hi) / n_valid) if n_valid else float("nan"),
+        "mean_anees": float(np.nanmean(series["anees"])) if n_valid else float("nan"),
+    }
+
+
+def run_montecarlo(world, runs: int, rounds: int, seed: int, out: pathlib.Path,
+                   overrides: dict | None = None, progress: bool = True, plot: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    robot_ids = [spec.id for spec in world.robots]
+    # records[name][run] = list over rounds of (nees, dof) or None
+    records: dict = {}
+    nis_records: dict = {rid: [] for rid in robot_ids}
+    checks = {"steps": 0, "nonfinite": 0, "asymmetric": 0, "not_psd": 0}
+    final_errors = {rid: [] for rid in robot_ids}
+    bar = Progress(runs, enabled=progress, label="runs")
+    t0 = time.monotonic()
+
+    for i in range(runs):
+        per_run = {}
+        nis_run = {rid: [] for rid in robot_ids}
+
+        def on_round(r, loop, cores):
+            for rid, core in cores.items():
+                P = core.ekf.P
+                checks["steps"] += 1
+                if not (np.all(np.isfinite(P)) and np.all(np.isfinite(core.ekf.x))):
+                    checks["nonfinite"] += 1
+                    continue
+                scale = max(1.0, float(np.max(np.abs(P))))
+                if np.max(np.abs(P - P.T)) > 1e-9 * scale:
+                    checks["asymmetric"] += 1
+                try:
+                    np.linalg.cholesky(P + 1e-12 * np.eye(P.shape[0]))
+                except np.linalg.LinAlgError:
+                    checks["not_psd"] += 1
+                M = core.fused_map()
+                ev = evaluate(M, world, rid, loop.sim.pose(rid), loop.sighting_truth)
+                nees = ev["nees"]
+                per_run.setdefault(f"robot{rid}/pose", []).append((nees["pose"], nees["pose_dof"]))
+                per_run.setdefault(f"robot{rid}/landmarks", []).append(
+                    (nees["landmarks"], nees["landmarks_dof"]) if nees["landmarks"] is not None else None)
+                contact = any(k == entries.ORIGIN and e != entries.origin_id(rid)
+                              for e, k in zip(M.ids.tolist(), M.kinds.tolist()))
+                per_run.setdefault(f"robot{rid}/map", []).append(
+                    (nees["map"], nees["map_dof"]) if contact and nees["map"] is not None else None)
+                for o in ev["origins"]:
+                    key = f"robot{rid}/origin{o['of']}"
+                    per_run.setdefault(key, [None] * r)
+                    per_run[key].append((o["nees"], o["nees_dof"]))
+                for key, lst in per_run.items():  # keep every series aligned with rounds
+                    if key.startswith(f"robot{rid}/") and len(lst) < r + 1:
+                        lst.append(None)
+                nis = core.last_nis
+                nis_run[rid].append((float(sum(nis)), 2 * len(nis)) if nis else None)
+
+        loop, cores = run_in_process(world, seed + i, rounds, overrides, on_round=on_round)
+        for rid, core in cores.items():
+            ev = evaluate(core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth)
+            final_errors[rid].append({"landmark_rmse": ev["landmark_rmse"],
+                                      "pose_xy": ev["pose_error"]["xy"],
+                                      "collisions": int(loop.sim.collisions.get(rid, 0))})
+        for key, lst in per_run.items():
+            records.setdefault(key, []).append(lst)
+        for rid in robot_ids:
+            nis_records[rid].append(nis_run[rid])
+        bar(i + 1, runs)
+    bar.close()
+
+    result = {"world": world.name, "runs": runs, "rounds": rounds, "seed": seed,
+              "fusion": (overrides or {}).get("fusion", "exact"), "wall_s": time.monotonic() - t0,
+              "checks": checks, "series": {}, "summary": {}, "final": {}}
+    series_all = {}
+    for key, per in sorted(records.items()):
+        s = anees_series(per)
+        series_all[key] = s
+        result["summary"][key] = _series_stats(s)
+        result["series"][key] = {k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")}
+    for rid in robot_ids:
+        s = anees_series(nis_records[rid])
+        series_all[f"robot{rid}/nis"] = s
+        result["summary"][f"robot{rid}/nis"] = _series_stats(s)
+        result["series"][f"robot{rid}/nis"] = {k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")}
+        rmse = [e["landmark_rmse"] for e in final_errors[rid] if e["landmark_rmse"] is not None]
+        result["final"][f"robot{rid}"] = {
+            "mean_landmark_rmse": float(np.mean(rmse)) if rmse else None,
+            "mean_pose_error_xy": float(np.mean([e["pose_xy"] for e in final_errors[rid]])),
+            "collisions": int(sum(e["collisions"] for e in final_errors[rid])),
+        }
+    (out / "consistency.json").write_text(json.dumps(result, indent=1))
+    if plot:
+        plot_consistency(out / "consistency.png", series_all, result)
+    result["text"] = format_result(result) + f"\nwrote {out / 'consistency.json'}" + (
+        f" and {out / 'consistency.png'}" if plot else "")
+    return result
+
+
+def _jsonable(a):
+    return [None if (isinstance(v, float) and math.isnan(v)) else v for v in np.asarray(a).tolist()]
+
+
+def format_result(result: dict) -> str:
+    lines = [f"{result['world']}: {result['runs']} runs x {result['rounds']} rounds, "
+             f"fusion {result['fusion']}, {result['wall_s']:.1f} s",
+             f"{'series':<24} {'steps':>5} {'inside 95%':>10} {'<= upper':>9} {'mean ANEES':>10}"]
+    for key, s in result["summary"].items():
+        lines.append(f"{key:<24} {s['steps']:>5} {s['fraction_inside']:>10.3f} "
+                     f"{s['fraction_not_over']:>9.3f} {s['mean_anees']:>10.3f}")
+    c = result["checks"]
+    lines.append(f"covariance checks over {c['steps']} robot-steps: non-finite {c['nonfinite']}, "
+                 f"asymmetric {c['asymmetric']}, not PSD {c['not_psd']}")
+    return "\n".join(lines)
+
+
+def plot_consistency(path, series_all: dict, result: dict):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(series_all)
+    fig, axes = plt.subplots(len(keys), 1, figsize=(9, 2.0 * len(keys) + 0.5), sharex=True,
+                             squeeze=False)
+    for ax, key in zip(axes[:, 0], keys):
+        s = series_all[key]
+        k = np.arange(len(s["anees"]))
+        ax.fill_between(k, s["lo"], s["hi"], color="0.85", label="95% bounds")
+        ax.plot(k, s["anees"], lw=0.8, label="ANEES / dim" if not key.endswith("nis") else "ANIS / dim")
+        ax.axhline(1.0, color="k", lw=0.5)
+        ax.set_ylabel(key, fontsize=7)
+        ax.set_ylim(0, max(3.0, float(np.nanmax(s["hi"])) * 1.2 if np.any(np.isfinite(s["hi"])) else 3.0))
+        ax.legend(fontsize=6, loc="upper right")
+    axes[-1, 0].set_xlabel("round")
+    fig.suptitle(f"{result['world']}: {result['runs']} runs, fusion {result['fusion']}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

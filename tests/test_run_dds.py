@@ -1,0 +1,88 @@
+"""End to end over real DDS: one process for the testbed and one per robot.
+
+Checks summary.json against ground truth, the in-process mode against the DDS mode
+(same world and seed: same final estimates to 1e-9), and that every executable is found
+the way `ros2 run <pkg> <exe>` finds it."""
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from conftest import WORLDS
+
+from maslam_testbed.cli import executable, run_dds, run_in_process_cmd
+from maslam_testbed.world import load_world
+
+ROUNDS = 40
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return load_world(WORLDS / "tiny.yaml")
+
+
+def _flatten(summary):
+    """Every number of the estimates' evaluation, by a stable key."""
+    out = {}
+    for r in summary["robots"]:
+        rid = r["id"]
+        out[f"{rid}.pose_xy"] = r["pose_error"]["xy"]
+        out[f"{rid}.heading"] = r["pose_error"]["heading"]
+        out[f"{rid}.rmse"] = r["landmark_rmse"]
+        out[f"{rid}.nees_pose"] = r["nees"]["pose"]
+        out[f"{rid}.nees_lm"] = r["nees"]["landmarks"]
+        for o in r["origins"]:
+            out[f"{rid}.origin{o['of']}"] = o["error"]
+            out[f"{rid}.origin{o['of']}.nees"] = o["nees"]
+        out[f"{rid}.known"] = r["landmarks_known"]
+        out[f"{rid}.bytes"] = r["exchanges"]["bytes_received"]
+    return out
+
+
+def test_dds_run_matches_ground_truth_and_in_process(tiny, ros_domain, tmp_path):
+    dds = run_dds(tiny, 3, ROUNDS, tmp_path / "dds", {"fusion": "exact"}, progress=False)
+    assert dds["mode"] == "dds" and dds["rounds"] == ROUNDS and dds["seed"] == 3
+    assert (tmp_path / "dds" / "map.png").stat().st_size > 10_000
+    for r in dds["robots"]:
+        assert not r["lost"]
+        assert r["collisions"] == 0
+        # against ground truth: a few cm after 40 rounds of 5 % odometry noise
+        assert r["landmark_rmse"] < 0.5
+        assert r["pose_error"]["xy"] < 1.0
+        assert r["landmarks_known"] >= 4
+        # the two robots meet: each learned the other's origin, by sight
+        assert [o["of"] for o in r["origins"]] == [3 - r["id"]]
+        assert r["origins"][0]["how"] == "sight"
+        assert r["origins"][0]["error"] < 0.5
+        assert r["exchanges"]["hard"] >= 1 and r["exchanges"]["bytes_received"] > 0
+    local = run_in_process_cmd(tiny, 3, ROUNDS, tmp_path / "local", {"fusion": "exact"},
+                               progress=False)
+    a, b = _flatten(dds), _flatten(local)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9), k
+
+
+def test_executables_resolve_like_ros2_run(ros_domain, tmp_path):
+    from ament_index_python.packages import get_package_prefix
+    for pkg, exe in [("maslam_robot", "slam_robot"), ("maslam_testbed", "testbed"),
+                     ("maslam_testbed", "maslam")]:
+        path = pathlib.Path(get_package_prefix(pkg)) / "lib" / pkg / exe
+        assert path.is_file() and os.access(path, os.X_OK), path
+        assert executable(pkg, exe) == str(path)
+    # the CLI entry point starts and lists its subcommands
+    out = subprocess.run([executable("maslam_testbed", "maslam"), "--help"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    for sub in ("run", "montecarlo", "bench", "demo", "test"):
+        assert sub in out.stdout
+    # the testbed refuses a bad world with exit status 2 and no traceback
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\n")
+    out = subprocess.run([executable("maslam_testbed", "testbed"), "--ros-args", "-p",
+                          f"world_file:={bad}"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert "bad.yaml" in out.stderr and "Traceback" not in out.stderr
