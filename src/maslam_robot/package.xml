@@ -17,6 +17,7 @@
   <exec_depend>python3-shapely</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-filterpy-pip</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,0 +1,89 @@
+"""Tests of maslam_robot.consistency by brute-force sampling of known Gaussians."""
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from maslam_robot.consistency import anees_series, chi2_bounds, nees
+
+
+def random_cov(rng, d, rank=None):
+    rank = d if rank is None else rank
+    A = rng.standard_normal((d, rank))
+    return A @ A.T + (1e-3 * np.eye(d) if rank == d else 0.0)
+
+
+def test_nees_full_rank_equals_inverse_form():
+    rng = np.random.default_rng(0)
+    P = random_cov(rng, 5)
+    e = rng.standard_normal(5)
+    value, dof = nees(e, P)
+    assert dof == 5
+    np.testing.assert_allclose(value, e @ np.linalg.solve(P, e), rtol=1e-9)
+
+
+def test_nees_rank_deficient_uses_support_and_rank():
+    rng = np.random.default_rng(1)
+    P = np.zeros((4, 4))
+    P[:3, :3] = random_cov(rng, 3, rank=2)  # rank 2, and a zero row/col (like the origin entry)
+    w, V = np.linalg.eigh(P)
+    Ls = V[:, w > 1e-9] * np.sqrt(w[w > 1e-9])
+    samples = [nees(Ls @ rng.standard_normal(Ls.shape[1]), P) for _ in range(4000)]
+    assert {d for _, d in samples} == {2}
+    mean = np.mean([v for v, _ in samples])
+    assert abs(mean - 2.0) < 5 * np.sqrt(2 * 2 / 4000)  # chi2(2): mean 2, var 4
+    assert nees(np.zeros(3), np.zeros((3, 3))) == (0.0, 0)
+    with pytest.raises(ValueError):
+        nees(np.zeros(3), np.eye(2))
+
+
+def test_chi2_bounds_match_sampled_quantiles():
+    rng = np.random.default_rng(2)
+    M, d = 20, 3
+    lo, hi = chi2_bounds(M, d)
+    sims = rng.chisquare(M * d, 200_000) / (M * d)
+    q = np.quantile(sims, [0.025, 0.975])
+    np.testing.assert_allclose([lo, hi], q, rtol=5e-3)
+    assert lo < 1.0 < hi
+    np.testing.assert_allclose(chi2_bounds(1, 2, 0.9), chi2.ppf([0.05, 0.95], 2) / 2)
+    with pytest.raises(ValueError):
+        chi2_bounds(0, 3)
+
+
+def _series(rng, inflate, runs=20, steps=200, d=3):
+    """NEES of errors drawn from N(0, inflate * P_k) judged against P_k."""
+    covs = [random_cov(rng, d) for _ in range(steps)]
+    per_run = []
+    for _ in range(runs):
+        row = []
+        for P in covs:
+            e = rng.multivariate_normal(np.zeros(d), inflate * P)
+            row.append(nees(e, P))
+        per_run.append(row)
+    return per_run
+
+
+def test_anees_of_a_consistent_gaussian_is_inside_about_95_percent():
+    rng = np.random.default_rng(3)
+    out = anees_series(_series(rng, inflate=1.0))
+    # 200 steps: binomial std of the fraction ~ 0.015
+    assert 0.90 <= out["fraction_inside"] <= 0.99
+    assert np.all(out["runs"] == 20) and np.all(out["dof"] == 60)
+    assert abs(np.nanmean(out["anees"]) - 1.0) < 0.03
+
+
+def test_anees_of_an_over_confident_gaussian_fails():
+    rng = np.random.default_rng(4)
+    out = anees_series(_series(rng, inflate=2.0))  # true errors twice the claimed variance
+    assert out["fraction_inside"] < 0.2
+    assert np.nanmean(out["anees"]) > 1.7
+
+
+def test_anees_series_handles_missing_steps_and_mixed_dof():
+    per_run = [[(2.0, 2), None, (3.0, 3)], [(4.0, 2), (1.0, 1)], [None]]
+    out = anees_series(per_run)
+    np.testing.assert_allclose(out["anees"], [6.0 / 4, 1.0, 1.0])
+    assert out["runs"].tolist() == [2, 1, 1] and out["dof"].tolist() == [4, 1, 3]
+    lo, hi = chi2_bounds(1, 4)
+    assert out["lo"][0] == lo and out["hi"][0] == hi
+    empty = anees_series([[None, (0.0, 0)]])
+    assert np.isnan(empty["fraction_inside"]) and not empty["inside"].any()
