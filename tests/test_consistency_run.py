@@ -1,0 +1,86 @@
+"""CI-sized Monte Carlo consistency runs (bounds computed for the number of runs used).
+
+Single robot (loop world): the EKF's pose and landmark ANEES stay inside the chi-square
+bounds. Two robots (tiny world): the default fusion is never over-confident, the paper's
+naive fusion is (so this test can fail), and sharing lowers the error of landmarks both
+robots saw."""
+import copy
+
+import numpy as np
+import pytest
+
+from conftest import WORLDS
+
+from maslam_testbed.montecarlo import run_montecarlo
+from maslam_robot.exchange import MapRequest
+from maslam_testbed.runner import InProcessPeers, TurnLoop, make_cores, run_in_process
+from maslam_testbed.metrics import evaluate
+from maslam_testbed.world import load_world
+
+
+def test_single_robot_loop_is_consistent(tmp_path):
+    world = load_world(WORLDS / "loop.yaml")
+    res = run_montecarlo(world, runs=12, rounds=150, seed=100, out=tmp_path, progress=False,
+                         plot=False)
+    s = res["summary"]
+    assert res["checks"]["nonfinite"] == res["checks"]["not_psd"] == res["checks"]["asymmetric"] == 0
+    assert s["robot1/pose"]["fraction_inside"] >= 0.85, s["robot1/pose"]
+    assert s["robot1/landmarks"]["fraction_inside"] >= 0.85, s["robot1/landmarks"]
+    assert s["robot1/nis"]["fraction_inside"] >= 0.85, s["robot1/nis"]
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return load_world(WORLDS / "tiny.yaml")
+
+
+def test_exact_fusion_never_over_confident_naive_is(tiny, tmp_path):
+    exact = run_montecarlo(tiny, runs=10, rounds=80, seed=7, out=tmp_path / "e", progress=False,
+                           plot=False)
+    naive = run_montecarlo(tiny, runs=10, rounds=80, seed=7, out=tmp_path / "n",
+                           overrides={"fusion": "naive"}, progress=False, plot=False)
+    for rid, other in ((1, 2), (2, 1)):
+        for key in (f"robot{rid}/map", f"robot{rid}/origin{other}"):
+            assert exact["summary"][key]["steps"] > 50
+            assert exact["summary"][key]["fraction_not_over"] >= 0.9, (key, exact["summary"][key])
+            assert naive["summary"][key]["fraction_not_over"] < 0.5, (key, naive["summary"][key])
+
+
+def test_sharing_lowers_error_of_common_landmarks(tiny):
+    """Mean squared error, over seeds, of landmarks both robots saw, in robot 1's frame."""
+    def errors(fusion):
+        out = []
+        for seed in range(16):
+            loop, cores = run_in_process(tiny, seed, 80, {"fusion": fusion})
+            own = {rid: set(c.landmarks_own) for rid, c in cores.items()}
+            common = own[1] & own[2]
+            assert common
+            M = cores[1].fused_map()
+            start = tiny.robot_by_id(1).start
+            for lid in sorted(common):
+                err = M.point(lid) - (tiny.landmark_by_id(lid).point - start)
+                out.append(float(err @ err))
+        return np.mean(out)
+    shared, alone = errors("exact"), errors("none")
+    assert shared < alone, (shared, alone)
+
+
+def test_same_reply_twice_changes_nothing(tiny):
+    cores = make_cores(tiny)
+    peers = InProcessPeers(cores)
+    loop = TurnLoop(tiny, 0)
+
+    def turn(rid, r, d, n):
+        return cores[rid].take_turn(r, d, n, peers)
+
+    for r in range(40):
+        loop.play_round(r, turn)
+    a, b = cores[1], cores[2]
+    reply = b.handle_request(MapRequest(1, hard=True))
+    assert reply.answered
+    a.receive(2, copy.deepcopy(reply))
+    once = a.fused_map().copy()
+    a.receive(2, copy.deepcopy(reply))
+    twice = a.fused_map()
+    np.testing.assert_allclose(twice.x, once.x, atol=1e-9)
+    np.testing.assert_allclose(twice.P, once.P, atol=1e-9)
