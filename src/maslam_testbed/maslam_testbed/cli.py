@@ -180,7 +180,10 @@ def cmd_bench(args):
 
 
 def cmd_demo(args):
-    args.world = str(TOP / "config" / "worlds" / "courtyard.yaml")
+    # The scripted courtyard: three robots that meet, exchange and fuse over DDS. (The
+    # exploring courtyard.yaml runs too, but its coverage bookkeeping is still too slow
+    # for a two-minute demo; see issue 5.)
+    args.world = str(TOP / "config" / "worlds" / "courtyard_scripted.yaml")
     args.in_process = False
     args.fusion, args.no_share = "exact", False
     print(f"MASLAM demo: {args.world}, {args.rounds} rounds, one process per robot over DDS")

@@ -1,0 +1,278 @@
+"""The testbed's simulator: it holds the truth and moderates every action (paper 3.1).
+
+Pure Python (no ROS). World frame, metres and radians; poses are ``(x, y, phi)``.
+
+Model
+-----
+- Motion (``maslam_robot.models``): a ``MOVE f`` drives ``f (1 + e_f)`` along the *true*
+  heading, never sideways; a ``TURN theta`` turns ``theta (1 + e_t)`` in place;
+  ``e ~ N(0, s^2)`` with ``s`` the world's fractional motion noise
+  (:meth:`MotionNoise.sample_actual`). A move whose swept disc (``robot_radius``) would
+  touch a landmark, a wall or another robot's disc stops ``CONTACT_EPSILON`` short of
+  contact and counts as a collision. Turns never collide (the disc turns in place).
+- Sensing (:meth:`SensorNoise.sample`): every landmark point and every other robot's
+  position within the robot's sensor range (true distance) and in clear line of sight
+  (circles and segments block sight, the target landmark does not hide its own point,
+  robots block nothing) is reported as ``(dx, dy) = point - robot position`` in world
+  axes plus ``N(0, sigma^2 I)``.
+- Radio: the neighbours of a robot are the other robots within ``radio_range``
+  (true distance).
+
+Randomness and determinism
+--------------------------
+The same world and seed give the same run bit for bit. Every robot has two independent
+generators, one for motion and one for sensing, built as
+``SeedSequence(seed, spawn_key=(robot_id, purpose))``: the children that
+``SeedSequence(seed).spawn`` would give, addressed by robot id rather than by position,
+so adding a robot or calling one robot more often never changes another robot's noise.
+Each command draws exactly one normal from the robot's motion stream whatever its
+outcome (a ``NONE`` command draws and discards one). Each :meth:`Simulator.detections`
+call draws the noise of *every* object in a fixed order (landmarks by id, then the other
+robots by id, two normals each) and reports only the visible ones, so the noise a given
+object gets in the n-th call does not depend on what else was visible.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from maslam_robot.models import MOVE, NONE, TURN, move_pose, turn_pose
+
+from . import geometry
+from .world import World
+
+__all__ = ["Simulator", "MotionOutcome", "Detection", "KIND_LANDMARK", "KIND_ROBOT",
+           "CONTACT_EPSILON"]
+
+KIND_LANDMARK = 0  # = maslam_msgs_py/msg/Detection KIND_LANDMARK
+KIND_ROBOT = 1  # = maslam_msgs_py/msg/Detection KIND_ROBOT
+CONTACT_EPSILON = 1e-6  # m, a blocked move stops this far short of contact
+
+_MOTION_STREAM = 0
+_SENSING_STREAM = 1
+
+
+@dataclass(frozen=True)
+class MotionOutcome:
+    """What one command did. Amounts in m (move) or rad (turn)."""
+
+    commanded: float
+    actual: float  # what the robot really moved or turned (after any collision)
+    collided: bool
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One sensed object, as in ``maslam_msgs_py/msg/Detection``.
+
+    ``dx, dy``: noisy offset from the robot to the object's point, world axes, m.
+    Shape (exact): circle ``radius > 0``, half_extent 0; segment ``radius == 0`` and the
+    segment is ``point +- half_extent``; robot: ``radius = robot_radius``.
+    """
+
+    kind: int  # KIND_LANDMARK or KIND_ROBOT
+    id: int
+    unique: bool
+    dx: float
+    dy: float
+    radius: float
+    half_extent_x: float
+    half_extent_y: float
+
+
+class Simulator:
+    """The true state of one world, advanced one command at a time.
+
+    Parameters
+    ----------
+    world : the validated world.
+    seed : non-negative integer; with the world it fixes the whole run.
+    """
+
+    def __init__(self, world: World, seed: int):
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self.world = world
+        self.seed = int(seed)
+        self._obstacles = geometry.obstacle_arrays(world.obstacles)  # built once
+        self._landmark_index = {lm.id: i for i, lm in enumerate(world.landmarks)}
+        self._poses = {}
+        self._paths = {}
+        self._motion_rng = {}
+        self._sensing_rng = {}
+        self.collisions = {}
+        for spec in world.robots:
+            self._poses[spec.id] = spec.start_pose
+            self._paths[spec.id] = [spec.start_pose]
+            self._motion_rng[spec.id] = self._generator(spec.id, _MOTION_STREAM)
+            self._sensing_rng[spec.id] = self._generator(spec.id, _SENSING_STREAM)
+            self.collisions[spec.id] = 0
+
+    def _generator(self, robot_id: int, purpose: int) -> np.random.Generator:
+        seq = np.random.SeedSequence(self.seed, spawn_key=(int(robot_id), purpose))
+        return np.random.default_rng(seq)
+
+    # ------------------------------------------------------------------ truth
+    @property
+    def robot_ids(self) -> tuple:
+        return self.world.robot_ids
+
+    def _check_robot(self, robot_id) -> int:
+        if robot_id not in self._poses:
+            raise ValueError(f"unknown robot id {robot_id!r}; robots are {list(self._poses)}")
+        return robot_id
+
+    def pose(self, robot_id: int) -> np.ndarray:
+        """True pose ``(x, y, phi)`` in the world frame (a copy)."""
+        return self._poses[self._check_robot(robot_id)].copy()
+
+    def position_in_world(self, robot_id: int) -> np.ndarray:
+        return self._poses[self._check_robot(robot_id)][:2].copy()
+
+    def start(self, robot_id: int) -> np.ndarray:
+        """True start pose ``(x, y, phi)`` (the origin of the robot's own frame)."""
+        return self._paths[self._check_robot(robot_id)][0].copy()
+
+    def path(self, robot_id: int) -> list:
+        """True poses: the start, then one after each command."""
+        return [p.copy() for p in self._paths[self._check_robot(robot_id)]]
+
+    # ------------------------------------------------------------------ motion
+    def apply(self, robot_id: int, kind: int, amount: float) -> MotionOutcome:
+        """Carry out one command of ``robot_id`` (MOVE m >= 0, TURN rad, or NONE)."""
+        self._check_robot(robot_id)
+        amount = float(amount)
+        if not math.isfinite(amount):
+            raise ValueError(f"command amount must be finite, got {amount}")
+        if kind not in (MOVE, TURN, NONE):
+            raise ValueError(f"command kind must be MOVE ({MOVE}), TURN ({TURN}) or "
+                             f"NONE ({NONE}), got {kind!r}")
+        if kind == MOVE and amount < 0.0:
+            raise ValueError(f"move amount must be >= 0, got {amount}")
+        rng = self._motion_rng[robot_id]
+        pose = self._poses[robot_id]
+        collided = False
+        if kind == NONE:
+            rng.standard_normal()  # keep one draw per command
+            actual = 0.0
+            new_pose = pose.copy()
+        else:
+            actual = self.world.motion.sample_actual(rng, kind, amount)
+            if kind == TURN:
+                new_pose = turn_pose(pose, actual)
+            else:
+                actual, collided = self._clip_move(robot_id, pose, actual)
+                new_pose = move_pose(pose, actual)
+        if collided:
+            self.collisions[robot_id] += 1
+        self._poses[robot_id] = new_pose
+        self._paths[robot_id].append(new_pose.copy())
+        return MotionOutcome(commanded=amount, actual=float(actual), collided=collided)
+
+    def _clip_move(self, robot_id: int, pose: np.ndarray, distance: float):
+        """Signed distance actually travelled for a signed ``distance``, and collision flag."""
+        if distance == 0.0:
+            return 0.0, False
+        sign = 1.0 if distance > 0.0 else -1.0
+        heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
+        others = [(self._poses[r][:2], self.world.robot_radius)
+                  for r in self._poses if r != robot_id]
+        contact = geometry.swept_disc_contact_distance(
+            pose[:2], sign * heading, self.world.robot_radius, self._obstacles,
+            bounds=self.world.bounds, other_discs=others)
+        if contact < abs(distance):
+            return sign * max(0.0, contact - CONTACT_EPSILON), True
+        return distance, False
+
+    # ------------------------------------------------------------------ sensing
+    def detections(self, robot_id: int) -> list:
+        """What ``robot_id``'s sensor returns now: landmarks by id, then robots by id."""
+        self._check_robot(robot_id)
+        spec = self.world.robot_by_id(robot_id)
+        sensor = spec.sensor
+        rng = self._sensing_rng[robot_id]
+        here = self._poses[robot_id][:2]
+        out = []
+        for index, landmark in enumerate(self.world.landmarks):
+            point_in_world = landmark.point
+            offset = point_in_world - here
+            measured = sensor.sample(rng, offset)  # drawn for every object (fixed order)
+            if self._visible(here, point_in_world, sensor.range, skip=(index,)):
+                half = landmark.half_extent
+                out.append(Detection(KIND_LANDMARK, landmark.id, landmark.unique,
+                                     float(measured[0]), float(measured[1]),
+                                     float(landmark.radius), float(half[0]), float(half[1])))
+        for other in self.world.robots:
+            if other.id == robot_id:
+                continue
+            point_in_world = self._poses[other.id][:2]
+            offset = point_in_world - here
+            measured = sensor.sample(rng, offset)
+            if self._visible(here, point_in_world, sensor.range, skip=()):
+                out.append(Detection(KIND_ROBOT, other.id, False,
+                                     float(measured[0]), float(measured[1]),
+                                     float(self.world.robot_radius), 0.0, 0.0))
+        return out
+
+    def _visible(self, here, point_in_world, sensor_range: float, skip) -> bool:
+        if float(np.linalg.norm(point_in_world - here)) > sensor_range:
+            return False
+        return geometry.line_of_sight(here, point_in_world, self._obstacles, skip=skip)
+
+    def visible_ids(self, robot_id: int) -> tuple:
+        """Noise-free: (landmark ids, robot ids) ``robot_id`` would detect now (no draws)."""
+        self._check_robot(robot_id)
+        sensor_range = self.world.robot_by_id(robot_id).sensor.range
+        here = self._poses[robot_id][:2]
+        landmarks = [lm.id for i, lm in enumerate(self.world.landmarks)
+                     if self._visible(here, lm.point, sensor_range, skip=(i,))]
+        robots = [r for r in sorted(self._poses) if r != robot_id
+                  and self._visible(here, self._poses[r][:2], sensor_range, skip=())]
+        return landmarks, robots
+
+    def neighbours(self, robot_id: int) -> list:
+        """Other robots within radio range (true distance), ascending ids."""
+        self._check_robot(robot_id)
+        here = self._poses[robot_id][:2]
+        return [r for r in sorted(self._poses) if r != robot_id
+                and float(np.linalg.norm(self._poses[r][:2] - here)) <= self.world.radio_range]
+
+    def true_visibility(self, robot_id: int, quad_segs: int = 64):
+        """Shapely region the robot's sensor covers now (true pose, true obstacles)."""
+        self._check_robot(robot_id)
+        sensor_range = self.world.robot_by_id(robot_id).sensor.range
+        return geometry.visibility_polygon(self._poses[robot_id][:2], sensor_range,
+                                           self._obstacles, bounds=self.world.bounds,
+                                           quad_segs=quad_segs)
+
+    # ------------------------------------------------------------------ scripts
+    def scripted_command(self, robot_id: int, step: int):
+        """The ``step``-th (0-based) scripted command ``(kind, amount)`` of a robot, or None.
+
+        With ``repeat`` the script wraps around; without, it ends (None) after its last
+        command. Robots without commands always give None.
+        """
+        spec = self.world.robot_by_id(self._check_robot(robot_id))
+        if not spec.commands:
+            return None
+        if spec.repeat:
+            return spec.commands[step % len(spec.commands)]
+        return spec.commands[step] if step < len(spec.commands) else None
+
+    def run_scripted(self, rounds: int, sense: bool = False) -> list:
+        """Run every scripted robot for ``rounds`` rounds (robots by id, one command each).
+
+        Returns, per round, ``{robot_id: visible_ids}`` after all robots moved if ``sense``
+        (noise-free, no random draws), else an empty list. For tests and world design.
+        """
+        log = []
+        for step in range(int(rounds)):
+            for robot_id in self.robot_ids:
+                command = self.scripted_command(robot_id, step)
+                if command is not None:
+                    self.apply(robot_id, *command)
+            if sense:
+                log.append({r: self.visible_ids(r) for r in self.robot_ids})
+        return log

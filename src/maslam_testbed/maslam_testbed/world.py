@@ -1,0 +1,439 @@
+"""The true MASLAM world: landmarks, robots and noise, loaded from a YAML world file.
+
+Units are metres and radians, in the world frame (x east, y north, headings
+counter-clockwise from +x). The world is a rectangle ``bounds = (xmin, ymin, xmax, ymax)``
+with walls on its sides; landmarks are circles and line segments (paper 3.1), each one
+landmark with a unique positive id from the oracle; its *point* (what the sensor
+measures) is the circle's centre or the segment's midpoint. Robots are discs of
+``robot_radius``.
+
+World file schema (every key is checked; unknown keys are errors)::
+
+    name: courtyard
+    bounds: [0.0, 0.0, 40.0, 30.0]        # xmin, ymin, xmax, ymax
+    noise:
+      sensor: {range: 6.0, sigma: 0.05}   # default sensor: range m, (dx, dy) std m per axis
+      motion: {forward: 0.05, turn: 0.02} # std as a fraction of the commanded amount
+    radio: {range: 15.0}
+    robot_radius: 0.2
+    landmarks:                            # may be empty
+      - {id: 1, circle: {center: [5.0, 5.0], radius: 0.5}}
+      - {id: 2, segment: {start: [10.0, 2.0], end: [10.0, 12.0]}, unique: true}
+    robots:                               # at least one
+      - id: 1
+        start: [2.0, 2.0]
+        heading: 0.0
+        sensor: {range: 8.0, sigma: 0.03} # optional; either key may be left out
+        commands: [[move, 1.0], [turn, 1.5708]]  # optional scripted controller
+        repeat: true                      # optional (needs commands): loop the commands
+
+Validation failures raise :class:`WorldError` with ``str(err) ==
+"<file>: <field path>: <problem>"``; field paths use 0-based list indices, e.g.
+``robots[1].sensor.sigma`` is the second robot in the file. Besides types and signs, a
+world is rejected when a landmark sticks out of the bounds, a robot's disc at its start
+overlaps a landmark, another robot or leaves the bounds, or ids repeat.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import shapely
+import yaml
+
+from maslam_robot.models import MOVE, TURN, MotionNoise, SensorNoise, wrap_angle
+
+from . import geometry
+
+__all__ = ["WorldError", "Landmark", "RobotSpec", "World", "load_world", "world_from_dict"]
+
+COMMAND_KINDS = {"move": MOVE, "turn": TURN}
+
+
+class WorldError(ValueError):
+    """A malformed world file. ``str()`` is ``"<file>: <field path>: <problem>"``."""
+
+    def __init__(self, file: str, field: str, problem: str):
+        self.file = str(file)
+        self.field = field
+        self.problem = problem
+        super().__init__(f"{self.file}: {field}: {problem}")
+
+
+@dataclass(frozen=True)
+class Landmark:
+    """One landmark: a circle (``center``, ``radius``) or a segment (``start``, ``end``).
+
+    Coordinates are stored as tuples (world frame, m); unused ones are ``None``.
+    """
+
+    id: int
+    shape: str  # 'circle' or 'segment'
+    center: Optional[tuple] = None
+    radius: float = 0.0  # 0 for segments
+    start: Optional[tuple] = None
+    end: Optional[tuple] = None
+    unique: bool = False
+
+    def __post_init__(self):
+        if self.shape == "circle":
+            if self.center is None or not self.radius > 0.0:
+                raise ValueError(f"circle landmark {self.id} needs a center and radius > 0")
+        elif self.shape == "segment":
+            if self.start is None or self.end is None or self.radius != 0.0:
+                raise ValueError(f"segment landmark {self.id} needs start, end and radius 0")
+        else:
+            raise ValueError(f"landmark shape must be 'circle' or 'segment', got {self.shape!r}")
+
+    @property
+    def point(self) -> np.ndarray:
+        """The landmark's point in the world frame: circle centre or segment midpoint."""
+        if self.shape == "circle":
+            return np.array(self.center, dtype=float)
+        return (np.array(self.start, dtype=float) + np.array(self.end, dtype=float)) / 2.0
+
+    @property
+    def half_extent(self) -> np.ndarray:
+        """``(end - start) / 2`` for a segment, zeros for a circle (world axes, m)."""
+        if self.shape == "circle":
+            return np.zeros(2)
+        return (np.array(self.end, dtype=float) - np.array(self.start, dtype=float)) / 2.0
+
+    @property
+    def obstacle(self) -> tuple:
+        """The landmark as a capsule ``(point_xy, radius, half_extent_xy)`` (see geometry)."""
+        return (self.point, float(self.radius), self.half_extent)
+
+    def geometry(self, quad_segs: int = 64):
+        """Shapely geometry in the world frame: a disc polygon or a LineString."""
+        return geometry.capsule_polygon(self.obstacle, quad_segs=quad_segs)
+
+    def distance_to(self, point_in_world) -> float:
+        """Distance (m) from a world point to the landmark's surface (negative inside a circle)."""
+        p = np.asarray(point_in_world, dtype=float)
+        axis = self.point - self.half_extent, self.point + self.half_extent
+        return geometry.point_segment_distance(p, *axis) - float(self.radius)
+
+
+@dataclass(frozen=True, eq=False)
+class RobotSpec:
+    """A robot as the world file describes it: start pose, sensor, optional script."""
+
+    id: int
+    start: np.ndarray  # (2,) world frame, m
+    heading: float  # rad, world frame, wrapped to (-pi, pi]
+    sensor: SensorNoise
+    commands: Optional[tuple] = None  # ((kind MOVE/TURN, amount m or rad), ...)
+    repeat: bool = False
+
+    @property
+    def start_pose(self) -> np.ndarray:
+        """``(x, y, phi)`` at the start, world frame."""
+        return np.array([self.start[0], self.start[1], self.heading], dtype=float)
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """The whole true world. ``robots`` and ``landmarks`` are sorted by id."""
+
+    name: str
+    path: str
+    bounds: tuple  # (xmin, ymin, xmax, ymax), m
+    sensor: SensorNoise  # default sensor
+    motion: MotionNoise
+    radio_range: float  # m
+    robot_radius: float  # m
+    landmarks: tuple
+    robots: tuple
+
+    def landmark_by_id(self, landmark_id: int) -> Landmark:
+        for landmark in self.landmarks:
+            if landmark.id == landmark_id:
+                return landmark
+        raise KeyError(f"world {self.name!r} has no landmark with id {landmark_id}")
+
+    def robot_by_id(self, robot_id: int) -> RobotSpec:
+        for robot in self.robots:
+            if robot.id == robot_id:
+                return robot
+        raise KeyError(f"world {self.name!r} has no robot with id {robot_id}")
+
+    @property
+    def robot_ids(self) -> tuple:
+        return tuple(r.id for r in self.robots)
+
+    @property
+    def obstacles(self) -> list:
+        """Every landmark as a capsule ``(point_xy, radius, half_extent_xy)``, by id."""
+        return [lm.obstacle for lm in self.landmarks]
+
+    def bounds_polygon(self):
+        return geometry.bounds_polygon(self.bounds)
+
+    def obstacles_geometry(self, quad_segs: int = 64):
+        """Union of the landmarks' areas (circles; segments have no area), clipped to bounds."""
+        discs = [lm.geometry(quad_segs) for lm in self.landmarks if lm.shape == "circle"]
+        if not discs:
+            return shapely.Polygon()
+        return shapely.union_all(discs).intersection(self.bounds_polygon())
+
+    def free_area(self, quad_segs: int = 64) -> float:
+        """Area (m^2) of the bounds minus the obstacles' areas."""
+        return float(self.bounds_polygon().difference(self.obstacles_geometry(quad_segs)).area)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_world(path) -> World:
+    """Read and validate a world file; raises :class:`WorldError` on any problem."""
+    file = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise WorldError(file, "(root)", f"cannot read file: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        problem = " ".join(str(exc).split())
+        raise WorldError(file, "(root)", f"not valid YAML: {problem}") from None
+    return world_from_dict(data, file)
+
+
+def world_from_dict(data, path: str = "<memory>") -> World:
+    """Validate an already parsed world (a mapping as in the schema) and build the World."""
+    return _Parser(str(path)).world(data)
+
+
+def _type_name(value) -> str:
+    return type(value).__name__
+
+
+class _Parser:
+    def __init__(self, file: str):
+        self.file = file
+
+    def fail(self, field: str, problem: str):
+        raise WorldError(self.file, field, problem)
+
+    # ---- primitives
+    def mapping(self, value, field: str, required=(), optional=()) -> dict:
+        if not isinstance(value, dict):
+            self.fail(field, f"must be a mapping, got {_type_name(value)}")
+        for key in value:
+            if not isinstance(key, str):
+                self.fail(field, f"keys must be strings, got {key!r}")
+            if key not in required and key not in optional:
+                allowed = ", ".join(list(required) + list(optional))
+                self.fail(_join(field, key), f"unknown key (allowed: {allowed})")
+        for key in required:
+            if key not in value:
+                self.fail(_join(field, key), "missing")
+        return value
+
+    def number(self, value, field: str, positive=False, nonnegative=False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(field, f"must be a number, got {_type_name(value)} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            self.fail(field, f"must be finite, got {value}")
+        if positive and not value > 0.0:
+            self.fail(field, f"must be > 0, got {value}")
+        if nonnegative and not value >= 0.0:
+            self.fail(field, f"must be >= 0, got {value}")
+        return value
+
+    def point(self, value, field: str) -> tuple:
+        if not isinstance(value, (list, tuple)) or len(value) != 2:
+            self.fail(field, f"must be a list [x, y], got {value!r}")
+        return tuple(self.number(v, f"{field}[{i}]") for i, v in enumerate(value))
+
+    def identifier(self, value, field: str) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(field, f"must be an integer, got {_type_name(value)} {value!r}")
+        if value <= 0:
+            self.fail(field, f"must be a positive integer, got {value}")
+        return int(value)
+
+    def boolean(self, value, field: str) -> bool:
+        if not isinstance(value, bool):
+            self.fail(field, f"must be true or false, got {_type_name(value)} {value!r}")
+        return value
+
+    def sequence(self, value, field: str) -> list:
+        if not isinstance(value, list):
+            self.fail(field, f"must be a list, got {_type_name(value)}")
+        return value
+
+    # ---- sections
+    def world(self, data) -> World:
+        top = self.mapping(data, "(root)",
+                           required=("name", "bounds", "noise", "radio", "robot_radius",
+                                     "landmarks", "robots"))
+        name = top["name"]
+        if not isinstance(name, str) or not name.strip():
+            self.fail("name", f"must be a non-empty string, got {name!r}")
+        bounds = self.bounds(top["bounds"])
+        noise = self.mapping(top["noise"], "noise", required=("sensor", "motion"))
+        sensor = self.sensor(noise["sensor"], "noise.sensor", None)
+        motion = self.motion(noise["motion"])
+        radio = self.mapping(top["radio"], "radio", required=("range",))
+        radio_range = self.number(radio["range"], "radio.range", positive=True)
+        robot_radius = self.number(top["robot_radius"], "robot_radius", positive=True)
+
+        landmarks = []
+        seen = {}
+        for i, raw in enumerate(self.sequence(top["landmarks"], "landmarks")):
+            landmark = self.landmark(raw, f"landmarks[{i}]", bounds)
+            if landmark.id in seen:
+                self.fail(f"landmarks[{i}].id",
+                          f"duplicate id {landmark.id} (also landmarks[{seen[landmark.id]}])")
+            seen[landmark.id] = i
+            landmarks.append(landmark)
+
+        robots_raw = self.sequence(top["robots"], "robots")
+        if not robots_raw:
+            self.fail("robots", "must list at least one robot")
+        robots = []
+        seen = {}
+        for i, raw in enumerate(robots_raw):
+            field = f"robots[{i}]"
+            robot = self.robot(raw, field, sensor)
+            if robot.id in seen:
+                self.fail(f"{field}.id", f"duplicate id {robot.id} (also robots[{seen[robot.id]}])")
+            seen[robot.id] = i
+            self.check_start(robot, f"{field}.start", bounds, robot_radius, landmarks, robots)
+            robots.append(robot)
+
+        return World(
+            name=name,
+            path=self.file,
+            bounds=bounds,
+            sensor=sensor,
+            motion=motion,
+            radio_range=radio_range,
+            robot_radius=robot_radius,
+            landmarks=tuple(sorted(landmarks, key=lambda lm: lm.id)),
+            robots=tuple(sorted(robots, key=lambda r: r.id)),
+        )
+
+    def bounds(self, value) -> tuple:
+        if not isinstance(value, list) or len(value) != 4:
+            self.fail("bounds", f"must be a list [xmin, ymin, xmax, ymax], got {value!r}")
+        xmin, ymin, xmax, ymax = (self.number(v, f"bounds[{i}]") for i, v in enumerate(value))
+        if not xmin < xmax:
+            self.fail("bounds", f"xmin must be < xmax, got xmin {xmin} >= xmax {xmax}")
+        if not ymin < ymax:
+            self.fail("bounds", f"ymin must be < ymax, got ymin {ymin} >= ymax {ymax}")
+        return (xmin, ymin, xmax, ymax)
+
+    def sensor(self, value, field: str, default: Optional[SensorNoise]) -> SensorNoise:
+        if default is None:
+            raw = self.mapping(value, field, required=("range", "sigma"))
+        else:
+            raw = self.mapping(value, field, optional=("range", "sigma"))
+            if not raw:
+                self.fail(field, "must set range and/or sigma (or be left out)")
+        rng = (self.number(raw["range"], f"{field}.range", positive=True)
+               if "range" in raw else default.range)
+        sigma = (self.number(raw["sigma"], f"{field}.sigma", positive=True)
+                 if "sigma" in raw else default.sigma)
+        return SensorNoise(range=rng, sigma=sigma)
+
+    def motion(self, value) -> MotionNoise:
+        raw = self.mapping(value, "noise.motion", required=("forward", "turn"))
+        forward = self.number(raw["forward"], "noise.motion.forward", nonnegative=True)
+        turn = self.number(raw["turn"], "noise.motion.turn", nonnegative=True)
+        return MotionNoise(forward=forward, turn=turn)
+
+    def landmark(self, value, field: str, bounds) -> Landmark:
+        raw = self.mapping(value, field, required=("id",), optional=("circle", "segment", "unique"))
+        landmark_id = self.identifier(raw["id"], f"{field}.id")
+        unique = self.boolean(raw["unique"], f"{field}.unique") if "unique" in raw else False
+        shapes = [key for key in ("circle", "segment") if key in raw]
+        if len(shapes) != 1:
+            self.fail(field, f"must have exactly one of circle, segment; got {shapes or 'none'}")
+        xmin, ymin, xmax, ymax = bounds
+        if shapes[0] == "circle":
+            sub = f"{field}.circle"
+            circle = self.mapping(raw["circle"], sub, required=("center", "radius"))
+            center = self.point(circle["center"], f"{sub}.center")
+            radius = self.number(circle["radius"], f"{sub}.radius", positive=True)
+            if not (xmin <= center[0] - radius and center[0] + radius <= xmax
+                    and ymin <= center[1] - radius and center[1] + radius <= ymax):
+                self.fail(sub, f"circle at {list(center)} radius {radius} is not inside "
+                               f"bounds {list(bounds)}")
+            return Landmark(id=landmark_id, shape="circle", center=center, radius=radius,
+                            unique=unique)
+        sub = f"{field}.segment"
+        segment = self.mapping(raw["segment"], sub, required=("start", "end"))
+        start = self.point(segment["start"], f"{sub}.start")
+        end = self.point(segment["end"], f"{sub}.end")
+        if start == end:
+            self.fail(sub, f"start and end must differ, both are {list(start)}")
+        for key, p in (("start", start), ("end", end)):
+            if not (xmin <= p[0] <= xmax and ymin <= p[1] <= ymax):
+                self.fail(f"{sub}.{key}", f"{list(p)} is not inside bounds {list(bounds)}")
+        return Landmark(id=landmark_id, shape="segment", start=start, end=end, unique=unique)
+
+    def robot(self, value, field: str, default_sensor: SensorNoise) -> RobotSpec:
+        raw = self.mapping(value, field, required=("id", "start", "heading"),
+                           optional=("sensor", "commands", "repeat"))
+        robot_id = self.identifier(raw["id"], f"{field}.id")
+        start = np.array(self.point(raw["start"], f"{field}.start"))
+        start.setflags(write=False)
+        heading = wrap_angle(self.number(raw["heading"], f"{field}.heading"))
+        sensor = (self.sensor(raw["sensor"], f"{field}.sensor", default_sensor)
+                  if "sensor" in raw else default_sensor)
+        commands = None
+        if "commands" in raw:
+            commands = self.commands(raw["commands"], f"{field}.commands")
+        repeat = self.boolean(raw["repeat"], f"{field}.repeat") if "repeat" in raw else False
+        if repeat and commands is None:
+            self.fail(f"{field}.repeat", "repeat: true needs commands")
+        return RobotSpec(id=robot_id, start=start, heading=heading, sensor=sensor,
+                         commands=commands, repeat=repeat)
+
+    def commands(self, value, field: str) -> tuple:
+        items = self.sequence(value, field)
+        if not items:
+            self.fail(field, "must list at least one command (or be left out)")
+        out = []
+        for j, item in enumerate(items):
+            sub = f"{field}[{j}]"
+            if not isinstance(item, list) or len(item) != 2:
+                self.fail(sub, f"must be [move|turn, amount], got {item!r}")
+            name, amount = item
+            if name not in COMMAND_KINDS:
+                self.fail(f"{sub}[0]", f"must be 'move' or 'turn', got {name!r}")
+            amount = self.number(amount, f"{sub}[1]")
+            if name == "move" and amount < 0.0:
+                self.fail(f"{sub}[1]", f"move amount must be >= 0, got {amount}")
+            out.append((COMMAND_KINDS[name], amount))
+        return tuple(out)
+
+    def check_start(self, robot: RobotSpec, field: str, bounds, robot_radius: float,
+                    landmarks, robots):
+        x, y = float(robot.start[0]), float(robot.start[1])
+        xmin, ymin, xmax, ymax = bounds
+        if not (xmin + robot_radius <= x <= xmax - robot_radius
+                and ymin + robot_radius <= y <= ymax - robot_radius):
+            self.fail(field, f"robot disc (radius {robot_radius}) at {[x, y]} is not inside "
+                             f"bounds {list(bounds)}")
+        for landmark in landmarks:
+            gap = landmark.distance_to(robot.start) - robot_radius
+            if gap < 0.0:
+                self.fail(field, f"robot disc (radius {robot_radius}) at {[x, y]} overlaps "
+                                 f"landmark {landmark.id} ({landmark.shape}) by {-gap:.3g} m")
+        for other in robots:
+            if float(np.linalg.norm(robot.start - other.start)) < 2.0 * robot_radius:
+                self.fail(field, f"robot disc (radius {robot_radius}) at {[x, y]} overlaps "
+                                 f"robot {other.id}")
+
+
+def _join(field: str, key: str) -> str:
+    return key if field == "(root)" else f"{field}.{key}"
+
