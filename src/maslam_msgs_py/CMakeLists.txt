@@ -12,7 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Neighbours.msg"
   "msg/MapState.msg"
   "msg/MotionCommand.msg"
-  "msg/CoveragePiece.msg"
+  "msg/Coverage.msg"
   "srv/TakeTurn.srv"
   "srv/GetMap.srv"
   "srv/GetReport.srv"

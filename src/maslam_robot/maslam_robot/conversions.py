@@ -12,6 +12,7 @@ import array
 import numpy as np
 
 from .exchange import MapReply, MapRequest
+from .explore import PackedPieces
 from .fusion import GaussianMap
 
 
@@ -85,6 +86,7 @@ def request_to_msg(req: MapRequest, srv_cls):
     msg.have_robot_ids = to_int64_array([r for r in rids])
     msg.have_versions = to_int64_array([req.have[r][0] for r in rids])
     msg.have_entry_counts = to_int64_array([req.have[r][1] for r in rids])
+    msg.coverage_since = int(req.coverage_since)
     return msg
 
 
@@ -95,7 +97,8 @@ def request_from_msg(msg) -> MapRequest:
     if not (rids.size == versions.size == counts.size):
         raise ValueError("have_robot_ids, have_versions and have_entry_counts lengths differ")
     have = {int(r): (int(v), int(c)) for r, v, c in zip(rids, versions, counts)}
-    return MapRequest(int(msg.requester_id), bool(msg.hard), int(msg.sighting_round), have)
+    return MapRequest(int(msg.requester_id), bool(msg.hard), int(msg.sighting_round), have,
+                      int(msg.coverage_since))
 
 
 def reply_to_msg(reply: MapReply, srv_cls, map_cls, stamp=None):
@@ -103,8 +106,21 @@ def reply_to_msg(reply: MapReply, srv_cls, map_cls, stamp=None):
     msg.answered = bool(reply.answered)
     msg.reason = reply.reason
     msg.maps = [map_to_msg(M, map_cls, stamp, f"robot{M.robot_id}/map") for M in reply.maps]
+    msg.coverage.version = int(reply.coverage_version)
+    if reply.coverage is not None:
+        c = reply.coverage
+        msg.coverage.source_ids = to_int64_array(c.source_ids)
+        msg.coverage.polygon_offsets = to_int64_array(c.polygon_offsets)
+        msg.coverage.ring_offsets = to_int64_array(c.ring_offsets)
+        msg.coverage.coords = to_float64_array(c.coords)
     return msg
 
 
 def reply_from_msg(msg) -> MapReply:
-    return MapReply(bool(msg.answered), str(msg.reason), [map_from_msg(m) for m in msg.maps])
+    c = msg.coverage
+    packed = PackedPieces(from_int64(c.source_ids), from_int64(c.polygon_offsets),
+                          from_int64(c.ring_offsets), from_float64(c.coords))
+    if packed.source_ids.size == 0:
+        packed = None
+    return MapReply(bool(msg.answered), str(msg.reason), [map_from_msg(m) for m in msg.maps],
+                    packed, int(c.version))

@@ -37,6 +37,8 @@ import numpy as np
 from . import entries
 from .ekf import EkfSlam
 from .exchange import MapReply, MapRequest, is_new_for
+from .explore import (Coverage, choose_command, deserialise_pieces, position_sigma, seen_area,
+                      serialise_pieces, translate)
 from .fusion import GaussianMap, MapError, fuse, fuse_all, how_learned, validate_map
 from .models import MOVE, NONE, TURN, MotionNoise
 
@@ -108,6 +110,7 @@ class RobotCore:
         self.nis: list = []
         self.last_nis: list = []
         self.lost_peers: set = set()
+        self.coverage = Coverage(self.id)
 
     # ------------------------------------------------------------------ maps
     def own_map(self) -> GaussianMap:
@@ -146,6 +149,7 @@ class RobotCore:
         if self.config.fusion != "none" and peers is not None:
             self._talk(peers, sightings)
         self._fused = None
+        self._add_own_view()
         kind, amount = self._decide()
         self._predict(kind, amount)
         return kind, amount
@@ -198,6 +202,30 @@ class RobotCore:
                     self.landmarks_own.add(e)
         return sightings
 
+    def _obstacles(self, M: GaussianMap):
+        """Known obstacles of map M: (point, radius, half_extent) and 2x2 covariances."""
+        obstacles, covs = [], []
+        for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+            if not entries.is_landmark_kind(k):
+                continue
+            s = slice(3 + 2 * i, 5 + 2 * i)
+            r, hx, hy = M.shapes[i]
+            obstacles.append((M.x[s].copy(), float(r), np.array([hx, hy])))
+            covs.append(M.P[s, s])
+        return obstacles, (np.array(covs) if covs else np.zeros((0, 2, 2)))
+
+    def _add_own_view(self):
+        """Seen area this turn (paper 3.4): sensor disc minus what known obstacles,
+        grown by their uncertainty, may hide."""
+        if self.config.commands is not None:
+            return  # scripted robots do not explore; skip the geometry
+        M = self.fused_map()
+        obstacles, covs = self._obstacles(M)
+        sigmas = [float(position_sigma(c)) for c in covs]
+        area = seen_area(M.x[:2], self.config.sensor_range, obstacles, sigmas,
+                         bounds=self.config.arena_in_own)
+        self.coverage.add_view(self.id, area)
+
     def _reject(self, reason: str):
         self.stats.rejected += 1
         if len(self.stats.rejected_reasons) < 100:
@@ -216,7 +244,8 @@ class RobotCore:
             sight = sightings.get(other)
             hard = bool(sight and sight[1])
             request = MapRequest(self.id, hard=hard,
-                                 sighting_round=sight[0] if sight else -1, have=self._have())
+                                 sighting_round=sight[0] if sight else -1, have=self._have(),
+                                 coverage_since=self.coverage.received_version(other))
             if hard:
                 self.stats.hard += 1
             else:
@@ -255,6 +284,26 @@ class RobotCore:
                     F = result[0]
                     self.ekf.set_state(F.x, F.P, F.ids.tolist(), F.kinds.tolist(), F.shapes)
         self._fused = None
+        if reply.coverage is not None:
+            self._receive_coverage(sender, reply)
+
+    def _receive_coverage(self, sender: int, reply: MapReply):
+        """Move the sender's pieces into our frame by its estimated origin; without one
+        yet, leave them (and our received version) for a later exchange."""
+        M = self.fused_map()
+        i = M.index().get(entries.origin_id(sender))
+        if i is None:
+            return
+        try:
+            pieces = deserialise_pieces(reply.coverage)
+        except ValueError as exc:
+            self._reject(f"coverage from robot {sender}: {exc}")
+            return
+        origin_in_own = M.x[3 + 2 * i: 5 + 2 * i]
+        for source, g in pieces:
+            self.coverage.merge_received(source, translate(g, origin_in_own),
+                                         reply.coverage_version, sender_id=sender)
+
 
     def handle_request(self, request: MapRequest) -> MapReply:
         """Answer another robot's request (hard or conditional)."""
@@ -280,9 +329,10 @@ class RobotCore:
         else:
             maps = [M for M in candidates
                     if M.robot_id != rid and is_new_for(M, request.have, self.config.resend_interval)]
-        if not maps:
+        version, pieces = self.coverage.pieces_for(rid, int(request.coverage_since))
+        if not maps and not pieces:
             return MapReply(False, "nothing new")
-        reply = MapReply(True, "", maps)
+        reply = MapReply(True, "", maps, serialise_pieces(pieces) if pieces else None, version)
         self.stats.bytes_sent += reply.payload_bytes()
         return reply
 
@@ -302,7 +352,13 @@ class RobotCore:
         return self._explore()
 
     def _explore(self):
-        return NONE, 0.0
+        """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area."""
+        M = self.fused_map()
+        obstacles, covs = self._obstacles(M)
+        return choose_command(M.x[:3], M.P[:3, :3], obstacles, covs, self.coverage.union(),
+                              self.config.sensor_range, self.config.robot_radius,
+                              self.config.motion, self.config.arena_in_own,
+                              step=self.config.explore_step)
 
     def _predict(self, kind, amount):
         if kind == MOVE:

@@ -26,6 +26,7 @@ class MapRequest:
     hard: bool = False
     sighting_round: int = -1
     have: dict = field(default_factory=dict)  # robot_id -> (version, entry count)
+    coverage_since: int = -1  # responder's coverage version the requester holds
 
 
 @dataclass
@@ -33,9 +34,15 @@ class MapReply:
     answered: bool
     reason: str = ""
     maps: list = field(default_factory=list)  # of GaussianMap; responder's own first
+    coverage: object = None  # explore.PackedPieces (wire format), responder's frame
+    coverage_version: int = -1
 
     def payload_bytes(self) -> int:
-        return 8 + sum(M.payload_bytes() for M in self.maps)
+        cov = 0
+        if self.coverage is not None:
+            c = self.coverage
+            cov = 8 * (len(c.coords) + len(c.ring_offsets) + len(c.polygon_offsets) + len(c.source_ids)) + 8
+        return 8 + cov + sum(M.payload_bytes() for M in self.maps)
 
 
 def is_new_for(M: GaussianMap, have: dict, resend_interval: int) -> bool:
