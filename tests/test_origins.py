@@ -1,0 +1,47 @@
+"""The paper's three ways of learning another robot's origin (2.2.1), end to end
+in-process, checked against the true starts."""
+import pytest
+
+from conftest import WORLDS
+
+from maslam_testbed.runner import build_summary, core_result, run_in_process
+from maslam_testbed.world import load_world
+
+
+def run(name, rounds=120, seed=0):
+    world = load_world(WORLDS / f"{name}.yaml")
+    loop, cores = run_in_process(world, seed, rounds)
+    results = {rid: core_result(c) for rid, c in cores.items()}
+    s = build_summary(world, seed, rounds, "in-process", 0.0, loop, results)
+    return {r["id"]: {o["of"]: o for o in r["origins"]} for r in s["robots"]}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_relay_through_a_third_robot(seed):
+    """1 and 3 never see each other nor share a unique landmark: they learn each other's
+    origin only through robot 2's maps."""
+    origins = run("relay", seed=seed)
+    assert origins[1][2]["how"] == "sight" and origins[1][3]["how"] == "relay"
+    assert origins[3][1]["how"] == "relay"
+    for a, b in ((1, 3), (3, 1)):
+        o = origins[a][b]
+        assert o["error"] < 0.3 and o["nees"] / o["nees_dof"] < 6.0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_unique_landmark(seed):
+    origins = run("unique_landmark", seed=seed)
+    for a, b in ((1, 2), (2, 1)):
+        o = origins[a][b]
+        assert o["how"] == "landmark" and o["error"] < 0.3
+
+
+def test_no_origin_without_sight_relay_or_unique_landmark():
+    """Two robots that never meet and share only ordinary landmarks learn nothing."""
+    world = load_world(WORLDS / "unique_landmark.yaml")
+    import dataclasses
+    plain = dataclasses.replace(world, landmarks=tuple(
+        dataclasses.replace(lm, unique=False) for lm in world.landmarks))
+    loop, cores = run_in_process(plain, 0, 80)
+    for core in cores.values():
+        assert core.report()["origins"] == []
