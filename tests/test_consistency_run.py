@@ -14,7 +14,6 @@ from conftest import WORLDS
 from maslam_testbed.montecarlo import run_montecarlo
 from maslam_robot.exchange import MapRequest
 from maslam_testbed.runner import InProcessPeers, TurnLoop, make_cores, run_in_process
-from maslam_testbed.metrics import evaluate
 from maslam_testbed.world import load_world
 
 

@@ -37,7 +37,7 @@ def make_map(rng, robot_id, start, pose_truth_world, points_world: dict, kinds: 
     return GaussianMap(robot_id, 5, x, P, ids, ks), truth
 
 
-def gls_reference(maps_and_starts, frame_start, ids_order):
+def gls_reference(maps_and_starts, ids_order):
     """GLS over all maps: unknowns = pose of map 0 + points (in map 0's frame) + origins."""
     own = maps_and_starts[0][0]
     # unknown layout: pose(3), then each id in ids_order (2 each)
@@ -46,7 +46,6 @@ def gls_reference(maps_and_starts, frame_start, ids_order):
     rows_G, ys, Ws = [], [], []
     for M, _ in maps_and_starts:
         is_own = M.robot_id == own.robot_id
-        sel, G_blocks = [], []
         idx_keep = []
         if is_own:
             idx_keep += [0, 1, 2]
@@ -76,7 +75,7 @@ def gls_reference(maps_and_starts, frame_start, ids_order):
     return cov @ vec, cov, col
 
 
-def compare(fused, ref_x, ref_P, col, skip_id):
+def compare(fused, ref_x, ref_P, col):
     f_idx = fused.index()
     keep_f, keep_r = [0, 1, 2], [0, 1, 2]
     for e, c in col.items():
@@ -90,6 +89,15 @@ def compare(fused, ref_x, ref_P, col, skip_id):
 
 def world_points(rng, n):
     return {i: rng.uniform(0, 20, 2) for i in range(1, n + 1)}
+
+
+def sighting_scene(rng, n_landmarks, sighting):
+    """n landmarks plus one robot-robot sighting point: (points_world, kinds)."""
+    pts = world_points(rng, n_landmarks)
+    pts[sighting] = rng.uniform(0, 20, 2)
+    kinds = {e: entries.LANDMARK for e in pts}
+    kinds[sighting] = entries.SIGHTING
+    return pts, kinds
 
 
 @pytest.mark.parametrize("anchor_kind", [entries.SIGHTING, entries.UNIQUE_LANDMARK])
@@ -108,8 +116,8 @@ def test_two_maps_equal_gls(anchor_kind):
     fused, c0 = fuse(Ma, Mb)
     assert c0 == anchor
     order = [1, 2, 3, 4, 5, anchor, 6, 7, 8, entries.origin_id(2)]
-    ref_x, ref_P, col = gls_reference([(Ma, start_a), (Mb, start_b)], start_a, order)
-    compare(fused, ref_x, ref_P, col, entries.origin_id(1))
+    ref_x, ref_P, col = gls_reference([(Ma, start_a), (Mb, start_b)], order)
+    compare(fused, ref_x, ref_P, col)
     assert how_learned(c0, Ma) == ("sight" if anchor_kind == entries.SIGHTING else "landmark")
 
 
@@ -141,23 +149,19 @@ def test_relay_through_third_map_equals_gls():
     assert how_learned(anchors[3], Ma) == "sight"
     assert how_learned(anchors[2], Ma) == "relay"
     order = [1, 2, 3, s_ac, 4, 5, s_cb, entries.origin_id(3), 6, 7, entries.origin_id(2)]
-    ref_x, ref_P, col = gls_reference([(Ma, starts[1]), (Mc, starts[3]), (Mb, starts[2])],
-                                      starts[1], order)
-    compare(fused, ref_x, ref_P, col, entries.origin_id(1))
+    ref_x, ref_P, col = gls_reference([(Ma, starts[1]), (Mc, starts[3]), (Mb, starts[2])], order)
+    compare(fused, ref_x, ref_P, col)
 
 
 def test_fused_estimate_is_consistent_monte_carlo():
     """Average NEES of the fused map over independent draws ~ its dimension."""
     rng = np.random.default_rng(4)
-    pts = world_points(rng, 6)
     sid = entries.sighting_id(2, 3)
-    pts[sid] = rng.uniform(0, 20, 2)
-    kinds = {e: entries.LANDMARK for e in pts}
-    kinds[sid] = entries.SIGHTING
+    pts, kinds = sighting_scene(rng, 6, sid)
     starts = {1: np.array([0.0, 0.0]), 2: np.array([12.0, 4.0])}
     values = []
     for _ in range(300):
-        Ma, ta = make_map(rng, 1, starts[1], [2, 2, 0], {e: pts[e] for e in [1, 2, 3, 4, sid]}, kinds)
+        Ma, _ = make_map(rng, 1, starts[1], [2, 2, 0], {e: pts[e] for e in [1, 2, 3, 4, sid]}, kinds)
         Mb, _ = make_map(rng, 2, starts[2], [9, 9, 0], {e: pts[e] for e in [3, 4, 5, 6, sid]}, kinds)
         fused, _ = fuse(Ma, Mb)
         idx = fused.index()
@@ -177,11 +181,8 @@ def test_fused_estimate_is_consistent_monte_carlo():
 
 def test_naive_double_fusion_is_over_confident_and_exact_replace_is_idempotent():
     rng = np.random.default_rng(5)
-    pts = world_points(rng, 5)
     sid = entries.sighting_id(2, 1)
-    pts[sid] = rng.uniform(0, 20, 2)
-    kinds = {e: entries.LANDMARK for e in pts}
-    kinds[sid] = entries.SIGHTING
+    pts, kinds = sighting_scene(rng, 5, sid)
     Ma, _ = make_map(rng, 1, np.zeros(2), [1, 1, 0], {e: pts[e] for e in [1, 2, 3, sid]}, kinds)
     Mb, _ = make_map(rng, 2, np.ones(2), [2, 2, 0], {e: pts[e] for e in [2, 3, 4, sid]}, kinds)
     once, _ = fuse(Ma, Mb)

@@ -5,8 +5,6 @@ import re
 import subprocess
 import time
 
-import pytest
-import yaml
 
 from conftest import TOP, WORLDS
 

@@ -50,7 +50,7 @@ def call(node, client, request, timeout=10.0):
 
 def test_turn_exchange_and_outputs(graph):
     context, add, thread = graph
-    robot = add(SlamRobotNode(context=context, namespace="/robot1", parameter_overrides=[
+    add(SlamRobotNode(context=context, namespace="/robot1", parameter_overrides=[
         Parameter("robot_id", value=1), Parameter("heading", value=0.5),
         Parameter("command_kinds", value=["move", "turn"]),
         Parameter("command_amounts", value=[1.0, 0.3]), Parameter("repeat", value=True)]))

@@ -3,11 +3,9 @@
 Checks summary.json against ground truth, the in-process mode against the DDS mode
 (same world and seed: same final estimates to 1e-9), and that every executable is found
 the way `ros2 run <pkg> <exe>` finds it."""
-import json
 import os
 import pathlib
 import subprocess
-import sys
 
 import pytest
 

@@ -29,7 +29,6 @@ Fusion policies (parameter ``fusion``):
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np

@@ -21,9 +21,8 @@ Conventions
   (``r == 0``) when ``pq`` meets it (touching counts). Robots never block sight.
 - A swept disc touches a capsule when its centre comes within ``r + disc_radius`` of the
   axis; walls are the sides of ``bounds = (xmin, ymin, xmax, ymax)``.
-- :func:`visibility_polygon` is the sensor disc minus the exact shadow of every capsule
-  (the tangent rays are exact; arcs are polygons with ``quad_segs`` vertices per quarter
-  circle), optionally clipped to ``bounds``.
+- Visibility polygons (sensor disc minus shadows) live in one place,
+  :mod:`maslam_robot.visibility`; the testbed uses that with the true obstacles.
 """
 from __future__ import annotations
 
@@ -32,7 +31,7 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 import shapely
-from shapely.geometry import MultiPoint, Point, Polygon, box
+from shapely.geometry import Point, Polygon, box
 
 Obstacle = tuple  # (point_xy, radius, half_extent_xy)
 
@@ -338,108 +337,6 @@ def capsule_polygon(obstacle: Obstacle, grow: float = 0.0, quad_segs: int = 64):
         return Point(a).buffer(r, quad_segs=quad_segs) if r > 0.0 else Point(a)
     line = shapely.LineString([a, b])
     return line.buffer(r, quad_segs=quad_segs) if r > 0.0 else line
-
-
-def _tangent_points(o: np.ndarray, c: np.ndarray, R: float):
-    """The two points where rays from o touch the disc (c, R), as (angle, point) pairs."""
-    v = c - o
-    d = math.hypot(v[0], v[1])
-    beta = math.atan2(v[1], v[0])
-    if R <= 0.0:
-        return [(beta, c.copy()), (beta, c.copy())]
-    alpha = math.asin(min(1.0, R / d))
-    length = math.sqrt(max(d * d - R * R, 0.0))
-    out = []
-    for sign in (-1.0, 1.0):
-        ang = beta + sign * alpha
-        out.append((ang, o + length * np.array([math.cos(ang), math.sin(ang)])))
-    return out
-
-
-def shadow_polygon(origin_xy, obstacle: Obstacle, far: float, quad_segs: int = 64):
-    """Region hidden by one capsule from ``origin_xy`` (the capsule included), out to ``far``.
-
-    The shadow of a convex set seen from an outside point is convex: the capsule's near
-    side between the two exact tangent rays, the rays themselves, and a far fan at
-    distance ``far`` whose chords stay beyond ``far * cos(pi/32)``; ``far`` must exceed the
-    distance to the capsule's farthest point for the result to be exact. Returns ``None`` when
-    the origin is inside the capsule (it would hide everything) or the shadow is empty.
-    """
-    o = _as_xy(origin_xy, "origin_xy")
-    starts, ends, radii = obstacle_arrays([obstacle])
-    a, b, R = starts[0], ends[0], float(radii[0])
-    if point_segment_distance(o, a, b) <= R:
-        return None
-    closest = a if np.allclose(a, b, rtol=0.0, atol=_TINY) else None
-    if closest is None:
-        d = b - a
-        t = np.clip(float((o - a) @ d) / float(d @ d), 0.0, 1.0)
-        closest = a + t * d
-    base = math.atan2(closest[1] - o[1], closest[0] - o[0])
-    tangents = _tangent_points(o, a, R) + _tangent_points(o, b, R)
-    rel = [_wrap(ang - base) for ang, _ in tangents]
-    i_lo, i_hi = int(np.argmin(rel)), int(np.argmax(rel))
-    lo, hi = rel[i_lo], rel[i_hi]
-    n = max(2, int(math.ceil((hi - lo) / (math.pi / 16.0))) + 1)
-    fan = [o + far * np.array([math.cos(base + t), math.sin(base + t)])
-           for t in np.linspace(lo, hi, n)]
-    body = capsule_polygon(obstacle, quad_segs=quad_segs)
-    pts = list(shapely.get_coordinates(body)) + [tangents[i_lo][1], tangents[i_hi][1]] + fan
-    hull = MultiPoint([tuple(p) for p in pts]).convex_hull
-    if hull.is_empty or hull.area <= 0.0:
-        return None
-    return hull
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def visibility_polygon(origin_xy, sensor_range: float, obstacles: Sequence[Obstacle],
-                       bounds=None, grow=None, quad_segs: int = 64):
-    """What a sensor at ``origin_xy`` can see: its disc minus the obstacles' shadows.
-
-    Parameters
-    ----------
-    origin_xy : (2,) sensor position.
-    sensor_range : m, > 0.
-    obstacles : capsules ``(point_xy, radius, half_extent_xy)`` (see module docstring).
-    bounds : optional ``(xmin, ymin, xmax, ymax)``; the result is clipped to it.
-    grow : optional extra radius, scalar or one per obstacle (>= 0), e.g. the robot's
-        uncertainty about each obstacle's position.
-    quad_segs : polygon vertices per quarter circle for arcs.
-
-    Returns
-    -------
-    shapely geometry (Polygon, MultiPolygon or empty). A point is inside iff the sight
-    line from the origin to it is clear (see :func:`line_of_sight`), up to the polygon
-    approximation of arcs. Obstacles whose (grown) capsule contains the origin are
-    ignored: they cannot cast a meaningful shadow.
-    """
-    o = _as_xy(origin_xy, "origin_xy")
-    rng = float(sensor_range)
-    if not (rng > 0.0 and math.isfinite(rng)):
-        raise ValueError(f"sensor_range must be finite and > 0, got {sensor_range}")
-    starts, ends, radii = obstacle_arrays(obstacles, grow)
-    disc = Point(o).buffer(rng, quad_segs=quad_segs)
-    if bounds is not None:
-        xmin, ymin, xmax, ymax = (float(v) for v in bounds)
-        if not (xmin < xmax and ymin < ymax):
-            raise ValueError(f"bounds must have xmin < xmax and ymin < ymax, got {bounds}")
-        disc = disc.intersection(box(xmin, ymin, xmax, ymax))
-    shadows = []
-    for a, b, r in zip(starts, ends, radii):
-        dist = point_segment_distance(o, a, b)
-        if dist <= r or dist - r >= rng:
-            continue  # contains the origin, or wholly out of range
-        # Far enough that the fan lies beyond both the sensor range and the obstacle.
-        far = 1.5 * max(rng, float(np.linalg.norm(a - o)) + r, float(np.linalg.norm(b - o)) + r)
-        shadow = shadow_polygon(o, ((a + b) / 2.0, r, (b - a) / 2.0), far, quad_segs)
-        if shadow is not None:
-            shadows.append(shadow)
-    if not shadows:
-        return disc
-    return disc.difference(shapely.union_all(shadows))
 
 
 def bounds_polygon(bounds) -> Polygon:

@@ -9,10 +9,8 @@ come from per-robot streams, so the two modes give the same run for a seed.
 from __future__ import annotations
 
 import copy
-import time
 from dataclasses import dataclass, field
 
-import numpy as np
 
 from maslam_robot import entries
 from maslam_robot.core import RobotCore

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from maslam_robot.models import MOVE, NONE, TURN, move_pose, turn_pose
+from maslam_robot.visibility import visibility_polygon
 
 from . import geometry
 from .world import World
@@ -239,13 +240,15 @@ class Simulator:
         return [r for r in sorted(self._poses) if r != robot_id
                 and float(np.linalg.norm(self._poses[r][:2] - here)) <= self.world.radio_range]
 
-    def true_visibility(self, robot_id: int, quad_segs: int = 64):
-        """Shapely region the robot's sensor covers now (true pose, true obstacles)."""
+    def true_visibility(self, robot_id: int, circle_segments: int = 64):
+        """Shapely region the robot's sensor covers now (true pose, true obstacles).
+
+        The same visibility construction the robots use (maslam_robot.visibility), with
+        the true obstacles and no growth."""
         self._check_robot(robot_id)
         sensor_range = self.world.robot_by_id(robot_id).sensor.range
-        return geometry.visibility_polygon(self._poses[robot_id][:2], sensor_range,
-                                           self._obstacles, bounds=self.world.bounds,
-                                           quad_segs=quad_segs)
+        return visibility_polygon(self._poses[robot_id][:2], sensor_range, self._obstacles,
+                                  bounds=self.world.bounds, circle_segments=circle_segments)
 
     # ------------------------------------------------------------------ scripts
     def scripted_command(self, robot_id: int, step: int):
