@@ -89,7 +89,8 @@ def test_turn_exchange_and_outputs(graph):
     resp_bad = call(probe, get_map, bad)
     assert not resp_bad.answered and "malformed" in resp_bad.reason
     report = call(probe, probe.create_client(GetReport, "/robot1/get_report"), GetReport.Request())
-    assert report.own.robot_id == 1 and '"rejected": 1' in report.stats_json
+    # both refusals count as rejected inputs: out of radio range, malformed
+    assert report.own.robot_id == 1 and '"rejected": 2' in report.stats_json
     own = map_from_msg(report.own)
     np.testing.assert_array_equal(own.x, M.x)  # the rejected request changed nothing
     deadline = 50

@@ -84,3 +84,18 @@ def test_executables_resolve_like_ros2_run(ros_domain, tmp_path):
                           f"world_file:={bad}"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2, out.stderr
     assert "bad.yaml" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
+    """Exploration, coverage exchange and all: the two modes make the same decisions."""
+    world = load_world(WORLDS / "courtyard.yaml")
+    dds = run_dds(world, 1, 30, tmp_path / "dds", {"fusion": "exact"}, progress=False)
+    local = run_in_process_cmd(world, 1, 30, tmp_path / "local", {"fusion": "exact"},
+                               progress=False)
+    a, b = _flatten(dds), _flatten(local)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9), k
+    for ra, rb in zip(dds["robots"], local["robots"]):
+        assert ra["coverage"] == rb["coverage"]
+    assert (tmp_path / "dds" / "coverage.png").exists()

@@ -20,6 +20,7 @@ setup(
         "console_scripts": [
             "testbed = maslam_testbed.node:main",
             "maslam = maslam_testbed.cli:main",
+            "recorder = maslam_testbed.recorder:main",
         ],
     },
 )

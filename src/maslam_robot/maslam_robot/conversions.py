@@ -96,6 +96,8 @@ def request_from_msg(msg) -> MapRequest:
     counts = from_int64(msg.have_entry_counts)
     if not (rids.size == versions.size == counts.size):
         raise ValueError("have_robot_ids, have_versions and have_entry_counts lengths differ")
+    if np.unique(rids).size != rids.size:
+        raise ValueError("have_robot_ids lists a robot twice")
     have = {int(r): (int(v), int(c)) for r, v, c in zip(rids, versions, counts)}
     return MapRequest(int(msg.requester_id), bool(msg.hard), int(msg.sighting_round), have,
                       int(msg.coverage_since))

@@ -33,12 +33,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import entries
+from . import entries, validate
 from .ekf import EkfSlam
 from .exchange import MapReply, MapRequest, is_new_for
 from .explore import (Coverage, choose_command, deserialise_pieces, position_sigma, seen_area,
                       serialise_pieces, translate)
-from .fusion import GaussianMap, MapError, fuse, fuse_all, how_learned, validate_map
+from .fusion import GaussianMap, fuse, fuse_all, how_learned
 from .models import MOVE, NONE, TURN, MotionNoise
 
 FUSION_POLICIES = ("exact", "naive", "none")
@@ -57,15 +57,22 @@ class RobotConfig:
     fusion: str = "exact"
     sighting_interval: int = 10  # rounds between sightings of the same robot
     resend_interval: int = 10  # rounds before a conditional request gets a refresh
+    drop_reply_probability: float = 0.0  # fault injection: a received reply is lost
+    drop_seed: int = 0  # seed of the drops (with robot_id): deterministic per robot
     gate_probability: float = 0.999
     arena_in_own: tuple = None  # (xmin, ymin, xmax, ymax) walls in the own frame
     explore_step: float = 1.0  # m
+    safety_sigmas: float = 3.0  # collision margins in stds (the paper's tentativeMove: 1)
 
     def __post_init__(self):
         if self.fusion not in FUSION_POLICIES:
             raise ValueError(f"fusion must be one of {FUSION_POLICIES}, got {self.fusion!r}")
         if not self.sensor_sigma > 0:
             raise ValueError(f"sensor_sigma must be > 0, got {self.sensor_sigma}")
+        if not 0.0 <= self.drop_reply_probability <= 1.0:
+            raise ValueError(f"drop_reply_probability must be in [0, 1], got {self.drop_reply_probability}")
+        if self.drop_seed < 0:
+            raise ValueError(f"drop_seed must be >= 0, got {self.drop_seed}")
 
 
 @dataclass
@@ -84,6 +91,7 @@ class Stats:
     bytes_received: int = 0
     rejected: int = 0
     rejected_reasons: list = field(default_factory=list)
+    dropped: int = 0  # replies discarded as lost (drop_reply_probability)
     gated_out: int = 0
     updates: int = 0
 
@@ -100,6 +108,8 @@ class RobotCore:
         self.seen_robots: set = set()
         self.last_sighting: dict = {}
         self.stats = Stats()
+        self.on_reject = None  # callable(reason): the node logs every rejected input
+        self._drop_rng = np.random.default_rng([int(config.drop_seed), self.id])
         self._command_index = 0
         self._fused = None
         self._anchors = {}
@@ -108,8 +118,9 @@ class RobotCore:
         self.landmarks_own: set = set()
         self.nis: list = []
         self.last_nis: list = []
+        self.robots_in_view: list = []
         self.lost_peers: set = set()
-        self.coverage = Coverage(self.id)
+        self.coverage = Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
 
     # ------------------------------------------------------------------ maps
     def own_map(self) -> GaussianMap:
@@ -141,9 +152,26 @@ class RobotCore:
 
     # ------------------------------------------------------------------ turn
     def take_turn(self, round_: int, detections, neighbours, peers=None):
-        """Run one turn; returns the motion command ``(kind, amount)``."""
-        self.round = int(round_)
-        self.neighbours = tuple(sorted(int(r) for r in neighbours))
+        """Run one turn; returns the motion command ``(kind, amount)``.
+
+        Inputs are checked first (:mod:`maslam_robot.validate`): a bad round, or
+        detections or neighbours that are not lists, refuse the whole turn
+        (:class:`validate.InputError`, nothing changed but ``stats.rejected``); a bad
+        detection or neighbour entry is dropped and counted, and the turn goes on
+        exactly as if it had not been sent.
+        """
+        try:
+            round_ = validate.turn_round(round_, self.round)
+            reach = self.config.sensor_range + validate.RANGE_SIGMAS * self.config.sensor_sigma
+            detections, bad = validate.detections(detections, self.id, reach, self._known_kinds())
+            neighbours, bad_nb = validate.neighbours(neighbours, self.id)
+        except validate.InputError as exc:
+            self._reject(f"turn {round_!r}: {exc}")
+            raise
+        for reason in bad + bad_nb:
+            self._reject(f"turn {round_}: {reason}")
+        self.round = round_
+        self.neighbours = neighbours
         sightings = self._sense(detections)
         if self.config.fusion != "none" and peers is not None:
             self._talk(peers, sightings)
@@ -159,6 +187,7 @@ class RobotCore:
         ids, kinds, zs, Rs, shapes = [], [], [], [], []
         sightings = {}
         self.last_nis = []
+        self.robots_in_view = []  # (robot id, offset): obstacles for this turn's move
         for d in detections:
             z = np.array([float(d.dx), float(d.dy)])
             if not np.all(np.isfinite(z)):
@@ -166,6 +195,7 @@ class RobotCore:
                 continue
             if int(d.kind) == 1:  # a robot
                 other = int(d.id)
+                self.robots_in_view.append((other, z))
                 if other == self.id or self.config.fusion == "none":
                     continue
                 first = other not in self.seen_robots
@@ -229,6 +259,13 @@ class RobotCore:
         self.stats.rejected += 1
         if len(self.stats.rejected_reasons) < 100:
             self.stats.rejected_reasons.append(reason)
+        if self.on_reject is not None:
+            self.on_reject(reason)
+
+    def _known_kinds(self, skip_robot=None) -> dict:
+        """{entry id: kind} of the own map and the held maps (but ``skip_robot``'s)."""
+        return validate.known_kinds([(self.ekf.ids, self.ekf.kinds)] + [
+            (h.map.ids, h.map.kinds) for r, h in self.held.items() if r != skip_robot])
 
     # ------------------------------------------------------------------ exchange
     def _have(self) -> dict:
@@ -254,6 +291,11 @@ class RobotCore:
                 self.stats.timeouts += 1
                 self.lost_peers.add(other)
                 continue
+            p_drop = self.config.drop_reply_probability
+            if p_drop > 0.0 and self._drop_rng.random() < p_drop:
+                self.stats.dropped += 1  # lost on the way: as a timeout, counted apart
+                self.lost_peers.add(other)
+                continue
             self.lost_peers.discard(other)
             self.stats.bytes_received += reply.payload_bytes()
             if reply.answered:
@@ -261,14 +303,33 @@ class RobotCore:
                 self.receive(other, reply)
 
     def receive(self, sender: int, reply: MapReply):
-        """Take a reply in. Invalid maps are rejected whole and change nothing."""
-        for M in reply.maps:
+        """Take a reply in, checked first (:mod:`maslam_robot.validate`): a bad sender or
+        envelope refuses the whole reply, a bad map or bad coverage only itself (the rest
+        is used); whatever is refused is counted and changes nothing."""
+        try:
+            sender = validate.robot_id(sender, "sender", self.id)
+            if sender not in self.neighbours:
+                raise validate.InputError(f"robot {sender} is not in radio range")
+            maps = validate.reply_envelope(reply)
+        except validate.InputError as exc:
+            self._reject(f"reply from robot {sender!r}: {exc}")
+            return
+        checked = []
+        for i, M in enumerate(maps):
             try:
-                validate_map(M)
-                if M.robot_id == self.id:
-                    raise MapError("our own map sent back to us")
-            except MapError as exc:
-                self._reject(f"map of robot {M.robot_id} from robot {sender}: {exc}")
+                checked.append(validate.gaussian_map(M, self.id, self.round))
+            except validate.InputError as exc:
+                self._reject(f"reply from robot {sender}, map {i}: {exc}")
+        per_robot = [int(M.robot_id) for M in checked]
+        for M in checked:
+            if per_robot.count(int(M.robot_id)) > 1:
+                self._reject(f"reply from robot {sender}: {per_robot.count(int(M.robot_id))} "
+                             f"maps of robot {M.robot_id}")
+                continue
+            conflicts = validate.kind_conflicts(M, self._known_kinds(skip_robot=int(M.robot_id)))
+            if conflicts:
+                self._reject(f"reply from robot {sender}: map of robot {M.robot_id} gives "
+                             f"entries {conflicts[:5]} another kind than known")
                 continue
             if self.config.fusion == "exact":
                 held = self.held.get(M.robot_id)
@@ -284,7 +345,12 @@ class RobotCore:
                     self.ekf.set_state(F.x, F.P, F.ids.tolist(), F.kinds.tolist(), F.shapes)
         self._fused = None
         if reply.coverage is not None:
-            self._receive_coverage(sender, reply)
+            try:
+                validate.coverage(reply.coverage, reply.coverage_version)
+            except validate.InputError as exc:
+                self._reject(f"reply from robot {sender}: {exc}")
+            else:
+                self._receive_coverage(sender, reply)
 
     def _receive_coverage(self, sender: int, reply: MapReply):
         """Move the sender's pieces into our frame by its estimated origin; without one
@@ -305,17 +371,17 @@ class RobotCore:
 
 
     def handle_request(self, request: MapRequest) -> MapReply:
-        """Answer another robot's request (hard or conditional)."""
-        rid = int(request.requester_id)
-        if rid == self.id:
-            return MapReply(False, "request from self")
-        if rid not in self.neighbours:
-            return MapReply(False, f"robot {rid} is not in radio range")
+        """Answer another robot's request (hard or conditional). A bad request (see
+        :mod:`maslam_robot.validate`) is refused, counted, and changes nothing."""
+        try:
+            request = validate.request(request, self.id, self.neighbours, self.round)
+        except validate.InputError as exc:
+            self._reject(f"map request: {exc}")
+            return MapReply(False, f"rejected: {exc}")
+        rid = request.requester_id
         if self.config.fusion == "none":
             return MapReply(False, "sharing disabled")
         if request.sighting_round >= 0:
-            if abs(int(request.sighting_round) - self.round) > 1:
-                return MapReply(False, f"sighting round {request.sighting_round} is not now")
             sid = entries.sighting_id(self.id, int(request.sighting_round))
             if self.ekf.index(sid) is None:
                 self.ekf.clone_position(sid, entries.SIGHTING)
@@ -354,12 +420,22 @@ class RobotCore:
         """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area."""
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
-        return choose_command(M.x[:3], M.P[:3, :3], obstacles, covs, self.coverage.union(),
+        # Robots seen this turn are obstacles too, uncertain by our position and the sensor.
+        R = self.config.sensor_sigma ** 2 * np.eye(2)
+        for _, z in self.robots_in_view:
+            obstacles.append((M.x[:2] + z, self.config.robot_radius, np.zeros(2)))
+            covs = np.concatenate([covs, (M.P[:2, :2] + R)[None]])
+        # Heading uncertainty becomes lateral position uncertainty over one step.
+        P_pose = M.P[:3, :3].copy()
+        P_pose[:2, :2] += self.config.explore_step ** 2 * max(P_pose[2, 2], 0.0) * np.eye(2)
+        return choose_command(M.x[:3], P_pose, obstacles, covs, self.coverage.union(),
                               self.config.sensor_range, self.config.robot_radius,
                               self.config.motion, self.config.arena_in_own,
-                              step=self.config.explore_step)
+                              step=self.config.explore_step,
+                              safety_sigmas=self.config.safety_sigmas)
 
     def _predict(self, kind, amount):
+        self._fused = None  # the fused map holds our pose: it is stale once we move
         if kind == MOVE:
             self.ekf.predict_move(amount)
         elif kind == TURN:
@@ -383,10 +459,14 @@ class RobotCore:
             "landmarks_received": len(landmark_ids - self.landmarks_own),
             "origins": origins,
             "exchanges": {"hard": s.hard, "conditional": s.conditional, "answered": s.answered,
-                          "timeouts": s.timeouts, "bytes_sent": s.bytes_sent,
+                          "timeouts": s.timeouts, "dropped": s.dropped, "bytes_sent": s.bytes_sent,
                           "bytes_received": s.bytes_received},
             "rejected": s.rejected,
             "rejected_reasons": list(s.rejected_reasons),
             "gated_out": s.gated_out,
             "lost_peers": sorted(self.lost_peers),
+            "coverage_sources": self.coverage.sources(),
+            "coverage_area_m2": float(self.coverage.area()),
+            # what it believes it has seen (own frame), for pictures
+            "coverage_wkt": self.coverage.union().wkt if self.config.commands is None else "",
         }

@@ -71,6 +71,15 @@ Piece = Tuple[int, BaseGeometry]  # (source robot id, geometry)
 # --------------------------------------------------------------------------- coverage
 
 
+def _overlay(op, a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
+    """``op(a, b)``; on a GEOS topology error, again on a 1 micron grid. Views moved
+    between frames can have near-coincident edges ("side location conflict")."""
+    try:
+        return op(a, b)
+    except shapely.errors.GEOSException:
+        return op(a, b, grid_size=1e-6)
+
+
 def translate(piece_in_sender: BaseGeometry, sender_origin_in_own) -> BaseGeometry:
     """Move a geometry from a sender's frame into the own frame: ``p_own = O_sender + p``.
 
@@ -102,13 +111,18 @@ class Coverage:
     """
 
     def __init__(self, robot_id: int, simplify_tolerance: float = 0.02, max_chunks: int = 32,
-                 min_piece_area: float = 1e-4):
+                 min_piece_area: float = 1e-4, sliver_width: float = 0.0):
         if simplify_tolerance < 0.0 or max_chunks < 2 or min_piece_area < 0.0:
             raise ValueError("need simplify_tolerance >= 0, max_chunks >= 2, min_piece_area >= 0")
         self.robot_id = int(robot_id)
         self.simplify_tolerance = float(simplify_tolerance)
         self.max_chunks = int(max_chunks)
         self.min_piece_area = float(min_piece_area)
+        # Pieces received twice through different frames (directly and relayed) differ by
+        # the origin estimates' error: their difference is slivers, and a union of such
+        # pieces fills with thin holes. Opening new parts and closing unions by
+        # sliver_width / 2 keeps the geometry (and its cost) bounded.
+        self.sliver_width = float(sliver_width)
         self.version = 0
         self._by_source: Dict[int, BaseGeometry] = {}
         self._chunks: Dict[int, List[Tuple[int, BaseGeometry]]] = {}
@@ -162,14 +176,18 @@ class Coverage:
         old = self._by_source.get(source_id)
         if old is not None and not old.is_valid:
             old = shapely.make_valid(old)
-        # Overlays on a 1 micron grid: robust to the near-coincident edges of views
-        # moved between frames (GEOS "side location conflict" otherwise).
-        new_part = polygonal(geometry if old is None else shapely.difference(geometry, old, grid_size=1e-6))
+        new_part = polygonal(geometry if old is None else _overlay(shapely.difference, geometry, old))
+        if self.sliver_width > 0.0 and old is not None:
+            h = self.sliver_width / 2.0
+            new_part = polygonal(shapely.buffer(shapely.buffer(new_part, -h, quad_segs=2), h, quad_segs=2))
         if new_part.area < self.min_piece_area:
             return False
         new_part = self._simplify(new_part)
         self.version += 1
-        merged = geometry if old is None else shapely.union(old, geometry, grid_size=1e-6)
+        merged = geometry if old is None else _overlay(shapely.union, old, new_part)
+        if self.sliver_width > 0.0 and old is not None:
+            h = self.sliver_width / 2.0
+            merged = polygonal(shapely.buffer(shapely.buffer(merged, h, quad_segs=2), -h, quad_segs=2))
         self._by_source[source_id] = self._simplify(merged)
         log = self._chunks.setdefault(source_id, [])
         log.append((self.version, new_part))
@@ -452,7 +470,8 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, senso
                    *, seen_n_sigma: float = 2.0, min_step: Optional[float] = None, min_gain: Optional[float] = None,
                    frontier_cells: int = 64, candidate_circle_segments: int = 16,
                    fallback_turn: float = math.pi / 2,
-                   escape: bool = True, info: Optional[dict] = None) -> Tuple[int, float]:
+                   escape: bool = True, info: Optional[dict] = None,
+                   safety_sigmas: float = 1.0) -> Tuple[int, float]:
     """Next command of a FindAll robot: ``(models.MOVE, metres)`` or ``(models.TURN, radians)``.
 
     Parameters (all in the own frame)
@@ -478,6 +497,8 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, senso
         safe by the rule, take the move that gains most clearance among those safe
         for the nominal geometry (no sigmas) instead of turning forever.
     info : optional dict, filled with diagnostics (gains, scores, reason).
+    safety_sigmas : margins in standard deviations (pose, overshoot, obstacles); the
+        paper's tentativeMove uses 1.
 
     Every MOVE returned is safe by :func:`is_move_safe` with
     ``overshoot_sigma = motion.forward`` and ``pose_sigma`` = :func:`position_sigma` of
@@ -493,8 +514,10 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, senso
         sig = np.zeros(n_obs)
     else:
         sig = position_sigma(np.asarray(obstacle_covs, dtype=float).reshape(n_obs, 2, 2))
-    pose_sigma = float(position_sigma(np.asarray(P_pose, dtype=float)[:2, :2]))
-    s_f = float(motion.forward)
+    pose_sigma = safety_sigmas * float(position_sigma(np.asarray(P_pose, dtype=float)[:2, :2]))
+    s_f = safety_sigmas * float(motion.forward)
+    sig_seen = sig
+    sig = safety_sigmas * sig  # margins of the safety checks below
     a_ref = 2.0 * sensor_range * step
     min_step = 0.1 * step if min_step is None else float(min_step)
     min_gain = 0.1 * a_ref if min_gain is None else float(min_gain)
@@ -542,7 +565,7 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, senso
     idx = np.flatnonzero(safe)
     ends = np.array([x, y]) + dist[idx, None] * u[idx]
     # Predictions only: coarser arcs (still circumscribed, so never over-optimistic).
-    views = seen_areas(ends, sensor_range, caps, sig, bounds, n_sigma=seen_n_sigma,
+    views = seen_areas(ends, sensor_range, caps, sig_seen, bounds, n_sigma=seen_n_sigma,
                        circle_segments=candidate_circle_segments)
     cov = polygonal(coverage_union) if coverage_union is not None else Polygon()
     views_arr = np.array(views, dtype=object)
@@ -573,7 +596,7 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, senso
     if bounds is not None:
         # Same clearance as the safety test, else the field leads through gaps no
         # safe move can pass and the robot dithers in front of them.
-        field = frontier_field(coverage_union, caps, sig, bounds, robot_radius + pose_sigma, seen_n_sigma * sig,
+        field = frontier_field(coverage_union, caps, sig, bounds, robot_radius + pose_sigma, seen_n_sigma * sig_seen,
                                max_cells=frontier_cells)
     if field is None:
         info["reason"] = "explored"

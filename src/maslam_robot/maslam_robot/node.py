@@ -21,6 +21,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: same bits in
 
 import json
 import math
+import signal
 import threading
 
 import numpy as np
@@ -41,6 +42,7 @@ from .conversions import (map_to_msg, reply_from_msg, reply_to_msg, request_from
 from .core import RobotCore
 from .exchange import MapReply
 from .params import ROBOT_PARAMETERS, config_from_params
+from .validate import InputError
 
 CHI2_2DOF_95 = 5.991464547107979
 
@@ -84,6 +86,7 @@ class SlamRobotNode(Node):
             self.declare_parameter(name, default)
         params = {name: self.get_parameter(name).value for name in ROBOT_PARAMETERS}
         self.core = RobotCore(config_from_params(params))
+        self.core.on_reject = lambda reason: self.get_logger().warning(f"rejected: {reason}")
         self.robot_id = self.core.id
         self.frame_id = f"robot{self.robot_id}/map"
         self.lock = threading.Lock()
@@ -110,6 +113,10 @@ class SlamRobotNode(Node):
                 kind, amount = self.core.take_turn(
                     request.round, request.detections.detections,
                     request.neighbours.robot_ids, self.peers)
+            except InputError as exc:  # counted and logged by the core; nothing changed
+                response.ok = False
+                response.message = f"rejected: {exc}"
+                return response
             except Exception as exc:  # a turn must never kill the node
                 self.get_logger().error(f"turn {request.round} failed: {exc!r}")
                 response.ok = False
@@ -251,14 +258,23 @@ def markers_msg(M, stamp, frame_id) -> MarkerArray:
     return out
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM ends the node the way Ctrl-C does
+
+
 def main(args=None):
+    # rclpy's own SIGTERM handler shuts the context down but can leave the executor
+    # waiting for ever (a race, seen ~1 in 8); with a Python handler installed first it
+    # is chained to, and spinning in 1 s slices lets the main thread run it in any case.
+    signal.signal(signal.SIGTERM, _terminate)
     rclpy.init(args=args)
     node = None
     try:
         node = SlamRobotNode()
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=1.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

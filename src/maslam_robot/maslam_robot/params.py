@@ -28,6 +28,9 @@ ROBOT_PARAMETERS = {
     "exchange_timeout": (2.0, "s, a peer that has not answered by then is skipped"),
     "arena": ([-1e3, -1e3, 1e3, 1e3], "m, walls in the own frame: xmin ymin xmax ymax"),
     "explore_step": (1.0, "m, length of one exploration move"),
+    "drop_reply_probability": (0.0, "fault injection: probability that a received map reply is lost"),
+    "drop_seed": (0, "seed of the lost replies (with robot_id: deterministic per robot)"),
+    "safety_sigmas": (3.0, "collision margins in standard deviations (paper: 1)"),
 }
 
 _KIND_BY_NAME = {"move": MOVE, "turn": TURN}
@@ -72,4 +75,7 @@ def config_from_params(p: dict) -> RobotConfig:
         gate_probability=float(v["gate_probability"]),
         arena_in_own=tuple(float(a) for a in v["arena"]),
         explore_step=float(v["explore_step"]),
+        drop_reply_probability=float(v["drop_reply_probability"]),
+        drop_seed=int(v["drop_seed"]),
+        safety_sigmas=float(v["safety_sigmas"]),
     )

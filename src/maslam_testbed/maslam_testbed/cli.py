@@ -53,6 +53,16 @@ def _nonneg_int(text):
     return v
 
 
+def _fraction(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
+    if not 0.0 < v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
+    return v
+
+
 def executable(package: str, name: str) -> str:
     """Resolve an executable the way ``ros2 run`` does: ament index prefix, lib/<pkg>/<exe>."""
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
@@ -77,7 +87,7 @@ def load(world_path):
 
 
 def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: int,
-                 progress: bool = True):
+                 progress: bool = True, coverage_stop: float = 1.0):
     from .runner import robot_parameters
     pdir = out / "params"
     pdir.mkdir(parents=True, exist_ok=True)
@@ -86,24 +96,38 @@ def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: i
     (pdir / "robots.yaml").write_text(yaml.safe_dump(robots, sort_keys=True))
     testbed = {"/testbed": {"ros__parameters": {
         "world_file": str(pathlib.Path(world.path).resolve()), "seed": int(seed),
-        "rounds": int(rounds), "out_dir": str(out.resolve()), "progress": bool(progress)}}}
+        "rounds": int(rounds), "out_dir": str(out.resolve()), "progress": bool(progress),
+        "coverage_stop": float(coverage_stop)}}}
     (pdir / "testbed.yaml").write_text(yaml.safe_dump(testbed, sort_keys=True))
     return pdir
 
 
 def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
-            robot_extra_args=None) -> dict:
-    """One process for the testbed and one per robot, over DDS. Returns the summary."""
+            robot_extra_args=None, record: bool = True, coverage_stop: float = 1.0) -> dict:
+    """One process for the testbed and one per robot, over DDS. Returns the summary.
+
+    With ``record`` a recorder process, subscribed before the others start, writes every
+    topic of the run to ``<out>/run.mcap``, animated afterwards as ``<out>/run.gif``."""
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     out.mkdir(parents=True, exist_ok=True)
-    pdir = write_params(out, world, overrides, seed, rounds, progress)
+    pdir = write_params(out, world, overrides, seed, rounds, progress, coverage_stop)
     defaults = TOP / "config" / "robot.yaml"
     robot_exe = executable("maslam_robot", "slam_robot")
     testbed_exe = executable("maslam_testbed", "testbed")
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
+    recorder, mcap_path = None, out / "run.mcap"
+    if record:
+        from .recorder import start_recorder
+        try:
+            recorder = start_recorder(executable("maslam_testbed", "recorder"), mcap_path,
+                                      [spec.id for spec in world.robots], pdir,
+                                      logs / "recorder.log")
+        except RuntimeError as exc:
+            raise UsageError(str(exc))
     robots = []
-    try:
+
+    def start_robots():
         for spec in world.robots:
             cmd = [robot_exe, "--ros-args", "-r", f"__ns:=/robot{spec.id}"]
             if defaults.exists():
@@ -111,10 +135,32 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
             cmd += ["--params-file", str(pdir / "robots.yaml")] + list(robot_extra_args or [])
             log = open(logs / f"robot{spec.id}.log", "w")
             robots.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
+
+    def start_testbed():
         tb_log = open(logs / "testbed.log", "w")
-        testbed = subprocess.Popen(
+        return subprocess.Popen(
             [testbed_exe, "--ros-args", "--params-file", str(pdir / "testbed.yaml")],
             stdout=tb_log, stderr=None if progress else tb_log)
+
+    try:
+        if recorder is None:
+            start_robots()
+            testbed = start_testbed()
+        elif os.environ.get("MASLAM_REC_ORDER") == "A":
+            start_robots()
+            from .recorder import robot_published_topics
+            recorder.wait_matched(robot_published_topics(world.robot_ids), 60.0)
+            testbed = start_testbed()
+        else:
+            # A message published before the recorder has matched its publisher is lost,
+            # so each publisher starts only once the recorder has seen the earlier ones:
+            # the testbed first (it waits for the robots), then the robots.
+            from .recorder import testbed_published_topics
+            testbed = start_testbed()
+            if not recorder.wait_matched(testbed_published_topics(world.robot_ids), 60.0):
+                print("maslam: the recorder has not seen the testbed's topics; the recording "
+                      "may miss their first messages", file=sys.stderr)
+            start_robots()
         code = testbed.wait()
     finally:
         for p in robots:
@@ -126,17 +172,28 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
                 p.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
+        if recorder is not None:
+            recorder_code = recorder.stop()
     if code != 0:
         raise UsageError(f"testbed exited with status {code}; see {logs}/testbed.log")
+    if recorder is not None:
+        if recorder_code != 0:
+            print(f"maslam: the recorder exited with status {recorder_code}; see "
+                  f"{logs}/recorder.log", file=sys.stderr)
+        else:
+            from .animate import write_run_animation
+            write_run_animation(mcap_path, world, out / "run.gif")
     return json.loads((out / "summary.json").read_text())
 
 
-def run_in_process_cmd(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True):
+def run_in_process_cmd(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
+                       coverage_stop: float = 1.0):
     from .outputs import Progress, write_outputs
     from .runner import build_summary, core_result, run_in_process
     bar = Progress(rounds, enabled=progress)
     t0 = time.monotonic()
-    loop, cores = run_in_process(world, seed, rounds, overrides, progress=bar)
+    loop, cores = run_in_process(world, seed, rounds, overrides, progress=bar,
+                                 coverage_stop=coverage_stop)
     bar.close()
     wall = time.monotonic() - t0
     results = {rid: core_result(c) for rid, c in cores.items()}
@@ -151,9 +208,11 @@ def cmd_run(args):
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
     if args.in_process:
-        summary = run_in_process_cmd(world, args.seed, args.rounds, out, overrides)
+        summary = run_in_process_cmd(world, args.seed, args.rounds, out, overrides,
+                                     coverage_stop=args.coverage_stop)
     else:
-        summary = run_dds(world, args.seed, args.rounds, out, overrides)
+        summary = run_dds(world, args.seed, args.rounds, out, overrides,
+                          coverage_stop=args.coverage_stop)
     print(format_table(summary))
     print(f"wrote {out / 'summary.json'} and {out / 'map.png'}")
     return 0
@@ -169,23 +228,30 @@ def cmd_montecarlo(args):
 
 
 def cmd_bench(args):
-    from maslam_robot.bench import format_table, run_filter_bench
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = run_filter_bench(quick=args.quick)
+    result, text = {}, []
+    if args.section in ("filter", "all"):
+        from maslam_robot.bench import format_table, run_filter_bench
+        result["filter"] = run_filter_bench(quick=args.quick)
+        text.append(format_table(result["filter"]))
+    if args.section in ("coverage", "all"):
+        from .coverage_bench import format_coverage_table, run_coverage_bench
+        world = load(TOP / "config" / "worlds" / "courtyard.yaml")
+        result["coverage"] = run_coverage_bench(world, seeds=(0,) if args.quick else (0, 1, 2))
+        text.append(format_coverage_table(result["coverage"]))
     (out / "bench.json").write_text(json.dumps(result, indent=2))
-    print(format_table(result))
+    print("\n\n".join(text))
     print(f"wrote {out / 'bench.json'}")
     return 0
 
 
 def cmd_demo(args):
-    # The scripted courtyard: three robots that meet, exchange and fuse over DDS. (The
-    # exploring courtyard.yaml runs too, but its coverage bookkeeping is still too slow
-    # for a two-minute demo; see issue 5.)
-    args.world = str(TOP / "config" / "worlds" / "courtyard_scripted.yaml")
+    # Three robots explore the courtyard together, one process each, over DDS.
+    args.world = str(TOP / "config" / "worlds" / "courtyard.yaml")
     args.in_process = False
     args.fusion, args.no_share = "exact", False
+    args.coverage_stop = 0.95
     print(f"MASLAM demo: {args.world}, {args.rounds} rounds, one process per robot over DDS")
     return cmd_run(args)
 
@@ -211,6 +277,9 @@ def build_parser():
     r.add_argument("--rounds", type=_positive_int, default=100)
     r.add_argument("--out", default="runs/latest")
     r.add_argument("--in-process", action="store_true", help="run without ROS, same numbers")
+    r.add_argument("--coverage-stop", type=_fraction, default=0.95,
+                   help="stop when the robots have truly seen this fraction of the free area "
+                        "(default 0.95; 1 = never)")
     fusion_flags(r)
     r.set_defaults(func=cmd_run)
 
@@ -223,8 +292,10 @@ def build_parser():
     fusion_flags(m)
     m.set_defaults(func=cmd_montecarlo)
 
-    b = sub.add_parser("bench", help="filter speed and memory against dense references")
-    b.add_argument("--quick", action="store_true")
+    b = sub.add_parser("bench", help="filter speed vs dense references; exploration speed-up")
+    b.add_argument("--quick", action="store_true", help="fewer sizes and seeds")
+    b.add_argument("--section", choices=["filter", "coverage", "all"], default="all",
+                   help="filter: EKF speed and memory; coverage: collaborative exploration")
     b.add_argument("--out", default="runs/bench")
     b.set_defaults(func=cmd_bench)
 

@@ -92,7 +92,8 @@ def run_montecarlo(world, runs: int, rounds: int, seed: int, out: pathlib.Path,
                 nis = core.last_nis
                 nis_run[rid].append((float(sum(nis)), 2 * len(nis)) if nis else None)
 
-        loop, cores = run_in_process(world, seed + i, rounds, overrides, on_round=on_round)
+        loop, cores = run_in_process(world, seed + i, rounds, overrides, on_round=on_round,
+                                     track_coverage=False)
         for rid, core in cores.items():
             ev = evaluate(core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth)
             final_errors[rid].append({"landmark_rmse": ev["landmark_rmse"],

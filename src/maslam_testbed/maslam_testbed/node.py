@@ -19,9 +19,11 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import json
+import math
 import sys
 import time
 
+import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -32,6 +34,7 @@ from maslam_msgs_py.srv import GetReport, TakeTurn
 from visualization_msgs.msg import Marker, MarkerArray
 
 from maslam_robot.conversions import map_from_msg
+from maslam_robot.models import MOVE, NONE, TURN
 
 from .outputs import Progress, write_outputs
 from .runner import TurnLoop, build_summary
@@ -45,6 +48,7 @@ TESTBED_PARAMETERS = {
     "turn_timeout": (10.0, "s, a robot that has not answered its turn by then is skipped"),
     "startup_timeout": (60.0, "s, wait this long for every robot's services"),
     "progress": (True, "draw a progress bar on stderr"),
+    "coverage_stop": (1.0, "stop once the true free area is covered to this fraction (1: never)"),
 }
 
 
@@ -56,7 +60,7 @@ class TestbedNode(Node):
         p = {name: self.get_parameter(name).value for name in TESTBED_PARAMETERS}
         self.params = p
         self.world = load_world(p["world_file"])
-        self.loop = TurnLoop(self.world, int(p["seed"]))
+        self.loop = TurnLoop(self.world, int(p["seed"]), coverage_stop=float(p["coverage_stop"]))
         self.turn_clients = {}
         self.report_clients = {}
         self.pub_detections = {}
@@ -114,7 +118,12 @@ class TestbedNode(Node):
             if resp is not None:
                 self.get_logger().warning(f"robot {rid} turn {round_}: {resp.message}")
             return None
-        return int(resp.command.kind), float(resp.command.amount)
+        kind, amount = int(resp.command.kind), float(resp.command.amount)
+        if kind not in (NONE, MOVE, TURN) or not math.isfinite(amount) or (kind == MOVE and amount < 0):
+            self.get_logger().warning(f"robot {rid} turn {round_}: rejected command "
+                                      f"kind {kind} amount {amount}")
+            return None  # as a missed turn: the truth never takes a bad command
+        return kind, amount
 
     def publish_truth(self):
         out = MarkerArray()
@@ -151,8 +160,18 @@ class TestbedNode(Node):
             resp = self._call(client, GetReport.Request(), float(self.params["turn_timeout"]))
             if resp is None:
                 continue
-            results[rid] = {"own": map_from_msg(resp.own), "fused": map_from_msg(resp.fused),
-                            "stats": json.loads(resp.stats_json)}
+            try:
+                result = {"own": map_from_msg(resp.own), "fused": map_from_msg(resp.fused),
+                          "stats": json.loads(resp.stats_json)}
+                for M in (result["own"], result["fused"]):
+                    if not (np.all(np.isfinite(M.x)) and np.all(np.isfinite(M.P))):
+                        raise ValueError(f"map of robot {M.robot_id} has non-finite values")
+                if not isinstance(result["stats"], dict):
+                    raise ValueError("stats_json is not an object")
+            except ValueError as exc:  # a bad report counts as none: lost
+                self.get_logger().error(f"robot {rid}: rejected report: {exc}")
+                continue
+            results[rid] = result
         return results
 
     def run(self) -> int:
@@ -166,6 +185,8 @@ class TestbedNode(Node):
             self.loop.play_round(r, self.turn_fn)
             self.publish_truth()
             progress(r + 1, rounds)
+            if self.loop.done():
+                break
         progress.close()
         wall = time.monotonic() - t0
         results = self.collect()

@@ -81,6 +81,16 @@ def plot_map(path, world, loop, results: dict):
         if len(est_path):
             ax.plot(est_path[:, 0] + start[0], est_path[:, 1] + start[1], "--", color=c, lw=1.0,
                     label=f"robot {spec.id} estimated path")
+        wkt = res["stats"].get("coverage_wkt")
+        if wkt:
+            import shapely
+            from shapely import affinity
+            believed = affinity.translate(shapely.from_wkt(wkt), float(start[0]), float(start[1]))
+            for poly in shapely.get_parts(believed):
+                if poly.geom_type == "Polygon":
+                    xs, ys = poly.exterior.xy
+                    ax.fill(xs, ys, color=c, alpha=0.08, lw=0)
+                    ax.plot(xs, ys, "-", color=c, lw=0.4, alpha=0.5)
         M = res["fused"]
         for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
             if k == entries.SIGHTING:
@@ -98,7 +108,9 @@ def plot_map(path, world, loop, results: dict):
     ax.set_aspect("equal")
     ax.set_xlabel("x [m] (world)")
     ax.set_ylabel("y [m] (world)")
-    ax.set_title(f"{world.name}: truth (grey), each robot's fused map with 95% ellipses")
+    ax.set_title(f"{world.name}: truth (grey), each robot's fused map with 95% ellipses,\n"
+                 "paths (true solid, estimated dashed), area each robot believes seen (shaded)",
+                 fontsize=9)
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -110,7 +122,33 @@ def write_outputs(out_dir, summary: dict, world, loop, results: dict):
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     plot_map(out / "map.png", world, loop, results)
+    if summary.get("coverage_series"):
+        plot_coverage(out / "coverage.png", summary)
     return out
+
+
+def plot_coverage(path, summary: dict):
+    """True coverage over rounds: each robot's own, and all robots together."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = summary["coverage_series"]
+    rounds = [s["round"] + 1 for s in series]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.plot(rounds, [100 * s["world"] for s in series], "k-", lw=2, label="all robots (union)")
+    for rid in series[0]["own"]:
+        ax.plot(rounds, [100 * s["own"][rid] for s in series], "-", lw=1, label=f"robot {rid} own")
+    ax.set_xlabel("round")
+    ax.set_ylabel("% of the free area truly seen")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(f"{summary['world']}: coverage measured by the testbed (true poses, true occlusion)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _json_default(o):

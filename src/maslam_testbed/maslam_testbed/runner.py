@@ -17,6 +17,7 @@ from maslam_robot.core import RobotCore
 from maslam_robot.models import NONE
 from maslam_robot.params import config_from_params, commands_to_params
 
+from .coverage import TrueCoverage
 from .metrics import evaluate
 from .sim import Simulator
 
@@ -51,16 +52,29 @@ class TurnLoop:
     sighting_truth: dict = field(default_factory=dict)
     lost: set = field(default_factory=set)
     turn_failures: dict = field(default_factory=dict)
+    track_coverage: bool = True
+    coverage_stop: float = 1.0  # stop once the true free area is covered to this fraction
+    coverage: TrueCoverage = None
+    rounds_played: int = 0
 
     def __post_init__(self):
         if self.sim is None:
             self.sim = Simulator(self.world, self.seed)
+        if self.track_coverage and self.coverage is None:
+            self.coverage = TrueCoverage(self.world, [s.id for s in self.world.robots])
+
+    def done(self) -> bool:
+        """True once the robots together have seen ``coverage_stop`` of the free area."""
+        return self.coverage is not None and self.coverage_stop < 1.0 and \
+            self.coverage.world_fraction() >= self.coverage_stop
 
     def play_round(self, round_: int, turn_fn):
         for spec in self.world.robots:
             rid = spec.id
             detections = self.sim.detections(rid)
             neighbours = self.sim.neighbours(rid)
+            if self.coverage is not None:  # what the sensor truly saw this turn
+                self.coverage.add_view(rid, self.sim.true_visibility(rid))
             for d in detections:
                 if int(d.kind) == 1:
                     self.sighting_truth[entries.sighting_id(int(d.id), round_)] = \
@@ -74,6 +88,9 @@ class TurnLoop:
             kind, amount = command
             if kind != NONE:
                 self.sim.apply(rid, kind, amount)
+        self.rounds_played = round_ + 1
+        if self.coverage is not None:
+            self.coverage.end_round(round_)
 
 
 class InProcessPeers:
@@ -95,11 +112,12 @@ def make_cores(world, overrides=None) -> dict:
 
 
 def run_in_process(world, seed: int, rounds: int, overrides=None, progress=None,
-                   on_round=None):
-    """Run ``rounds`` rounds without ROS. Returns ``(loop, cores)``."""
+                   on_round=None, track_coverage=True, coverage_stop=1.0):
+    """Run ``rounds`` rounds without ROS (fewer if coverage reaches ``coverage_stop``).
+    Returns ``(loop, cores)``."""
     cores = make_cores(world, overrides)
     peers = InProcessPeers(cores)
-    loop = TurnLoop(world, seed)
+    loop = TurnLoop(world, seed, track_coverage=track_coverage, coverage_stop=coverage_stop)
 
     def turn_fn(rid, round_, detections, neighbours):
         return cores[rid].take_turn(round_, detections, neighbours, peers)
@@ -110,6 +128,8 @@ def run_in_process(world, seed: int, rounds: int, overrides=None, progress=None,
             on_round(r, loop, cores)
         if progress is not None:
             progress(r + 1, rounds)
+        if loop.done():
+            break
     return loop, cores
 
 
@@ -148,6 +168,16 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
                 "gated_out": stats.get("gated_out", 0),
                 "fusion": stats.get("fusion"),
             })
+            if loop.coverage is not None:
+                sources = stats.get("coverage_sources") or [rid]
+                entry["coverage"] = {"own": loop.coverage.fraction([rid]),
+                                     "fused": loop.coverage.fraction(set(sources) | {rid})}
         robots.append(entry)
-    return {"world": world.name, "world_file": str(world.path), "seed": int(seed),
-            "rounds": int(rounds), "mode": mode, "wall_s": float(wall_s), "robots": robots}
+    out = {"world": world.name, "world_file": str(world.path), "seed": int(seed),
+           "rounds": int(loop.rounds_played or rounds), "rounds_requested": int(rounds),
+           "mode": mode, "wall_s": float(wall_s), "robots": robots}
+    if loop.coverage is not None:
+        out["world_coverage"] = loop.coverage.world_fraction()
+        out["coverage_overlap"] = loop.coverage.overlap()
+        out["coverage_series"] = loop.coverage.series
+    return out

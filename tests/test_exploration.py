@@ -1,0 +1,50 @@
+"""Collaborative exploration (paper 3.4) measured by the testbed: no collisions, coverage
+that sharing speeds up, and summary.json's coverage fields against the truth grid."""
+import dataclasses
+
+import pytest
+
+from conftest import WORLDS
+
+from maslam_testbed.runner import build_summary, core_result, run_in_process
+from maslam_testbed.world import load_world
+
+SCRIPTED = ["tiny", "loop", "courtyard_scripted", "relay", "unique_landmark"]
+
+
+@pytest.mark.parametrize("name", SCRIPTED)
+def test_scripted_worlds_never_collide(name):
+    world = load_world(WORLDS / f"{name}.yaml")
+    for seed in range(20):
+        loop, _ = run_in_process(world, seed, 150, track_coverage=False)
+        assert sum(loop.sim.collisions.values()) == 0, (name, seed, loop.sim.collisions)
+
+
+@pytest.fixture(scope="module")
+def courtyard():
+    return load_world(WORLDS / "courtyard.yaml")
+
+
+def test_exploring_robots_cover_the_courtyard_without_collisions(courtyard):
+    for seed in range(4):
+        loop, cores = run_in_process(courtyard, seed, 150, coverage_stop=0.9)
+        assert sum(loop.sim.collisions.values()) == 0, (seed, loop.sim.collisions)
+        assert loop.coverage.world_fraction() >= 0.9, seed
+        assert loop.rounds_played < 150  # stopped at the coverage threshold
+        s = build_summary(courtyard, seed, 150, "in-process", 0.0, loop,
+                          {rid: core_result(c) for rid, c in cores.items()})
+        assert s["rounds"] == loop.rounds_played and s["world_coverage"] >= 0.9
+        for r in s["robots"]:
+            # own <= fused <= everything; fused includes what the others saw and shared
+            assert 0 < r["coverage"]["own"] <= r["coverage"]["fused"] <= s["world_coverage"] + 1e-12
+            assert r["coverage"]["fused"] > r["coverage"]["own"]
+        series = [p["world"] for p in s["coverage_series"]]
+        assert series == sorted(series)  # coverage never shrinks
+
+
+def test_sharing_avoids_mapping_the_same_place_twice(courtyard):
+    two = dataclasses.replace(courtyard, robots=courtyard.robots[:2])
+    shared, _ = run_in_process(two, 0, 60, {"fusion": "exact"})
+    alone, _ = run_in_process(two, 0, 60, {"fusion": "none"})
+    assert shared.coverage.overlap() < 0.5 * alone.coverage.overlap()
+    assert shared.coverage.world_fraction() > alone.coverage.world_fraction()
