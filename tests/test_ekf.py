@@ -212,7 +212,7 @@ def test_clone_position_against_monte_carlo():
     rng = np.random.default_rng(4)
     ekf = built_filter(rng, n_landmarks=3)
     x0, P0, n = ekf.x.copy(), ekf.P.copy(), ekf.n
-    sid = entries.sighting_id(1, 7)
+    sid = entries.sighting_id(1, 7, 2)
     i = ekf.clone_position(sid)
     assert i == ekf.m - 1 and ekf.index(sid) == i and ekf.kinds[i] == entries.SIGHTING
     N = 100_000
@@ -426,7 +426,7 @@ def test_long_random_run_keeps_P_valid_and_heading_wrapped():
             zs[0] = zs[0] + 25.0  # an occasional gross outlier
         ekf.observe(ids, entries.LANDMARK, np.reshape(zs, (-1, 2)), sensor.R)
         if step % 50 == 25:
-            ekf.clone_position(entries.sighting_id(1, step))
+            ekf.clone_position(entries.sighting_id(1, step, 2))
         d = check_covariance(ekf.P)
         assert d["ok"] and d["asymmetry_rel"] <= 1e-9
         assert -math.pi < ekf.x[2] <= math.pi

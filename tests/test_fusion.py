@@ -104,7 +104,7 @@ def sighting_scene(rng, n_landmarks, sighting):
 def test_two_maps_equal_gls(anchor_kind):
     rng = np.random.default_rng(1)
     pts = world_points(rng, 8)
-    anchor = entries.sighting_id(2, 7) if anchor_kind == entries.SIGHTING else 100
+    anchor = entries.sighting_id(2, 7, 1) if anchor_kind == entries.SIGHTING else 100
     pts[anchor] = rng.uniform(0, 20, 2)
     start_a, start_b = np.array([1.0, 2.0]), np.array([15.0, 3.0])
     kinds = {e: entries.LANDMARK for e in pts}
@@ -135,7 +135,7 @@ def test_relay_through_third_map_equals_gls():
     """a meets c, c meets b: a learns O_b only through c's map (second way)."""
     rng = np.random.default_rng(3)
     pts = world_points(rng, 9)
-    s_ac, s_cb = entries.sighting_id(3, 4), entries.sighting_id(2, 9)
+    s_ac, s_cb = entries.sighting_id(3, 4, 1), entries.sighting_id(2, 9, 3)
     pts[s_ac] = rng.uniform(0, 20, 2)
     pts[s_cb] = rng.uniform(0, 20, 2)
     kinds = {e: entries.LANDMARK for e in pts}
@@ -156,7 +156,7 @@ def test_relay_through_third_map_equals_gls():
 def test_fused_estimate_is_consistent_monte_carlo():
     """Average NEES of the fused map over independent draws ~ its dimension."""
     rng = np.random.default_rng(4)
-    sid = entries.sighting_id(2, 3)
+    sid = entries.sighting_id(2, 3, 1)
     pts, kinds = sighting_scene(rng, 6, sid)
     starts = {1: np.array([0.0, 0.0]), 2: np.array([12.0, 4.0])}
     values = []
@@ -181,7 +181,7 @@ def test_fused_estimate_is_consistent_monte_carlo():
 
 def test_naive_double_fusion_is_over_confident_and_exact_replace_is_idempotent():
     rng = np.random.default_rng(5)
-    sid = entries.sighting_id(2, 1)
+    sid = entries.sighting_id(2, 1, 1)
     pts, kinds = sighting_scene(rng, 5, sid)
     Ma, _ = make_map(rng, 1, np.zeros(2), [1, 1, 0], {e: pts[e] for e in [1, 2, 3, sid]}, kinds)
     Mb, _ = make_map(rng, 2, np.ones(2), [2, 2, 0], {e: pts[e] for e in [2, 3, 4, sid]}, kinds)

@@ -323,3 +323,12 @@ def test_circle_and_segment_together(tmp_path):
     data = base()
     data["landmarks"][0]["segment"] = {"start": [1.0, 1.0], "end": [2.0, 1.0]}
     assert_world_error(tmp_path, data, "landmarks[0]", "exactly one of circle, segment")
+
+
+def test_robot_id_too_large(tmp_path):
+    data = yaml.safe_load((WORLDS / "tiny.yaml").read_text())
+    data["robots"][0]["id"] = 1000
+    path = tmp_path / "big_id.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(WorldError, match=r"robots\[0\]\.id: must be <= 999, got 1000"):
+        load_world(path)

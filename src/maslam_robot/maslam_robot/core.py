@@ -201,7 +201,7 @@ class RobotCore:
                 first = other not in self.seen_robots
                 due = self.round - self.last_sighting.get(other, -10**9) >= self.config.sighting_interval
                 if first or due:
-                    sid = entries.sighting_id(other, self.round)
+                    sid = entries.sighting_id(other, self.round, self.id)
                     ids.append(sid)
                     kinds.append(entries.SIGHTING)
                     zs.append(z)
@@ -262,6 +262,13 @@ class RobotCore:
         if self.on_reject is not None:
             self.on_reject(reason)
 
+    def _check_kinds(self, M):
+        """InputError if map M gives an entry another kind than the own or a held map."""
+        conflicts = validate.kind_conflicts(M, self._known_kinds(skip_robot=int(M.robot_id)))
+        if conflicts:
+            raise validate.InputError(f"map of robot {M.robot_id} gives entries {conflicts[:5]} "
+                                      f"another kind than known")
+
     def _known_kinds(self, skip_robot=None) -> dict:
         """{entry id: kind} of the own map and the held maps (but ``skip_robot``'s)."""
         return validate.known_kinds([(self.ekf.ids, self.ekf.kinds)] + [
@@ -317,7 +324,9 @@ class RobotCore:
         checked = []
         for i, M in enumerate(maps):
             try:
-                checked.append(validate.gaussian_map(M, self.id, self.round))
+                validate.gaussian_map(M, self.id, self.round)
+                self._check_kinds(M)
+                checked.append(M)
             except validate.InputError as exc:
                 self._reject(f"reply from robot {sender}, map {i}: {exc}")
         per_robot = [int(M.robot_id) for M in checked]
@@ -326,10 +335,10 @@ class RobotCore:
                 self._reject(f"reply from robot {sender}: {per_robot.count(int(M.robot_id))} "
                              f"maps of robot {M.robot_id}")
                 continue
-            conflicts = validate.kind_conflicts(M, self._known_kinds(skip_robot=int(M.robot_id)))
-            if conflicts:
-                self._reject(f"reply from robot {sender}: map of robot {M.robot_id} gives "
-                             f"entries {conflicts[:5]} another kind than known")
+            try:  # again: an earlier map of this reply may have been taken in
+                self._check_kinds(M)
+            except validate.InputError as exc:
+                self._reject(f"reply from robot {sender}: {exc}")
                 continue
             if self.config.fusion == "exact":
                 held = self.held.get(M.robot_id)
@@ -382,7 +391,7 @@ class RobotCore:
         if self.config.fusion == "none":
             return MapReply(False, "sharing disabled")
         if request.sighting_round >= 0:
-            sid = entries.sighting_id(self.id, int(request.sighting_round))
+            sid = entries.sighting_id(self.id, int(request.sighting_round), rid)
             if self.ekf.index(sid) is None:
                 self.ekf.clone_position(sid, entries.SIGHTING)
                 self._fused = None

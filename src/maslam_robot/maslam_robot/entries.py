@@ -6,9 +6,12 @@ A state is ``x = [x_r, y_r, phi_r, p_1, p_2, ...]``: the robot pose, then 2-D po
 - landmark: id > 0, from the testbed's oracle; ``unique`` ones every robot can match
   (paper 2.2.1, third way of learning an origin).
 - origin of robot r: id ``origin_id(r) = -r`` (the robot's own origin is an entry too).
-- sighting: the position of robot r at round k, id ``sighting_id(r, k)``: created when
-  another robot sees r; the seen robot clones its own position under the same id, so
-  the two maps share a common point (paper 2.2.1, first way, done exactly).
+- sighting: the position of robot r when robot o saw it in round k, id
+  ``sighting_id(r, k, o)``: the observer adds it from its measurement, the seen robot
+  clones its own position under the same id, so the two maps share a common point
+  (paper 2.2.1, first way, done exactly). The observer is part of the id: two robots
+  that see r in the same round may see it at two places (r may move between their
+  turns), and each must be tied to its own clone.
 
 Kind numbers match ``maslam_msgs_py/msg/MapState``.
 """
@@ -18,20 +21,37 @@ ORIGIN = 2
 SIGHTING = 3
 KIND_NAMES = {LANDMARK: "landmark", UNIQUE_LANDMARK: "unique_landmark", ORIGIN: "origin", SIGHTING: "sighting"}
 
-_SIGHTING_BASE = 10**9  # rounds < 10^9, robot ids < 10^9
+MAX_ROBOT_ID = 999  # robot ids 1..999 (sighting ids pack two of them)
+MAX_ROUND = 10**12 - 1
+_SIGHTING_OFFSET = 10**18  # every sighting id is <= -10^18; origins are -1..-999
 
 
 def origin_id(robot_id: int) -> int:
     return -int(robot_id)
 
 
-def sighting_id(robot_id: int, round_: int) -> int:
-    return -(_SIGHTING_BASE * int(robot_id) + int(round_) + _SIGHTING_BASE // 2)
+def sighting_id(robot_id: int, round_: int, observer_id: int) -> int:
+    """Id of robot ``robot_id``'s position as ``observer_id`` saw it in ``round_``."""
+    r, k, o = int(robot_id), int(round_), int(observer_id)
+    if not (1 <= r <= MAX_ROBOT_ID and 1 <= o <= MAX_ROBOT_ID and 0 <= k <= MAX_ROUND):
+        raise ValueError(f"sighting_id needs robot ids in 1..{MAX_ROBOT_ID} and a round in "
+                         f"0..{MAX_ROUND}, got ({r}, {k}, {o})")
+    return -(_SIGHTING_OFFSET + r * 10**15 + o * 10**12 + k)
+
+
+def sighting_parts(entry_id: int):
+    """``(robot, round, observer)`` of a sighting id; ValueError if it is not one."""
+    v = -int(entry_id) - _SIGHTING_OFFSET
+    r, rest = divmod(v, 10**15)
+    o, k = divmod(rest, 10**12)
+    if v < 0 or not (1 <= r <= MAX_ROBOT_ID and 1 <= o <= MAX_ROBOT_ID):
+        raise ValueError(f"{entry_id} is not a sighting id")
+    return r, k, o
 
 
 def sighting_robot(entry_id: int) -> int:
     """Which robot's position a sighting id names."""
-    return (-int(entry_id)) // _SIGHTING_BASE
+    return sighting_parts(entry_id)[0]
 
 
 def is_landmark_kind(kind: int) -> bool:

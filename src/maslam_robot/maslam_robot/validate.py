@@ -64,8 +64,8 @@ import numpy as np
 from . import entries
 from .fusion import GaussianMap, MapError, validate_map
 
-MAX_ROBOT_ID = 10**9 - 1  # entries: robot ids < 10^9
-MAX_ROUND = 5 * 10**8 - 1  # entries.sighting_robot decodes rounds < 5 10^8
+MAX_ROBOT_ID = entries.MAX_ROBOT_ID
+MAX_ROUND = entries.MAX_ROUND
 MAX_LANDMARK_ID = 2**62
 MAX_DETECTIONS = 10_000
 MAX_MAPS = 1_000
@@ -283,10 +283,10 @@ def entry_id_of_kind(e: int, k: int) -> None:
         if not -MAX_ROBOT_ID <= e <= -1:
             raise InputError(f"origin id {e} does not name a robot")
     elif k == entries.SIGHTING:
-        r = entries.sighting_robot(e)
-        rnd = -e - entries._SIGHTING_BASE * r - entries._SIGHTING_BASE // 2
-        if not (1 <= r <= MAX_ROBOT_ID and 0 <= rnd <= MAX_ROUND):
-            raise InputError(f"sighting id {e} does not name a robot and round")
+        try:
+            entries.sighting_parts(e)
+        except ValueError:
+            raise InputError(f"sighting id {e} does not name a robot, round and observer")
     elif not 1 <= e <= MAX_LANDMARK_ID:
         raise InputError(f"landmark id {e} not in [1, {MAX_LANDMARK_ID}]")
 

@@ -77,7 +77,7 @@ class TurnLoop:
                 self.coverage.add_view(rid, self.sim.true_visibility(rid))
             for d in detections:
                 if int(d.kind) == 1:
-                    self.sighting_truth[entries.sighting_id(int(d.id), round_)] = \
+                    self.sighting_truth[entries.sighting_id(int(d.id), round_, rid)] = \
                         self.sim.pose(int(d.id))[:2].copy()
             command = turn_fn(rid, round_, detections, neighbours)
             if command is None:  # robot did not answer its turn

@@ -44,6 +44,7 @@ import numpy as np
 import shapely
 import yaml
 
+from maslam_robot.entries import MAX_ROBOT_ID
 from maslam_robot.models import MOVE, TURN, MotionNoise, SensorNoise, wrap_angle
 
 from . import geometry
@@ -383,6 +384,8 @@ class _Parser:
         raw = self.mapping(value, field, required=("id", "start", "heading"),
                            optional=("sensor", "commands", "repeat"))
         robot_id = self.identifier(raw["id"], f"{field}.id")
+        if robot_id > MAX_ROBOT_ID:  # sighting ids pack robot ids (maslam_robot.entries)
+            self.fail(f"{field}.id", f"must be <= {MAX_ROBOT_ID}, got {robot_id}")
         start = np.array(self.point(raw["start"], f"{field}.start"))
         start.setflags(write=False)
         heading = wrap_angle(self.number(raw["heading"], f"{field}.heading"))
