@@ -61,7 +61,7 @@ def read_run(mcap_path, robot_ids) -> list:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    wanted = set(int(r) for r in robot_ids)
+    wanted = {int(r) for r in robot_ids}
     topics = [GROUND_TRUTH] + [f"/robot{r}/fused_state" for r in sorted(wanted)]
     latest = {r: None for r in wanted}
     rounds = []
@@ -81,7 +81,8 @@ def read_run(mcap_path, robot_ids) -> list:
 def _frame_indices(n: int, max_frames: int) -> list:
     if n <= max_frames:
         return list(range(n))
-    return sorted(set(np.round(np.linspace(0, n - 1, max(int(max_frames), 2))).astype(int).tolist()))
+    picks = np.round(np.linspace(0, n - 1, max(int(max_frames), 2))).astype(int)
+    return sorted(set(picks.tolist()))  # the first and the last round always
 
 
 def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 100,
@@ -110,8 +111,8 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
 
     xmin, ymin, xmax, ymax = world.bounds
     width = 7.0
-    height = min(max(width * (ymax - ymin) / max(xmax - xmin, 1e-9), 3.0), 9.0) + 0.6
-    fig, ax = plt.subplots(figsize=(width, height))
+    height = min(max(width * (ymax - ymin) / max(xmax - xmin, 1e-9), 3.0), 9.0) + 0.9
+    fig, ax = plt.subplots(figsize=(width, height), dpi=dpi)
     ax.plot([xmin, xmax, xmax, xmin, xmin], [ymin, ymin, ymax, ymax, ymin], "k-", lw=1.5)
     for lm in world.landmarks:
         if lm.shape == "circle":
@@ -131,54 +132,88 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
     handles = [Line2D([], [], color=color[r], lw=1.5, label=f"robot {r}") for r in robot_ids]
     handles += [Line2D([], [], color="k", lw=1, label="true"),
                 Line2D([], [], color="k", lw=1, ls="--", label="estimated, 95 %")]
-    ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
-    title = ax.set_title("")
-    fig.tight_layout()
+    # Legend under the axes, where nothing moves (a legend is slow to draw every frame).
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7,
+               frameon=False)
+    title = ax.set_title(" ")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    title.set_animated(True)
+
+    # One animated artist per robot and kind of thing; each frame sets their data and
+    # draws them over the static background (blitting: ~10x faster than a full redraw).
+    def line(r, *fmt, **kw):
+        return ax.plot([], [], *fmt, color=color[r], animated=True, **kw)[0]
+
+    art = {r: {"true_path": line(r, "-", lw=0.8, alpha=0.5),
+               "est_path": line(r, "--", lw=0.8, alpha=0.7),
+               "lm_ell": line(r, "-", lw=0.8), "lm": line(r, "x", ms=5, ls="none"),
+               "org_ell": line(r, ":", lw=0.8),
+               "org": line(r, "s", ms=4, mfc="none", ls="none"),
+               "true_pos": line(r, "o", ms=6, zorder=5), "true_dir": line(r, "-", lw=2, zorder=5),
+               "pose_ell": line(r, "--", lw=0.8),
+               "pose": line(r, "o", ms=7, mfc="none", zorder=6),
+               "pose_dir": line(r, "--", lw=1.2, zorder=6)} for r in robot_ids}
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+
+    def joined(parts):  # polylines separated by NaN rows: one artist draws them all
+        if not parts:
+            return [], []
+        pts = np.concatenate([np.vstack([p, [np.nan, np.nan]]) for p in parts])
+        return pts[:, 0], pts[:, 1]
+
+    arrow = 0.03 * max(xmax - xmin, ymax - ymin)  # m, length of a heading line
+
+    def heading(p, phi):
+        return [p[0], p[0] + arrow * math.cos(phi)], [p[1], p[1] + arrow * math.sin(phi)]
 
     frames = []
-    indices = _frame_indices(len(rounds), max_frames)
-    for k in indices:
+    for k in _frame_indices(len(rounds), max_frames):
         snap = rounds[k]
-        dyn = []
         for r in robot_ids:
-            c, s = color[r], starts[r]
-            tp = true_path[r][:k + 2]
-            dyn += ax.plot(tp[:, 0], tp[:, 1], "-", color=c, lw=0.8, alpha=0.5)
-            ep = est_path[r][:k + 2]
-            dyn += ax.plot(ep[:, 0], ep[:, 1], "--", color=c, lw=0.8, alpha=0.7)
+            a, s = art[r], starts[r]
+            a["true_path"].set_data(true_path[r][:k + 2, 0], true_path[r][:k + 2, 1])
+            a["est_path"].set_data(est_path[r][:k + 2, 0], est_path[r][:k + 2, 1])
             t = snap["truth"].get(r)
-            if t is not None:
-                dyn += ax.plot(t[0], t[1], "o", color=c, ms=6, zorder=5)
-                dyn += ax.plot([t[0], t[0] + 0.6 * math.cos(t[2])],
-                               [t[1], t[1] + 0.6 * math.sin(t[2])], "-", color=c, lw=2, zorder=5)
+            a["true_pos"].set_data(*(([t[0]], [t[1]]) if t else ([], [])))
+            a["true_dir"].set_data(*(heading(t, t[2]) if t else ([], [])))
             M = snap["maps"][r]
-            if M is None:
-                continue
-            x, P, ids, kinds = M
-            for i, (e, kind) in enumerate(zip(ids.tolist(), kinds.tolist())):
-                if kind == entries.SIGHTING:
-                    continue
-                sl = slice(3 + 2 * i, 5 + 2 * i)
-                centre = x[sl] + s
-                pts = _ellipse_points(centre, P[sl, sl], k=CHI2_2DOF_95, n=32)
-                origin = kind == entries.ORIGIN
-                dyn += ax.plot(pts[:, 0], pts[:, 1], ":" if origin else "-", color=c, lw=0.8)
-                dyn += ax.plot(*centre, "s" if origin else "x", color=c, ms=4 if origin else 5,
-                               mfc="none")
-            pose = x[:2] + s
-            pts = _ellipse_points(pose, P[:2, :2], k=CHI2_2DOF_95, n=32)
-            dyn += ax.plot(pts[:, 0], pts[:, 1], "--", color=c, lw=0.8)
-            dyn += ax.plot(*pose, "o", color=c, ms=7, mfc="none", zorder=6)
-            dyn += ax.plot([pose[0], pose[0] + 0.6 * math.cos(x[2])],
-                           [pose[1], pose[1] + 0.6 * math.sin(x[2])], "--", color=c, lw=1.2,
-                           zorder=6)
+            lm_ell, lm, org_ell, org = [], [], [], []
+            if M is not None:
+                x, P, _, kinds = M
+                for i, kind in enumerate(kinds.tolist()):
+                    if kind == entries.SIGHTING:
+                        continue
+                    sl = slice(3 + 2 * i, 5 + 2 * i)
+                    centre = x[sl] + s
+                    ell = _ellipse_points(centre, P[sl, sl], k=CHI2_2DOF_95, n=32)
+                    if kind == entries.ORIGIN:
+                        org_ell.append(ell)
+                        org.append(centre)
+                    else:
+                        lm_ell.append(ell)
+                        lm.append(centre)
+                pose = x[:2] + s
+                a["pose_ell"].set_data(*joined([_ellipse_points(pose, P[:2, :2],
+                                                                k=CHI2_2DOF_95, n=32)]))
+                a["pose"].set_data([pose[0]], [pose[1]])
+                a["pose_dir"].set_data(*heading(pose, x[2]))
+            else:
+                for name in ("pose_ell", "pose", "pose_dir"):
+                    a[name].set_data([], [])
+            a["lm_ell"].set_data(*joined(lm_ell))
+            a["org_ell"].set_data(*joined(org_ell))
+            a["lm"].set_data(*(np.array(lm).T if lm else ([], [])))
+            a["org"].set_data(*(np.array(org).T if org else ([], [])))
         title.set_text(f"{world.name}: round {k + 1}/{len(rounds)}")
-        fig.canvas.draw()
+        fig.canvas.restore_region(background)
+        for r in robot_ids:
+            for artist in art[r].values():
+                ax.draw_artist(artist)
+        fig.draw_artist(title)
         rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
-        frames.append(Image.fromarray(rgb).convert("P", palette=Image.Palette.ADAPTIVE,
-                                                   colors=64))
-        for a in dyn:
-            a.remove()
+        frames.append(Image.fromarray(rgb).quantize(colors=64,
+                                                    method=Image.Quantize.FASTOCTREE))
     plt.close(fig)
 
     out = pathlib.Path(out_path)

@@ -126,8 +126,7 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
         except RuntimeError as exc:
             raise UsageError(str(exc))
     robots = []
-
-    def start_robots():
+    try:
         for spec in world.robots:
             cmd = [robot_exe, "--ros-args", "-r", f"__ns:=/robot{spec.id}"]
             if defaults.exists():
@@ -135,32 +134,18 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
             cmd += ["--params-file", str(pdir / "robots.yaml")] + list(robot_extra_args or [])
             log = open(logs / f"robot{spec.id}.log", "w")
             robots.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
-
-    def start_testbed():
+        if recorder is not None:
+            # A message published before the recorder has matched its publisher is lost:
+            # the robots publish from their first turn on, so the testbed, which gives
+            # the turns, starts only once the recorder has seen every robot's topics.
+            from .recorder import robot_published_topics
+            if not recorder.wait_matched(robot_published_topics(world.robot_ids), 60.0):
+                print("maslam: the recorder has not seen every robot's topics; the recording "
+                      "may miss their first messages", file=sys.stderr)
         tb_log = open(logs / "testbed.log", "w")
-        return subprocess.Popen(
+        testbed = subprocess.Popen(
             [testbed_exe, "--ros-args", "--params-file", str(pdir / "testbed.yaml")],
             stdout=tb_log, stderr=None if progress else tb_log)
-
-    try:
-        if recorder is None:
-            start_robots()
-            testbed = start_testbed()
-        elif os.environ.get("MASLAM_REC_ORDER") == "A":
-            start_robots()
-            from .recorder import robot_published_topics
-            recorder.wait_matched(robot_published_topics(world.robot_ids), 60.0)
-            testbed = start_testbed()
-        else:
-            # A message published before the recorder has matched its publisher is lost,
-            # so each publisher starts only once the recorder has seen the earlier ones:
-            # the testbed first (it waits for the robots), then the robots.
-            from .recorder import testbed_published_topics
-            testbed = start_testbed()
-            if not recorder.wait_matched(testbed_published_topics(world.robot_ids), 60.0):
-                print("maslam: the recorder has not seen the testbed's topics; the recording "
-                      "may miss their first messages", file=sys.stderr)
-            start_robots()
         code = testbed.wait()
     finally:
         for p in robots:
@@ -200,6 +185,61 @@ def run_in_process_cmd(world, seed, rounds, out: pathlib.Path, overrides: dict, 
     summary = build_summary(world, seed, rounds, "in-process", wall, loop, results)
     write_outputs(out, summary, world, loop, results)
     return summary
+
+
+class DdsProcesses:
+    """The processes of a DDS run started by :func:`start_dds` (for fault tests)."""
+
+    def __init__(self, testbed, robots: dict, logs: pathlib.Path):
+        self.testbed, self.robots, self.logs = testbed, robots, logs
+
+    def stop(self, timeout: float = 10.0) -> dict:
+        """SIGINT every live process, SIGKILL what is left after ``timeout``; exit codes."""
+        procs = {"testbed": self.testbed, **{f"robot{r}": p for r, p in self.robots.items()}}
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        for p in procs.values():
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        return {name: p.returncode for name, p in procs.items()}
+
+
+def start_dds(world, seed, rounds, out: pathlib.Path, overrides: dict,
+              testbed_params: dict | None = None) -> DdsProcesses:
+    """Start the processes of a DDS run as :func:`run_dds` does, without waiting for them.
+
+    ``testbed_params`` (e.g. ``turn_timeout``) go to the testbed in a second parameter
+    file. The caller waits, kills, stops (:meth:`DdsProcesses.stop`) and reads
+    ``<out>/summary.json``; no recording.
+    """
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    out.mkdir(parents=True, exist_ok=True)
+    pdir = write_params(out, world, overrides, seed, rounds, progress=False)
+    extra = pdir / "testbed_extra.yaml"
+    extra.write_text(yaml.safe_dump({"/testbed": {"ros__parameters": dict(testbed_params or {})}}))
+    defaults = TOP / "config" / "robot.yaml"
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    robots = {}
+    for spec in world.robots:
+        cmd = [executable("maslam_robot", "slam_robot"), "--ros-args", "-r", f"__ns:=/robot{spec.id}"]
+        if defaults.exists():
+            cmd += ["--params-file", str(defaults)]
+        cmd += ["--params-file", str(pdir / "robots.yaml")]
+        with open(logs / f"robot{spec.id}.log", "w") as log:
+            robots[spec.id] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    cmd = [executable("maslam_testbed", "testbed"), "--ros-args", "--params-file",
+           str(pdir / "testbed.yaml")]
+    if testbed_params:
+        cmd += ["--params-file", str(extra)]
+    with open(logs / "testbed.log", "w") as log:
+        testbed = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    return DdsProcesses(testbed, robots, logs)
 
 
 def cmd_run(args):

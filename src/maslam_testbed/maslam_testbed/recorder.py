@@ -12,8 +12,12 @@ readable by ``mcap`` + ``mcap_ros2.decoder`` and by Foxglove.
 
 Once subscribed to the expected topics it prints ``ready`` on stdout, then ``matched
 <topic>`` when an expected topic first has a matched publisher (``run_dds`` waits for
-these lines: a message published before the match would be lost). SIGINT or SIGTERM stop it: it handles what is already queued, then
-finalises the file (summary, index) and exits 0.
+these lines: a message published before the match is lost). So that processes started
+after it find it quickly, its DDS participant announces itself every 0.1 s
+(:data:`ANNOUNCE_PROFILE`, unless a Fast DDS profile file is already set).
+
+SIGINT or SIGTERM stop it: it handles what is already queued, then finalises the file
+(summary, index) and exits 0.
 
 Parameters: ``output`` (path, default ``run.mcap``), ``expected_robots`` (int array).
 """
@@ -95,7 +99,7 @@ def _share_dirs(pkg: str):
         yield pathlib.Path(prefix) / "share" / pkg
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def msg_text(pkg: str, name: str) -> str:
     """The .msg text of ``pkg/msg/name``, as installed."""
     tried = []
@@ -187,12 +191,6 @@ def robot_published_topics(robot_ids) -> list:
     """The topics the robots themselves publish (the others are the testbed's)."""
     return [f"/robot{int(r)}/{name}" for r in robot_ids for name in ROBOT_TOPICS
             if name not in ("detections", "neighbours")]
-
-
-def testbed_published_topics(robot_ids) -> list:
-    """The topics the testbed publishes."""
-    return [f"/robot{int(r)}/{name}" for r in robot_ids
-            for name in ("detections", "neighbours")] + list(TESTBED_TOPICS)
 
 
 class RecorderProcess:
@@ -381,6 +379,56 @@ def _make_node_class():
     return RecorderNode
 
 
+# Fast DDS participant profile of the recorder alone: announce itself every 0.1 s instead
+# of every 3 s. A process that starts after the recorder sometimes misses its first answer
+# and would learn of it only at its next announcement, seconds later, losing what it
+# published meanwhile; now it learns of the recorder within ~0.1 s, long before it learns
+# of the others (which announce every 3 s). Discovery stays as the environment sets it
+# (ROS_AUTOMATIC_DISCOVERY_RANGE: rmw configures transports and peers after this profile).
+ANNOUNCE_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <participant profile_name="maslam_recorder" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseAnnouncement><sec>0</sec><nanosec>100000000</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def _use_announce_profile():
+    """Point Fast DDS at :data:`ANNOUNCE_PROFILE` unless the user has a profile of their
+    own; returns the temporary file (remove it once the node exists) or None."""
+    if any(os.environ.get(v) for v in _PROFILE_VARS):
+        return None
+    import tempfile
+    fd, path = tempfile.mkstemp(prefix="maslam-recorder-", suffix=".xml")
+    with os.fdopen(fd, "w") as f:
+        f.write(ANNOUNCE_PROFILE)
+    for v in _PROFILE_VARS:
+        os.environ[v] = path
+    return path
+
+
+def _drop_announce_profile(path):
+    if path is None:
+        return
+    for v in _PROFILE_VARS:
+        if os.environ.get(v) == path:
+            del os.environ[v]
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
 def main(args=None):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -393,8 +441,10 @@ def main(args=None):
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
+    profile = _use_announce_profile()
     try:
-        node = _make_node_class()()
+        node = _make_node_class()()  # the DDS participant is made with the first node
+        _drop_announce_profile(profile)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         print("ready", flush=True)
@@ -411,6 +461,7 @@ def main(args=None):
         print(f"recorder: {exc!r}", file=sys.stderr, flush=True)
         code = 1
     finally:
+        _drop_announce_profile(profile)
         if node is not None:
             node.finish()
             node.destroy_node()
