@@ -247,14 +247,23 @@ def cmd_run(args):
     world = load(args.world)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
+    names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif"]
+    for n in names:  # a reused folder must not show an earlier run's files as this one's
+        (out / n).unlink(missing_ok=True)
     if args.in_process:
         summary = run_in_process_cmd(world, args.seed, args.rounds, out, overrides,
                                      coverage_stop=args.coverage_stop)
     else:
         summary = run_dds(world, args.seed, args.rounds, out, overrides,
-                          coverage_stop=args.coverage_stop)
+                          coverage_stop=args.coverage_stop, record=not args.no_record)
     print(format_table(summary))
-    print(f"wrote {out / 'summary.json'} and {out / 'map.png'}")
+    if summary["rounds"] < summary.get("rounds_requested", summary["rounds"]):
+        print(f"stopped after {summary['rounds']} rounds: the robots have seen "
+              f"{100 * summary['world_coverage']:.1f} % of the free area")
+    elif "world_coverage" in summary:
+        print(f"the robots have seen {100 * summary['world_coverage']:.1f} % of the free area")
+    written = [str(out / n) for n in names if (out / n).exists()]
+    print("wrote " + ", ".join(written))
     return 0
 
 
@@ -292,6 +301,7 @@ def cmd_demo(args):
     args.in_process = False
     args.fusion, args.no_share = "exact", False
     args.coverage_stop = 0.95
+    args.no_record = False
     print(f"MASLAM demo: {args.world}, {args.rounds} rounds, one process per robot over DDS")
     return cmd_run(args)
 
@@ -317,9 +327,11 @@ def build_parser():
     r.add_argument("--rounds", type=_positive_int, default=100)
     r.add_argument("--out", default="runs/latest")
     r.add_argument("--in-process", action="store_true", help="run without ROS, same numbers")
+    r.add_argument("--no-record", action="store_true",
+                   help="DDS mode: do not record run.mcap / run.gif")
     r.add_argument("--coverage-stop", type=_fraction, default=0.95,
-                   help="stop when the robots have truly seen this fraction of the free area "
-                        "(default 0.95; 1 = never)")
+                   help="worlds with exploring robots: stop when the robots have truly seen "
+                        "this fraction of the free area (default 0.95; 1 = never)")
     fusion_flags(r)
     r.set_defaults(func=cmd_run)
 

@@ -64,8 +64,10 @@ class TurnLoop:
             self.coverage = TrueCoverage(self.world, [s.id for s in self.world.robots])
 
     def done(self) -> bool:
-        """True once the robots together have seen ``coverage_stop`` of the free area."""
-        return self.coverage is not None and self.coverage_stop < 1.0 and \
+        """True once exploring robots (any without scripted commands) have, all robots
+        together, seen ``coverage_stop`` of the free area. Scripted runs go to the end."""
+        explorers = any(spec.commands is None for spec in self.world.robots)
+        return explorers and self.coverage is not None and self.coverage_stop < 1.0 and \
             self.coverage.world_fraction() >= self.coverage_stop
 
     def play_round(self, round_: int, turn_fn):
