@@ -89,8 +89,9 @@ def test_turn_exchange_and_outputs(graph):
     resp_bad = call(probe, get_map, bad)
     assert not resp_bad.answered and "malformed" in resp_bad.reason
     report = call(probe, probe.create_client(GetReport, "/robot1/get_report"), GetReport.Request())
-    # both refusals count as rejected inputs: out of radio range, malformed
-    assert report.own.robot_id == 1 and '"rejected": 2' in report.stats_json
+    # the malformed request is a rejected input; out of range is counted apart
+    assert report.own.robot_id == 1 and '"rejected": 1' in report.stats_json
+    assert '"refused_out_of_range": 1' in report.stats_json
     own = map_from_msg(report.own)
     np.testing.assert_array_equal(own.x, M.x)  # the rejected request changed nothing
     deadline = 50

@@ -92,6 +92,7 @@ class Stats:
     rejected: int = 0
     rejected_reasons: list = field(default_factory=list)
     dropped: int = 0  # replies discarded as lost (drop_reply_probability)
+    out_of_range: int = 0  # requests refused: requester not in our (last) neighbour list
     gated_out: int = 0
     updates: int = 0
 
@@ -384,6 +385,9 @@ class RobotCore:
         :mod:`maslam_robot.validate`) is refused, counted, and changes nothing."""
         try:
             request = validate.request(request, self.id, self.neighbours, self.round)
+        except validate.OutOfRange as exc:
+            self.stats.out_of_range += 1
+            return MapReply(False, str(exc))
         except validate.InputError as exc:
             self._reject(f"map request: {exc}")
             return MapReply(False, f"rejected: {exc}")
@@ -468,7 +472,8 @@ class RobotCore:
             "landmarks_received": len(landmark_ids - self.landmarks_own),
             "origins": origins,
             "exchanges": {"hard": s.hard, "conditional": s.conditional, "answered": s.answered,
-                          "timeouts": s.timeouts, "dropped": s.dropped, "bytes_sent": s.bytes_sent,
+                          "timeouts": s.timeouts, "dropped": s.dropped,
+                          "refused_out_of_range": s.out_of_range, "bytes_sent": s.bytes_sent,
                           "bytes_received": s.bytes_received},
             "rejected": s.rejected,
             "rejected_reasons": list(s.rejected_reasons),

@@ -290,7 +290,13 @@ def deserialise_pieces(packed: PackedPieces) -> List[Piece]:
         out.setdefault(int(s), []).append(p)
     result = []
     for s, ps in out.items():
-        g = ps[0] if len(ps) == 1 else shapely.union_all(ps)  # union also repairs touching parts
+        # Repair each polygon first (a hole outside its shell, a bow tie): well-formed
+        # arrays can still hold them, and GEOS refuses to overlay invalid input.
+        try:
+            ps = [p if p.is_valid else polygonal(shapely.make_valid(p)) for p in ps]
+            g = ps[0] if len(ps) == 1 else shapely.union_all(ps)  # also merges touching parts
+        except shapely.errors.GEOSException as exc:
+            raise ValueError(f"coverage polygons of robot {s} cannot be merged ({exc})") from None
         result.append((s, polygonal(shapely.make_valid(g) if not g.is_valid else g)))
     return result
 

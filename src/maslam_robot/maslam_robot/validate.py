@@ -50,7 +50,9 @@ What is refused (and how much of the input goes with it):
   not integer/float 1-D, offsets not starting at 0, not increasing, not matching the
   sizes, a ring of fewer than 4 points or not closed, a coordinate not finite or beyond
   ``MAX_COORD``, a source id not a robot id, version not an integer ``>= 0``, more than
-  ``MAX_COVERAGE_POINTS`` points.
+  ``MAX_COVERAGE_POINTS`` points. Geometrically invalid polygons (a hole outside its
+  shell, a bow tie) pass: ``explore.deserialise_pieces`` repairs them, and refuses
+  (counted as rejected) what it cannot merge.
 """
 from __future__ import annotations
 
@@ -80,6 +82,12 @@ RANGE_SIGMAS = 10.0  # a detection may lie this many sensor sigmas beyond the ra
 
 class InputError(MapError):
     """An input that must not be used; the message says why."""
+
+
+class OutOfRange(InputError):
+    """A well-formed request from a robot outside our radio range. The protocol refuses
+    it, but it is no bad input: neighbour lists are one turn old, so robots at the edge
+    of the range meet this in clean runs. Counted apart (``out_of_range``)."""
 
 
 class Detection(NamedTuple):
@@ -252,7 +260,7 @@ def request(req, own_id: int, in_range, current_round: int):
         raise InputError(f"not a map request ({exc})") from None
     rid = robot_id(fields[0], "requester", own_id)
     if rid not in in_range:
-        raise InputError(f"robot {rid} is not in radio range")
+        raise OutOfRange(f"robot {rid} is not in radio range")
     hard = flag(fields[1], "hard")
     sr = integer(fields[2], "sighting_round", -1, MAX_ROUND)
     if sr >= 0 and abs(sr - current_round) > 1:
@@ -380,3 +388,4 @@ def coverage(packed, version) -> None:
     xy = coords.reshape(-1, 2)
     if np.any(xy[ring_off[:-1]] != xy[ring_off[1:] - 1]):
         raise InputError("coverage ring not closed")
+
