@@ -112,6 +112,8 @@ def test_robot_killed_mid_run(tiny, ros_domain, tmp_path):
     assert robots[1]["turn_failures"] == 0  # robot 1 answered every turn
     assert robots[2]["turn_failures"] >= left - 1
     assert robots[1]["exchanges"]["timeouts"] >= 1  # its calls to robot 2 timed out
+    # every timed-out call was withdrawn: nothing left pending, in the testbed or robot 1
+    assert summary["pending_requests"] == {"testbed": 0, "robots": {"1": 0}}
     assert robots[1]["landmark_rmse"] < 0.5
     print(f"robot 2: lost {robots[2]['lost']}, turn failures {robots[2]['turn_failures']}; "
           f"robot 1: exchange timeouts {robots[1]['exchanges']['timeouts']}; "
@@ -189,3 +191,32 @@ def test_soak_loop_short():
     assert r["checks"] == 3000
     assert r["peak_rss_mb_end"] - r["peak_rss_mb_1000"] < 20.0
     assert time.monotonic() - t < 30.0
+
+
+def test_slow_robot_delays_a_round_by_at_most_its_timeout(tiny, ros_domain, tmp_path):
+    """Robot 2 answers every turn 1.5 s late; the testbed waits turn_timeout (0.5 s) for it
+    and goes on. Robot 2 learns its commands were not carried out and undoes their
+    predictions, so its estimate stays right although it never moves."""
+    rounds, timeout, delay = 6, 0.5, 1.5
+    run = start_dds(tiny, 2, rounds, tmp_path, {"exchange_timeout": EXCHANGE_TIMEOUT},
+                    {"turn_timeout": timeout}, per_robot={2: {"turn_delay": delay}})
+    try:
+        code = run.testbed.wait(timeout=120)
+    finally:
+        run.stop()
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    robots = {r["id"]: r for r in summary["robots"]}
+    # each round: robot 1's turn, plus at most the timeout for robot 2 (+ slack for a
+    # loaded machine); robot 2 answered nothing in time
+    per_round = summary["wall_s"] / rounds
+    assert per_round < timeout + 1.0, per_round
+    assert robots[2]["turn_failures"] == rounds
+    assert robots[1]["turn_failures"] == 0
+    # robot 2 never moved, and knows it: each late turn is told the previous command was
+    # not carried out (and the report the last one), and undoes its prediction. Its late
+    # turns queue up, so it works through only some of them before the run ends.
+    assert robots[2]["pose_error"]["xy"] < 0.05 and robots[2]["pose_error"]["heading"] < 0.01
+    assert robots[2]["exchanges"]["unapplied_undone"] >= 1
+    print(f"\nslow robot: {per_round:.2f} s per round with turn_timeout {timeout} s; "
+          f"robot 2 undid {robots[2]['exchanges']['unapplied_undone']} predictions")

@@ -8,7 +8,7 @@ import time
 
 from conftest import TOP, WORLDS
 
-from maslam_testbed.cli import executable, write_params
+from maslam_testbed.cli import executable, robot_command, write_params
 from maslam_testbed.world import load_world
 
 # Names every rclpy node has; not ours to document.
@@ -45,11 +45,8 @@ def test_live_graph_matches_readme(ros_domain, tmp_path):
     procs = []
     try:
         for spec in world.robots:
-            procs.append(subprocess.Popen(
-                [executable("maslam_robot", "slam_robot"), "--ros-args", "-r",
-                 f"__ns:=/robot{spec.id}", "--params-file", str(TOP / "config" / "robot.yaml"),
-                 "--params-file", str(pdir / "robots.yaml")],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(subprocess.Popen(robot_command(spec, pdir), stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL))
         procs.append(subprocess.Popen(
             [executable("maslam_testbed", "testbed"), "--ros-args", "--params-file",
              str(pdir / "testbed.yaml")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))

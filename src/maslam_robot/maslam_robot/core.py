@@ -93,6 +93,8 @@ class Stats:
     rejected_reasons: list = field(default_factory=list)
     dropped: int = 0  # replies discarded as lost (drop_reply_probability)
     out_of_range: int = 0  # requests refused: requester not in our (last) neighbour list
+    unapplied_undone: int = 0  # commands the testbed did not carry out, prediction undone
+    unapplied_kept: int = 0  # ... that could not be undone (entries added since)
     gated_out: int = 0
     updates: int = 0
 
@@ -120,6 +122,8 @@ class RobotCore:
         self.nis: list = []
         self.last_nis: list = []
         self.robots_in_view: list = []
+        self._before_predict = None  # pose block before the last prediction (to undo it)
+        self._command_index_before = 0
         self.lost_peers: set = set()
         self.coverage = Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
 
@@ -152,8 +156,12 @@ class RobotCore:
                     self.origin_how.setdefault(-e, "sight")
 
     # ------------------------------------------------------------------ turn
-    def take_turn(self, round_: int, detections, neighbours, peers=None):
+    def take_turn(self, round_: int, detections, neighbours, peers=None, previous_applied=True):
         """Run one turn; returns the motion command ``(kind, amount)``.
+
+        ``previous_applied`` False says the testbed did not carry out our previous command
+        (we answered after its timeout): the robot did not move, so that prediction is
+        undone first.
 
         Inputs are checked first (:mod:`maslam_robot.validate`): a bad round, or
         detections or neighbours that are not lists, refuse the whole turn
@@ -173,6 +181,10 @@ class RobotCore:
             self._reject(f"turn {round_}: {reason}")
         self.round = round_
         self.neighbours = neighbours
+        if previous_applied:  # our last prediction stands; nothing to undo any more
+            self._before_predict = None
+        else:
+            self._undo_prediction()
         sightings = self._sense(detections)
         if self.config.fusion != "none" and peers is not None:
             self._talk(peers, sightings)
@@ -415,7 +427,35 @@ class RobotCore:
         return reply
 
     # ------------------------------------------------------------------ control
+    def end_of_run(self, previous_applied: bool = True):
+        """The run is over: settle the last command as the testbed reports it."""
+        if previous_applied:
+            self._before_predict = None
+        else:
+            self._undo_prediction()
+
+    def _undo_prediction(self):
+        """The testbed did not carry out our last command: restore the pose block (and
+        re-issue a scripted command). Entries added since (a sighting clone taken from
+        the predicted pose) make that impossible exactly; then it is counted and kept."""
+        snap = self._before_predict
+        self._before_predict = None
+        if snap is None:
+            return
+        x3, rows, command_index = snap
+        if rows.shape[1] != self.ekf.n:
+            self.stats.unapplied_kept += 1
+            return
+        self.ekf.x[:3] = x3
+        self.ekf.P[:3, :] = rows
+        self.ekf.P[:, :3] = rows.T
+        self._command_index = command_index
+        self.path_in_own.pop()
+        self.stats.unapplied_undone += 1
+        self._fused = None
+
     def _decide(self):
+        self._command_index_before = self._command_index
         cmds = self.config.commands
         if cmds is not None:
             if not cmds:
@@ -449,6 +489,9 @@ class RobotCore:
 
     def _predict(self, kind, amount):
         self._fused = None  # the fused map holds our pose: it is stale once we move
+        # Prediction changes only the pose rows/columns: keep them to undo it, O(n).
+        self._before_predict = (self.ekf.x[:3].copy(), self.ekf.P[:3, :].copy(),
+                                self._command_index_before)
         if kind == MOVE:
             self.ekf.predict_move(amount)
         elif kind == TURN:
@@ -474,6 +517,8 @@ class RobotCore:
             "exchanges": {"hard": s.hard, "conditional": s.conditional, "answered": s.answered,
                           "timeouts": s.timeouts, "dropped": s.dropped,
                           "refused_out_of_range": s.out_of_range, "bytes_sent": s.bytes_sent,
+                          "unapplied_undone": s.unapplied_undone,
+                          "unapplied_kept": s.unapplied_kept,
                           "bytes_received": s.bytes_received},
             "rejected": s.rejected,
             "rejected_reasons": list(s.rejected_reasons),

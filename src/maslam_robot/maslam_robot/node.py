@@ -23,6 +23,7 @@ import json
 import math
 import signal
 import threading
+import time
 
 import numpy as np
 import rclpy
@@ -94,6 +95,7 @@ class SlamRobotNode(Node):
         self.serve_group = MutuallyExclusiveCallbackGroup()
         self.client_group = ReentrantCallbackGroup()
         self.peers = RosPeers(self, float(params["exchange_timeout"]))
+        self.turn_delay = float(params["turn_delay"])
 
         self.pub_markers = self.create_publisher(MarkerArray, "map_markers", 1)
         self.pub_cov = self.create_publisher(Float64MultiArray, "covariance", 1)
@@ -112,7 +114,8 @@ class SlamRobotNode(Node):
             try:
                 kind, amount = self.core.take_turn(
                     request.round, request.detections.detections,
-                    request.neighbours.robot_ids, self.peers)
+                    request.neighbours.robot_ids, self.peers,
+                    previous_applied=not bool(request.previous_missed))
             except InputError as exc:  # counted and logged by the core; nothing changed
                 response.ok = False
                 response.message = f"rejected: {exc}"
@@ -126,6 +129,8 @@ class SlamRobotNode(Node):
         response.command.kind = int(kind)
         response.command.amount = float(amount)
         self.publish_outputs()
+        if self.turn_delay > 0.0:  # fault injection: a slow robot (outside the lock)
+            time.sleep(self.turn_delay)
         return response
 
     def on_get_map(self, request, response):
@@ -150,11 +155,15 @@ class SlamRobotNode(Node):
 
     def on_get_report(self, request, response):
         with self.lock:
+            self.core.end_of_run(previous_applied=not bool(request.previous_missed))
             stamp = self.get_clock().now().to_msg()
             response.own = map_to_msg(self.core.own_map(), MapState, stamp, self.frame_id)
             response.fused = map_to_msg(self.core.fused_map(), MapState, stamp, self.frame_id)
             report = self.core.report()
             report["path_in_own"] = [list(map(float, p)) for p in self.core.path_in_own]
+            # requests to peers still waiting for an answer: 0 unless one leaked
+            report["pending_requests"] = sum(len(c._pending_requests)
+                                             for c in self.peers.clients.values())
             response.stats_json = json.dumps(report)
         return response
 

@@ -30,6 +30,7 @@ ROBOT_PARAMETERS = {
     "explore_step": (1.0, "m, length of one exploration move"),
     "drop_reply_probability": (0.0, "fault injection: probability that a received map reply is lost"),
     "drop_seed": (0, "seed of the lost replies (with robot_id: deterministic per robot)"),
+    "turn_delay": (0.0, "s, fault injection: answer every turn this much later"),
     "safety_sigmas": (3.0, "collision margins in standard deviations (paper: 1)"),
 }
 

@@ -87,12 +87,14 @@ def load(world_path):
 
 
 def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: int,
-                 progress: bool = True, coverage_stop: float = 1.0):
+                 progress: bool = True, coverage_stop: float = 1.0, per_robot: dict | None = None):
+    """Parameter files of a run; ``per_robot[id]`` overrides one robot's parameters."""
     from .runner import robot_parameters
     pdir = out / "params"
     pdir.mkdir(parents=True, exist_ok=True)
-    robots = {f"/robot{spec.id}/slam_robot": {"ros__parameters": robot_parameters(world, spec, overrides)}
-              for spec in world.robots}
+    robots = {f"/robot{spec.id}/slam_robot": {"ros__parameters": robot_parameters(
+        world, spec, {**(overrides or {}), **(per_robot or {}).get(spec.id, {})})}
+        for spec in world.robots}
     (pdir / "robots.yaml").write_text(yaml.safe_dump(robots, sort_keys=True))
     testbed = {"/testbed": {"ros__parameters": {
         "world_file": str(pathlib.Path(world.path).resolve()), "seed": int(seed),
@@ -100,6 +102,27 @@ def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: i
         "coverage_stop": float(coverage_stop)}}}
     (pdir / "testbed.yaml").write_text(yaml.safe_dump(testbed, sort_keys=True))
     return pdir
+
+
+def robot_command(world_spec, pdir: pathlib.Path, extra_args=()) -> list:
+    """Command line of one robot process: ``ros2 run``'s executable, its namespace, the
+    default parameters and the per-run file (later files override earlier ones)."""
+    cmd = [executable("maslam_robot", "slam_robot"), "--ros-args", "-r",
+           f"__ns:=/robot{world_spec.id}"]
+    defaults = TOP / "config" / "robot.yaml"
+    if defaults.exists():
+        cmd += ["--params-file", str(defaults)]
+    return cmd + ["--params-file", str(pdir / "robots.yaml")] + list(extra_args)
+
+
+def start_robots(world, pdir: pathlib.Path, logs: pathlib.Path, extra_args=()) -> dict:
+    """One process per robot, output to ``logs/robot<id>.log``; ``{id: Popen}``."""
+    robots = {}
+    for spec in world.robots:
+        with open(logs / f"robot{spec.id}.log", "w") as log:
+            robots[spec.id] = subprocess.Popen(robot_command(spec, pdir, extra_args),
+                                               stdout=log, stderr=subprocess.STDOUT)
+    return robots
 
 
 def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
@@ -111,8 +134,6 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     out.mkdir(parents=True, exist_ok=True)
     pdir = write_params(out, world, overrides, seed, rounds, progress, coverage_stop)
-    defaults = TOP / "config" / "robot.yaml"
-    robot_exe = executable("maslam_robot", "slam_robot")
     testbed_exe = executable("maslam_testbed", "testbed")
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -127,13 +148,7 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
             raise UsageError(str(exc))
     robots = []
     try:
-        for spec in world.robots:
-            cmd = [robot_exe, "--ros-args", "-r", f"__ns:=/robot{spec.id}"]
-            if defaults.exists():
-                cmd += ["--params-file", str(defaults)]
-            cmd += ["--params-file", str(pdir / "robots.yaml")] + list(robot_extra_args or [])
-            log = open(logs / f"robot{spec.id}.log", "w")
-            robots.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
+        robots = list(start_robots(world, pdir, logs, robot_extra_args or ()).values())
         if recorder is not None:
             # A message published before the recorder has matched its publisher is lost:
             # the robots publish from their first turn on, so the testbed, which gives
@@ -210,7 +225,7 @@ class DdsProcesses:
 
 
 def start_dds(world, seed, rounds, out: pathlib.Path, overrides: dict,
-              testbed_params: dict | None = None) -> DdsProcesses:
+              testbed_params: dict | None = None, per_robot: dict | None = None) -> DdsProcesses:
     """Start the processes of a DDS run as :func:`run_dds` does, without waiting for them.
 
     ``testbed_params`` (e.g. ``turn_timeout``) go to the testbed in a second parameter
@@ -219,20 +234,12 @@ def start_dds(world, seed, rounds, out: pathlib.Path, overrides: dict,
     """
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     out.mkdir(parents=True, exist_ok=True)
-    pdir = write_params(out, world, overrides, seed, rounds, progress=False)
+    pdir = write_params(out, world, overrides, seed, rounds, progress=False, per_robot=per_robot)
     extra = pdir / "testbed_extra.yaml"
     extra.write_text(yaml.safe_dump({"/testbed": {"ros__parameters": dict(testbed_params or {})}}))
-    defaults = TOP / "config" / "robot.yaml"
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
-    robots = {}
-    for spec in world.robots:
-        cmd = [executable("maslam_robot", "slam_robot"), "--ros-args", "-r", f"__ns:=/robot{spec.id}"]
-        if defaults.exists():
-            cmd += ["--params-file", str(defaults)]
-        cmd += ["--params-file", str(pdir / "robots.yaml")]
-        with open(logs / f"robot{spec.id}.log", "w") as log:
-            robots[spec.id] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    robots = start_robots(world, pdir, logs)
     cmd = [executable("maslam_testbed", "testbed"), "--ros-args", "--params-file",
            str(pdir / "testbed.yaml")]
     if testbed_params:

@@ -62,6 +62,7 @@ class TestbedNode(Node):
         self.world = load_world(p["world_file"])
         self.loop = TurnLoop(self.world, int(p["seed"]), coverage_stop=float(p["coverage_stop"]))
         self.turn_clients = {}
+        self.applied = {}  # robot id -> its last answered command was carried out
         self.report_clients = {}
         self.pub_detections = {}
         self.pub_neighbours = {}
@@ -95,6 +96,7 @@ class TestbedNode(Node):
         stamp = self.get_clock().now().to_msg()
         req = TakeTurn.Request()
         req.round = int(round_)
+        req.previous_missed = not self.applied.get(rid, True)
         d = req.detections
         d.header.stamp = stamp
         d.header.frame_id = f"robot{rid}/base_link"
@@ -114,6 +116,9 @@ class TestbedNode(Node):
         self.pub_detections[rid].publish(d)
         self.pub_neighbours[rid].publish(nb)
         resp = self._call(self.turn_clients[rid], req, float(self.params["turn_timeout"]))
+        # Not applied: it answered too late (it may have predicted a move it never made).
+        # A turn it refused itself (ok false) predicted nothing.
+        self.applied[rid] = resp is not None
         if resp is None or not resp.ok:
             if resp is not None:
                 self.get_logger().warning(f"robot {rid} turn {round_}: {resp.message}")
@@ -122,6 +127,7 @@ class TestbedNode(Node):
         if kind not in (NONE, MOVE, TURN) or not math.isfinite(amount) or (kind == MOVE and amount < 0):
             self.get_logger().warning(f"robot {rid} turn {round_}: rejected command "
                                       f"kind {kind} amount {amount}")
+            self.applied[rid] = False
             return None  # as a missed turn: the truth never takes a bad command
         return kind, amount
 
@@ -157,7 +163,9 @@ class TestbedNode(Node):
     def collect(self) -> dict:
         results = {}
         for rid, client in self.report_clients.items():
-            resp = self._call(client, GetReport.Request(), float(self.params["turn_timeout"]))
+            request = GetReport.Request()
+            request.previous_missed = not self.applied.get(rid, True)
+            resp = self._call(client, request, float(self.params["turn_timeout"]))
             if resp is None:
                 continue
             try:
@@ -192,6 +200,10 @@ class TestbedNode(Node):
         results = self.collect()
         summary = build_summary(self.world, int(self.params["seed"]), rounds, "dds", wall,
                                 self.loop, results)
+        clients = list(self.turn_clients.values()) + list(self.report_clients.values())
+        summary["pending_requests"] = {  # requests still waiting: 0 unless one leaked
+            "testbed": sum(len(c._pending_requests) for c in clients),
+            "robots": {str(rid): res["stats"].get("pending_requests") for rid, res in results.items()}}
         write_outputs(self.params["out_dir"], summary, self.world, self.loop, results)
         return 0
 
