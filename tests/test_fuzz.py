@@ -17,6 +17,7 @@ The counts (inputs tried, refused) are printed and written to runs/fuzz/counts.j
 import copy
 import json
 import math
+import os
 import pickle
 import threading
 import types
@@ -39,6 +40,9 @@ from maslam_robot.params import config_from_params
 from maslam_testbed.runner import InProcessPeers, TurnLoop, make_cores
 
 COUNTS = Counter()
+# MASLAM_FUZZ_SCALE=k multiplies every example count (CI runs 1; the figures in the
+# README's reliability section were also run at a larger scale).
+SCALE = max(1, int(os.environ.get("MASLAM_FUZZ_SCALE", "1")))
 FUZZ = dict(deadline=None, database=None, derandomize=True,
             suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
                                    HealthCheck.data_too_large, HealthCheck.filter_too_much])
@@ -255,7 +259,7 @@ def test_fuzz_turn_detections_and_neighbours(scene):
     """A turn with bad detections / neighbour entries == the same turn without them."""
     base = scene.a
 
-    @settings(max_examples=800, **FUZZ)
+    @settings(max_examples=800 * SCALE, **FUZZ)
     @given(turn_inputs(base))
     def run(inputs):
         items, nb_items = inputs
@@ -294,7 +298,7 @@ def test_fuzz_whole_turn_refused(scene):
     core = fresh(scene.a)
     before = state(core)
 
-    @settings(max_examples=600, **FUZZ)
+    @settings(max_examples=600 * SCALE, **FUZZ)
     @given(BAD_TURNS)
     def run(args):
         r, dets, nbs = args
@@ -351,7 +355,7 @@ def requests(draw, core):
 def test_fuzz_requests(scene):
     core = fresh(scene.b)
 
-    @settings(max_examples=1500, **FUZZ)
+    @settings(max_examples=1500 * SCALE, **FUZZ)
     @given(requests(core))
     def run(arg):
         req, valid = arg
@@ -542,7 +546,7 @@ def test_fuzz_replies(scene):
             cache[key] = (state(c), c.stats.rejected)
         return cache[key]
 
-    @settings(max_examples=1000, **FUZZ)
+    @settings(max_examples=1000 * SCALE, **FUZZ)
     @given(replies(base, scene.reply))
     def run(arg):
         reply, clean, n_bad = arg
@@ -577,7 +581,7 @@ def test_fuzz_reply_envelopes(scene):
     core = fresh(scene.a)
     before = state(core)
 
-    @settings(max_examples=500, **FUZZ)
+    @settings(max_examples=500 * SCALE, **FUZZ)
     @given(BAD_ENVELOPES)
     def run(arg):
         sender, reply = arg
@@ -629,7 +633,7 @@ def polygons(draw):
 def test_fuzz_coverage_geometry(scene):
     """Well-formed arrays of ill-formed polygons: refused unchanged, or taken in and
     relayed on in a form that passes the same checks."""
-    @settings(max_examples=400, **FUZZ)
+    @settings(max_examples=400 * SCALE, **FUZZ)
     @given(polygons(), ints(0, 100))
     def run(packed, version):
         core = fresh(scene.a)
@@ -694,7 +698,7 @@ def mangled_map(draw):
 
 def test_fuzz_validate_map(scene):
     """validate_map raises MapError or passes, never anything else; valid maps pass."""
-    @settings(max_examples=1000, **FUZZ)
+    @settings(max_examples=1000 * SCALE, **FUZZ)
     @given(mangled_map())
     def run(arg):
         M, valid = arg
@@ -712,7 +716,7 @@ def test_fuzz_validate_map(scene):
 
 def test_fuzz_fuse(scene):
     """fuse of two valid maps: None, a finite symmetric PSD map, or MapError (kind clash)."""
-    @settings(max_examples=600, **FUZZ)
+    @settings(max_examples=600 * SCALE, **FUZZ)
     @given(random_map(robot_id=1), random_map(robot_id=2))
     def run(F, M):
         COUNTS["fuse/tried"] += 1
@@ -895,7 +899,7 @@ def test_fuzz_node(ros_domain):
             assert call(turn, req).ok
         next_round = [3]
 
-        @settings(max_examples=150, **FUZZ)
+        @settings(max_examples=150 * SCALE, **FUZZ)
         @given(st.lists(det_msg(), max_size=6), NB_IDS,
                one_of(pick(["next", "next", "next", "old"]), I64))
         def fuzz_turns(dets, nbs, rnd):
@@ -935,7 +939,7 @@ def test_fuzz_node(ros_domain):
         def mostly(valid, other):  # 3 in 4 draws plausible, so the accept path runs too
             return st.tuples(ints(0, 3), valid, other).map(lambda t: t[2] if t[0] == 3 else t[1])
 
-        @settings(max_examples=150, **FUZZ)
+        @settings(max_examples=150 * SCALE, **FUZZ)
         @given(mostly(pick([2, 2, 2, 2, 1, 3, 0]), I64), BOOL,
                mostly(pick([-1, -1, current, current - 1, current + 5]), I64),
                ints(0, 3), st.lists(mostly(pick([3, 5, 7]), I64), max_size=3),
@@ -967,7 +971,7 @@ def test_fuzz_node(ros_domain):
         fuzz_requests()
 
         # peer replies: robot 1 asks robot 2 in its turn and gets the fake's answer
-        @settings(max_examples=120, **FUZZ)
+        @settings(max_examples=120 * SCALE, **FUZZ)
         @given(st.lists(map_msg(good_map), max_size=3), BOOL,
                st.lists(I64, max_size=3), st.lists(F64, max_size=8))
         def fuzz_replies(maps, answered, offsets, coords):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -108,3 +109,24 @@ class SensorNoise:
     def sample(self, rng: np.random.Generator, offset) -> np.ndarray:
         """Noisy measurement of a true offset (testbed side)."""
         return np.asarray(offset, dtype=float) + self.sigma * rng.standard_normal(2)
+
+
+class Detection(NamedTuple):
+    """One sensed object, the fields of ``maslam_msgs_py/msg/Detection``: made by the
+    testbed's sensor model, and what the robot's input checks return.
+
+    ``kind``: 0 landmark, 1 robot; ``id``: landmark id (> 0) or the seen robot's id;
+    ``unique``: a landmark every robot can recognise; ``dx, dy``: noisy offset from the
+    robot to the object's point, world axes, m. Shape (exact): circle ``radius > 0``,
+    half extents 0; segment ``radius == 0`` and the segment is ``point +- half_extent``;
+    robot: ``radius = robot_radius``.
+    """
+
+    kind: int
+    id: int
+    unique: bool
+    dx: float
+    dy: float
+    radius: float
+    half_extent_x: float
+    half_extent_y: float

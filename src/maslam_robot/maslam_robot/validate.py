@@ -59,11 +59,11 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping
-from typing import NamedTuple
 
 import numpy as np
 
 from . import entries
+from .models import Detection
 from .fusion import GaussianMap, MapError, validate_map
 
 MAX_ROBOT_ID = entries.MAX_ROBOT_ID
@@ -88,19 +88,6 @@ class OutOfRange(InputError):
     """A well-formed request from a robot outside our radio range. The protocol refuses
     it, but it is no bad input: neighbour lists are one turn old, so robots at the edge
     of the range meet this in clean runs. Counted apart (``out_of_range``)."""
-
-
-class Detection(NamedTuple):
-    """A checked detection: python types, finite values (fields as the message's)."""
-
-    kind: int
-    id: int
-    unique: bool
-    dx: float
-    dy: float
-    radius: float
-    half_extent_x: float
-    half_extent_y: float
 
 
 # ------------------------------------------------------------------ scalars

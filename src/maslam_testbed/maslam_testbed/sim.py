@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from maslam_robot.models import MOVE, NONE, TURN, move_pose, turn_pose
+from maslam_robot.models import MOVE, NONE, TURN, Detection, move_pose, turn_pose
 from maslam_robot.visibility import visibility_polygon
 
 from . import geometry
@@ -62,25 +62,6 @@ class MotionOutcome:
     commanded: float
     actual: float  # what the robot really moved or turned (after any collision)
     collided: bool
-
-
-@dataclass(frozen=True)
-class Detection:
-    """One sensed object, as in ``maslam_msgs_py/msg/Detection``.
-
-    ``dx, dy``: noisy offset from the robot to the object's point, world axes, m.
-    Shape (exact): circle ``radius > 0``, half_extent 0; segment ``radius == 0`` and the
-    segment is ``point +- half_extent``; robot: ``radius = robot_radius``.
-    """
-
-    kind: int  # KIND_LANDMARK or KIND_ROBOT
-    id: int
-    unique: bool
-    dx: float
-    dy: float
-    radius: float
-    half_extent_x: float
-    half_extent_y: float
 
 
 class Simulator:
