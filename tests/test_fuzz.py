@@ -66,7 +66,9 @@ _CACHES = {"_fused", "_anchors", "on_reject", "stats"}
 
 def state(core) -> bytes:
     """Everything a robot holds, but its caches and its rejected counter, as bytes."""
-    d = {k: v for k, v in vars(core).items() if k not in _CACHES}
+    # sets as sorted lists: equal sets can pickle in different orders (insertion history)
+    d = {k: (sorted(v) if isinstance(v, set) else v) for k, v in vars(core).items()
+         if k not in _CACHES}
     stats = {k: v for k, v in vars(core.stats).items()
              if k not in ("rejected", "rejected_reasons", "out_of_range")}
     return pickle.dumps((d, stats))
@@ -817,7 +819,8 @@ def test_fuzz_node(ros_domain):
     rclpy.init(context=context, domain_id=ros_domain)
     executor = MultiThreadedExecutor(num_threads=4, context=context)
     node = SlamRobotNode(context=context, namespace="/robot1", parameter_overrides=[
-        Parameter("robot_id", value=1), Parameter("exchange_timeout", value=0.5),
+        # generous: under load a call to the fake peer must not time out (the twin never does)
+        Parameter("robot_id", value=1), Parameter("exchange_timeout", value=2.0),
         Parameter("command_kinds", value=["move", "turn"]),
         Parameter("command_amounts", value=[0.5, 0.3]), Parameter("repeat", value=True)])
     # robot 2: a fake peer whose get_map answers whatever the test sets
