@@ -195,7 +195,8 @@ class RobotCore:
         return kind, amount
 
     def _sense(self, detections):
-        """EKF update with this turn's detections; returns {robot_id: sighting round}."""
+        """EKF update with this turn's (checked) detections; returns
+        {robot_id: (sighting round, first sight)}."""
         R = self.config.sensor_sigma ** 2 * np.eye(2)
         ids, kinds, zs, Rs, shapes = [], [], [], [], []
         sightings = {}
@@ -203,13 +204,10 @@ class RobotCore:
         self.robots_in_view = []  # (robot id, offset): obstacles for this turn's move
         for d in detections:
             z = np.array([float(d.dx), float(d.dy)])
-            if not np.all(np.isfinite(z)):
-                self._reject(f"non-finite detection of {int(d.id)}")
-                continue
             if int(d.kind) == 1:  # a robot
                 other = int(d.id)
                 self.robots_in_view.append((other, z))
-                if other == self.id or self.config.fusion == "none":
+                if self.config.fusion == "none":
                     continue
                 first = other not in self.seen_robots
                 due = self.round - self.last_sighting.get(other, -10**9) >= self.config.sighting_interval
@@ -223,9 +221,6 @@ class RobotCore:
                     sightings[other] = (self.round, first)
                     self.last_sighting[other] = self.round
                     self.seen_robots.add(other)
-                continue
-            if int(d.id) <= 0:
-                self._reject(f"landmark id {int(d.id)} must be > 0")
                 continue
             ids.append(int(d.id))
             kinds.append(entries.UNIQUE_LANDMARK if bool(d.unique) else entries.LANDMARK)
