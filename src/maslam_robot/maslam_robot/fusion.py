@@ -133,6 +133,8 @@ def validate_map(M: GaussianMap, psd_tol: float = 1e-9) -> None:
         if not entries.is_landmark_kind(k) and e >= 0:
             raise MapError(f"{entries.KIND_NAMES[k]} id {e} must be < 0")
     scale = max(1.0, float(np.max(np.abs(M.P)))) if n else 1.0
+    if scale > 1e150:  # no real map is that uncertain; and P + P^T would overflow below
+        raise MapError(f"covariance entries of magnitude {scale:.3g}")
     if np.max(np.abs(M.P - M.P.T)) > psd_tol * scale:
         raise MapError("covariance not symmetric")
     if n:
