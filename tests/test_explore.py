@@ -1,4 +1,4 @@
-"""Tests of maslam_robot.visibility and maslam_robot.explore against brute-force references.
+"""Tests of maslam_robot.visibility, coverage, safety and exploration against brute-force references.
 
 Pure numpy/shapely; no ROS. Run: PYTHONPATH=src/maslam_robot pytest tests/test_explore.py
 """
@@ -12,11 +12,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from maslam_robot import models
-from maslam_robot.explore import (Coverage, PackedPieces, choose_command, coverage_fraction, deserialise_pieces,
-                                  free_distance, is_move_safe, position_sigma, seen_area, serialise_pieces,
-                                  translate)
-from maslam_robot.visibility import (CIRCLE_SEGMENTS, obstacle_arrays, obstacle_polygons, visibility_polygon,
-                                     visibility_polygons)
+from maslam_robot.coverage import (Coverage, PackedPieces, coverage_fraction, deserialise_pieces, seen_area,
+                                   serialise_pieces, translate)
+from maslam_robot.exploration import ExploreOptions, choose_command
+from maslam_robot.geometry import obstacle_arrays
+from maslam_robot.safety import free_distance, is_move_safe, position_sigma
+from maslam_robot.visibility import CIRCLE_SEGMENTS, obstacle_polygons, visibility_polygon, visibility_polygons
 
 # Polygonisation error bounds (module docstring of visibility): inscribed sensor disc,
 # circumscribed obstacle arcs. Misclassified points must lie this close to the boundary.
@@ -444,36 +445,31 @@ P0 = np.diag([0.01, 0.01, 0.001])
 def test_choose_command_keeps_heading_when_equal():
     # Open world, nothing seen: every heading adds the same area -> keep heading.
     for phi in (0.0, 1.0, -2.5):
-        kind, amount = choose_command((0.0, 0.0, phi), P0, [], None, shapely.Polygon(), 3.0, 0.3, MOTION,
-                                      (-20, -20, 20, 20), keep_heading_bonus=0.0)
+        kind, amount = choose_command((0.0, 0.0, phi), P0, [], None, shapely.Polygon(), ExploreOptions(3.0, 0.3, MOTION, (-20, -20, 20, 20), keep_heading_bonus=0.0))
         assert kind == models.MOVE and amount == pytest.approx(1.0)
 
 
 def test_choose_command_prefers_unexplored_area():
     seen_left = shapely.box(-20, -20, 0.5, 20)  # everything west of x = 0.5 seen
     bounds = (-20, -20, 20, 20)
-    kind, amount = choose_command((0.0, 0.0, math.pi), P0, [], None, seen_left, 3.0, 0.3, MOTION, bounds)
+    kind, amount = choose_command((0.0, 0.0, math.pi), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds))
     assert kind == models.TURN and abs(abs(amount) - math.pi) < 0.2  # turn around to the east
-    kind, amount = choose_command((0.0, 0.0, 0.0), P0, [], None, seen_left, 3.0, 0.3, MOTION, bounds)
+    kind, amount = choose_command((0.0, 0.0, 0.0), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds))
     assert (kind, amount) == (models.MOVE, pytest.approx(1.0))
     # Heading north: east is better, but the turn costs; with a big bonus it keeps going.
     info = {}
-    kind, amount = choose_command((0.0, 0.0, math.pi / 2), P0, [], None, seen_left, 3.0, 0.3, MOTION, bounds,
-                                  info=info)
+    kind, amount = choose_command((0.0, 0.0, math.pi / 2), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds), info=info)
     assert kind == models.TURN and -math.pi / 2 - 1e-9 <= amount < 0.0
-    kind, _ = choose_command((0.0, 0.0, math.pi / 2), P0, [], None, seen_left, 3.0, 0.3, MOTION, bounds,
-                             keep_heading_bonus=5.0)
+    kind, _ = choose_command((0.0, 0.0, math.pi / 2), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds, keep_heading_bonus=5.0))
     assert kind == models.MOVE
 
 
 def test_choose_command_turns_when_straight_is_unsafe():
     wall_ahead = [((0.8, 0.0), 0.0, (0.0, 2.0))]
-    kind, amount = choose_command((0.0, 0.0, 0.0), P0, wall_ahead, np.zeros((1, 2, 2)), shapely.Polygon(), 3.0, 0.3,
-                                  MOTION, (-10, -10, 10, 10))
+    kind, amount = choose_command((0.0, 0.0, 0.0), P0, wall_ahead, np.zeros((1, 2, 2)), shapely.Polygon(), ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)))
     assert kind == models.TURN and amount != 0.0
     # Short of the wall and keen to keep the heading: the move is shortened instead.
-    kind, amount = choose_command((-0.2, 0.0, 0.0), P0, wall_ahead, np.zeros((1, 2, 2)), shapely.Polygon(), 3.0,
-                                  0.3, MOTION, (-10, -10, 10, 10), keep_heading_bonus=20.0)
+    kind, amount = choose_command((-0.2, 0.0, 0.0), P0, wall_ahead, np.zeros((1, 2, 2)), shapely.Polygon(), ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10), keep_heading_bonus=20.0))
     sigma = math.sqrt(0.01)
     assert kind == models.MOVE and amount == pytest.approx((1.0 - 0.3 - sigma) / (1.0 + MOTION.forward), rel=1e-6)
     assert is_move_safe((-0.2, 0.0, 0.0), amount, 0.3, MOTION.forward, wall_ahead, [0.0], pose_sigma=sigma)
@@ -486,8 +482,7 @@ def test_choose_command_nothing_safe_turns_quarter():
     walls = [((0.55, 0), 0.0, (0, 1)), ((-0.55, 0), 0.0, (0, 1)), ((0, 0.55), 0.0, (1, 0)),
              ((0, -0.55), 0.0, (1, 0))]
     info = {}
-    kind, amount = choose_command((0.0, 0.0, 0.3), np.zeros((3, 3)), walls, None, shapely.Polygon(), 3.0, 0.5,
-                                  MOTION, None, info=info)
+    kind, amount = choose_command((0.0, 0.0, 0.3), np.zeros((3, 3)), walls, None, shapely.Polygon(), ExploreOptions(3.0, 0.5, MOTION, None), info=info)
     assert (kind, amount) == (models.TURN, pytest.approx(math.pi / 2)) and info["reason"] == "nothing safe"
 
 
@@ -495,8 +490,7 @@ def test_choose_command_escapes_when_uncertainty_touches_a_wall():
     # Pose sigma 1 m, 0.9 m from the west wall: every move violates the rule.
     P = np.diag([1.0, 1.0, 0.01])
     info = {}
-    kind, amount = choose_command((-9.1, 0.0, 0.0), P, [], None, shapely.Polygon(), 3.0, 0.3, MOTION,
-                                  (-10, -10, 10, 10), info=info)
+    kind, amount = choose_command((-9.1, 0.0, 0.0), P, [], None, shapely.Polygon(), ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)), info=info)
     assert info["reason"] == "escape" and kind == models.MOVE and amount > 0.0
     assert is_move_safe((-9.1, 0.0, 0.0), amount, 0.3, MOTION.forward, [], [], (-10, -10, 10, 10))
 
@@ -506,15 +500,14 @@ def test_choose_command_heads_for_the_frontier_when_all_nearby_is_seen():
     seen = shapely.box(-10, -10, 10, 10).difference(shapely.box(7, 7, 10, 10))  # only the NE corner unseen
     pose = np.array([-6.0, -6.0, math.pi])  # facing away, far from it
     info = {}
-    kind, amount = choose_command(pose, P0, [], None, seen, 3.0, 0.3, MOTION, bounds, info=info)
+    kind, amount = choose_command(pose, P0, [], None, seen, ExploreOptions(3.0, 0.3, MOTION, bounds), info=info)
     assert info["reason"] == "frontier" and kind == models.TURN
     pose = models.turn_pose(pose, amount)
     assert abs(models.wrap_angle(pose[2] - math.pi / 4)) < 0.4
-    kind, amount = choose_command(pose, P0, [], None, seen, 3.0, 0.3, MOTION, bounds, info=info)
+    kind, amount = choose_command(pose, P0, [], None, seen, ExploreOptions(3.0, 0.3, MOTION, bounds), info=info)
     assert kind == models.MOVE
     # Everything seen: turn in place.
-    kind, amount = choose_command(pose, P0, [], None, shapely.box(-10, -10, 10, 10), 3.0, 0.3, MOTION, bounds,
-                                  info=info)
+    kind, amount = choose_command(pose, P0, [], None, shapely.box(-10, -10, 10, 10), ExploreOptions(3.0, 0.3, MOTION, bounds), info=info)
     assert info["reason"] == "explored" and kind == models.TURN
 
 
@@ -522,7 +515,8 @@ def test_choose_command_deterministic_without_rng():
     rng = np.random.default_rng(5)
     obs = random_obstacles(rng, 10, spread=8.0, min_dist=1.0)
     covs = np.stack([np.eye(2) * 0.01] * len(obs))
-    args = ((0.0, 0.0, 0.4), P0, obs, covs, shapely.Point(0, 0).buffer(3.0), 3.0, 0.3, MOTION, (-10, -10, 10, 10))
+    args = ((0.0, 0.0, 0.4), P0, obs, covs, shapely.Point(0, 0).buffer(3.0),
+            ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)))
     assert choose_command(*args) == choose_command(*args)
 
 
@@ -547,13 +541,13 @@ def test_choose_command_never_unsafe_random_scenes():
         pose, P, obs, covs, seen, bounds = _random_scene(rng)
         sig = position_sigma(covs) if len(obs) else []
         info = {}
-        kind, amount = choose_command(pose, P, obs, covs, seen, 3.0, 0.3, motion, bounds, info=info)
+        kind, amount = choose_command(pose, P, obs, covs, seen, ExploreOptions(3.0, 0.3, motion, bounds), info=info)
         assert kind in (models.MOVE, models.TURN)
         if kind == models.TURN:
             assert -math.pi - 1e-12 < amount <= math.pi + 1e-12 and amount != 0.0
             # After the turn, the robot (same place, new heading) usually moves: check that move.
             pose = models.turn_pose(pose, amount)
-            kind, amount = choose_command(pose, P, obs, covs, seen, 3.0, 0.3, motion, bounds, info=info)
+            kind, amount = choose_command(pose, P, obs, covs, seen, ExploreOptions(3.0, 0.3, motion, bounds), info=info)
             if kind == models.TURN:
                 continue
         n_moves += 1
@@ -580,7 +574,7 @@ def test_exploration_run_covers_the_room():
     P = np.diag([1e-4, 1e-4, 1e-4])
     for _ in range(60):
         cov.add_view(1, seen_area(pose[:2], 3.0, obs, np.zeros(len(obs)), bounds))
-        kind, amount = choose_command(pose, P, obs, None, cov.union(), 3.0, 0.3, MOTION, bounds)
+        kind, amount = choose_command(pose, P, obs, None, cov.union(), ExploreOptions(3.0, 0.3, MOTION, bounds))
         if kind == models.MOVE:
             assert is_move_safe(pose, amount, 0.3, MOTION.forward, obs, np.zeros(len(obs)), bounds)
             pose = models.move_pose(pose, amount)
@@ -611,7 +605,7 @@ def test_choose_command_speed():
     for _ in range(30):
         cov.add_view(1, seen_area(pose[:2], 3.0, obs, sig, bounds))
         t0 = time.perf_counter()
-        kind, amount = choose_command(pose, P0, obs, covs, cov.union(), 3.0, 0.3, MOTION, bounds)
+        kind, amount = choose_command(pose, P0, obs, covs, cov.union(), ExploreOptions(3.0, 0.3, MOTION, bounds))
         times.append(time.perf_counter() - t0)
         pose = models.move_pose(pose, amount) if kind == models.MOVE else models.turn_pose(pose, amount)
     # Generous bound: shared CI cores; the measured median is reported in the lead's notes.

@@ -17,7 +17,8 @@ import pytest
 
 from conftest import WORLDS
 
-from maslam_testbed.cli import run_in_process_cmd, start_dds
+from maslam_testbed.cli import run_in_process_cmd
+from maslam_testbed.ros.launcher import start_dds
 from maslam_testbed.montecarlo import run_montecarlo
 from maslam_testbed.runner import run_in_process
 from maslam_testbed.world import load_world

@@ -34,7 +34,7 @@ from conftest import TOP, WORLDS
 from maslam_robot import entries, validate
 from maslam_robot.core import RobotCore
 from maslam_robot.exchange import MapReply, MapRequest
-from maslam_robot.explore import PackedPieces, serialise_pieces
+from maslam_robot.coverage import PackedPieces, serialise_pieces
 from maslam_robot.fusion import GaussianMap, MapError, fuse, validate_map
 from maslam_robot.params import config_from_params
 from maslam_testbed.runner import InProcessPeers, TurnLoop, make_cores
@@ -68,7 +68,9 @@ def state(core) -> bytes:
     """Everything a robot holds, but its caches and its rejected counter, as bytes."""
     # sets as sorted lists: equal sets can pickle in different orders (insertion history)
     d = {k: (sorted(v) if isinstance(v, set) else v) for k, v in vars(core).items()
-         if k not in _CACHES}
+         if k not in _CACHES and k != "exchange"}
+    ex = core.exchange  # holds a reference back to the core: its own state only
+    d["exchange"] = (ex.held, sorted(ex.lost_peers), ex._drop_rng.bit_generator.state)
     stats = {k: v for k, v in vars(core.stats).items()
              if k not in ("rejected", "rejected_reasons", "out_of_range")}
     return pickle.dumps((d, stats))
@@ -812,8 +814,8 @@ def test_fuzz_node(ros_domain):
     from rclpy.parameter import Parameter
     from maslam_msgs_py.msg import Detection, MapState
     from maslam_msgs_py.srv import GetMap, GetReport, TakeTurn
-    from maslam_robot.conversions import map_from_msg, map_to_msg, reply_from_msg, request_from_msg
-    from maslam_robot.node import SlamRobotNode
+    from maslam_robot.ros.conversions import map_from_msg, map_to_msg, reply_from_msg, request_from_msg
+    from maslam_robot.ros.node import SlamRobotNode
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain)
@@ -863,7 +865,7 @@ def test_fuzz_node(ros_domain):
             try:
                 return reply_from_msg(served["response"] or GetMap.Response())
             except ValueError as exc:
-                twin_box[0]._reject(f"malformed reply from robot {rid}: {exc}")
+                twin_box[0].reject(f"malformed reply from robot {rid}: {exc}")
                 return MapReply(False, str(exc))
 
     twin_box = [None]
@@ -961,7 +963,7 @@ def test_fuzz_node(ros_domain):
             try:
                 t.handle_request(request_from_msg(req))
             except ValueError as exc:
-                t._reject(f"malformed request: {exc}")
+                t.reject(f"malformed request: {exc}")
             resp = call(get_map, req)
             COUNTS["node/requests/tried"] += 1
             if resp.reason.startswith(("rejected", "malformed")):

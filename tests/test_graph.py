@@ -8,7 +8,7 @@ import time
 
 from conftest import TOP, WORLDS
 
-from maslam_testbed.cli import executable, robot_command, write_params
+from maslam_testbed.ros.launcher import executable, robot_command, write_params
 from maslam_testbed.world import load_world
 
 # Names every rclpy node has; not ours to document.

@@ -10,8 +10,8 @@ import pytest
 from conftest import WORLDS
 from test_graph import expand, readme_table
 
-from maslam_testbed.cli import run_dds
-from maslam_testbed.recorder import summarize_mcap
+from maslam_testbed.ros.launcher import run_dds
+from maslam_testbed.recording import summarize_mcap
 from maslam_testbed.world import load_world
 
 ROUNDS = 15

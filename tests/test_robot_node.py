@@ -13,8 +13,8 @@ from maslam_msgs_py.msg import Detection, MapState
 from maslam_msgs_py.srv import GetMap, GetReport, TakeTurn
 from std_msgs.msg import Float64MultiArray
 
-from maslam_robot.conversions import map_from_msg
-from maslam_robot.node import SlamRobotNode
+from maslam_robot.ros.conversions import map_from_msg
+from maslam_robot.ros.node import SlamRobotNode
 
 
 @pytest.fixture

@@ -11,7 +11,8 @@ import pytest
 
 from conftest import WORLDS
 
-from maslam_testbed.cli import executable, run_dds, run_in_process_cmd
+from maslam_testbed.cli import run_in_process_cmd
+from maslam_testbed.ros.launcher import executable, run_dds
 from maslam_testbed.world import load_world
 
 ROUNDS = 40

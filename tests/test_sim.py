@@ -9,9 +9,10 @@ from shapely.geometry import Point
 
 from maslam_robot.models import MOVE, NONE, TURN, wrap_angle
 from maslam_robot.visibility import visibility_polygon
-from maslam_testbed import geometry
-from maslam_testbed.sim import (CONTACT_EPSILON, KIND_LANDMARK, KIND_ROBOT, Detection,
-                                MotionOutcome, Simulator)
+from maslam_robot import geometry
+from maslam_robot.entries import DETECTED_LANDMARK as KIND_LANDMARK
+from maslam_robot.entries import DETECTED_ROBOT as KIND_ROBOT
+from maslam_testbed.sim import CONTACT_EPSILON, Detection, MotionOutcome, Simulator
 from maslam_testbed.world import load_world, world_from_dict
 
 WORLDS = Path(__file__).resolve().parents[1] / "config" / "worlds"
@@ -378,7 +379,7 @@ def test_swept_disc_contact_against_sampling():
         u /= np.linalg.norm(u)
         t = geometry.swept_disc_contact_distance(p, u, rho, [cap])
         ts = np.linspace(0.0, min(t, 40.0), 2000)
-        dist = geometry.point_segment_distances(p + ts[:, None] * u, start[0], ends[0])
+        dist = geometry.point_segments_distance(p + ts[:, None] * u, start[0], ends[0])
         assert dist.min() >= radii[0] + rho - 1e-9  # no overlap before contact
         if math.isfinite(t):
             at = geometry.point_segment_distance(p + t * u, start[0], ends[0])

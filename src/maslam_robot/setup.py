@@ -5,7 +5,7 @@ package_name = "maslam_robot"
 setup(
     name=package_name,
     version="0.1.0",
-    packages=[package_name],
+    packages=[package_name, package_name + ".ros"],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
@@ -18,7 +18,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "slam_robot = maslam_robot.node:main",
+            "slam_robot = maslam_robot.ros.node:main",
         ],
     },
 )

@@ -5,7 +5,7 @@ package_name = "maslam_testbed"
 setup(
     name=package_name,
     version="0.1.0",
-    packages=[package_name],
+    packages=[package_name, package_name + ".ros"],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
@@ -18,9 +18,9 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "testbed = maslam_testbed.node:main",
+            "testbed = maslam_testbed.ros.node:main",
             "maslam = maslam_testbed.cli:main",
-            "recorder = maslam_testbed.recorder:main",
+            "recorder = maslam_testbed.ros.recorder:main",
         ],
     },
 )

@@ -10,7 +10,8 @@ A turn (paper 3.3.1), in the order the testbed drives it:
 2. own EKF update with the detections (landmarks; robot sightings become
    ``SIGHTING`` points, see :mod:`maslam_robot.entries`);
 3. map exchange with every neighbour: a hard request on first sight, else a
-   conditional one (:mod:`maslam_robot.exchange`);
+   conditional one (:class:`maslam_robot.exchange.MapExchange`, which also answers
+   other robots' requests between our turns);
 4. the fused map is recomputed (:mod:`maslam_robot.fusion`);
 5. one motion command (scripted, or exploration) and the EKF prediction for it.
 
@@ -34,12 +35,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import entries, validate
+from .coverage import Coverage, seen_area
 from .ekf import EkfSlam
-from .exchange import MapReply, MapRequest, is_new_for
-from .explore import (Coverage, choose_command, deserialise_pieces, position_sigma, seen_area,
-                      serialise_pieces, translate)
-from .fusion import GaussianMap, fuse, fuse_all, how_learned
+from .exchange import HeldMap, MapExchange, MapReply, MapRequest, Peers
+from .exploration import ExploreOptions, choose_command
+from .fusion import GaussianMap, fuse_all, how_learned
 from .models import MOVE, NONE, TURN, MotionNoise
+from .safety import position_sigma
 
 FUSION_POLICIES = ("exact", "naive", "none")
 
@@ -76,12 +78,6 @@ class RobotConfig:
 
 
 @dataclass
-class HeldMap:
-    map: GaussianMap
-    via: int  # robot that sent it to us (== map.robot_id when direct)
-
-
-@dataclass
 class Stats:
     hard: int = 0
     conditional: int = 0
@@ -107,14 +103,13 @@ class RobotCore:
                            gate_probability=config.gate_probability)
         self.round = -1
         self.neighbours: tuple = ()
-        self.held: dict = {}  # robot_id -> HeldMap (exact policy)
         self.seen_robots: set = set()
         self.last_sighting: dict = {}
         self.stats = Stats()
         self.on_reject = None  # callable(reason): the node logs every rejected input
-        self._drop_rng = np.random.default_rng([int(config.drop_seed), self.id])
+        self.exchange = MapExchange(self)
         self._command_index = 0
-        self._fused = None
+        self._fused = None  # cache of fused_map(); invalidate_fused() clears it
         self._anchors = {}
         self.origin_how: dict = {}
         self.path_in_own = [self.ekf.x[:3].copy()]
@@ -124,8 +119,19 @@ class RobotCore:
         self.robots_in_view: list = []
         self._before_predict = None  # pose block before the last prediction (to undo it)
         self._command_index_before = 0
-        self.lost_peers: set = set()
         self.coverage = Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
+        self.explore_options = ExploreOptions(
+            config.sensor_range, config.robot_radius, config.motion, config.arena_in_own,
+            step=config.explore_step, safety_sigmas=config.safety_sigmas)
+
+    @property
+    def held(self) -> dict:
+        """Latest own map of every other robot we hold: ``{robot: HeldMap}``."""
+        return self.exchange.held
+
+    @property
+    def lost_peers(self) -> set:
+        return self.exchange.lost_peers
 
     # ------------------------------------------------------------------ maps
     def own_map(self) -> GaussianMap:
@@ -135,11 +141,16 @@ class RobotCore:
                            np.asarray(e.shapes, dtype=float).reshape(-1, 3))
 
     def fused_map(self) -> GaussianMap:
+        """Own map fused with every held map (cached until something changes)."""
         if self._fused is None:
-            self._refuse()
+            self._rebuild_fused()
         return self._fused
 
-    def _refuse(self):
+    def invalidate_fused(self) -> None:
+        """Our state or a held map changed: the fused map is rebuilt when next asked for."""
+        self._fused = None
+
+    def _rebuild_fused(self):
         own = self.own_map()
         if self.config.fusion == "exact":
             self._fused, self._anchors = fuse_all(own, [h.map for h in self.held.values()])
@@ -156,7 +167,8 @@ class RobotCore:
                     self.origin_how.setdefault(-e, "sight")
 
     # ------------------------------------------------------------------ turn
-    def take_turn(self, round_: int, detections, neighbours, peers=None, previous_applied=True):
+    def take_turn(self, round_: int, detections, neighbours, peers: Peers | None = None,
+                  previous_applied: bool = True):
         """Run one turn; returns the motion command ``(kind, amount)``.
 
         ``previous_applied`` False says the testbed did not carry out our previous command
@@ -175,10 +187,10 @@ class RobotCore:
             detections, bad = validate.detections(detections, self.id, reach, self._known_kinds())
             neighbours, bad_nb = validate.neighbours(neighbours, self.id)
         except validate.InputError as exc:
-            self._reject(f"turn {round_!r}: {exc}")
+            self.reject(f"turn {round_!r}: {exc}")
             raise
         for reason in bad + bad_nb:
-            self._reject(f"turn {round_}: {reason}")
+            self.reject(f"turn {round_}: {reason}")
         self.round = round_
         self.neighbours = neighbours
         if previous_applied:  # our last prediction stands; nothing to undo any more
@@ -187,8 +199,8 @@ class RobotCore:
             self._undo_prediction()
         sightings = self._sense(detections)
         if self.config.fusion != "none" and peers is not None:
-            self._talk(peers, sightings)
-        self._fused = None
+            self.exchange.talk(peers, sightings)
+        self.invalidate_fused()
         self._add_own_view()
         kind, amount = self._decide()
         self._predict(kind, amount)
@@ -204,7 +216,7 @@ class RobotCore:
         self.robots_in_view = []  # (robot id, offset): obstacles for this turn's move
         for d in detections:
             z = np.array([float(d.dx), float(d.dy)])
-            if int(d.kind) == 1:  # a robot
+            if int(d.kind) == entries.DETECTED_ROBOT:
                 other = int(d.id)
                 self.robots_in_view.append((other, z))
                 if self.config.fusion == "none":
@@ -245,7 +257,7 @@ class RobotCore:
         for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
             if not entries.is_landmark_kind(k):
                 continue
-            s = slice(3 + 2 * i, 5 + 2 * i)
+            s = entries.entry_slice(i)
             r, hx, hy = M.shapes[i]
             obstacles.append((M.x[s].copy(), float(r), np.array([hx, hy])))
             covs.append(M.P[s, s])
@@ -263,14 +275,15 @@ class RobotCore:
                          bounds=self.config.arena_in_own)
         self.coverage.add_view(self.id, area)
 
-    def _reject(self, reason: str):
+    def reject(self, reason: str) -> None:
+        """Count and log an input refused (it changes nothing else)."""
         self.stats.rejected += 1
         if len(self.stats.rejected_reasons) < 100:
             self.stats.rejected_reasons.append(reason)
         if self.on_reject is not None:
             self.on_reject(reason)
 
-    def _check_kinds(self, M):
+    def check_kinds(self, M):
         """InputError if map M gives an entry another kind than the own or a held map."""
         conflicts = validate.kind_conflicts(M, self._known_kinds(skip_robot=int(M.robot_id)))
         if conflicts:
@@ -280,146 +293,16 @@ class RobotCore:
     def _known_kinds(self, skip_robot=None) -> dict:
         """{entry id: kind} of the own map and the held maps (but ``skip_robot``'s)."""
         return validate.known_kinds([(self.ekf.ids, self.ekf.kinds)] + [
-            (h.map.ids, h.map.kinds) for r, h in self.held.items() if r != skip_robot])
+            (h.map.ids, h.map.kinds) for r, h in self.exchange.held.items() if r != skip_robot])
 
     # ------------------------------------------------------------------ exchange
-    def _have(self) -> dict:
-        if self.config.fusion == "exact":
-            return {rid: (h.map.version, h.map.m) for rid, h in self.held.items()}
-        return {}
-
-    def _talk(self, peers, sightings):
-        for other in self.neighbours:
-            if other == self.id:
-                continue
-            sight = sightings.get(other)
-            hard = bool(sight and sight[1])
-            request = MapRequest(self.id, hard=hard,
-                                 sighting_round=sight[0] if sight else -1, have=self._have(),
-                                 coverage_since=self.coverage.received_version(other))
-            if hard:
-                self.stats.hard += 1
-            else:
-                self.stats.conditional += 1
-            reply = peers.request(other, request)
-            if reply is None:
-                self.stats.timeouts += 1
-                self.lost_peers.add(other)
-                continue
-            p_drop = self.config.drop_reply_probability
-            if p_drop > 0.0 and self._drop_rng.random() < p_drop:
-                self.stats.dropped += 1  # lost on the way: as a timeout, counted apart
-                self.lost_peers.add(other)
-                continue
-            self.lost_peers.discard(other)
-            self.stats.bytes_received += reply.payload_bytes()
-            if reply.answered:
-                self.stats.answered += 1
-                self.receive(other, reply)
-
-    def receive(self, sender: int, reply: MapReply):
-        """Take a reply in, checked first (:mod:`maslam_robot.validate`): a bad sender or
-        envelope refuses the whole reply, a bad map or bad coverage only itself (the rest
-        is used); whatever is refused is counted and changes nothing."""
-        try:
-            sender = validate.robot_id(sender, "sender", self.id)
-            if sender not in self.neighbours:
-                raise validate.InputError(f"robot {sender} is not in radio range")
-            maps = validate.reply_envelope(reply)
-        except validate.InputError as exc:
-            self._reject(f"reply from robot {sender!r}: {exc}")
-            return
-        checked = []
-        for i, M in enumerate(maps):
-            try:
-                validate.gaussian_map(M, self.id, self.round)
-                self._check_kinds(M)
-                checked.append(M)
-            except validate.InputError as exc:
-                self._reject(f"reply from robot {sender}, map {i}: {exc}")
-        per_robot = [int(M.robot_id) for M in checked]
-        for M in checked:
-            if per_robot.count(int(M.robot_id)) > 1:
-                self._reject(f"reply from robot {sender}: {per_robot.count(int(M.robot_id))} "
-                             f"maps of robot {M.robot_id}")
-                continue
-            try:  # again: an earlier map of this reply may have been taken in
-                self._check_kinds(M)
-            except validate.InputError as exc:
-                self._reject(f"reply from robot {sender}: {exc}")
-                continue
-            if self.config.fusion == "exact":
-                held = self.held.get(M.robot_id)
-                if held is None or M.version > held.map.version or (
-                        M.version == held.map.version and M.m > held.map.m):
-                    # Once heard first hand, a robot's map stays "direct" (for `how`).
-                    direct = sender == M.robot_id or (held is not None and held.via == M.robot_id)
-                    self.held[M.robot_id] = HeldMap(M.copy(), M.robot_id if direct else sender)
-            elif self.config.fusion == "naive":
-                result = fuse(self.own_map(), M)
-                if result is not None:
-                    F = result[0]
-                    self.ekf.set_state(F.x, F.P, F.ids.tolist(), F.kinds.tolist(), F.shapes)
-        self._fused = None
-        if reply.coverage is not None:
-            try:
-                validate.coverage(reply.coverage, reply.coverage_version)
-            except validate.InputError as exc:
-                self._reject(f"reply from robot {sender}: {exc}")
-            else:
-                self._receive_coverage(sender, reply)
-
-    def _receive_coverage(self, sender: int, reply: MapReply):
-        """Move the sender's pieces into our frame by its estimated origin; without one
-        yet, leave them (and our received version) for a later exchange."""
-        M = self.fused_map()
-        i = M.index().get(entries.origin_id(sender))
-        if i is None:
-            return
-        try:
-            pieces = deserialise_pieces(reply.coverage)
-        except ValueError as exc:
-            self._reject(f"coverage from robot {sender}: {exc}")
-            return
-        origin_in_own = M.x[3 + 2 * i: 5 + 2 * i]
-        for source, g in pieces:
-            self.coverage.merge_received(source, translate(g, origin_in_own),
-                                         reply.coverage_version, sender_id=sender)
-
+    def receive(self, sender: int, reply: MapReply) -> None:
+        """Take another robot's reply in (:meth:`MapExchange.receive`)."""
+        self.exchange.receive(sender, reply)
 
     def handle_request(self, request: MapRequest) -> MapReply:
-        """Answer another robot's request (hard or conditional). A bad request (see
-        :mod:`maslam_robot.validate`) is refused, counted, and changes nothing."""
-        try:
-            request = validate.request(request, self.id, self.neighbours, self.round)
-        except validate.OutOfRange as exc:
-            self.stats.out_of_range += 1
-            return MapReply(False, str(exc))
-        except validate.InputError as exc:
-            self._reject(f"map request: {exc}")
-            return MapReply(False, f"rejected: {exc}")
-        rid = request.requester_id
-        if self.config.fusion == "none":
-            return MapReply(False, "sharing disabled")
-        if request.sighting_round >= 0:
-            sid = entries.sighting_id(self.id, int(request.sighting_round), rid)
-            if self.ekf.index(sid) is None:
-                self.ekf.clone_position(sid, entries.SIGHTING)
-                self._fused = None
-        candidates = [self.own_map()]
-        if self.config.fusion == "exact":
-            candidates += [h.map for r, h in sorted(self.held.items()) if r != rid]
-        if request.hard or request.sighting_round >= 0:
-            maps = [M for M in candidates if M.robot_id != rid]
-        else:
-            maps = [M for M in candidates
-                    if M.robot_id != rid and is_new_for(M, request.have, self.config.resend_interval)]
-        version, pieces = self.coverage.pieces_for(rid, int(request.coverage_since))
-        if not maps and not pieces:
-            return MapReply(False, "nothing new")
-        reply = MapReply(True, "", maps, serialise_pieces(pieces) if pieces else None, version)
-        self.stats.bytes_sent += reply.payload_bytes()
-        return reply
+        """Answer another robot's map request (:meth:`MapExchange.answer`)."""
+        return self.exchange.answer(request)
 
     # ------------------------------------------------------------------ control
     def end_of_run(self, previous_applied: bool = True):
@@ -447,7 +330,7 @@ class RobotCore:
         self._command_index = command_index
         self.path_in_own.pop()
         self.stats.unapplied_undone += 1
-        self._fused = None
+        self.invalidate_fused()
 
     def _decide(self):
         self._command_index_before = self._command_index
@@ -477,13 +360,10 @@ class RobotCore:
         P_pose = M.P[:3, :3].copy()
         P_pose[:2, :2] += self.config.explore_step ** 2 * max(P_pose[2, 2], 0.0) * np.eye(2)
         return choose_command(M.x[:3], P_pose, obstacles, covs, self.coverage.union(),
-                              self.config.sensor_range, self.config.robot_radius,
-                              self.config.motion, self.config.arena_in_own,
-                              step=self.config.explore_step,
-                              safety_sigmas=self.config.safety_sigmas)
+                              self.explore_options)
 
     def _predict(self, kind, amount):
-        self._fused = None  # the fused map holds our pose: it is stale once we move
+        self.invalidate_fused()  # the fused map holds our pose: it is stale once we move
         # Prediction changes only the pose rows/columns: keep them to undo it, O(n).
         self._before_predict = (self.ekf.x[:3].copy(), self.ekf.P[:3, :].copy(),
                                 self._command_index_before)

@@ -94,8 +94,8 @@ from scipy.stats import chi2
 
 from . import entries, models
 
-POSE_DIM = 3  # x_r, y_r, phi_r
-POINT_DIM = 2  # every entry is a 2-D point
+POSE_DIM = entries.POSE_DIM  # x_r, y_r, phi_r
+POINT_DIM = entries.POINT_DIM  # every entry is a 2-D point
 
 # Relative tolerance for "P is symmetric" (check_covariance, set_state).
 SYMMETRY_RTOL = 1e-9
@@ -333,8 +333,9 @@ class EkfSlam:
         Hs = np.zeros((k_acc, POINT_DIM, state_cols.shape[0]))
         a = np.arange(k_acc)
         Hs[:, [0, 1], [0, 1]] = -1.0  # -I on (x_r, y_r)
-        Hs[a, 0, 2 + 2 * where] = 1.0  # +I on the entry's columns
-        Hs[a, 1, 3 + 2 * where] = 1.0
+        # +I on the entry's columns: after the 2 robot columns, POINT_DIM per entry
+        Hs[a, 0, 2 + POINT_DIM * where] = 1.0
+        Hs[a, 1, 3 + POINT_DIM * where] = 1.0
         Hs = Hs.reshape(POINT_DIM * k_acc, -1)
         R = np.zeros((k_acc, POINT_DIM, k_acc, POINT_DIM))  # block diagonal: independent detections
         R[a, :, a, :] = Rs[accepted]
@@ -495,7 +496,7 @@ class EkfSlam:
         m = ids.shape[0]
         kinds = _as_kinds(kinds, m)
         shapes = _as_shapes(shapes, m)
-        n = POSE_DIM + POINT_DIM * m
+        n = entries.state_dim(m)
         if x.shape[0] != n:
             raise ValueError(f"set_state: x has {x.shape[0]} elements, expected 3 + 2 * {m} ids = {n}")
         if P.shape != (n, n):

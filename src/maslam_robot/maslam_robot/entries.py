@@ -13,8 +13,44 @@ A state is ``x = [x_r, y_r, phi_r, p_1, p_2, ...]``: the robot pose, then 2-D po
   that see r in the same round may see it at two places (r may move between their
   turns), and each must be tied to its own clone.
 
-Kind numbers match ``maslam_msgs_py/msg/MapState``.
+The layout of a state is named once here (:data:`POSE_DIM`, :func:`entry_slice`, ...),
+and so are the kind numbers, on the Python side: entry kinds match the ``KIND_*``
+constants of ``maslam_msgs_py/msg/MapState``, detection kinds those of
+``maslam_msgs_py/msg/Detection`` (``tests/test_structure.py`` ties them together).
 """
+from __future__ import annotations
+
+POSE_DIM = 3  # x, y, phi
+POINT_DIM = 2  # every entry is a 2-D point
+
+
+def state_dim(m: int) -> int:
+    """Length of a state with ``m`` entries."""
+    return POSE_DIM + POINT_DIM * int(m)
+
+
+def entry_start(i: int) -> int:
+    """Index in the state of entry ``i``'s x coordinate."""
+    return POSE_DIM + POINT_DIM * int(i)
+
+
+def entry_slice(i: int) -> slice:
+    """Where entry ``i`` lives in the state: ``x[entry_slice(i)]`` is its (x, y)."""
+    s = entry_start(i)
+    return slice(s, s + POINT_DIM)
+
+
+def entry_columns(i: int) -> list:
+    """The two state indices of entry ``i``, as a list (for fancy indexing)."""
+    s = entry_start(i)
+    return [s, s + 1]
+
+
+# Kinds of detections (maslam_msgs_py/msg/Detection).
+DETECTED_LANDMARK = 0
+DETECTED_ROBOT = 1
+
+# Kinds of entries (maslam_msgs_py/msg/MapState).
 LANDMARK = 0
 UNIQUE_LANDMARK = 1
 ORIGIN = 2

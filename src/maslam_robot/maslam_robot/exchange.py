@@ -3,21 +3,38 @@
 A robot asks a robot in radio range for maps with a :class:`MapRequest`:
 
 - ``hard``: always answered (sent on first sight of the other robot);
-- conditional: answered only if the responder holds a map that is *new for the asker*:
-  one the asker does not hold, holds with fewer entries, or holds at a version at least
-  ``resend_interval`` rounds older. The asker says what it holds (``have``), so the
-  rule survives lost replies, and a map never goes back to the robot that built it.
+- conditional: answered only if the responder holds a map that is *new for the asker*
+  (:func:`is_new_for`): one the asker does not hold, holds with fewer entries, or holds
+  at a version at least ``resend_interval`` rounds older. The asker says what it holds
+  (``have``), so the rule survives lost replies, and a map never goes back to the robot
+  that built it.
 
 ``sighting_round >= 0`` says "I see you in this round": the responder clones its own
 position under :func:`maslam_robot.entries.sighting_id` so both maps share that point.
 
-The ROS adapter (``maslam_robot.node``) turns these into ``maslam_msgs_py/srv/GetMap``.
+:class:`MapExchange` is one robot's side of the protocol: it asks its neighbours
+(:meth:`MapExchange.talk`), takes replies in (:meth:`MapExchange.receive`, every input
+checked by :mod:`maslam_robot.validate`) and answers requests
+(:meth:`MapExchange.answer`). It holds the latest copy of every other robot's own map
+(``held``, fusion policy ``exact``) and reaches the rest of the robot through its
+:class:`~maslam_robot.core.RobotCore`. Peers are anything with a ``request`` method
+(:class:`Peers`): ROS service clients in the node, direct calls in-process.
+
+The ROS adapter (``maslam_robot.ros``) turns these into ``maslam_msgs_py/srv/GetMap``.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Dict, List, Optional, Protocol, Set, Tuple
 
-from .fusion import GaussianMap
+import numpy as np
+
+from . import entries, validate
+from .coverage import PackedPieces, deserialise_pieces, serialise_pieces, translate
+from .fusion import GaussianMap, fuse
+
+if TYPE_CHECKING:  # the core owns the exchange; imported for types only
+    from .core import RobotCore
 
 
 @dataclass
@@ -25,7 +42,7 @@ class MapRequest:
     requester_id: int
     hard: bool = False
     sighting_round: int = -1
-    have: dict = field(default_factory=dict)  # robot_id -> (version, entry count)
+    have: Dict[int, Tuple[int, int]] = field(default_factory=dict)  # robot -> (version, entries)
     coverage_since: int = -1  # responder's coverage version the requester holds
 
 
@@ -33,8 +50,8 @@ class MapRequest:
 class MapReply:
     answered: bool
     reason: str = ""
-    maps: list = field(default_factory=list)  # of GaussianMap; responder's own first
-    coverage: object = None  # explore.PackedPieces (wire format), responder's frame
+    maps: List[GaussianMap] = field(default_factory=list)  # responder's own first
+    coverage: Optional[PackedPieces] = None  # wire format, responder's frame
     coverage_version: int = -1
 
     def payload_bytes(self) -> int:
@@ -45,6 +62,20 @@ class MapReply:
         return 8 + cov + sum(M.payload_bytes() for M in self.maps)
 
 
+class Peers(Protocol):
+    """The robots in radio range, as the exchange reaches them."""
+
+    def request(self, target: int, request: MapRequest) -> Optional[MapReply]:
+        """``target``'s reply, or None when it did not answer in time."""
+        ...
+
+
+@dataclass
+class HeldMap:
+    map: GaussianMap
+    via: int  # robot that sent it to us (== map.robot_id when direct)
+
+
 def is_new_for(M: GaussianMap, have: dict, resend_interval: int) -> bool:
     """Conditional-request rule: does the asker need this map?"""
     held = have.get(int(M.robot_id))
@@ -52,3 +83,161 @@ def is_new_for(M: GaussianMap, have: dict, resend_interval: int) -> bool:
         return True
     version, count = held
     return M.m > count or M.version - version >= resend_interval
+
+
+class MapExchange:
+    """One robot's side of the exchange protocol (see the module docstring)."""
+
+    def __init__(self, robot: "RobotCore"):
+        self.robot = robot
+        self.held: Dict[int, HeldMap] = {}  # robot_id -> latest own map of that robot
+        self.lost_peers: Set[int] = set()
+        config = robot.config
+        self._drop_rng = np.random.default_rng([int(config.drop_seed), robot.id])
+
+    def have(self) -> dict:
+        """What we hold, as a request says it: ``{robot: (version, entries)}``."""
+        if self.robot.config.fusion == "exact":
+            return {rid: (h.map.version, h.map.m) for rid, h in self.held.items()}
+        return {}
+
+    # ------------------------------------------------------------ asking
+    def talk(self, peers: Peers, sightings: dict) -> None:
+        """Ask every neighbour (hard on first sight, else conditional); take replies in.
+
+        ``sightings``: ``{robot: (round, first sight)}`` of this turn's sightings."""
+        robot, stats = self.robot, self.robot.stats
+        for other in robot.neighbours:
+            if other == robot.id:
+                continue
+            sight = sightings.get(other)
+            hard = bool(sight and sight[1])
+            request = MapRequest(robot.id, hard=hard,
+                                 sighting_round=sight[0] if sight else -1, have=self.have(),
+                                 coverage_since=robot.coverage.received_version(other))
+            if hard:
+                stats.hard += 1
+            else:
+                stats.conditional += 1
+            reply = peers.request(other, request)
+            if reply is None:
+                stats.timeouts += 1
+                self.lost_peers.add(other)
+                continue
+            p_drop = robot.config.drop_reply_probability
+            if p_drop > 0.0 and self._drop_rng.random() < p_drop:
+                stats.dropped += 1  # lost on the way: as a timeout, counted apart
+                self.lost_peers.add(other)
+                continue
+            self.lost_peers.discard(other)
+            stats.bytes_received += reply.payload_bytes()
+            if reply.answered:
+                stats.answered += 1
+                self.receive(other, reply)
+
+    def receive(self, sender: int, reply: MapReply) -> None:
+        """Take a reply in, checked first (:mod:`maslam_robot.validate`): a bad sender or
+        envelope refuses the whole reply, a bad map or bad coverage only itself (the rest
+        is used); whatever is refused is counted and changes nothing."""
+        robot = self.robot
+        try:
+            sender = validate.robot_id(sender, "sender", robot.id)
+            if sender not in robot.neighbours:
+                raise validate.InputError(f"robot {sender} is not in radio range")
+            maps = validate.reply_envelope(reply)
+        except validate.InputError as exc:
+            robot.reject(f"reply from robot {sender!r}: {exc}")
+            return
+        checked = []
+        for i, M in enumerate(maps):
+            try:
+                validate.gaussian_map(M, robot.id, robot.round)
+                robot.check_kinds(M)
+                checked.append(M)
+            except validate.InputError as exc:
+                robot.reject(f"reply from robot {sender}, map {i}: {exc}")
+        per_robot = [int(M.robot_id) for M in checked]
+        for M in checked:
+            if per_robot.count(int(M.robot_id)) > 1:
+                robot.reject(f"reply from robot {sender}: {per_robot.count(int(M.robot_id))} "
+                             f"maps of robot {M.robot_id}")
+                continue
+            try:  # again: an earlier map of this reply may have been taken in
+                robot.check_kinds(M)
+            except validate.InputError as exc:
+                robot.reject(f"reply from robot {sender}: {exc}")
+                continue
+            if robot.config.fusion == "exact":
+                held = self.held.get(M.robot_id)
+                if held is None or M.version > held.map.version or (
+                        M.version == held.map.version and M.m > held.map.m):
+                    # Once heard first hand, a robot's map stays "direct" (for `how`).
+                    direct = sender == M.robot_id or (held is not None and held.via == M.robot_id)
+                    self.held[M.robot_id] = HeldMap(M.copy(), M.robot_id if direct else sender)
+            elif robot.config.fusion == "naive":
+                result = fuse(robot.own_map(), M)
+                if result is not None:
+                    F = result[0]
+                    robot.ekf.set_state(F.x, F.P, F.ids.tolist(), F.kinds.tolist(), F.shapes)
+        robot.invalidate_fused()
+        if reply.coverage is not None:
+            try:
+                validate.coverage(reply.coverage, reply.coverage_version)
+            except validate.InputError as exc:
+                robot.reject(f"reply from robot {sender}: {exc}")
+            else:
+                self._receive_coverage(sender, reply)
+
+    def _receive_coverage(self, sender: int, reply: MapReply) -> None:
+        """Move the sender's pieces into our frame by its estimated origin; without one
+        yet, leave them (and our received version) for a later exchange."""
+        robot = self.robot
+        M = robot.fused_map()
+        i = M.index().get(entries.origin_id(sender))
+        if i is None:
+            return
+        try:
+            pieces = deserialise_pieces(reply.coverage)
+        except ValueError as exc:
+            robot.reject(f"coverage from robot {sender}: {exc}")
+            return
+        origin_in_own = M.x[entries.entry_slice(i)]
+        for source, g in pieces:
+            robot.coverage.merge_received(source, translate(g, origin_in_own),
+                                          reply.coverage_version, sender_id=sender)
+
+    # ------------------------------------------------------------ answering
+    def answer(self, request: MapRequest) -> MapReply:
+        """Answer another robot's request (hard or conditional). A bad request (see
+        :mod:`maslam_robot.validate`) is refused, counted, and changes nothing."""
+        robot = self.robot
+        try:
+            request = validate.request(request, robot.id, robot.neighbours, robot.round)
+        except validate.OutOfRange as exc:
+            robot.stats.out_of_range += 1
+            return MapReply(False, str(exc))
+        except validate.InputError as exc:
+            robot.reject(f"map request: {exc}")
+            return MapReply(False, f"rejected: {exc}")
+        rid = request.requester_id
+        if robot.config.fusion == "none":
+            return MapReply(False, "sharing disabled")
+        if request.sighting_round >= 0:
+            sid = entries.sighting_id(robot.id, int(request.sighting_round), rid)
+            if robot.ekf.index(sid) is None:
+                robot.ekf.clone_position(sid, entries.SIGHTING)
+                robot.invalidate_fused()
+        candidates = [robot.own_map()]
+        if robot.config.fusion == "exact":
+            candidates += [h.map for r, h in sorted(self.held.items()) if r != rid]
+        if request.hard or request.sighting_round >= 0:
+            maps = [M for M in candidates if M.robot_id != rid]
+        else:
+            maps = [M for M in candidates
+                    if M.robot_id != rid and is_new_for(M, request.have, robot.config.resend_interval)]
+        version, pieces = robot.coverage.pieces_for(rid, int(request.coverage_since))
+        if not maps and not pieces:
+            return MapReply(False, "nothing new")
+        reply = MapReply(True, "", maps, serialise_pieces(pieces) if pieces else None, version)
+        robot.stats.bytes_sent += reply.payload_bytes()
+        return reply

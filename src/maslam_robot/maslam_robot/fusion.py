@@ -85,18 +85,18 @@ class GaussianMap:
 
     @property
     def n(self) -> int:
-        return 3 + 2 * len(self.ids)
+        return entries.state_dim(len(self.ids))
 
     def index(self) -> dict:
         return {int(e): i for i, e in enumerate(self.ids)}
 
     def point(self, entry_id: int) -> np.ndarray:
         i = self.index()[int(entry_id)]
-        return self.x[3 + 2 * i: 5 + 2 * i]
+        return self.x[entries.entry_slice(i)]
 
     def block(self, entry_id: int) -> np.ndarray:
         i = self.index()[int(entry_id)]
-        s = slice(3 + 2 * i, 5 + 2 * i)
+        s = entries.entry_slice(i)
         return self.P[s, s]
 
     def copy(self) -> "GaussianMap":
@@ -155,8 +155,8 @@ def choose_anchor(F: GaussianMap, M: GaussianMap, allowed=ANCHOR_KINDS):
         i = f_index.get(e)
         if i is None or k not in allowed or F.kinds[i] != k:
             continue
-        s_f = slice(3 + 2 * i, 5 + 2 * i)
-        s_m = slice(3 + 2 * j, 5 + 2 * j)
+        s_f = entries.entry_slice(i)
+        s_m = entries.entry_slice(j)
         spread = float(np.trace(F.P[s_f, s_f]) + np.trace(M.P[s_m, s_m]))
         key = (_ANCHOR_PRIORITY[k], spread, e)
         if best is None or key < best[0]:
@@ -199,7 +199,7 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
     P_Z[nF:, nF:] = M.P[3:, 3:]
 
     def col_f(i):  # column of F's entry i in Z
-        return 3 + 2 * i
+        return entries.entry_start(i)
 
     def col_y(j):  # column of b's entry j in Z
         return nF + 2 * j

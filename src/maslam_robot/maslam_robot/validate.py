@@ -163,9 +163,9 @@ def detection(d, own_id: int, reach: float, kinds: dict) -> Detection:
         raw = [getattr(d, f) for f in Detection._fields]
     except AttributeError as exc:
         raise InputError(f"not a detection ({exc})") from None
-    kind = integer(raw[0], "detection kind", 0, 1)
-    what = "robot" if kind == 1 else "landmark"
-    if kind == 1:
+    kind = integer(raw[0], "detection kind", entries.DETECTED_LANDMARK, entries.DETECTED_ROBOT)
+    what = "robot" if kind == entries.DETECTED_ROBOT else "landmark"
+    if kind == entries.DETECTED_ROBOT:
         oid = robot_id(raw[1], "detected robot id", own_id)
     else:
         oid = integer(raw[1], "landmark id", 1, MAX_LANDMARK_ID)
@@ -179,7 +179,7 @@ def detection(d, own_id: int, reach: float, kinds: dict) -> Detection:
     radius = real(raw[5], f"{name}: radius", 0.0, MAX_SIZE)
     hx = real(raw[6], f"{name}: half_extent_x", -MAX_SIZE, MAX_SIZE)
     hy = real(raw[7], f"{name}: half_extent_y", -MAX_SIZE, MAX_SIZE)
-    if kind == 1:
+    if kind == entries.DETECTED_ROBOT:
         if unique:
             raise InputError(f"{name}: a robot is not a unique landmark")
         if hx != 0.0 or hy != 0.0:

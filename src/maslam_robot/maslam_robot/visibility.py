@@ -49,6 +49,8 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
+from .geometry import closest_points_on_segments, obstacle_arrays, point_segments_distance
+
 # Circle polygonisation: at most 2 pi / CIRCLE_SEGMENTS between vertices.
 CIRCLE_SEGMENTS = 64
 _FAR_POINTS = 7  # far arc of a shadow: span < pi, so <= 30 degrees apart
@@ -62,41 +64,9 @@ __all__ = [
     "CIRCLE_SEGMENTS",
     "visibility_polygon",
     "visibility_polygons",
-    "obstacle_arrays",
     "obstacle_polygons",
     "polygonal",
 ]
-
-
-def obstacle_arrays(obstacles, grow=None):
-    """Obstacles as capsules: endpoints ``A``, ``B`` (n, 2) and radii ``r`` (n,).
-
-    ``obstacles``: sequence of ``(point_xy, radius, half_extent_xy)`` or a tuple
-    ``(A, B, r)`` already returned by this function (then only ``grow`` is applied).
-    ``grow``: None, a scalar, or one extra radius per obstacle (>= 0).
-    """
-    if isinstance(obstacles, tuple) and len(obstacles) == 3 and isinstance(obstacles[0], np.ndarray) \
-            and obstacles[0].ndim == 2:
-        A, B, r = (np.array(a, dtype=float) for a in obstacles)
-    else:
-        n = len(obstacles)
-        A = np.empty((n, 2))
-        B = np.empty((n, 2))
-        r = np.empty(n)
-        for i, (point, radius, half_extent) in enumerate(obstacles):
-            p = np.asarray(point, dtype=float).reshape(2)
-            h = np.asarray(half_extent, dtype=float).reshape(2)
-            A[i] = p - h
-            B[i] = p + h
-            r[i] = float(radius)
-    if np.any(r < 0.0):
-        raise ValueError("obstacle radii must be >= 0")
-    if grow is not None:
-        g = np.broadcast_to(np.asarray(grow, dtype=float), r.shape)
-        if np.any(g < 0.0):
-            raise ValueError("grow must be >= 0")
-        r = r + g
-    return A, B, r
 
 
 def obstacle_polygons(obstacles, grow=None) -> list:
@@ -123,16 +93,6 @@ def polygonal(geometry: BaseGeometry) -> BaseGeometry:
     if not parts:
         return Polygon()
     return parts[0] if len(parts) == 1 else MultiPolygon(parts)
-
-
-def _segment_closest(o, A, B):
-    """Closest points of segments A-B (n, 2) to points o (n, 2) and the distances."""
-    AB = B - A
-    L2 = np.einsum("ij,ij->i", AB, AB)
-    t = np.where(L2 > 0.0, np.einsum("ij,ij->i", o - A, AB) / np.where(L2 > 0.0, L2, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    Q = A + t[:, None] * AB
-    return Q, np.hypot(*(o - Q).T)
 
 
 def _near_arc_points(o, C, r, k):
@@ -167,7 +127,7 @@ def _shadow_hulls(o, A, B, r, far, k):
     if n == 0:
         return np.empty(0, dtype=object)
     near = np.concatenate([_near_arc_points(o, A, r, k), _near_arc_points(o, B, r, k)], axis=1)
-    Q, _ = _segment_closest(o, A, B)
+    Q = closest_points_on_segments(o, A, B)
     ref = np.arctan2(Q[:, 1] - o[:, 1], Q[:, 0] - o[:, 0])
     rel = np.arctan2(near[..., 1] - o[:, None, 1], near[..., 0] - o[:, None, 0]) - ref[:, None]
     rel = (rel + math.pi) % (2.0 * math.pi) - math.pi  # the obstacle subtends < pi around ref
@@ -228,7 +188,7 @@ def visibility_polygons(origins_xy, sensor_range: float, obstacles, bounds=None,
     oi, ki = oi.ravel(), ki.ravel()
     o = origins[oi]
     Ap, Bp, rp = A[ki], B[ki], r.ravel()
-    _, dist = _segment_closest(o, Ap, Bp)
+    dist = point_segments_distance(o, Ap, Bp)
     inside = (dist < rp) | (dist <= _INSIDE_EPS)
     blind = np.zeros(m, dtype=bool)
     blind[oi[inside]] = True

@@ -38,7 +38,7 @@ def _map_of(msg):
     kinds = _array(msg.kinds, np.uint8)
     P = _array(msg.covariance, np.float64)
     n = x.size
-    if n != 3 + 2 * ids.size or kinds.size != ids.size or P.size != n * n:
+    if n != entries.state_dim(ids.size) or kinds.size != ids.size or P.size != n * n:
         raise ValueError(f"inconsistent MapState: {n} values, {ids.size} ids, {P.size} covariance")
     return x, P.reshape(n, n), ids, kinds
 
@@ -184,7 +184,7 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
                 for i, kind in enumerate(kinds.tolist()):
                     if kind == entries.SIGHTING:
                         continue
-                    sl = slice(3 + 2 * i, 5 + 2 * i)
+                    sl = entries.entry_slice(i)
                     centre = x[sl] + s
                     ell = _ellipse_points(centre, P[sl, sl], k=CHI2_2DOF_95, n=32)
                     if kind == entries.ORIGIN:

@@ -13,21 +13,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import json
 import pathlib
-import signal
 import subprocess
 import sys
 import time
 
-import yaml
-
-TOP = pathlib.Path(os.environ.get("MASLAM_TOP", pathlib.Path.cwd()))
+from .ros.launcher import TOP, LaunchError
 
 
-class UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
+class CommandLineParser(argparse.ArgumentParser):
     def error(self, message):  # exit 2 with one line, no traceback, as argparse does
         self.print_usage(sys.stderr)
         self.exit(2, f"maslam: error: {message}\n")
@@ -51,19 +44,6 @@ _nonneg_int = _checked(int, lambda v: v >= 0, "an integer >= 0")
 _fraction = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
 
 
-def executable(package: str, name: str) -> str:
-    """Resolve an executable the way ``ros2 run`` does: ament index prefix, lib/<pkg>/<exe>."""
-    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
-    try:
-        prefix = get_package_prefix(package)
-    except PackageNotFoundError:
-        raise UsageError(f"package {package!r} not found: is install/setup.bash sourced?")
-    path = pathlib.Path(prefix) / "lib" / package / name
-    if not os.access(path, os.X_OK):
-        raise UsageError(f"executable {path} not found")
-    return str(path)
-
-
 def fusion_overrides(args) -> dict:
     fusion = "none" if getattr(args, "no_share", False) else args.fusion
     return {"fusion": fusion}
@@ -72,106 +52,6 @@ def fusion_overrides(args) -> dict:
 def load(world_path):
     from .world import load_world
     return load_world(world_path)
-
-
-def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: int,
-                 progress: bool = True, coverage_stop: float = 1.0, per_robot: dict | None = None):
-    """Parameter files of a run; ``per_robot[id]`` overrides one robot's parameters."""
-    from .runner import robot_parameters
-    pdir = out / "params"
-    pdir.mkdir(parents=True, exist_ok=True)
-    robots = {f"/robot{spec.id}/slam_robot": {"ros__parameters": robot_parameters(
-        world, spec, {**(overrides or {}), **(per_robot or {}).get(spec.id, {})})}
-        for spec in world.robots}
-    (pdir / "robots.yaml").write_text(yaml.safe_dump(robots, sort_keys=True))
-    testbed = {"/testbed": {"ros__parameters": {
-        "world_file": str(pathlib.Path(world.path).resolve()), "seed": int(seed),
-        "rounds": int(rounds), "out_dir": str(out.resolve()), "progress": bool(progress),
-        "coverage_stop": float(coverage_stop)}}}
-    (pdir / "testbed.yaml").write_text(yaml.safe_dump(testbed, sort_keys=True))
-    return pdir
-
-
-def robot_command(world_spec, pdir: pathlib.Path, extra_args=()) -> list:
-    """Command line of one robot process: ``ros2 run``'s executable, its namespace, the
-    default parameters and the per-run file (later files override earlier ones)."""
-    cmd = [executable("maslam_robot", "slam_robot"), "--ros-args", "-r",
-           f"__ns:=/robot{world_spec.id}"]
-    defaults = TOP / "config" / "robot.yaml"
-    if defaults.exists():
-        cmd += ["--params-file", str(defaults)]
-    return cmd + ["--params-file", str(pdir / "robots.yaml")] + list(extra_args)
-
-
-def start_robots(world, pdir: pathlib.Path, logs: pathlib.Path, extra_args=()) -> dict:
-    """One process per robot, output to ``logs/robot<id>.log``; ``{id: Popen}``."""
-    robots = {}
-    for spec in world.robots:
-        with open(logs / f"robot{spec.id}.log", "w") as log:
-            robots[spec.id] = subprocess.Popen(robot_command(spec, pdir, extra_args),
-                                               stdout=log, stderr=subprocess.STDOUT)
-    return robots
-
-
-def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
-            robot_extra_args=None, record: bool = True, coverage_stop: float = 1.0) -> dict:
-    """One process for the testbed and one per robot, over DDS. Returns the summary.
-
-    With ``record`` a recorder process, subscribed before the others start, writes every
-    topic of the run to ``<out>/run.mcap``, animated afterwards as ``<out>/run.gif``."""
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    out.mkdir(parents=True, exist_ok=True)
-    pdir = write_params(out, world, overrides, seed, rounds, progress, coverage_stop)
-    testbed_exe = executable("maslam_testbed", "testbed")
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    recorder, mcap_path = None, out / "run.mcap"
-    if record:
-        from .recorder import start_recorder
-        try:
-            recorder = start_recorder(executable("maslam_testbed", "recorder"), mcap_path,
-                                      [spec.id for spec in world.robots], pdir,
-                                      logs / "recorder.log")
-        except RuntimeError as exc:
-            raise UsageError(str(exc))
-    robots = []
-    try:
-        robots = list(start_robots(world, pdir, logs, robot_extra_args or ()).values())
-        if recorder is not None:
-            # A message published before the recorder has matched its publisher is lost:
-            # the robots publish from their first turn on, so the testbed, which gives
-            # the turns, starts only once the recorder has seen every robot's topics.
-            from .recorder import robot_published_topics
-            if not recorder.wait_matched(robot_published_topics(world.robot_ids), 60.0):
-                print("maslam: the recorder has not seen every robot's topics; the recording "
-                      "may miss their first messages", file=sys.stderr)
-        tb_log = open(logs / "testbed.log", "w")
-        testbed = subprocess.Popen(
-            [testbed_exe, "--ros-args", "--params-file", str(pdir / "testbed.yaml")],
-            stdout=tb_log, stderr=None if progress else tb_log)
-        code = testbed.wait()
-    finally:
-        for p in robots:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + 10
-        for p in robots:
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-        if recorder is not None:
-            recorder_code = recorder.stop()
-    if code != 0:
-        raise UsageError(f"testbed exited with status {code}; see {logs}/testbed.log")
-    if recorder is not None:
-        if recorder_code != 0:
-            print(f"maslam: the recorder exited with status {recorder_code}; see "
-                  f"{logs}/recorder.log", file=sys.stderr)
-        else:
-            from .animate import write_run_animation
-            write_run_animation(mcap_path, world, out / "run.gif")
-    return json.loads((out / "summary.json").read_text())
 
 
 def run_in_process_cmd(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
@@ -190,53 +70,6 @@ def run_in_process_cmd(world, seed, rounds, out: pathlib.Path, overrides: dict, 
     return summary
 
 
-class DdsProcesses:
-    """The processes of a DDS run started by :func:`start_dds` (for fault tests)."""
-
-    def __init__(self, testbed, robots: dict, logs: pathlib.Path):
-        self.testbed, self.robots, self.logs = testbed, robots, logs
-
-    def stop(self, timeout: float = 10.0) -> dict:
-        """SIGINT every live process, SIGKILL what is left after ``timeout``; exit codes."""
-        procs = {"testbed": self.testbed, **{f"robot{r}": p for r, p in self.robots.items()}}
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + timeout
-        for p in procs.values():
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        return {name: p.returncode for name, p in procs.items()}
-
-
-def start_dds(world, seed, rounds, out: pathlib.Path, overrides: dict,
-              testbed_params: dict | None = None, per_robot: dict | None = None) -> DdsProcesses:
-    """Start the processes of a DDS run as :func:`run_dds` does, without waiting for them.
-
-    ``testbed_params`` (e.g. ``turn_timeout``) go to the testbed in a second parameter
-    file. The caller waits, kills, stops (:meth:`DdsProcesses.stop`) and reads
-    ``<out>/summary.json``; no recording.
-    """
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    out.mkdir(parents=True, exist_ok=True)
-    pdir = write_params(out, world, overrides, seed, rounds, progress=False, per_robot=per_robot)
-    extra = pdir / "testbed_extra.yaml"
-    extra.write_text(yaml.safe_dump({"/testbed": {"ros__parameters": dict(testbed_params or {})}}))
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    robots = start_robots(world, pdir, logs)
-    cmd = [executable("maslam_testbed", "testbed"), "--ros-args", "--params-file",
-           str(pdir / "testbed.yaml")]
-    if testbed_params:
-        cmd += ["--params-file", str(extra)]
-    with open(logs / "testbed.log", "w") as log:
-        testbed = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    return DdsProcesses(testbed, robots, logs)
-
-
 def cmd_run(args):
     from .outputs import format_table
     world = load(args.world)
@@ -249,6 +82,7 @@ def cmd_run(args):
         summary = run_in_process_cmd(world, args.seed, args.rounds, out, overrides,
                                      coverage_stop=args.coverage_stop)
     else:
+        from .ros.launcher import run_dds
         summary = run_dds(world, args.seed, args.rounds, out, overrides,
                           coverage_stop=args.coverage_stop, record=not args.no_record)
     print(format_table(summary))
@@ -307,8 +141,8 @@ def cmd_test(args):
 
 
 def build_parser():
-    p = _Parser(prog="maslam", description="MASLAM: multi-robot EKF-SLAM on ROS 2 Jazzy.")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    p = CommandLineParser(prog="maslam", description="MASLAM: multi-robot EKF-SLAM on ROS 2 Jazzy.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandLineParser)
     sub.required = True
 
     def fusion_flags(sp):
@@ -364,7 +198,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (WorldError, UsageError) as exc:
+    except (WorldError, LaunchError) as exc:
         print(f"maslam: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -49,7 +49,7 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
         truth = truth_of_entry(e, k, world, sighting_truth)
         if truth is None:
             continue
-        cols = [3 + 2 * i, 4 + 2 * i]
+        cols = entries.entry_columns(i)
         err = M.x[cols] - (truth - start)
         if entries.is_landmark_kind(k):
             lm_cols += cols

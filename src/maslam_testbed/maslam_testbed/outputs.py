@@ -95,7 +95,7 @@ def plot_map(path, world, loop, results: dict):
         for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
             if k == entries.SIGHTING:
                 continue
-            s = slice(3 + 2 * i, 5 + 2 * i)
+            s = entries.entry_slice(i)
             center = M.x[s] + start
             pts = _ellipse_points(center, M.P[s, s])
             style = "-" if k != entries.ORIGIN else ":"

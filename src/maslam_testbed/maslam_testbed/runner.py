@@ -11,13 +11,12 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 
-
 from maslam_robot import entries
 from maslam_robot.core import RobotCore
 from maslam_robot.models import NONE
 from maslam_robot.params import config_from_params, commands_to_params
 
-from .coverage import TrueCoverage
+from .true_coverage import TrueCoverage
 from .metrics import evaluate
 from .sim import Simulator
 
@@ -78,7 +77,7 @@ class TurnLoop:
             if self.coverage is not None:  # what the sensor truly saw this turn
                 self.coverage.add_view(rid, self.sim.true_visibility(rid))
             for d in detections:
-                if int(d.kind) == 1:
+                if int(d.kind) == entries.DETECTED_ROBOT:
                     self.sighting_truth[entries.sighting_id(int(d.id), round_, rid)] = \
                         self.sim.pose(int(d.id))[:2].copy()
             command = turn_fn(rid, round_, detections, neighbours)

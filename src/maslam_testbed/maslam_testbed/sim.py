@@ -38,17 +38,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from maslam_robot import geometry
+from maslam_robot.entries import DETECTED_LANDMARK, DETECTED_ROBOT
 from maslam_robot.models import MOVE, NONE, TURN, Detection, move_pose, turn_pose
 from maslam_robot.visibility import visibility_polygon
 
-from . import geometry
 from .world import World
 
-__all__ = ["Simulator", "MotionOutcome", "Detection", "KIND_LANDMARK", "KIND_ROBOT",
+__all__ = ["Simulator", "MotionOutcome", "Detection",
            "CONTACT_EPSILON"]
 
-KIND_LANDMARK = 0  # = maslam_msgs_py/msg/Detection KIND_LANDMARK
-KIND_ROBOT = 1  # = maslam_msgs_py/msg/Detection KIND_ROBOT
 CONTACT_EPSILON = 1e-6  # m, a blocked move stops this far short of contact
 
 _MOTION_STREAM = 0
@@ -183,7 +182,7 @@ class Simulator:
             measured = sensor.sample(rng, offset)  # drawn for every object (fixed order)
             if self._visible(here, point_in_world, sensor.range, skip=(index,)):
                 half = landmark.half_extent
-                out.append(Detection(KIND_LANDMARK, landmark.id, landmark.unique,
+                out.append(Detection(DETECTED_LANDMARK, landmark.id, landmark.unique,
                                      float(measured[0]), float(measured[1]),
                                      float(landmark.radius), float(half[0]), float(half[1])))
         for other in self.world.robots:
@@ -193,7 +192,7 @@ class Simulator:
             offset = point_in_world - here
             measured = sensor.sample(rng, offset)
             if self._visible(here, point_in_world, sensor.range, skip=()):
-                out.append(Detection(KIND_ROBOT, other.id, False,
+                out.append(Detection(DETECTED_ROBOT, other.id, False,
                                      float(measured[0]), float(measured[1]),
                                      float(self.world.robot_radius), 0.0, 0.0))
         return out

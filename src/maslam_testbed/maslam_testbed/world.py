@@ -47,7 +47,7 @@ import yaml
 from maslam_robot.entries import MAX_ROBOT_ID
 from maslam_robot.models import MOVE, TURN, MotionNoise, SensorNoise, wrap_angle
 
-from . import geometry
+from maslam_robot import geometry
 
 __all__ = ["WorldError", "Landmark", "RobotSpec", "World", "load_world", "world_from_dict"]
 
@@ -206,14 +206,14 @@ def load_world(path) -> World:
 
 def world_from_dict(data, path: str = "<memory>") -> World:
     """Validate an already parsed world (a mapping as in the schema) and build the World."""
-    return _Parser(str(path)).world(data)
+    return WorldFileReader(str(path)).world(data)
 
 
 def _type_name(value) -> str:
     return type(value).__name__
 
 
-class _Parser:
+class WorldFileReader:
     def __init__(self, file: str):
         self.file = file
 

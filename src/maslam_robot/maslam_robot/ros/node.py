@@ -37,24 +37,29 @@ from visualization_msgs.msg import Marker, MarkerArray
 from maslam_msgs_py.msg import MapState
 from maslam_msgs_py.srv import GetMap, GetReport, TakeTurn
 
-from . import entries
+from .. import entries
+from ..core import RobotCore
+from ..exchange import MapReply, MapRequest
+from ..params import ROBOT_PARAMETERS, config_from_params
+from ..validate import InputError
 from .conversions import (map_to_msg, reply_from_msg, reply_to_msg, request_from_msg,
                           request_to_msg, to_float64_array)
-from .core import RobotCore
-from .exchange import MapReply
-from .params import ROBOT_PARAMETERS, config_from_params
-from .validate import InputError
 
 CHI2_2DOF_95 = 5.991464547107979
 
 
 class RosPeers:
-    """Reach other robots' ``get_map`` services; a silent peer costs at most ``timeout``."""
+    """Reach other robots' ``get_map`` services; a silent peer costs at most ``timeout``.
+
+    Implements :class:`maslam_robot.exchange.Peers`. ``pending`` counts the requests sent
+    and neither answered nor withdrawn (0 unless one leaked)."""
 
     def __init__(self, node: "SlamRobotNode", timeout: float):
         self.node = node
         self.timeout = timeout
-        self.clients = {}
+        self.clients: dict = {}
+        self.pending = 0
+        self._pending_lock = threading.Lock()
 
     def _client(self, robot_id: int):
         if robot_id not in self.clients:
@@ -62,21 +67,28 @@ class RosPeers:
                 GetMap, f"/robot{robot_id}/get_map", callback_group=self.node.client_group)
         return self.clients[robot_id]
 
-    def request(self, robot_id: int, request):
-        client = self._client(robot_id)
+    def _count(self, delta: int) -> None:
+        with self._pending_lock:
+            self.pending += delta
+
+    def request(self, target: int, request: MapRequest) -> MapReply | None:
+        client = self._client(target)
         if not client.service_is_ready() and not client.wait_for_service(timeout_sec=self.timeout):
             return None
         msg = request_to_msg(request, GetMap)
+        self._count(+1)
         future = client.call_async(msg)
         done = threading.Event()
         future.add_done_callback(lambda _f: done.set())
         if not done.wait(self.timeout):
-            client.remove_pending_request(future)  # no pending request leaks
+            client.remove_pending_request(future)  # withdrawn: no pending request leaks
+            self._count(-1)
             return None
+        self._count(-1)
         try:
             return reply_from_msg(future.result())
         except ValueError as exc:
-            self.node.core._reject(f"malformed reply from robot {robot_id}: {exc}")
+            self.node.core.reject(f"malformed reply from robot {target}: {exc}")
             return MapReply(False, str(exc))
 
 
@@ -138,7 +150,7 @@ class SlamRobotNode(Node):
             req = request_from_msg(request)
         except ValueError as exc:
             with self.lock:
-                self.core._reject(f"malformed request: {exc}")
+                self.core.reject(f"malformed request: {exc}")
             response.answered = False
             response.reason = f"malformed request: {exc}"
             return response
@@ -162,8 +174,7 @@ class SlamRobotNode(Node):
             report = self.core.report()
             report["path_in_own"] = [list(map(float, p)) for p in self.core.path_in_own]
             # requests to peers still waiting for an answer: 0 unless one leaked
-            report["pending_requests"] = sum(len(c._pending_requests)
-                                             for c in self.peers.clients.values())
+            report["pending_requests"] = self.peers.pending
             response.stats_json = json.dumps(report)
         return response
 
@@ -247,7 +258,7 @@ def markers_msg(M, stamp, frame_id) -> MarkerArray:
     for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
         if k == entries.SIGHTING:
             continue
-        s = slice(3 + 2 * i, 5 + 2 * i)
+        s = entries.entry_slice(i)
         major, minor, angle = ellipse_95(M.P[s, s])
         mk = Marker()
         mk.header.stamp = stamp

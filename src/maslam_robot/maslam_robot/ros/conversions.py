@@ -11,9 +11,10 @@ import array
 
 import numpy as np
 
-from .exchange import MapReply, MapRequest
-from .explore import PackedPieces
-from .fusion import GaussianMap
+from .. import entries
+from ..coverage import PackedPieces
+from ..exchange import MapReply, MapRequest
+from ..fusion import GaussianMap
 
 
 def to_float64_array(values) -> array.array:
@@ -64,7 +65,7 @@ def map_from_msg(msg) -> GaussianMap:
     P = from_float64(msg.covariance)
     shapes = from_float64(msg.shapes)
     m = ids.size
-    n = 3 + 2 * m
+    n = entries.state_dim(m)
     if kinds.size != m:
         raise ValueError(f"{kinds.size} kinds for {m} ids")
     if x.size != n:

@@ -1,7 +1,11 @@
-"""Pure 2-D geometry of the MASLAM world (no ROS): sight, shadows and swept discs.
+"""Pure 2-D geometry of the MASLAM world (no ROS): obstacles, distances, sight, swept discs.
+
+The one geometry module of the project: the testbed's truth (line of sight, contact)
+and the robot's estimates (clearance, seen area, safe moves) use these same functions,
+so the dependency runs one way, testbed -> ``maslam_robot`` (never back).
 
 Units are metres and radians; every point is ``(x, y)`` in one common frame (the world
-frame in the testbed; a robot's own frame when the robot side reuses these functions).
+frame in the testbed; a robot's own frame on the robot).
 
 Obstacles
 ---------
@@ -58,12 +62,19 @@ class Capsules(NamedTuple):
 def obstacle_arrays(obstacles, grow=None) -> Capsules:
     """Obstacles as arrays ``(starts n x 2, ends n x 2, radii n)`` of their capsule axes.
 
-    ``obstacles`` is a sequence of ``(point_xy, radius, half_extent_xy)`` or an already
-    built :class:`Capsules` (returned as is; build once, query often). ``grow`` (scalar or
-    one value per obstacle, >= 0) is added to every radius.
+    ``obstacles`` is a sequence of ``(point_xy, radius, half_extent_xy)``, an already
+    built :class:`Capsules` (returned as is; build once, query often) or a plain tuple
+    of the three arrays. ``grow`` (scalar or one value per obstacle, >= 0) is added to
+    every radius.
     """
     if isinstance(obstacles, Capsules):
         return _grown(obstacles, grow)
+    if isinstance(obstacles, tuple) and len(obstacles) == 3 and isinstance(obstacles[0], np.ndarray) \
+            and obstacles[0].ndim == 2:
+        starts, ends, radii = (np.array(a, dtype=float) for a in obstacles)
+        if np.any(radii < 0.0):
+            raise ValueError("obstacle radii must be >= 0")
+        return _grown(Capsules(starts, ends, radii), grow)
     n = len(obstacles)
     starts = np.zeros((n, 2))
     ends = np.zeros((n, 2))
@@ -106,26 +117,29 @@ def _grown(capsules: Capsules, grow) -> Capsules:
 def point_segment_distance(p, a, b) -> float:
     """Distance from point ``p`` to the closed segment ``a``-``b`` (a == b allowed)."""
     p, a, b = (np.asarray(v, dtype=float) for v in (p, a, b))
-    return float(_point_segments_distance(p[None, :], a[None, :], b[None, :])[0])
+    return float(point_segments_distance(p[None, :], a[None, :], b[None, :])[0])
 
 
-def point_segment_distances(points, a, b) -> np.ndarray:
-    """Distances from each of ``points`` (n x 2) to the closed segment ``a``-``b``."""
-    P = np.asarray(points, dtype=float).reshape(-1, 2)
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return _point_segments_distance(P, a[None, :], b[None, :])
-
-
-def _point_segments_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Row-wise distance from points P (n x 2) to segments A-B (n x 2 each; broadcast)."""
+def closest_points_on_segments(P, A, B) -> np.ndarray:
+    """Closest points of closed segments ``A``-``B`` to points ``P``, broadcast over the
+    leading axes (each ``(..., 2)``)."""
+    P, A, B = (np.asarray(v, dtype=float) for v in (P, A, B))
     d = B - A
     dd = np.einsum("...i,...i->...", d, d)
     t = np.einsum("...i,...i->...", P - A, d)
     with np.errstate(invalid="ignore", divide="ignore"):
         t = np.where(dd > 0.0, t / np.where(dd > 0.0, dd, 1.0), 0.0)
     t = np.clip(t, 0.0, 1.0)
-    closest = A + t[..., None] * d
-    return np.linalg.norm(P - closest, axis=-1)
+    return A + t[..., None] * d
+
+
+def point_segments_distance(P, A, B) -> np.ndarray:
+    """Distances from points ``P`` to closed segments ``A``-``B``, broadcast over the
+    leading axes (each ``(..., 2)``): rows of pairs (n x 2 each), or all pairs with
+    ``P[:, None]`` against ``A[None], B[None]`` (an m x n matrix). The one
+    point-to-segment distance of the project."""
+    P = np.asarray(P, dtype=float)
+    return np.linalg.norm(P - closest_points_on_segments(P, A, B), axis=-1)
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -136,7 +150,7 @@ def _segments_intersect(p, q, A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Closed intersection test of segment p-q with each segment A[i]-B[i] (touching counts)."""
     r = q - p
     if r[0] == 0.0 and r[1] == 0.0:  # p-q is a point
-        return _point_segments_distance(np.broadcast_to(p, A.shape), A, B) == 0.0
+        return point_segments_distance(np.broadcast_to(p, A.shape), A, B) == 0.0
     s = B - A
     d1 = _cross(r, A - p)
     d2 = _cross(r, B - p)
@@ -167,10 +181,10 @@ def _segment_segments_distance(p, q, A: np.ndarray, B: np.ndarray) -> np.ndarray
     P = np.broadcast_to(p, (n, 2))
     Q = np.broadcast_to(q, (n, 2))
     dist = np.minimum.reduce([
-        _point_segments_distance(P, A, B),
-        _point_segments_distance(Q, A, B),
-        _point_segments_distance(A, P, Q),
-        _point_segments_distance(B, P, Q),
+        point_segments_distance(P, A, B),
+        point_segments_distance(Q, A, B),
+        point_segments_distance(A, P, Q),
+        point_segments_distance(B, P, Q),
     ])
     return np.where(_segments_intersect(p, q, A, B), 0.0, dist)
 

@@ -33,12 +33,12 @@ from maslam_msgs_py.msg import Detections, Neighbours
 from maslam_msgs_py.srv import GetReport, TakeTurn
 from visualization_msgs.msg import Marker, MarkerArray
 
-from maslam_robot.conversions import map_from_msg
 from maslam_robot.models import MOVE, NONE, TURN
+from maslam_robot.ros.conversions import map_from_msg
 
-from .outputs import Progress, write_outputs
-from .runner import TurnLoop, build_summary
-from .world import WorldError, load_world
+from ..outputs import Progress, write_outputs
+from ..runner import TurnLoop, build_summary
+from ..world import WorldError, load_world
 
 TESTBED_PARAMETERS = {
     "world_file": ("", "path of the world YAML"),
@@ -73,6 +73,7 @@ class TestbedNode(Node):
             self.pub_detections[spec.id] = self.create_publisher(Detections, f"{ns}/detections", 10)
             self.pub_neighbours[spec.id] = self.create_publisher(Neighbours, f"{ns}/neighbours", 10)
         self.pub_truth = self.create_publisher(MarkerArray, "~/ground_truth", 1)
+        self.pending = 0  # requests sent, neither answered nor withdrawn: 0 unless one leaked
 
     def wait_for_robots(self) -> list:
         deadline = time.monotonic() + float(self.params["startup_timeout"])
@@ -85,11 +86,14 @@ class TestbedNode(Node):
     def _call(self, client, request, timeout):
         if not client.service_is_ready():
             return None
+        self.pending += 1
         future = client.call_async(request)
         rclpy.spin_until_future_complete(self, future, timeout_sec=timeout)
         if not future.done():
-            client.remove_pending_request(future)
+            client.remove_pending_request(future)  # withdrawn
+            self.pending -= 1
             return None
+        self.pending -= 1
         return future.result()
 
     def turn_fn(self, rid, round_, detections, neighbours):
@@ -153,7 +157,6 @@ class TestbedNode(Node):
             mk.header.stamp, mk.header.frame_id = stamp, "world"
             mk.ns, mk.id, mk.type, mk.action = "robots", int(spec.id), Marker.ARROW, Marker.ADD
             mk.pose.position.x, mk.pose.position.y = float(x), float(y)
-            import math
             mk.pose.orientation.z, mk.pose.orientation.w = math.sin(phi / 2), math.cos(phi / 2)
             mk.scale.x, mk.scale.y, mk.scale.z = 0.5, 0.1, 0.1
             mk.color.r, mk.color.a = 1.0, 1.0
@@ -200,9 +203,8 @@ class TestbedNode(Node):
         results = self.collect()
         summary = build_summary(self.world, int(self.params["seed"]), rounds, "dds", wall,
                                 self.loop, results)
-        clients = list(self.turn_clients.values()) + list(self.report_clients.values())
         summary["pending_requests"] = {  # requests still waiting: 0 unless one leaked
-            "testbed": sum(len(c._pending_requests) for c in clients),
+            "testbed": self.pending,
             "robots": {str(rid): res["stats"].get("pending_requests") for rid, res in results.items()}}
         write_outputs(self.params["out_dir"], summary, self.world, self.loop, results)
         return 0

@@ -1,5 +1,7 @@
 """recorder: the ROS 2 node that records a run's topics into an MCAP file.
 
+Topic lists and schemas come from :mod:`maslam_testbed.recording`.
+
 It subscribes to every topic of a run: the robots' and the testbed's topics (names under
 ``/robot<id>/`` and ``/testbed/`` whose type is one of :data:`RECORDED_TYPES`, the types
 of the README's graph table). The known names of the ``expected_robots`` and the testbed
@@ -24,244 +26,18 @@ Parameters: ``output`` (path, default ``run.mcap``), ``expected_robots`` (int ar
 from __future__ import annotations
 
 import functools
-import os
 import pathlib
-import re
+import os
 import signal
 import sys
 import time
 
-RECORDED_TYPES = (
-    "maslam_msgs_py/msg/Detections",
-    "maslam_msgs_py/msg/Neighbours",
-    "maslam_msgs_py/msg/MapState",
-    "visualization_msgs/msg/MarkerArray",
-    "std_msgs/msg/Float64MultiArray",
-    "geometry_msgs/msg/PoseWithCovarianceStamped",
-)
+from ..recording import (RECORDED_TYPES, RUN_TOPIC, concatenated_definition, expected_topics,
+                         message_class)
 
-# What each robot and the testbed publish (names of the README's graph table).
-ROBOT_TOPICS = {
-    "detections": "maslam_msgs_py/msg/Detections",
-    "neighbours": "maslam_msgs_py/msg/Neighbours",
-    "map_markers": "visualization_msgs/msg/MarkerArray",
-    "covariance": "std_msgs/msg/Float64MultiArray",
-    "pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
-    "state": "maslam_msgs_py/msg/MapState",
-    "fused_state": "maslam_msgs_py/msg/MapState",
-}
-TESTBED_TOPICS = {"/testbed/ground_truth": "visualization_msgs/msg/MarkerArray"}
-
-_RUN_TOPIC = re.compile(r"^/(robot\d+|testbed)/")
 SCAN_PERIOD = 0.5  # s
 MATCH_PERIOD = 0.05  # s
 QOS_DEPTH = 100
-
-# ---------------------------------------------------------------- message definitions
-
-_PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16",
-               "uint16", "int32", "uint32", "int64", "uint64", "string", "wstring"}
-_SEPARATOR = "=" * 80
-
-
-def expected_topics(robot_ids) -> dict:
-    """topic -> type of what a run with these robots publishes."""
-    out = {f"/robot{int(r)}/{name}": t for r in robot_ids for name, t in ROBOT_TOPICS.items()}
-    out.update(TESTBED_TOPICS)
-    return out
-
-
-def _split_type(type_name: str):
-    """'pkg/msg/Name' or 'pkg/Name' -> (pkg, Name)."""
-    parts = type_name.split("/")
-    if len(parts) == 3 and parts[1] == "msg":
-        return parts[0], parts[2]
-    if len(parts) == 2:
-        return parts[0], parts[1]
-    raise ValueError(f"not a message type: {type_name!r}")
-
-
-def _share_dirs(pkg: str):
-    """Where a package's share directory may be: the ament index first, then the
-    environment's prefixes (the ROS wheels install theirs under the venv, sys.prefix)."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-        try:
-            yield pathlib.Path(get_package_share_directory(pkg))
-        except PackageNotFoundError:
-            pass
-    except ImportError:
-        pass
-    prefixes = [sys.prefix]
-    for var in ("AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
-        prefixes += [p for p in os.environ.get(var, "").split(os.pathsep) if p]
-    for prefix in prefixes:
-        yield pathlib.Path(prefix) / "share" / pkg
-
-
-@functools.cache
-def msg_text(pkg: str, name: str) -> str:
-    """The .msg text of ``pkg/msg/name``, as installed."""
-    tried = []
-    for share in _share_dirs(pkg):
-        path = share / "msg" / f"{name}.msg"
-        if path.is_file():
-            return path.read_text()
-        tried.append(str(path))
-    raise FileNotFoundError(f"no definition of {pkg}/msg/{name}; looked in {', '.join(tried)}")
-
-
-def msg_dependencies(pkg: str, text: str) -> list:
-    """(pkg, Name) of every non-primitive field type of a .msg text, in order, once."""
-    deps = []
-    for line in text.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if not line:
-            continue
-        tokens = line.split()
-        if len(tokens) < 2 or "=" in tokens[1] or (len(tokens) > 2 and tokens[2].startswith("=")):
-            continue  # a constant (always primitive) or not a field
-        base = re.sub(r"\[.*\]$", "", tokens[0])
-        base = base.split("<=", 1)[0]  # bounded strings
-        if base in _PRIMITIVES:
-            continue
-        if base == "Header":
-            dep = ("std_msgs", "Header")
-        elif "/" in base:
-            dep = _split_type(base)
-        else:
-            dep = (pkg, base)
-        if dep not in deps:
-            deps.append(dep)
-    return deps
-
-
-def concatenated_definition(type_name: str) -> str:
-    """The ros2msg schema of a type: its .msg text, then every dependency (depth first,
-    once each) after a line of 80 '=' and ``MSG: pkg/Name``."""
-    pkg, name = _split_type(type_name)
-    top = msg_text(pkg, name)
-    parts = [top.rstrip("\n")]
-    seen = {(pkg, name)}
-    stack = list(reversed(msg_dependencies(pkg, top)))
-    while stack:
-        dep = stack.pop()
-        if dep in seen:
-            continue
-        seen.add(dep)
-        text = msg_text(*dep)
-        parts.append(f"{_SEPARATOR}\nMSG: {dep[0]}/{dep[1]}\n{text.rstrip(chr(10))}")
-        stack.extend(reversed([d for d in msg_dependencies(dep[0], text) if d not in seen]))
-    return "\n".join(parts) + "\n"
-
-
-def message_class(type_name: str):
-    """The Python class of 'pkg/msg/Name' (what rosidl_runtime_py's get_message does)."""
-    import importlib
-    pkg, name = _split_type(type_name)
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
-
-
-# ---------------------------------------------------------------- reading back
-
-def summarize_mcap(path) -> dict:
-    """topic -> {"type": schema name, "count": messages} of an MCAP file."""
-    from mcap.reader import make_reader
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        if summary is not None and summary.statistics is not None:
-            counts = summary.statistics.channel_message_counts
-            out = {}
-            for cid, ch in summary.channels.items():
-                schema = summary.schemas.get(ch.schema_id)
-                out[ch.topic] = {"type": schema.name if schema else "",
-                                 "count": int(counts.get(cid, 0))}
-            return out
-        out = {}  # no summary section (a file not finalised): count by reading it all
-        for schema, channel, _ in reader.iter_messages():
-            e = out.setdefault(channel.topic, {"type": schema.name if schema else "", "count": 0})
-            e["count"] += 1
-        return out
-
-
-# ---------------------------------------------------------------- for run_dds
-
-def robot_published_topics(robot_ids) -> list:
-    """The topics the robots themselves publish (the others are the testbed's)."""
-    return [f"/robot{int(r)}/{name}" for r in robot_ids for name in ROBOT_TOPICS
-            if name not in ("detections", "neighbours")]
-
-
-class RecorderProcess:
-    """The recorder as a child process, for ``run_dds``: it prints ``ready`` once
-    subscribed and ``matched <topic>`` once a publisher of an expected topic is matched."""
-
-    def __init__(self, exe: str, output, robot_ids, params_dir, log_path):
-        import subprocess
-
-        import yaml
-        self.log_path = log_path
-        params = {"output": str(pathlib.Path(output).resolve())}
-        if robot_ids:
-            params["expected_robots"] = [int(r) for r in robot_ids]
-        pfile = pathlib.Path(params_dir) / "recorder.yaml"
-        pfile.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": params}},
-                                        sort_keys=True))
-        with open(log_path, "w") as log:
-            self.proc = subprocess.Popen([exe, "--ros-args", "--params-file", str(pfile)],
-                                         stdout=subprocess.PIPE, stderr=log)
-        self.lines = set()
-        self._buf = b""
-
-    def wait_for(self, lines, timeout: float) -> bool:
-        """Read its stdout until every one of ``lines`` was printed (True) or the timeout
-        or its exit (False)."""
-        import selectors
-        want = set(lines)
-        deadline = time.monotonic() + timeout
-        with selectors.DefaultSelector() as sel:
-            sel.register(self.proc.stdout, selectors.EVENT_READ)
-            while not want <= self.lines:
-                left = deadline - time.monotonic()
-                if left <= 0 or not sel.select(min(left, 0.2)):
-                    if left <= 0 or self.proc.poll() is not None:
-                        return False
-                    continue
-                chunk = os.read(self.proc.stdout.fileno(), 4096)
-                if not chunk:
-                    return False  # stdout closed: it has exited
-                self._buf += chunk
-                *done, self._buf = self._buf.split(b"\n")
-                self.lines.update(x.decode(errors="replace").strip() for x in done)
-        return True
-
-    def wait_matched(self, topics, timeout: float) -> bool:
-        return self.wait_for([f"matched {t}" for t in topics], timeout)
-
-    def stop(self, timeout: float = 15.0) -> int:
-        """SIGINT it and wait until it has finalised its file; its exit status."""
-        import subprocess
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            code = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            code = self.proc.wait()
-        self.proc.stdout.close()
-        return code
-
-
-def start_recorder(exe: str, output, robot_ids, params_dir, log_path,
-                   timeout: float = 30.0) -> RecorderProcess:
-    """Start the recorder and wait until it is subscribed (``ready``); RuntimeError if it
-    does not get there in time."""
-    rec = RecorderProcess(exe, output, robot_ids, params_dir, log_path)
-    if rec.wait_for(["ready"], timeout):
-        return rec
-    code = rec.stop(timeout=2.0)
-    raise RuntimeError(f"the recorder did not start (status {code}); see {log_path}")
 
 
 # ---------------------------------------------------------------- the node
@@ -341,7 +117,7 @@ def _make_node_class():
 
         def scan(self):
             for topic, types in self.get_topic_names_and_types():
-                if topic in self.channels or not _RUN_TOPIC.match(topic):
+                if topic in self.channels or not RUN_TOPIC.match(topic):
                     continue
                 for t in types:
                     if t in RECORDED_TYPES:

@@ -1,0 +1,242 @@
+"""Starting and stopping the processes of a DDS run: robots, testbed and recorder.
+
+A run over DDS is one process for the testbed, one per robot (``ros2 run``'s
+executables, resolved through the ament index as ``ros2 run`` does) and optionally the
+recorder, all fed from parameter files written from the world file
+(:func:`write_params`). :func:`run_dds` runs one to the end; :func:`start_dds` starts
+one for fault tests. Every process is stopped by one loop, :func:`stop_processes`
+(SIGINT, then SIGKILL after a timeout). This module starts processes; it does not
+import rclpy itself.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import selectors
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+TOP = pathlib.Path(os.environ.get("MASLAM_TOP", pathlib.Path.cwd()))
+
+
+class LaunchError(RuntimeError):
+    """A process of the run could not be found, started or finished normally."""
+
+
+def stop_processes(procs: dict, timeout: float = 10.0) -> dict:
+    """SIGINT every live process of ``{name: Popen}``, SIGKILL what is left after
+    ``timeout`` s; returns ``{name: exit status}``."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for p in procs.values():
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    return {name: p.returncode for name, p in procs.items()}
+
+
+def executable(package: str, name: str) -> str:
+    """Resolve an executable the way ``ros2 run`` does: ament index prefix, lib/<pkg>/<exe>."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        prefix = get_package_prefix(package)
+    except PackageNotFoundError:
+        raise LaunchError(f"package {package!r} not found: is install/setup.bash sourced?")
+    path = pathlib.Path(prefix) / "lib" / package / name
+    if not os.access(path, os.X_OK):
+        raise LaunchError(f"executable {path} not found")
+    return str(path)
+
+
+def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: int,
+                 progress: bool = True, coverage_stop: float = 1.0, per_robot: dict | None = None):
+    """Parameter files of a run; ``per_robot[id]`` overrides one robot's parameters."""
+    from ..runner import robot_parameters
+    pdir = out / "params"
+    pdir.mkdir(parents=True, exist_ok=True)
+    robots = {f"/robot{spec.id}/slam_robot": {"ros__parameters": robot_parameters(
+        world, spec, {**(overrides or {}), **(per_robot or {}).get(spec.id, {})})}
+        for spec in world.robots}
+    (pdir / "robots.yaml").write_text(yaml.safe_dump(robots, sort_keys=True))
+    testbed = {"/testbed": {"ros__parameters": {
+        "world_file": str(pathlib.Path(world.path).resolve()), "seed": int(seed),
+        "rounds": int(rounds), "out_dir": str(out.resolve()), "progress": bool(progress),
+        "coverage_stop": float(coverage_stop)}}}
+    (pdir / "testbed.yaml").write_text(yaml.safe_dump(testbed, sort_keys=True))
+    return pdir
+
+
+def robot_command(world_spec, pdir: pathlib.Path, extra_args=()) -> list:
+    """Command line of one robot process: ``ros2 run``'s executable, its namespace, the
+    default parameters and the per-run file (later files override earlier ones)."""
+    cmd = [executable("maslam_robot", "slam_robot"), "--ros-args", "-r",
+           f"__ns:=/robot{world_spec.id}"]
+    defaults = TOP / "config" / "robot.yaml"
+    if defaults.exists():
+        cmd += ["--params-file", str(defaults)]
+    return cmd + ["--params-file", str(pdir / "robots.yaml")] + list(extra_args)
+
+
+def start_robots(world, pdir: pathlib.Path, logs: pathlib.Path, extra_args=()) -> dict:
+    """One process per robot, output to ``logs/robot<id>.log``; ``{id: Popen}``."""
+    robots = {}
+    for spec in world.robots:
+        with open(logs / f"robot{spec.id}.log", "w") as log:
+            robots[spec.id] = subprocess.Popen(robot_command(spec, pdir, extra_args),
+                                               stdout=log, stderr=subprocess.STDOUT)
+    return robots
+
+
+class RecorderProcess:
+    """The recorder as a child process, for ``run_dds``: it prints ``ready`` once
+    subscribed and ``matched <topic>`` once a publisher of an expected topic is matched."""
+
+    def __init__(self, exe: str, output, robot_ids, params_dir, log_path):
+        self.log_path = log_path
+        params = {"output": str(pathlib.Path(output).resolve())}
+        if robot_ids:
+            params["expected_robots"] = [int(r) for r in robot_ids]
+        pfile = pathlib.Path(params_dir) / "recorder.yaml"
+        pfile.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": params}},
+                                        sort_keys=True))
+        with open(log_path, "w") as log:
+            self.proc = subprocess.Popen([exe, "--ros-args", "--params-file", str(pfile)],
+                                         stdout=subprocess.PIPE, stderr=log)
+        self.lines = set()
+        self._buf = b""
+
+    def wait_for(self, lines, timeout: float) -> bool:
+        """Read its stdout until every one of ``lines`` was printed (True) or the timeout
+        or its exit (False)."""
+        want = set(lines)
+        deadline = time.monotonic() + timeout
+        with selectors.DefaultSelector() as sel:
+            sel.register(self.proc.stdout, selectors.EVENT_READ)
+            while not want <= self.lines:
+                left = deadline - time.monotonic()
+                if left <= 0 or not sel.select(min(left, 0.2)):
+                    if left <= 0 or self.proc.poll() is not None:
+                        return False
+                    continue
+                chunk = os.read(self.proc.stdout.fileno(), 4096)
+                if not chunk:
+                    return False  # stdout closed: it has exited
+                self._buf += chunk
+                *done, self._buf = self._buf.split(b"\n")
+                self.lines.update(x.decode(errors="replace").strip() for x in done)
+        return True
+
+    def wait_matched(self, topics, timeout: float) -> bool:
+        return self.wait_for([f"matched {t}" for t in topics], timeout)
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """SIGINT it and wait until it has finalised its file; its exit status."""
+        code = stop_processes({"recorder": self.proc}, timeout)["recorder"]
+        self.proc.stdout.close()
+        return code
+
+
+def start_recorder(exe: str, output, robot_ids, params_dir, log_path,
+                   timeout: float = 30.0) -> RecorderProcess:
+    """Start the recorder and wait until it is subscribed (``ready``); RuntimeError if it
+    does not get there in time."""
+    rec = RecorderProcess(exe, output, robot_ids, params_dir, log_path)
+    if rec.wait_for(["ready"], timeout):
+        return rec
+    code = rec.stop(timeout=2.0)
+    raise LaunchError(f"the recorder did not start (status {code}); see {log_path}")
+
+
+
+def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
+            robot_extra_args=None, record: bool = True, coverage_stop: float = 1.0) -> dict:
+    """One process for the testbed and one per robot, over DDS. Returns the summary.
+
+    With ``record`` a recorder process, subscribed before the others start, writes every
+    topic of the run to ``<out>/run.mcap``, animated afterwards as ``<out>/run.gif``."""
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    out.mkdir(parents=True, exist_ok=True)
+    pdir = write_params(out, world, overrides, seed, rounds, progress, coverage_stop)
+    testbed_exe = executable("maslam_testbed", "testbed")
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    recorder, mcap_path = None, out / "run.mcap"
+    if record:
+        recorder = start_recorder(executable("maslam_testbed", "recorder"), mcap_path,
+                                  [spec.id for spec in world.robots], pdir, logs / "recorder.log")
+    robots: dict = {}
+    try:
+        robots = start_robots(world, pdir, logs, robot_extra_args or ())
+        if recorder is not None:
+            # A message published before the recorder has matched its publisher is lost:
+            # the robots publish from their first turn on, so the testbed, which gives
+            # the turns, starts only once the recorder has seen every robot's topics.
+            from ..recording import robot_published_topics
+            if not recorder.wait_matched(robot_published_topics(world.robot_ids), 60.0):
+                print("maslam: the recorder has not seen every robot's topics; the recording "
+                      "may miss their first messages", file=sys.stderr)
+        tb_log = open(logs / "testbed.log", "w")
+        testbed = subprocess.Popen(
+            [testbed_exe, "--ros-args", "--params-file", str(pdir / "testbed.yaml")],
+            stdout=tb_log, stderr=None if progress else tb_log)
+        code = testbed.wait()
+    finally:
+        stop_processes(robots)
+        if recorder is not None:
+            recorder_code = recorder.stop()
+    if code != 0:
+        raise LaunchError(f"testbed exited with status {code}; see {logs}/testbed.log")
+    if recorder is not None:
+        if recorder_code != 0:
+            print(f"maslam: the recorder exited with status {recorder_code}; see "
+                  f"{logs}/recorder.log", file=sys.stderr)
+        else:
+            from ..animate import write_run_animation
+            write_run_animation(mcap_path, world, out / "run.gif")
+    return json.loads((out / "summary.json").read_text())
+
+
+class DdsProcesses:
+    """The processes of a DDS run started by :func:`start_dds` (for fault tests)."""
+
+    def __init__(self, testbed, robots: dict, logs: pathlib.Path):
+        self.testbed, self.robots, self.logs = testbed, robots, logs
+
+    def stop(self, timeout: float = 10.0) -> dict:
+        """SIGINT every live process, SIGKILL what is left after ``timeout``; exit codes."""
+        return stop_processes({"testbed": self.testbed,
+                               **{f"robot{r}": p for r, p in self.robots.items()}}, timeout)
+
+
+def start_dds(world, seed, rounds, out: pathlib.Path, overrides: dict,
+              testbed_params: dict | None = None, per_robot: dict | None = None) -> DdsProcesses:
+    """Start the processes of a DDS run as :func:`run_dds` does, without waiting for them.
+
+    ``testbed_params`` (e.g. ``turn_timeout``) go to the testbed in a second parameter
+    file. The caller waits, kills, stops (:meth:`DdsProcesses.stop`) and reads
+    ``<out>/summary.json``; no recording.
+    """
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    out.mkdir(parents=True, exist_ok=True)
+    pdir = write_params(out, world, overrides, seed, rounds, progress=False, per_robot=per_robot)
+    extra = pdir / "testbed_extra.yaml"
+    extra.write_text(yaml.safe_dump({"/testbed": {"ros__parameters": dict(testbed_params or {})}}))
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    robots = start_robots(world, pdir, logs)
+    cmd = [executable("maslam_testbed", "testbed"), "--ros-args", "--params-file",
+           str(pdir / "testbed.yaml")]
+    if testbed_params:
+        cmd += ["--params-file", str(extra)]
+    with open(logs / "testbed.log", "w") as log:
+        testbed = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    return DdsProcesses(testbed, robots, logs)
