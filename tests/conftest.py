@@ -1,6 +1,7 @@
 """Shared fixtures. Every ROS graph a test starts stays on this machine
 (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, set before rclpy is imported anywhere) and in
 its own ROS_DOMAIN_ID, reserved by domain_coordinator (port binding, ids 1-100)."""
+
 import os
 import pathlib
 
@@ -17,6 +18,7 @@ WORLDS = TOP / "config" / "worlds"
 def ros_domain(monkeypatch):
     """A free ROS_DOMAIN_ID for this test, exported to the processes it starts."""
     from domain_coordinator import domain_id
+
     with domain_id() as did:
         monkeypatch.setenv("ROS_DOMAIN_ID", str(did))
         monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

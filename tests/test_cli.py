@@ -1,5 +1,6 @@
 """Bad command lines and bad world files: one line naming the problem, exit status 2,
 no traceback, nothing written. Each case runs the real `./maslam` entry point."""
+
 import subprocess
 
 import pytest
@@ -15,19 +16,31 @@ def maslam(*args, cwd=None):
     return subprocess.run([MASLAM, *args], capture_output=True, text=True, timeout=120, cwd=cwd)
 
 
-@pytest.mark.parametrize("args, message", [
-    ([], "the following arguments are required: COMMAND"),
-    (["fly"], "invalid choice: 'fly'"),
-    (["run"], "the following arguments are required: --world"),
-    (["run", "--world", TINY, "--rounds", "0"], "--rounds: expected a positive integer, got '0'"),
-    (["run", "--world", TINY, "--rounds", "ten"], "--rounds: expected a positive integer, got 'ten'"),
-    (["run", "--world", TINY, "--seed", "-1"], "--seed: expected an integer >= 0, got '-1'"),
-    (["run", "--world", TINY, "--coverage-stop", "1.5"], "--coverage-stop: expected a number in (0, 1]"),
-    (["run", "--world", TINY, "--fusion", "magic"], "--fusion: invalid choice: 'magic'"),
-    (["run", "--world", TINY, "--in-process", "--bogus"], "unrecognized arguments: --bogus"),
-    (["montecarlo", "--world", TINY, "--runs", "0"], "--runs: expected a positive integer"),
-    (["bench", "--section", "gpu"], "--section: invalid choice: 'gpu'"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        ([], "the following arguments are required: COMMAND"),
+        (["fly"], "invalid choice: 'fly'"),
+        (["run"], "the following arguments are required: --world"),
+        (
+            ["run", "--world", TINY, "--rounds", "0"],
+            "--rounds: expected a positive integer, got '0'",
+        ),
+        (
+            ["run", "--world", TINY, "--rounds", "ten"],
+            "--rounds: expected a positive integer, got 'ten'",
+        ),
+        (["run", "--world", TINY, "--seed", "-1"], "--seed: expected an integer >= 0, got '-1'"),
+        (
+            ["run", "--world", TINY, "--coverage-stop", "1.5"],
+            "--coverage-stop: expected a number in (0, 1]",
+        ),
+        (["run", "--world", TINY, "--fusion", "magic"], "--fusion: invalid choice: 'magic'"),
+        (["run", "--world", TINY, "--in-process", "--bogus"], "unrecognized arguments: --bogus"),
+        (["montecarlo", "--world", TINY, "--runs", "0"], "--runs: expected a positive integer"),
+        (["bench", "--section", "gpu"], "--section: invalid choice: 'gpu'"),
+    ],
+)
 def test_bad_command_lines(args, message, tmp_path):
     out = maslam(*args, cwd=tmp_path)
     assert out.returncode == 2, out
@@ -50,20 +63,26 @@ def _set(path, value):
         for key in path[:-1]:
             node = node[key]
         node[path[-1]] = value
+
     return edit
 
 
-@pytest.mark.parametrize("edit, message", [
-    (_set(["noise", "sensor", "sigma"], -0.1), "noise.sensor.sigma: must be > 0"),
-    (_set(["radio", "range"], 0.0), "radio.range: must be > 0"),
-    (lambda d: d["robots"][0].update(start=d["landmarks"][0]["circle"]["center"]),
-     "overlaps"),  # robot placed on landmark 1
-    (_set(["robots", 0, "start"], [50.0, 4.0]), "robots[0].start"),  # out of bounds
-    (_set(["landmarks", 1, "id"], 1), "duplicate"),
-    (_set(["bounds"], [10.0, 0.0, 5.0, 15.0]), "bounds"),
-    (lambda d: d.pop("robots"), "robots"),
-    (_set(["robots", 0, "commands"], [["jump", 1.0]]), "robots[0].commands"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (_set(["noise", "sensor", "sigma"], -0.1), "noise.sensor.sigma: must be > 0"),
+        (_set(["radio", "range"], 0.0), "radio.range: must be > 0"),
+        (
+            lambda d: d["robots"][0].update(start=d["landmarks"][0]["circle"]["center"]),
+            "overlaps",
+        ),  # robot placed on landmark 1
+        (_set(["robots", 0, "start"], [50.0, 4.0]), "robots[0].start"),  # out of bounds
+        (_set(["landmarks", 1, "id"], 1), "duplicate"),
+        (_set(["bounds"], [10.0, 0.0, 5.0, 15.0]), "bounds"),
+        (lambda d: d.pop("robots"), "robots"),
+        (_set(["robots", 0, "commands"], [["jump", 1.0]]), "robots[0].commands"),
+    ],
+)
 def test_bad_world_files(edit, message, tmp_path):
     path = world_variant(tmp_path, edit)
     out_dir = tmp_path / "out"

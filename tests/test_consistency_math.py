@@ -1,4 +1,5 @@
 """Tests of maslam_robot.consistency by brute-force sampling of known Gaussians."""
+
 import numpy as np
 import pytest
 from scipy.stats import chi2

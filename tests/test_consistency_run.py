@@ -4,6 +4,7 @@ Single robot (loop world): the EKF's pose and landmark ANEES stay inside the chi
 bounds. Two robots (tiny world): the default fusion is never over-confident, the paper's
 naive fusion is (so this test can fail), and sharing lowers the error of landmarks both
 robots saw."""
+
 import copy
 
 import numpy as np
@@ -19,10 +20,13 @@ from maslam_testbed.world import load_world
 
 def test_single_robot_loop_is_consistent(tmp_path):
     world = load_world(WORLDS / "loop.yaml")
-    res = run_montecarlo(world, runs=12, rounds=150, seed=100, out=tmp_path, progress=False,
-                         plot=False)
+    res = run_montecarlo(
+        world, runs=12, rounds=150, seed=100, out=tmp_path, progress=False, plot=False
+    )
     s = res["summary"]
-    assert res["checks"]["nonfinite"] == res["checks"]["not_psd"] == res["checks"]["asymmetric"] == 0
+    assert (
+        res["checks"]["nonfinite"] == res["checks"]["not_psd"] == res["checks"]["asymmetric"] == 0
+    )
     assert s["robot1/pose"]["fraction_inside"] >= 0.85, s["robot1/pose"]
     assert s["robot1/landmarks"]["fraction_inside"] >= 0.85, s["robot1/landmarks"]
     assert s["robot1/nis"]["fraction_inside"] >= 0.85, s["robot1/nis"]
@@ -34,10 +38,19 @@ def tiny():
 
 
 def test_exact_fusion_never_over_confident_naive_is(tiny, tmp_path):
-    exact = run_montecarlo(tiny, runs=10, rounds=80, seed=7, out=tmp_path / "e", progress=False,
-                           plot=False)
-    naive = run_montecarlo(tiny, runs=10, rounds=80, seed=7, out=tmp_path / "n",
-                           overrides={"fusion": "naive"}, progress=False, plot=False)
+    exact = run_montecarlo(
+        tiny, runs=10, rounds=80, seed=7, out=tmp_path / "e", progress=False, plot=False
+    )
+    naive = run_montecarlo(
+        tiny,
+        runs=10,
+        rounds=80,
+        seed=7,
+        out=tmp_path / "n",
+        overrides={"fusion": "naive"},
+        progress=False,
+        plot=False,
+    )
     for rid, other in ((1, 2), (2, 1)):
         for key in (f"robot{rid}/map", f"robot{rid}/origin{other}"):
             assert exact["summary"][key]["steps"] > 50
@@ -47,6 +60,7 @@ def test_exact_fusion_never_over_confident_naive_is(tiny, tmp_path):
 
 def test_sharing_lowers_error_of_common_landmarks(tiny):
     """Mean squared error, over seeds, of landmarks both robots saw, in robot 1's frame."""
+
     def errors(fusion):
         out = []
         for seed in range(16):
@@ -60,6 +74,7 @@ def test_sharing_lowers_error_of_common_landmarks(tiny):
                 err = M.point(lid) - (tiny.landmark_by_id(lid).point - start)
                 out.append(float(err @ err))
         return np.mean(out)
+
     shared, alone = errors("exact"), errors("none")
     assert shared < alone, (shared, alone)
 

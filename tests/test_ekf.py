@@ -4,6 +4,7 @@ References: central finite differences, Monte Carlo of the initialisation, and a
 EKF (full A, full J for augmentation, filterpy.kalman.update with the full H, Joseph
 form) run side by side with the filter.  All randomness from seeded default_rng.
 """
+
 import math
 import tracemalloc
 
@@ -12,7 +13,13 @@ import pytest
 from filterpy.kalman import update as dense_update
 
 from maslam_robot import entries, models
-from maslam_robot.ekf import EkfSlam, ObserveResult, _subtract_gram_chunked, check_covariance, entry_cols
+from maslam_robot.ekf import (
+    EkfSlam,
+    ObserveResult,
+    _subtract_gram_chunked,
+    check_covariance,
+    entry_cols,
+)
 
 NOISE = models.MotionNoise(forward=0.05, turn=0.03)
 
@@ -48,8 +55,8 @@ class DenseEkf:
         J[:n, :n] = np.eye(n)
         Rfull = np.zeros((n + 2 * a, n + 2 * a))
         for i in range(a):
-            J[n + 2 * i:n + 2 * i + 2, 0:2] = np.eye(2)
-            Rfull[n + 2 * i:n + 2 * i + 2, n + 2 * i:n + 2 * i + 2] = Rs[i]
+            J[n + 2 * i : n + 2 * i + 2, 0:2] = np.eye(2)
+            Rfull[n + 2 * i : n + 2 * i + 2, n + 2 * i : n + 2 * i + 2] = Rs[i]
         self.x = J @ self.x + np.concatenate([np.zeros(n), np.ravel(zs)])
         self.P = J @ self.P @ J.T + Rfull
         self.ids += list(ids)
@@ -58,8 +65,8 @@ class DenseEkf:
         H = np.zeros((2 * len(ids), self.x.size))
         for a, e in enumerate(ids):
             c = 3 + 2 * self.ids.index(e)
-            H[2 * a:2 * a + 2, 0:2] = -np.eye(2)
-            H[2 * a:2 * a + 2, c:c + 2] += np.eye(2)
+            H[2 * a : 2 * a + 2, 0:2] = -np.eye(2)
+            H[2 * a : 2 * a + 2, c : c + 2] += np.eye(2)
         return H
 
     def update(self, ids, zs, Rs):
@@ -68,7 +75,7 @@ class DenseEkf:
         H = self.H_of(ids)
         R = np.zeros((2 * len(ids), 2 * len(ids)))
         for a in range(len(ids)):
-            R[2 * a:2 * a + 2, 2 * a:2 * a + 2] = Rs[a]
+            R[2 * a : 2 * a + 2, 2 * a : 2 * a + 2] = Rs[a]
         self.x, self.P = dense_update(self.x, self.P, np.ravel(zs), R, H)
         self.x[2] = (self.x[2] + math.pi) % (2 * math.pi) - math.pi
 
@@ -90,17 +97,22 @@ def built_filter(rng, n_landmarks=6, gate_probability=0.999):
     ekf.predict_turn(0.7)
     ekf.predict_move(1.5)
     ids = list(range(1, n_landmarks + 1))
-    ekf.augment_points(ids, entries.LANDMARK, rng.normal(0, 3, (n_landmarks, 2)),
-                       [random_R(rng) for _ in ids])
+    ekf.augment_points(
+        ids, entries.LANDMARK, rng.normal(0, 3, (n_landmarks, 2)), [random_R(rng) for _ in ids]
+    )
     ekf.predict_turn(-1.2)
     ekf.predict_move(1.0)
-    ekf.update(ids[:3], ekf.x[entry_cols([1, 2, 3])].reshape(3, 2) - ekf.x[:2] + rng.normal(0, 0.05, (3, 2)),
-               [random_R(rng) for _ in range(3)])
+    ekf.update(
+        ids[:3],
+        ekf.x[entry_cols([1, 2, 3])].reshape(3, 2) - ekf.x[:2] + rng.normal(0, 0.05, (3, 2)),
+        [random_R(rng) for _ in range(3)],
+    )
     return ekf
 
 
 def empirical_cov_tolerance(Sigma, N, k=5.0):
-    """k-sigma tolerance of a sample covariance: var(S_ij) = (Sigma_ii Sigma_jj + Sigma_ij^2) / N."""
+    """k-sigma tolerance of a sample covariance:
+    var(S_ij) = (Sigma_ii Sigma_jj + Sigma_ij^2) / N."""
     d = np.diag(Sigma)
     return k * np.sqrt((np.outer(d, d) + Sigma**2) / N) + 1e-12
 
@@ -108,7 +120,9 @@ def empirical_cov_tolerance(Sigma, N, k=5.0):
 def sample_gaussian(rng, mean, cov, N):
     """Samples of N(mean, cov) for a PSD (possibly singular) cov, via eigh."""
     w, V = np.linalg.eigh(cov)
-    w[w < 1e-12 * max(w.max(), 1e-300)] = 0.0  # rounding-size eigenvalues: exact zeros (origin rows)
+    w[w < 1e-12 * max(w.max(), 1e-300)] = (
+        0.0  # rounding-size eigenvalues: exact zeros (origin rows)
+    )
     L = V * np.sqrt(w)
     return mean + rng.standard_normal((N, mean.size)) @ L.T
 
@@ -118,7 +132,12 @@ def test_construction():
     ekf = EkfSlam(3, NOISE, heading=4.0)
     assert ekf.n == 5 and ekf.m == 1
     np.testing.assert_array_equal(ekf.x, [0, 0, models.wrap_angle(4.0), 0, 0])
-    assert ekf.P.shape == (5, 5) and not ekf.P.any() and ekf.P.flags.c_contiguous and ekf.P.dtype == np.float64
+    assert (
+        ekf.P.shape == (5, 5)
+        and not ekf.P.any()
+        and ekf.P.flags.c_contiguous
+        and ekf.P.dtype == np.float64
+    )
     assert ekf.ids.tolist() == [entries.origin_id(3)] and ekf.kinds.tolist() == [entries.ORIGIN]
     assert ekf.index(entries.origin_id(3)) == 0 and ekf.index(99) is None
     assert ekf.gated_out == 0 and ekf.updates == 0 and ekf.last_nis == []
@@ -186,7 +205,9 @@ def test_new_landmarks_against_monte_carlo():
     x0, P0, n = ekf.x.copy(), ekf.P.copy(), ekf.n
     zs = np.array([[1.0, -2.0], [0.5, 3.0]])
     Rs = [random_R(rng), random_R(rng)]
-    ekf.augment_points([50, 51], [entries.LANDMARK, entries.UNIQUE_LANDMARK], zs, Rs, [[0.3, 0, 0], [0, 1, 0.1]])
+    ekf.augment_points(
+        [50, 51], [entries.LANDMARK, entries.UNIQUE_LANDMARK], zs, Rs, [[0.3, 0, 0], [0, 1, 0.1]]
+    )
     # Monte Carlo of the initialisation: prior state, measurement noise -> new points.
     N = 200_000
     xs = sample_gaussian(rng, x0, P0, N)
@@ -199,9 +220,9 @@ def test_new_landmarks_against_monte_carlo():
     assert np.all(np.abs(emp - ekf.P) <= empirical_cov_tolerance(ekf.P, N))
     # Exact structure (the formula of the docstring).
     np.testing.assert_array_equal(ekf.P[:n, :n], P0)
-    np.testing.assert_allclose(ekf.P[n:n + 2, n:n + 2], P0[:2, :2] + Rs[0], atol=1e-15)
-    np.testing.assert_allclose(ekf.P[n:n + 2, n + 2:n + 4], P0[:2, :2], atol=1e-15)
-    np.testing.assert_allclose(ekf.P[n:n + 2, :n], P0[:2, :], atol=1e-15)
+    np.testing.assert_allclose(ekf.P[n : n + 2, n : n + 2], P0[:2, :2] + Rs[0], atol=1e-15)
+    np.testing.assert_allclose(ekf.P[n : n + 2, n + 2 : n + 4], P0[:2, :2], atol=1e-15)
+    np.testing.assert_allclose(ekf.P[n : n + 2, :n], P0[:2, :], atol=1e-15)
     assert ekf.index(50) == ekf.m - 2 and ekf.index(51) == ekf.m - 1
     assert ekf.kinds[-2:].tolist() == [entries.LANDMARK, entries.UNIQUE_LANDMARK]
     np.testing.assert_array_equal(ekf.shapes[-1], [0, 1, 0.1])
@@ -264,7 +285,9 @@ def test_batched_update_against_dense_reference():
         seen = [i for i in near if rng.random() < 0.7]
         rng.shuffle(seen)
         Rs = [random_R(rng) for _ in seen]
-        zs = np.array([rng.multivariate_normal(landmarks[i] - true_pose[:2], R) for i, R in zip(seen, Rs)]).reshape(-1, 2)
+        zs = np.array(
+            [rng.multivariate_normal(landmarks[i] - true_pose[:2], R) for i, R in zip(seen, Rs)]
+        ).reshape(-1, 2)
         new = [a for a, i in enumerate(seen) if i not in ref.ids]
         old = [a for a, i in enumerate(seen) if i in ref.ids]
         res = ekf.observe(seen, entries.LANDMARK, zs, Rs if Rs else np.zeros((0, 2, 2)))
@@ -293,7 +316,7 @@ def test_update_diagnostics_are_per_measurement_nis():
     for i, z, R in zip(ids, zs, Rs):
         c = 3 + 2 * ekf.index(i)
         H = np.zeros((2, ekf.n))
-        H[:, 0:2], H[:, c:c + 2] = -np.eye(2), np.eye(2)
+        H[:, 0:2], H[:, c : c + 2] = -np.eye(2), np.eye(2)
         nu = z - H @ x0
         nus.append(nu)
         nis.append(nu @ np.linalg.solve(H @ P0 @ H.T + R, nu))
@@ -310,11 +333,11 @@ def test_same_entry_twice_in_one_batch_against_dense_reference():
     zs = np.array([ekf.entry_position(i) - ekf.x[:2] for i in ids]) + rng.normal(0, 0.1, (3, 2))
     H = np.zeros((6, ekf.n))
     for a, i in enumerate(ids):
-        H[2 * a:2 * a + 2, 0:2] = -np.eye(2)
-        H[2 * a:2 * a + 2, 3 + 2 * ekf.index(i):5 + 2 * ekf.index(i)] = np.eye(2)
+        H[2 * a : 2 * a + 2, 0:2] = -np.eye(2)
+        H[2 * a : 2 * a + 2, 3 + 2 * ekf.index(i) : 5 + 2 * ekf.index(i)] = np.eye(2)
     R = np.zeros((6, 6))
     for a in range(3):
-        R[2 * a:2 * a + 2, 2 * a:2 * a + 2] = Rs[a]
+        R[2 * a : 2 * a + 2, 2 * a : 2 * a + 2] = Rs[a]
     x_ref, P_ref = dense_update(ekf.x.copy(), ekf.P.copy(), np.ravel(zs), R, H)
     assert ekf.update(ids, zs, Rs).all()
     np.testing.assert_allclose(ekf.x, x_ref, rtol=1e-9, atol=1e-9)
@@ -440,8 +463,12 @@ def _big_filter(rng, n_points=499):
     ekf.predict_move(3.0)
     ekf.predict_turn(1.0)
     ekf.predict_move(2.0)
-    ekf.augment_points(np.arange(1, n_points + 1), entries.LANDMARK, rng.uniform(-20, 20, (n_points, 2)),
-                       0.01 * np.eye(2))
+    ekf.augment_points(
+        np.arange(1, n_points + 1),
+        entries.LANDMARK,
+        rng.uniform(-20, 20, (n_points, 2)),
+        0.01 * np.eye(2),
+    )
     return ekf
 
 
@@ -496,7 +523,9 @@ def test_set_state_validation():
         (dict(shapes=np.zeros((3, 3))), "shapes"),
     ]
     for change, msg in bad:
-        args = dict(x=np.zeros(7), P=P, ids=[-1, 4], kinds=[entries.ORIGIN, entries.LANDMARK], shapes=None)
+        args = dict(
+            x=np.zeros(7), P=P, ids=[-1, 4], kinds=[entries.ORIGIN, entries.LANDMARK], shapes=None
+        )
         args.update(change)
         with pytest.raises(ValueError, match=msg):
             ekf.set_state(**args)

@@ -1,5 +1,6 @@
 """Collaborative exploration (paper 3.4) measured by the testbed: no collisions, coverage
 that sharing speeds up, and summary.json's coverage fields against the truth grid."""
+
 import dataclasses
 
 import pytest
@@ -31,12 +32,21 @@ def test_exploring_robots_cover_the_courtyard_without_collisions(courtyard):
         assert sum(loop.sim.collisions.values()) == 0, (seed, loop.sim.collisions)
         assert loop.coverage.world_fraction() >= 0.9, seed
         assert loop.rounds_played < 150  # stopped at the coverage threshold
-        s = build_summary(courtyard, seed, 150, "in-process", 0.0, loop,
-                          {rid: core_result(c) for rid, c in cores.items()})
+        s = build_summary(
+            courtyard,
+            seed,
+            150,
+            "in-process",
+            0.0,
+            loop,
+            {rid: core_result(c) for rid, c in cores.items()},
+        )
         assert s["rounds"] == loop.rounds_played and s["world_coverage"] >= 0.9
         for r in s["robots"]:
             # own <= fused <= everything; fused includes what the others saw and shared
-            assert 0 < r["coverage"]["own"] <= r["coverage"]["fused"] <= s["world_coverage"] + 1e-12
+            assert (
+                0 < r["coverage"]["own"] <= r["coverage"]["fused"] <= s["world_coverage"] + 1e-12
+            )
             assert r["coverage"]["fused"] > r["coverage"]["own"]
         series = [p["world"] for p in s["coverage_series"]]
         assert series == sorted(series)  # coverage never shrinks

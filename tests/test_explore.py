@@ -1,7 +1,9 @@
-"""Tests of maslam_robot.visibility, coverage, safety and exploration against brute-force references.
+"""Tests of maslam_robot.visibility, coverage, safety and exploration against brute-force
+references.
 
 Pure numpy/shapely; no ROS. Run: PYTHONPATH=src/maslam_robot pytest tests/test_explore.py
 """
+
 import math
 import time
 
@@ -12,12 +14,24 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from maslam_robot import models
-from maslam_robot.coverage import (Coverage, PackedPieces, coverage_fraction, deserialise_pieces, seen_area,
-                                   serialise_pieces, translate)
+from maslam_robot.coverage import (
+    Coverage,
+    PackedPieces,
+    coverage_fraction,
+    deserialise_pieces,
+    seen_area,
+    serialise_pieces,
+    translate,
+)
 from maslam_robot.exploration import ExploreOptions, choose_command
 from maslam_robot.geometry import obstacle_arrays
 from maslam_robot.safety import free_distance, is_move_safe, position_sigma
-from maslam_robot.visibility import CIRCLE_SEGMENTS, obstacle_polygons, visibility_polygon, visibility_polygons
+from maslam_robot.visibility import (
+    CIRCLE_SEGMENTS,
+    obstacle_polygons,
+    visibility_polygon,
+    visibility_polygons,
+)
 
 # Polygonisation error bounds (module docstring of visibility): inscribed sensor disc,
 # circumscribed obstacle arcs. Misclassified points must lie this close to the boundary.
@@ -42,8 +56,14 @@ def _cross(u, v):
 
 def _segment_segment_distance(p1, p2, q1, q2):
     """Exact distance between segments p1-p2 and q1-q2 (broadcast over leading axes)."""
-    d = np.minimum.reduce([_point_segment_distance(p1, q1, q2), _point_segment_distance(p2, q1, q2),
-                           _point_segment_distance(q1, p1, p2), _point_segment_distance(q2, p1, p2)])
+    d = np.minimum.reduce(
+        [
+            _point_segment_distance(p1, q1, q2),
+            _point_segment_distance(p2, q1, q2),
+            _point_segment_distance(q1, p1, p2),
+            _point_segment_distance(q2, p1, p2),
+        ]
+    )
     r, s = p2 - p1, q2 - q1
     den = _cross(r, s)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -59,9 +79,16 @@ def brute_visible(origin, sensor_range, obstacles, pts, bounds=None, grow=None):
     o = np.broadcast_to(np.asarray(origin, float), pts.shape)
     ok = np.linalg.norm(pts - o, axis=1) <= sensor_range
     if bounds is not None:
-        ok &= (pts[:, 0] >= bounds[0]) & (pts[:, 0] <= bounds[2]) & (pts[:, 1] >= bounds[1]) & (pts[:, 1] <= bounds[3])
+        ok &= (
+            (pts[:, 0] >= bounds[0])
+            & (pts[:, 0] <= bounds[2])
+            & (pts[:, 1] >= bounds[1])
+            & (pts[:, 1] <= bounds[3])
+        )
     for a, b, rad in zip(A, B, r):
-        d = _segment_segment_distance(o, pts, np.broadcast_to(a, pts.shape), np.broadcast_to(b, pts.shape))
+        d = _segment_segment_distance(
+            o, pts, np.broadcast_to(a, pts.shape), np.broadcast_to(b, pts.shape)
+        )
         ok &= d > rad if rad > 0 else d > 1e-12
     return ok
 
@@ -77,8 +104,14 @@ def check_against_brute(origin, sensor_range, obstacles, bounds=None, grow=None,
     tol = sensor_range * _DISC_ERR + (r.max() if len(r) else 0.0) * _ARC_ERR + 1e-9
     bad = got != truth
     if bad.any():
-        dist = shapely.distance(vis.boundary, shapely.points(pts[bad])) if not vis.is_empty else np.zeros(bad.sum())
-        assert dist.max() <= tol, f"{bad.sum()} points misclassified, up to {dist.max():.4g} from the boundary"
+        dist = (
+            shapely.distance(vis.boundary, shapely.points(pts[bad]))
+            if not vis.is_empty
+            else np.zeros(bad.sum())
+        )
+        assert dist.max() <= tol, (
+            f"{bad.sum()} points misclassified, up to {dist.max():.4g} from the boundary"
+        )
     # Polygonisation errs on the hidden side: what the polygon calls seen is seen.
     false_seen = got & ~truth
     if false_seen.any():
@@ -138,15 +171,26 @@ def test_visibility_bounds_clip():
     bounds = (-1.0, -2.0, 2.0, 3.0)
     vis, _ = check_against_brute((0.0, 0.0), 4.0, [], bounds=bounds, seed=3)
     xmin, ymin, xmax, ymax = vis.bounds
-    assert xmin >= -1.0 - 1e-12 and xmax <= 2.0 + 1e-12 and ymin >= -2.0 - 1e-12 and ymax <= 3.0 + 1e-12
-    assert vis.area == pytest.approx(15.0, abs=0.05)  # the box lies inside the disc but for corners
-    check_against_brute((0.5, 0.5), 4.0, random_obstacles(np.random.default_rng(3), 4, 3.0, 0.2), bounds=bounds)
+    assert (
+        xmin >= -1.0 - 1e-12
+        and xmax <= 2.0 + 1e-12
+        and ymin >= -2.0 - 1e-12
+        and ymax <= 3.0 + 1e-12
+    )
+    assert vis.area == pytest.approx(
+        15.0, abs=0.05
+    )  # the box lies inside the disc but for corners
+    check_against_brute(
+        (0.5, 0.5), 4.0, random_obstacles(np.random.default_rng(3), 4, 3.0, 0.2), bounds=bounds
+    )
 
 
 def test_visibility_grow_matches_bigger_obstacles():
     obs = [((2.0, 0.5), 0.4, (0.0, 0.0)), ((-1.0, 2.0), 0.0, (0.8, 0.3))]
     grown = visibility_polygon((0.0, 0.0), 4.0, obs, grow=[0.3, 0.2])
-    same = visibility_polygon((0.0, 0.0), 4.0, [((2.0, 0.5), 0.7, (0.0, 0.0)), ((-1.0, 2.0), 0.2, (0.8, 0.3))])
+    same = visibility_polygon(
+        (0.0, 0.0), 4.0, [((2.0, 0.5), 0.7, (0.0, 0.0)), ((-1.0, 2.0), 0.2, (0.8, 0.3))]
+    )
     assert grown.symmetric_difference(same).area < 1e-9
     check_against_brute((0.0, 0.0), 4.0, obs, grow=[0.3, 0.2], seed=4)
     check_against_brute((0.0, 0.0), 4.0, obs, grow=0.25, seed=5)
@@ -176,8 +220,12 @@ def test_visibility_random_scenes_vs_brute_force(seed):
     grow = rng.uniform(0.0, 0.3, len(obs)) if seed % 3 == 0 else None
     if grow is not None:  # keep the origin outside the grown obstacles
         A, B, r = obstacle_arrays(obs)
-        grow = np.minimum(grow, np.maximum(0.0, _point_segment_distance(np.zeros(2), A, B) - r - 0.02))
-    check_against_brute((0.0, 0.0), float(rng.uniform(2.0, 6.0)), obs, bounds=bounds, grow=grow, seed=seed)
+        grow = np.minimum(
+            grow, np.maximum(0.0, _point_segment_distance(np.zeros(2), A, B) - r - 0.02)
+        )
+    check_against_brute(
+        (0.0, 0.0), float(rng.uniform(2.0, 6.0)), obs, bounds=bounds, grow=grow, seed=seed
+    )
 
 
 def test_visibility_batch_and_coarse_arcs():
@@ -186,7 +234,12 @@ def test_visibility_batch_and_coarse_arcs():
     origins = rng.uniform(-0.2, 0.2, (5, 2))
     batch = visibility_polygons(origins, 4.0, obs, bounds=(-5, -5, 5, 5), grow=0.1)
     for o, vis in zip(origins, batch):
-        assert vis.symmetric_difference(visibility_polygon(o, 4.0, obs, bounds=(-5, -5, 5, 5), grow=0.1)).area < 1e-9
+        assert (
+            vis.symmetric_difference(
+                visibility_polygon(o, 4.0, obs, bounds=(-5, -5, 5, 5), grow=0.1)
+            ).area
+            < 1e-9
+        )
     # Coarse arcs (fast predictions) still never call a hidden point seen.
     coarse = visibility_polygon((0.0, 0.0), 4.0, obs, grow=0.1, circle_segments=16)
     pts = rng.uniform(-4.0, 4.0, (4000, 2))
@@ -289,8 +342,17 @@ def test_serialise_round_trip():
     assert set(back) == {1, 4}
     assert back[1].equals(holed) and back[4].equals(multi)
     # Through plain lists (what a ROS message holds).
-    again = PackedPieces(*(list(map(float, a)) if a is packed.coords else list(map(int, a))
-                           for a in (packed.source_ids, packed.polygon_offsets, packed.ring_offsets, packed.coords)))
+    again = PackedPieces(
+        *(
+            list(map(float, a)) if a is packed.coords else list(map(int, a))
+            for a in (
+                packed.source_ids,
+                packed.polygon_offsets,
+                packed.ring_offsets,
+                packed.coords,
+            )
+        )
+    )
     assert dict(deserialise_pieces(again))[4].equals(multi)
     assert deserialise_pieces(serialise_pieces([])) == []
 
@@ -298,15 +360,27 @@ def test_serialise_round_trip():
 def test_deserialise_rejects_corrupt_arrays():
     packed = serialise_pieces([(1, _box(0, 0, 1, 1))])
     with pytest.raises(ValueError, match="inconsistent"):
-        deserialise_pieces(PackedPieces(packed.source_ids, packed.polygon_offsets, packed.ring_offsets,
-                                        packed.coords[:-2]))
+        deserialise_pieces(
+            PackedPieces(
+                packed.source_ids, packed.polygon_offsets, packed.ring_offsets, packed.coords[:-2]
+            )
+        )
     with pytest.raises(ValueError, match="inconsistent"):
-        deserialise_pieces(PackedPieces(np.array([1, 2]), packed.polygon_offsets, packed.ring_offsets, packed.coords))
+        deserialise_pieces(
+            PackedPieces(
+                np.array([1, 2]), packed.polygon_offsets, packed.ring_offsets, packed.coords
+            )
+        )
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.tuples(st.integers(1, 5), st.floats(-10, 10), st.floats(-10, 10), st.floats(0.1, 3)),
-                min_size=1, max_size=6))
+@given(
+    st.lists(
+        st.tuples(st.integers(1, 5), st.floats(-10, 10), st.floats(-10, 10), st.floats(0.1, 3)),
+        min_size=1,
+        max_size=6,
+    )
+)
 def test_serialise_round_trip_hypothesis(discs):
     pieces = {}
     for s, x, y, rad in discs:
@@ -372,7 +446,9 @@ def test_seen_area_growth_capped_at_the_robot():
 # ------------------------------------------------------------------ safe moves
 
 
-def brute_move_safe(pose, distance, robot_radius, s_f, obstacles, sigmas, bounds, pose_sigma=0.0, n=400):
+def brute_move_safe(
+    pose, distance, robot_radius, s_f, obstacles, sigmas, bounds, pose_sigma=0.0, n=400
+):
     """Sample the swept disc: points along the lengthened path, disc radius inflated."""
     x, y, phi = pose
     L = distance * (1.0 + s_f)
@@ -385,8 +461,15 @@ def brute_move_safe(pose, distance, robot_radius, s_f, obstacles, sigmas, bounds
         gap = min(gap, float((_point_segment_distance(path, a, b) - rr - s - rad).min()))
     if bounds is not None:
         xmin, ymin, xmax, ymax = bounds
-        gap = min(gap, float(np.min([path[:, 0] - xmin, xmax - path[:, 0], path[:, 1] - ymin,
-                                     ymax - path[:, 1]]) - rad))
+        gap = min(
+            gap,
+            float(
+                np.min(
+                    [path[:, 0] - xmin, xmax - path[:, 0], path[:, 1] - ymin, ymax - path[:, 1]]
+                )
+                - rad
+            ),
+        )
     return gap, L / (n - 1)
 
 
@@ -420,9 +503,13 @@ def test_free_distance_exact_cases():
     wall = [((2.0, 0.0), 0.0, (0.0, 3.0))]
     assert free_distance((0, 0), 0.0, 0.3, wall, [0.0])[0] == pytest.approx(1.7)
     # Walls of the bounds.
-    assert free_distance((0, 0), [0.0, math.pi / 2], 0.3, [], [], (-1, -1, 4, 2)) == pytest.approx([3.7, 1.7])
+    assert free_distance((0, 0), [0.0, math.pi / 2], 0.3, [], [], (-1, -1, 4, 2)) == pytest.approx(
+        [3.7, 1.7]
+    )
     # Already touching: zero in every direction.
-    assert np.all(free_distance((0, 0), [0.0, 2.0], 0.5, [((0.7, 0.0), 0.3, (0.0, 0.0))], [0.0]) == 0.0)
+    assert np.all(
+        free_distance((0, 0), [0.0, 2.0], 0.5, [((0.7, 0.0), 0.3, (0.0, 0.0))], [0.0]) == 0.0
+    )
 
 
 def test_is_move_safe_overshoot_and_sigmas():
@@ -445,69 +532,150 @@ P0 = np.diag([0.01, 0.01, 0.001])
 def test_choose_command_keeps_heading_when_equal():
     # Open world, nothing seen: every heading adds the same area -> keep heading.
     for phi in (0.0, 1.0, -2.5):
-        kind, amount = choose_command((0.0, 0.0, phi), P0, [], None, shapely.Polygon(), ExploreOptions(3.0, 0.3, MOTION, (-20, -20, 20, 20), keep_heading_bonus=0.0))
+        kind, amount = choose_command(
+            (0.0, 0.0, phi),
+            P0,
+            [],
+            None,
+            shapely.Polygon(),
+            ExploreOptions(3.0, 0.3, MOTION, (-20, -20, 20, 20), keep_heading_bonus=0.0),
+        )
         assert kind == models.MOVE and amount == pytest.approx(1.0)
 
 
 def test_choose_command_prefers_unexplored_area():
     seen_left = shapely.box(-20, -20, 0.5, 20)  # everything west of x = 0.5 seen
     bounds = (-20, -20, 20, 20)
-    kind, amount = choose_command((0.0, 0.0, math.pi), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds))
+    kind, amount = choose_command(
+        (0.0, 0.0, math.pi), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds)
+    )
     assert kind == models.TURN and abs(abs(amount) - math.pi) < 0.2  # turn around to the east
-    kind, amount = choose_command((0.0, 0.0, 0.0), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds))
+    kind, amount = choose_command(
+        (0.0, 0.0, 0.0), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds)
+    )
     assert (kind, amount) == (models.MOVE, pytest.approx(1.0))
     # Heading north: east is better, but the turn costs; with a big bonus it keeps going.
     info = {}
-    kind, amount = choose_command((0.0, 0.0, math.pi / 2), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds), info=info)
+    kind, amount = choose_command(
+        (0.0, 0.0, math.pi / 2),
+        P0,
+        [],
+        None,
+        seen_left,
+        ExploreOptions(3.0, 0.3, MOTION, bounds),
+        info=info,
+    )
     assert kind == models.TURN and -math.pi / 2 - 1e-9 <= amount < 0.0
-    kind, _ = choose_command((0.0, 0.0, math.pi / 2), P0, [], None, seen_left, ExploreOptions(3.0, 0.3, MOTION, bounds, keep_heading_bonus=5.0))
+    kind, _ = choose_command(
+        (0.0, 0.0, math.pi / 2),
+        P0,
+        [],
+        None,
+        seen_left,
+        ExploreOptions(3.0, 0.3, MOTION, bounds, keep_heading_bonus=5.0),
+    )
     assert kind == models.MOVE
 
 
 def test_choose_command_turns_when_straight_is_unsafe():
     wall_ahead = [((0.8, 0.0), 0.0, (0.0, 2.0))]
-    kind, amount = choose_command((0.0, 0.0, 0.0), P0, wall_ahead, np.zeros((1, 2, 2)), shapely.Polygon(), ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)))
+    kind, amount = choose_command(
+        (0.0, 0.0, 0.0),
+        P0,
+        wall_ahead,
+        np.zeros((1, 2, 2)),
+        shapely.Polygon(),
+        ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)),
+    )
     assert kind == models.TURN and amount != 0.0
     # Short of the wall and keen to keep the heading: the move is shortened instead.
-    kind, amount = choose_command((-0.2, 0.0, 0.0), P0, wall_ahead, np.zeros((1, 2, 2)), shapely.Polygon(), ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10), keep_heading_bonus=20.0))
+    kind, amount = choose_command(
+        (-0.2, 0.0, 0.0),
+        P0,
+        wall_ahead,
+        np.zeros((1, 2, 2)),
+        shapely.Polygon(),
+        ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10), keep_heading_bonus=20.0),
+    )
     sigma = math.sqrt(0.01)
-    assert kind == models.MOVE and amount == pytest.approx((1.0 - 0.3 - sigma) / (1.0 + MOTION.forward), rel=1e-6)
-    assert is_move_safe((-0.2, 0.0, 0.0), amount, 0.3, MOTION.forward, wall_ahead, [0.0], pose_sigma=sigma)
-    assert not is_move_safe((-0.2, 0.0, 0.0), amount * 1.001, 0.3, MOTION.forward, wall_ahead, [0.0],
-                            pose_sigma=sigma)
+    assert kind == models.MOVE and amount == pytest.approx(
+        (1.0 - 0.3 - sigma) / (1.0 + MOTION.forward), rel=1e-6
+    )
+    assert is_move_safe(
+        (-0.2, 0.0, 0.0), amount, 0.3, MOTION.forward, wall_ahead, [0.0], pose_sigma=sigma
+    )
+    assert not is_move_safe(
+        (-0.2, 0.0, 0.0), amount * 1.001, 0.3, MOTION.forward, wall_ahead, [0.0], pose_sigma=sigma
+    )
 
 
 def test_choose_command_nothing_safe_turns_quarter():
     # Boxed in by four walls 0.55 m away (free, but no move of 0.1 m is safe).
-    walls = [((0.55, 0), 0.0, (0, 1)), ((-0.55, 0), 0.0, (0, 1)), ((0, 0.55), 0.0, (1, 0)),
-             ((0, -0.55), 0.0, (1, 0))]
+    walls = [
+        ((0.55, 0), 0.0, (0, 1)),
+        ((-0.55, 0), 0.0, (0, 1)),
+        ((0, 0.55), 0.0, (1, 0)),
+        ((0, -0.55), 0.0, (1, 0)),
+    ]
     info = {}
-    kind, amount = choose_command((0.0, 0.0, 0.3), np.zeros((3, 3)), walls, None, shapely.Polygon(), ExploreOptions(3.0, 0.5, MOTION, None), info=info)
-    assert (kind, amount) == (models.TURN, pytest.approx(math.pi / 2)) and info["reason"] == "nothing safe"
+    kind, amount = choose_command(
+        (0.0, 0.0, 0.3),
+        np.zeros((3, 3)),
+        walls,
+        None,
+        shapely.Polygon(),
+        ExploreOptions(3.0, 0.5, MOTION, None),
+        info=info,
+    )
+    assert (kind, amount) == (models.TURN, pytest.approx(math.pi / 2)) and info[
+        "reason"
+    ] == "nothing safe"
 
 
 def test_choose_command_escapes_when_uncertainty_touches_a_wall():
     # Pose sigma 1 m, 0.9 m from the west wall: every move violates the rule.
     P = np.diag([1.0, 1.0, 0.01])
     info = {}
-    kind, amount = choose_command((-9.1, 0.0, 0.0), P, [], None, shapely.Polygon(), ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)), info=info)
+    kind, amount = choose_command(
+        (-9.1, 0.0, 0.0),
+        P,
+        [],
+        None,
+        shapely.Polygon(),
+        ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)),
+        info=info,
+    )
     assert info["reason"] == "escape" and kind == models.MOVE and amount > 0.0
     assert is_move_safe((-9.1, 0.0, 0.0), amount, 0.3, MOTION.forward, [], [], (-10, -10, 10, 10))
 
 
 def test_choose_command_heads_for_the_frontier_when_all_nearby_is_seen():
     bounds = (-10, -10, 10, 10)
-    seen = shapely.box(-10, -10, 10, 10).difference(shapely.box(7, 7, 10, 10))  # only the NE corner unseen
+    seen = shapely.box(-10, -10, 10, 10).difference(
+        shapely.box(7, 7, 10, 10)
+    )  # only the NE corner unseen
     pose = np.array([-6.0, -6.0, math.pi])  # facing away, far from it
     info = {}
-    kind, amount = choose_command(pose, P0, [], None, seen, ExploreOptions(3.0, 0.3, MOTION, bounds), info=info)
+    kind, amount = choose_command(
+        pose, P0, [], None, seen, ExploreOptions(3.0, 0.3, MOTION, bounds), info=info
+    )
     assert info["reason"] == "frontier" and kind == models.TURN
     pose = models.turn_pose(pose, amount)
     assert abs(models.wrap_angle(pose[2] - math.pi / 4)) < 0.4
-    kind, amount = choose_command(pose, P0, [], None, seen, ExploreOptions(3.0, 0.3, MOTION, bounds), info=info)
+    kind, amount = choose_command(
+        pose, P0, [], None, seen, ExploreOptions(3.0, 0.3, MOTION, bounds), info=info
+    )
     assert kind == models.MOVE
     # Everything seen: turn in place.
-    kind, amount = choose_command(pose, P0, [], None, shapely.box(-10, -10, 10, 10), ExploreOptions(3.0, 0.3, MOTION, bounds), info=info)
+    kind, amount = choose_command(
+        pose,
+        P0,
+        [],
+        None,
+        shapely.box(-10, -10, 10, 10),
+        ExploreOptions(3.0, 0.3, MOTION, bounds),
+        info=info,
+    )
     assert info["reason"] == "explored" and kind == models.TURN
 
 
@@ -515,8 +683,14 @@ def test_choose_command_deterministic_without_rng():
     rng = np.random.default_rng(5)
     obs = random_obstacles(rng, 10, spread=8.0, min_dist=1.0)
     covs = np.stack([np.eye(2) * 0.01] * len(obs))
-    args = ((0.0, 0.0, 0.4), P0, obs, covs, shapely.Point(0, 0).buffer(3.0),
-            ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)))
+    args = (
+        (0.0, 0.0, 0.4),
+        P0,
+        obs,
+        covs,
+        shapely.Point(0, 0).buffer(3.0),
+        ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)),
+    )
     assert choose_command(*args) == choose_command(*args)
 
 
@@ -528,8 +702,12 @@ def _random_scene(rng):
     pose = np.array([*rng.uniform(-half, half, 2), rng.uniform(-math.pi, math.pi)])
     p_sig = rng.uniform(0.0, 0.3)
     P = np.diag([p_sig**2, (0.5 * p_sig) ** 2, 0.01])
-    seen = shapely.union_all([shapely.Point(*rng.uniform(-half, half, 2)).buffer(rng.uniform(1.0, 4.0))
-                              for _ in range(int(rng.integers(0, 6)))])
+    seen = shapely.union_all(
+        [
+            shapely.Point(*rng.uniform(-half, half, 2)).buffer(rng.uniform(1.0, 4.0))
+            for _ in range(int(rng.integers(0, 6)))
+        ]
+    )
     return pose, P, obs, covs, seen, bounds
 
 
@@ -541,25 +719,47 @@ def test_choose_command_never_unsafe_random_scenes():
         pose, P, obs, covs, seen, bounds = _random_scene(rng)
         sig = position_sigma(covs) if len(obs) else []
         info = {}
-        kind, amount = choose_command(pose, P, obs, covs, seen, ExploreOptions(3.0, 0.3, motion, bounds), info=info)
+        kind, amount = choose_command(
+            pose, P, obs, covs, seen, ExploreOptions(3.0, 0.3, motion, bounds), info=info
+        )
         assert kind in (models.MOVE, models.TURN)
         if kind == models.TURN:
             assert -math.pi - 1e-12 < amount <= math.pi + 1e-12 and amount != 0.0
             # After the turn, the robot (same place, new heading) usually moves: check that move.
             pose = models.turn_pose(pose, amount)
-            kind, amount = choose_command(pose, P, obs, covs, seen, ExploreOptions(3.0, 0.3, motion, bounds), info=info)
+            kind, amount = choose_command(
+                pose, P, obs, covs, seen, ExploreOptions(3.0, 0.3, motion, bounds), info=info
+            )
             if kind == models.TURN:
                 continue
         n_moves += 1
         assert 0.0 < amount <= 1.0
         if info["reason"] == "escape":  # only allowed when the start already violates the rule
-            assert not is_move_safe(pose, 0.0, 0.3, motion.forward, obs, sig, bounds,
-                                    pose_sigma=position_sigma(P[:2, :2]))
+            assert not is_move_safe(
+                pose,
+                0.0,
+                0.3,
+                motion.forward,
+                obs,
+                sig,
+                bounds,
+                pose_sigma=position_sigma(P[:2, :2]),
+            )
             assert is_move_safe(pose, amount, 0.3, motion.forward, obs, np.zeros(len(obs)), bounds)
         else:
-            assert is_move_safe(pose, amount, 0.3, motion.forward, obs, sig, bounds,
-                                pose_sigma=position_sigma(P[:2, :2]))
-            gap, h = brute_move_safe(pose, amount, 0.3, motion.forward, obs, sig, bounds, position_sigma(P[:2, :2]))
+            assert is_move_safe(
+                pose,
+                amount,
+                0.3,
+                motion.forward,
+                obs,
+                sig,
+                bounds,
+                pose_sigma=position_sigma(P[:2, :2]),
+            )
+            gap, h = brute_move_safe(
+                pose, amount, 0.3, motion.forward, obs, sig, bounds, position_sigma(P[:2, :2])
+            )
             assert gap >= -1e-9
     assert n_moves > 120
 
@@ -574,7 +774,9 @@ def test_exploration_run_covers_the_room():
     P = np.diag([1e-4, 1e-4, 1e-4])
     for _ in range(60):
         cov.add_view(1, seen_area(pose[:2], 3.0, obs, np.zeros(len(obs)), bounds))
-        kind, amount = choose_command(pose, P, obs, None, cov.union(), ExploreOptions(3.0, 0.3, MOTION, bounds))
+        kind, amount = choose_command(
+            pose, P, obs, None, cov.union(), ExploreOptions(3.0, 0.3, MOTION, bounds)
+        )
         if kind == models.MOVE:
             assert is_move_safe(pose, amount, 0.3, MOTION.forward, obs, np.zeros(len(obs)), bounds)
             pose = models.move_pose(pose, amount)
@@ -605,8 +807,14 @@ def test_choose_command_speed():
     for _ in range(30):
         cov.add_view(1, seen_area(pose[:2], 3.0, obs, sig, bounds))
         t0 = time.perf_counter()
-        kind, amount = choose_command(pose, P0, obs, covs, cov.union(), ExploreOptions(3.0, 0.3, MOTION, bounds))
+        kind, amount = choose_command(
+            pose, P0, obs, covs, cov.union(), ExploreOptions(3.0, 0.3, MOTION, bounds)
+        )
         times.append(time.perf_counter() - t0)
-        pose = models.move_pose(pose, amount) if kind == models.MOVE else models.turn_pose(pose, amount)
+        pose = (
+            models.move_pose(pose, amount)
+            if kind == models.MOVE
+            else models.turn_pose(pose, amount)
+        )
     # Generous bound: shared CI cores; the measured median is reported in the lead's notes.
     assert np.median(times) < 0.05

@@ -6,6 +6,7 @@ Bounds (stated, and checked here): a dead robot costs the testbed at most
 call is not even made), and each live robot that asks it for maps at most
 ``2 exchange_timeout`` (wait for the service, then for the answer).
 """
+
 import json
 import os
 import re
@@ -39,14 +40,16 @@ class TurnWatch:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from geometry_msgs.msg import PoseWithCovarianceStamped
+
         self.rclpy = rclpy
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("turn_watch", context=self.context)
         self.turns = {r: 0 for r in robot_ids}
         for r in robot_ids:
-            self.node.create_subscription(PoseWithCovarianceStamped, f"/robot{r}/pose",
-                                          lambda _m, r=r: self._count(r), 10)
+            self.node.create_subscription(
+                PoseWithCovarianceStamped, f"/robot{r}/pose", lambda _m, r=r: self._count(r), 10
+            )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
@@ -58,7 +61,9 @@ class TurnWatch:
     def wait(self, robot_id, n, timeout):
         deadline = time.monotonic() + timeout
         while self.turns[robot_id] < n:
-            assert time.monotonic() < deadline, f"robot {robot_id} made {self.turns[robot_id]} turns"
+            assert time.monotonic() < deadline, (
+                f"robot {robot_id} made {self.turns[robot_id]} turns"
+            )
             time.sleep(0.05)
 
     def close(self):
@@ -86,8 +91,14 @@ def test_robot_killed_mid_run(tiny, ros_domain, tmp_path):
     """SIGKILL robot 2 once the testbed has played 5 rounds: the run goes on and completes,
     robot 2 is lost, its turns and robot 1's calls to it time out."""
     rounds = 14
-    run = start_dds(tiny, 1, rounds, tmp_path, {"exchange_timeout": EXCHANGE_TIMEOUT},
-                    {"turn_timeout": TURN_TIMEOUT, "progress": True})
+    run = start_dds(
+        tiny,
+        1,
+        rounds,
+        tmp_path,
+        {"exchange_timeout": EXCHANGE_TIMEOUT},
+        {"turn_timeout": TURN_TIMEOUT, "progress": True},
+    )
     log = tmp_path / "logs" / "testbed.log"
     try:
         deadline = time.monotonic() + 90
@@ -103,8 +114,10 @@ def test_robot_killed_mid_run(tiny, ros_domain, tmp_path):
         elapsed = time.monotonic() - t_kill
     finally:
         codes = run.stop()
-    print(f"\nkill after {done} rounds; the run ended {elapsed:.1f} s later ({left} rounds "
-          f"left, bound {bound:.0f} s)")
+    print(
+        f"\nkill after {done} rounds; the run ended {elapsed:.1f} s later ({left} rounds "
+        f"left, bound {bound:.0f} s)"
+    )
     assert code == 0, log.read_text()[-2000:]
     assert codes["robot1"] == 0 and codes["robot2"] == -signal.SIGKILL
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -116,9 +129,11 @@ def test_robot_killed_mid_run(tiny, ros_domain, tmp_path):
     # every timed-out call was withdrawn: nothing left pending, in the testbed or robot 1
     assert summary["pending_requests"] == {"testbed": 0, "robots": {"1": 0}}
     assert robots[1]["landmark_rmse"] < 0.5
-    print(f"robot 2: lost {robots[2]['lost']}, turn failures {robots[2]['turn_failures']}; "
-          f"robot 1: exchange timeouts {robots[1]['exchanges']['timeouts']}; "
-          f"testbed wall {summary['wall_s']:.1f} s for {rounds} rounds")
+    print(
+        f"robot 2: lost {robots[2]['lost']}, turn failures {robots[2]['turn_failures']}; "
+        f"robot 1: exchange timeouts {robots[1]['exchanges']['timeouts']}; "
+        f"testbed wall {summary['wall_s']:.1f} s for {rounds} rounds"
+    )
 
 
 def test_robots_idle_and_exit_cleanly_when_the_testbed_stops(tiny, ros_domain, tmp_path):
@@ -152,9 +167,19 @@ def test_robots_idle_and_exit_cleanly_when_the_testbed_stops(tiny, ros_domain, t
 def test_lost_replies_runs_complete_and_stay_consistent(tiny, tmp_path):
     """30 % of replies lost (deterministic per robot): never over-confident."""
     overrides = {"drop_reply_probability": 0.3}
-    res = run_montecarlo(tiny, runs=10, rounds=80, seed=7, out=tmp_path, overrides=overrides,
-                         progress=False, plot=False)
-    assert res["checks"]["nonfinite"] == res["checks"]["not_psd"] == res["checks"]["asymmetric"] == 0
+    res = run_montecarlo(
+        tiny,
+        runs=10,
+        rounds=80,
+        seed=7,
+        out=tmp_path,
+        overrides=overrides,
+        progress=False,
+        plot=False,
+    )
+    assert (
+        res["checks"]["nonfinite"] == res["checks"]["not_psd"] == res["checks"]["asymmetric"] == 0
+    )
     for rid, other in ((1, 2), (2, 1)):
         for key in (f"robot{rid}/map", f"robot{rid}/origin{other}"):
             s = res["summary"][key]
@@ -165,15 +190,24 @@ def test_lost_replies_runs_complete_and_stay_consistent(tiny, tmp_path):
     for _ in range(2):
         loop, cores = run_in_process(tiny, 7, 80, overrides)
         # (lost, replies that arrived: every request but the timed-out ones, as reported)
-        dropped.append({rid: (c.stats.dropped, c.stats.hard + c.stats.conditional - c.stats.timeouts,
-                              c.report()["exchanges"]["dropped"]) for rid, c in cores.items()})
+        dropped.append(
+            {
+                rid: (
+                    c.stats.dropped,
+                    c.stats.hard + c.stats.conditional - c.stats.timeouts,
+                    c.report()["exchanges"]["dropped"],
+                )
+                for rid, c in cores.items()
+            }
+        )
     assert dropped[0] == dropped[1]
     for rid, (n, replies, reported) in dropped[0].items():
         assert n == reported and 0.15 * replies <= n <= 0.45 * replies, dropped[0]
 
 
-@pytest.mark.parametrize("world,overrides", [("tiny", {"drop_reply_probability": 0.3}),
-                                             ("relay", {})])
+@pytest.mark.parametrize(
+    "world,overrides", [("tiny", {"drop_reply_probability": 0.3}), ("relay", {})]
+)
 def test_same_world_and_seed_twice_same_summary(world, overrides, tmp_path):
     w = load_world(WORLDS / f"{world}.yaml")
     texts = []
@@ -186,6 +220,7 @@ def test_same_world_and_seed_twice_same_summary(world, overrides, tmp_path):
 
 def test_soak_loop_short():
     from maslam_testbed.soak import soak
+
     t = time.monotonic()
     r = soak(WORLDS / "loop.yaml", 1500)
     assert r["ok"], r["failures"]
@@ -199,8 +234,15 @@ def test_slow_robot_delays_a_round_by_at_most_its_timeout(tiny, ros_domain, tmp_
     and goes on. Robot 2 learns its commands were not carried out and undoes their
     predictions, so its estimate stays right although it never moves."""
     rounds, timeout, delay = 6, 0.5, 1.5
-    run = start_dds(tiny, 2, rounds, tmp_path, {"exchange_timeout": EXCHANGE_TIMEOUT},
-                    {"turn_timeout": timeout}, per_robot={2: {"turn_delay": delay}})
+    run = start_dds(
+        tiny,
+        2,
+        rounds,
+        tmp_path,
+        {"exchange_timeout": EXCHANGE_TIMEOUT},
+        {"turn_timeout": timeout},
+        per_robot={2: {"turn_delay": delay}},
+    )
     try:
         code = run.testbed.wait(timeout=120)
     finally:
@@ -219,5 +261,7 @@ def test_slow_robot_delays_a_round_by_at_most_its_timeout(tiny, ros_domain, tmp_
     # turns queue up, so it works through only some of them before the run ends.
     assert robots[2]["pose_error"]["xy"] < 0.05 and robots[2]["pose_error"]["heading"] < 0.01
     assert robots[2]["exchanges"]["unapplied_undone"] >= 1
-    print(f"\nslow robot: {per_round:.2f} s per round with turn_timeout {timeout} s; "
-          f"robot 2 undid {robots[2]['exchanges']['unapplied_undone']} predictions")
+    print(
+        f"\nslow robot: {per_round:.2f} s per round with turn_timeout {timeout} s; "
+        f"robot 2 undid {robots[2]['exchanges']['unapplied_undone']} predictions"
+    )

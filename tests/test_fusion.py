@@ -4,6 +4,7 @@ Robot maps are independent Gaussian estimates of points in their own frames; fra
 differ by the translation t_b = O_b^a. The GLS solution over all maps, with no prior on
 the translations, is the exact fused estimate; :func:`fusion.fuse` must equal it.
 """
+
 import numpy as np
 import pytest
 
@@ -26,9 +27,13 @@ def make_map(rng, robot_id, start, pose_truth_world, points_world: dict, kinds: 
     m = len(ids)
     n = 3 + 2 * m
     truth = np.zeros(n)
-    truth[:3] = [pose_truth_world[0] - start[0], pose_truth_world[1] - start[1], pose_truth_world[2]]
+    truth[:3] = [
+        pose_truth_world[0] - start[0],
+        pose_truth_world[1] - start[1],
+        pose_truth_world[2],
+    ]
     for i, e in enumerate(ids[1:], start=1):
-        truth[3 + 2 * i: 5 + 2 * i] = np.asarray(points_world[e]) - start
+        truth[3 + 2 * i : 5 + 2 * i] = np.asarray(points_world[e]) - start
     free = [0, 1, 2] + list(range(5, n))  # everything but the own origin
     P = np.zeros((n, n))
     P[np.ix_(free, free)] = random_spd(rng, len(free))
@@ -61,10 +66,10 @@ def gls_reference(maps_and_starts, ids_order):
         for i, e in enumerate(M.ids.tolist()):
             if e == entries.origin_id(M.robot_id):
                 continue
-            G[r:r + 2, col[e]:col[e] + 2] = np.eye(2)
+            G[r : r + 2, col[e] : col[e] + 2] = np.eye(2)
             if not is_own:  # y_e = e^a - t_b, t_b = position of entry -b
                 tb = col[entries.origin_id(M.robot_id)]
-                G[r:r + 2, tb:tb + 2] -= np.eye(2)
+                G[r : r + 2, tb : tb + 2] -= np.eye(2)
             r += 2
         rows_G.append(G)
         ys.append(M.x[idx_keep])
@@ -83,8 +88,9 @@ def compare(fused, ref_x, ref_P, col):
         keep_f += [3 + 2 * i, 4 + 2 * i]
         keep_r += [c, c + 1]
     np.testing.assert_allclose(fused.x[keep_f], ref_x[keep_r], atol=1e-9, rtol=1e-7)
-    np.testing.assert_allclose(fused.P[np.ix_(keep_f, keep_f)], ref_P[np.ix_(keep_r, keep_r)],
-                               atol=1e-11, rtol=1e-7)
+    np.testing.assert_allclose(
+        fused.P[np.ix_(keep_f, keep_f)], ref_P[np.ix_(keep_r, keep_r)], atol=1e-11, rtol=1e-7
+    )
 
 
 def world_points(rng, n):
@@ -142,7 +148,9 @@ def test_relay_through_third_map_equals_gls():
     kinds[s_ac] = kinds[s_cb] = entries.SIGHTING
     starts = {1: np.array([0.0, 0.0]), 2: np.array([18.0, 1.0]), 3: np.array([9.0, 12.0])}
     Ma, _ = make_map(rng, 1, starts[1], [2, 2, 0], {e: pts[e] for e in [1, 2, 3, s_ac]}, kinds)
-    Mc, _ = make_map(rng, 3, starts[3], [8, 8, 0], {e: pts[e] for e in [3, 4, 5, s_ac, s_cb]}, kinds)
+    Mc, _ = make_map(
+        rng, 3, starts[3], [8, 8, 0], {e: pts[e] for e in [3, 4, 5, s_ac, s_cb]}, kinds
+    )
     Mb, _ = make_map(rng, 2, starts[2], [15, 5, 0], {e: pts[e] for e in [5, 6, 7, s_cb]}, kinds)
     fused, anchors = fuse_all(Ma, [Mb, Mc])
     assert anchors == {3: s_ac, 2: s_cb}
@@ -161,8 +169,12 @@ def test_fused_estimate_is_consistent_monte_carlo():
     starts = {1: np.array([0.0, 0.0]), 2: np.array([12.0, 4.0])}
     values = []
     for _ in range(300):
-        Ma, _ = make_map(rng, 1, starts[1], [2, 2, 0], {e: pts[e] for e in [1, 2, 3, 4, sid]}, kinds)
-        Mb, _ = make_map(rng, 2, starts[2], [9, 9, 0], {e: pts[e] for e in [3, 4, 5, 6, sid]}, kinds)
+        Ma, _ = make_map(
+            rng, 1, starts[1], [2, 2, 0], {e: pts[e] for e in [1, 2, 3, 4, sid]}, kinds
+        )
+        Mb, _ = make_map(
+            rng, 2, starts[2], [9, 9, 0], {e: pts[e] for e in [3, 4, 5, 6, sid]}, kinds
+        )
         fused, _ = fuse(Ma, Mb)
         idx = fused.index()
         cols, err = [], []
@@ -170,7 +182,7 @@ def test_fused_estimate_is_consistent_monte_carlo():
             i = idx[e]
             truth = (starts[2] if e == entries.origin_id(2) else pts[e]) - starts[1]
             cols += [3 + 2 * i, 4 + 2 * i]
-            err += list(fused.x[3 + 2 * i: 5 + 2 * i] - truth)
+            err += list(fused.x[3 + 2 * i : 5 + 2 * i] - truth)
         err = np.array(err)
         values.append(err @ np.linalg.solve(fused.P[np.ix_(cols, cols)], err))
     dim = 14

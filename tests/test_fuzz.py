@@ -14,6 +14,7 @@ few hundred through a real ``slam_robot`` node on an rclpy executor. The propert
 
 The counts (inputs tried, refused) are printed and written to runs/fuzz/counts.json.
 """
+
 import copy
 import json
 import math
@@ -43,9 +44,17 @@ COUNTS = Counter()
 # MASLAM_FUZZ_SCALE=k multiplies every example count (CI runs 1; the figures in the
 # README's reliability section were also run at a larger scale).
 SCALE = max(1, int(os.environ.get("MASLAM_FUZZ_SCALE", "1")))
-FUZZ = dict(deadline=None, database=None, derandomize=True,
-            suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
-                                   HealthCheck.data_too_large, HealthCheck.filter_too_much])
+FUZZ = dict(
+    deadline=None,
+    database=None,
+    derandomize=True,
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.function_scoped_fixture,
+        HealthCheck.data_too_large,
+        HealthCheck.filter_too_much,
+    ],
+)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -67,12 +76,18 @@ _CACHES = {"_fused", "_anchors", "on_reject", "stats"}
 def state(core) -> bytes:
     """Everything a robot holds, but its caches and its rejected counter, as bytes."""
     # sets as sorted lists: equal sets can pickle in different orders (insertion history)
-    d = {k: (sorted(v) if isinstance(v, set) else v) for k, v in vars(core).items()
-         if k not in _CACHES and k != "exchange"}
+    d = {
+        k: (sorted(v) if isinstance(v, set) else v)
+        for k, v in vars(core).items()
+        if k not in _CACHES and k != "exchange"
+    }
     ex = core.exchange  # holds a reference back to the core: its own state only
     d["exchange"] = (ex.held, sorted(ex.lost_peers), ex._drop_rng.bit_generator.state)
-    stats = {k: v for k, v in vars(core.stats).items()
-             if k not in ("rejected", "rejected_reasons", "out_of_range")}
+    stats = {
+        k: v
+        for k, v in vars(core.stats).items()
+        if k not in ("rejected", "rejected_reasons", "out_of_range")
+    }
     return pickle.dumps((d, stats))
 
 
@@ -91,6 +106,7 @@ def assert_same_filter(a, b):
 def scene():
     """tiny.yaml after 45 rounds: both robots met, hold each other's maps and origins."""
     from maslam_testbed.world import load_world
+
     world = load_world(WORLDS / "tiny.yaml")
     cores = make_cores(world)
     peers = InProcessPeers(cores)
@@ -132,6 +148,7 @@ def _cached(factory):
         if key not in cache:
             cache[key] = factory(*args, **kwargs)
         return cache[key]
+
     return get
 
 
@@ -161,8 +178,9 @@ FIELDS = ("kind", "id", "unique", "dx", "dy", "radius", "half_extent_x", "half_e
 
 def landmark(lid, unique, dx, dy, shape):
     r, hx, hy = shape
-    return dict(kind=0, id=lid, unique=unique, dx=dx, dy=dy, radius=r, half_extent_x=hx,
-                half_extent_y=hy)
+    return dict(
+        kind=0, id=lid, unique=unique, dx=dx, dy=dy, radius=r, half_extent_x=hx, half_extent_y=hy
+    )
 
 
 @st.composite
@@ -170,28 +188,56 @@ def good_detection(draw, kinds):
     dx = draw(floats(-4.0, 4.0))
     dy = draw(floats(-4.0, 4.0))
     if draw(ints(0, 4)) == 0:  # a robot
-        return dict(kind=1, id=draw(pick([2, 3, 7, validate.MAX_ROBOT_ID])), unique=False,
-                    dx=dx, dy=dy, radius=0.2, half_extent_x=0.0, half_extent_y=0.0)
+        return dict(
+            kind=1,
+            id=draw(pick([2, 3, 7, validate.MAX_ROBOT_ID])),
+            unique=False,
+            dx=dx,
+            dy=dy,
+            radius=0.2,
+            half_extent_x=0.0,
+            half_extent_y=0.0,
+        )
     lid = draw(pick([1, 2, 3, 4, 5, 6, 7, 8, 40, 2**62]))
     unique = kinds[lid] == entries.UNIQUE_LANDMARK if lid in kinds else draw(BOOL)
-    shape = draw(pick([(0.3, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, -1.0, 0.5),
-                                  (0.0, 0.0, 0.0)]))
+    shape = draw(pick([(0.3, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, -1.0, 0.5), (0.0, 0.0, 0.0)]))
     return landmark(lid, unique, dx, dy, shape)
 
 
 @st.composite
 def bad_detection(draw, kinds, own_id, reach):
     d = draw(good_detection(kinds))
-    how = draw(pick(["kind", "id", "self", "unique", "flip", "dx", "dy", "far",
-                                "radius", "extent", "circle_extent", "robot_extent",
-                                "robot_unique", "missing", "not_object"]))
+    how = draw(
+        pick(
+            [
+                "kind",
+                "id",
+                "self",
+                "unique",
+                "flip",
+                "dx",
+                "dy",
+                "far",
+                "radius",
+                "extent",
+                "circle_extent",
+                "robot_extent",
+                "robot_unique",
+                "missing",
+                "not_object",
+            ]
+        )
+    )
     robot = d["kind"] == 1
     if how == "kind":
         d["kind"] = draw(one_of(ints(2, 255), ints(-5, -1), BAD_INT))
     elif how == "id":
-        d["id"] = draw(one_of(pick([0, -1, -(2**63), 2**63,
-                                                   validate.MAX_ROBOT_ID + 1 if robot else 2**62 + 1]),
-                                 BAD_INT))
+        d["id"] = draw(
+            one_of(
+                pick([0, -1, -(2**63), 2**63, validate.MAX_ROBOT_ID + 1 if robot else 2**62 + 1]),
+                BAD_INT,
+            )
+        )
     elif how == "self" and robot:
         d["id"] = own_id
     elif how == "unique":
@@ -206,7 +252,8 @@ def bad_detection(draw, kinds, own_id, reach):
         d["radius"] = draw(one_of(floats(-1e300, -1e-300), st.just(1e4 + 1), BAD_REAL))
     elif how == "extent":
         d[draw(pick(["half_extent_x", "half_extent_y"]))] = draw(
-            one_of(pick([1e5, -1e5]), BAD_REAL))
+            one_of(pick([1e5, -1e5]), BAD_REAL)
+        )
     elif how == "circle_extent" and not robot:
         d["radius"], d["half_extent_x"] = 0.3, 1.0
     elif how == "robot_extent" and robot:
@@ -223,8 +270,9 @@ def bad_detection(draw, kinds, own_id, reach):
 
 
 def known(core):
-    return validate.known_kinds([(core.ekf.ids, core.ekf.kinds)] +
-                                [(h.map.ids, h.map.kinds) for h in core.held.values()])
+    return validate.known_kinds(
+        [(core.ekf.ids, core.ekf.kinds)] + [(h.map.ids, h.map.kinds) for h in core.held.values()]
+    )
 
 
 @st.composite
@@ -240,9 +288,9 @@ def turn_inputs(draw, core):
             items.append((draw(bad_detection(kinds, core.id, reach)), False))
     nb_items = []
     for _ in range(draw(ints(0, 5))):
-        v = draw(one_of(pick([2, 3, 5]),
-                           pick([1, 0, -2, validate.MAX_ROBOT_ID + 1, 2**63]),
-                           BAD_INT))
+        v = draw(
+            one_of(pick([2, 3, 5]), pick([1, 0, -2, validate.MAX_ROBOT_ID + 1, 2**63]), BAD_INT)
+        )
         nb_items.append(v)
     return items, nb_items
 
@@ -278,8 +326,9 @@ def test_fuzz_turn_detections_and_neighbours(scene):
         assert mixed.stats.rejected - clean.stats.rejected == n_bad
         assert np.all(np.isfinite(mixed.ekf.x)) and np.all(np.isfinite(mixed.ekf.P))
         COUNTS["detections/tried"] += len(items)
-        COUNTS["detections/rejected"] += sum(1 for _, ok in items if not ok) + \
-            len([d for d, ok in items if ok]) - len(dets)
+        COUNTS["detections/rejected"] += (
+            sum(1 for _, ok in items if not ok) + len([d for d, ok in items if ok]) - len(dets)
+        )
         COUNTS["neighbours/tried"] += len(nb_items)
         COUNTS["neighbours/rejected"] += len(nb_items) - len(nbs)
 
@@ -287,13 +336,32 @@ def test_fuzz_turn_detections_and_neighbours(scene):
 
 
 BAD_TURNS = one_of(
-    st.tuples(pick(["old", -1, validate.MAX_ROUND + 1, "46", 46.0, None, True, 2**64,
-                               np.float64(46.0), -(2**63)]),
-              st.just("ok"), st.just("ok")),
-    st.tuples(st.just("next"), pick([None, "abc", {"a": 1}, 42, np.zeros((2, 2)),
-                                                 b"xx", [None] * 10_001]), st.just("ok")),
-    st.tuples(st.just("next"), st.just("ok"), pick([None, "12", 5, {1: 2},
-                                                               np.zeros((1, 1)), 2.5])),
+    st.tuples(
+        pick(
+            [
+                "old",
+                -1,
+                validate.MAX_ROUND + 1,
+                "46",
+                46.0,
+                None,
+                True,
+                2**64,
+                np.float64(46.0),
+                -(2**63),
+            ]
+        ),
+        st.just("ok"),
+        st.just("ok"),
+    ),
+    st.tuples(
+        st.just("next"),
+        pick([None, "abc", {"a": 1}, 42, np.zeros((2, 2)), b"xx", [None] * 10_001]),
+        st.just("ok"),
+    ),
+    st.tuples(
+        st.just("next"), st.just("ok"), pick([None, "12", 5, {1: 2}, np.zeros((1, 1)), 2.5])
+    ),
 )
 
 
@@ -324,9 +392,25 @@ def test_fuzz_whole_turn_refused(scene):
 
 # ---------------------------------------------------------------- requests
 GOOD_HAVE = pick([{}, {2: (3, 4)}, {5: (0, 1), 7: (40, 12)}])
-BAD_HAVE = pick([None, [(2, 3, 4)], "x", {1: (3, 4)}, {0: (1, 1)}, {"2": (3, 4)},
-                            {2: (-1, 3)}, {2: (3, 0)}, {2: (3,)}, {2: "ab"}, {2: (3.0, 4)},
-                            {2: (3, 4, 5)}, {True: (1, 1)}, {2: None}, {10**9: (1, 1)}])
+BAD_HAVE = pick(
+    [
+        None,
+        [(2, 3, 4)],
+        "x",
+        {1: (3, 4)},
+        {0: (1, 1)},
+        {"2": (3, 4)},
+        {2: (-1, 3)},
+        {2: (3, 0)},
+        {2: (3,)},
+        {2: "ab"},
+        {2: (3.0, 4)},
+        {2: (3, 4, 5)},
+        {True: (1, 1)},
+        {2: None},
+        {10**9: (1, 1)},
+    ]
+)
 
 
 @st.composite
@@ -338,11 +422,11 @@ def requests(draw, core):
         hard=(draw(BOOL), True),
         sighting_round=(draw(pick([-1, r, r - 1, r + 1])), True),
         have=(draw(GOOD_HAVE), True),
-        coverage_since=(draw(pick([-1, 0, 7, 2**62])), True))
+        coverage_since=(draw(pick([-1, 0, 7, 2**62])), True),
+    )
     for name in draw(sets(pick(sorted(fields)), max_size=3)):
         bad = {
-            "requester_id": one_of(pick([2, 0, -1, 3, validate.MAX_ROBOT_ID + 1,
-                                                       2**63]), BAD_INT),
+            "requester_id": one_of(pick([2, 0, -1, 3, validate.MAX_ROBOT_ID + 1, 2**63]), BAD_INT),
             "hard": pick([1, 0, None, "y", 1.0]),
             "sighting_round": one_of(pick([r + 2, r - 2, -2, 10**9, -(2**63)]), BAD_INT),
             "have": BAD_HAVE,
@@ -393,11 +477,38 @@ def corrupt_map(draw, M: GaussianMap, a: RobotCore):
     """A copy of M with one defect (attributes set past GaussianMap's constructor)."""
     M = M.copy()
     n, m = M.n, M.m
-    how = draw(pick(["x_nan", "x_len", "heading", "x_huge", "x_type", "P_nan",
-                                "P_asym", "P_neg", "P_shape", "P_huge", "dup_id", "origin_pos",
-                                "landmark_neg", "no_origin", "bad_sighting", "kind", "kind_flip",
-                                "shape_neg", "shape_nan", "shape_len", "robot_self", "robot_bad",
-                                "version", "not_map", "kinds_len", "ids_type"]))
+    how = draw(
+        pick(
+            [
+                "x_nan",
+                "x_len",
+                "heading",
+                "x_huge",
+                "x_type",
+                "P_nan",
+                "P_asym",
+                "P_neg",
+                "P_shape",
+                "P_huge",
+                "dup_id",
+                "origin_pos",
+                "landmark_neg",
+                "no_origin",
+                "bad_sighting",
+                "kind",
+                "kind_flip",
+                "shape_neg",
+                "shape_nan",
+                "shape_len",
+                "robot_self",
+                "robot_bad",
+                "version",
+                "not_map",
+                "kinds_len",
+                "ids_type",
+            ]
+        )
+    )
     i = draw(ints(0, n - 1))
     j = draw(ints(3, n - 1))
     e = draw(ints(0, m - 1))
@@ -442,10 +553,18 @@ def corrupt_map(draw, M: GaussianMap, a: RobotCore):
         M.kinds[e] = draw(pick([4, 9, 255]))
     elif how == "kind_flip":  # against the receiver's own map (held copies get replaced)
         ka = validate.known_kinds([(a.ekf.ids, a.ekf.kinds)])
-        lm = [k for k in range(m) if int(M.ids[k]) in ka and entries.is_landmark_kind(int(M.kinds[k]))]
+        lm = [
+            k
+            for k in range(m)
+            if int(M.ids[k]) in ka and entries.is_landmark_kind(int(M.kinds[k]))
+        ]
         if lm:
             k = lm[0]
-            M.kinds[k] = entries.LANDMARK if M.kinds[k] == entries.UNIQUE_LANDMARK else entries.UNIQUE_LANDMARK
+            M.kinds[k] = (
+                entries.LANDMARK
+                if M.kinds[k] == entries.UNIQUE_LANDMARK
+                else entries.UNIQUE_LANDMARK
+            )
         else:
             M.kinds[e] = 200
     elif how == "shape_neg":
@@ -470,11 +589,28 @@ def corrupt_map(draw, M: GaussianMap, a: RobotCore):
 
 
 def corrupt_coverage(draw, c: PackedPieces):
-    c = PackedPieces(c.source_ids.copy(), c.polygon_offsets.copy(), c.ring_offsets.copy(),
-                     c.coords.copy())
-    how = draw(pick(["coord_nan", "coord_odd", "coord_huge", "open_ring", "short_ring",
-                                "ring_off", "poly_off", "source", "dtype", "not_array",
-                                "version", "not_packed", "empty_offsets"]))
+    c = PackedPieces(
+        c.source_ids.copy(), c.polygon_offsets.copy(), c.ring_offsets.copy(), c.coords.copy()
+    )
+    how = draw(
+        pick(
+            [
+                "coord_nan",
+                "coord_odd",
+                "coord_huge",
+                "open_ring",
+                "short_ring",
+                "ring_off",
+                "poly_off",
+                "source",
+                "dtype",
+                "not_array",
+                "version",
+                "not_packed",
+                "empty_offsets",
+            ]
+        )
+    )
     version = 3
     if how == "coord_nan":
         c.coords[draw(ints(0, c.coords.size - 1))] = draw(pick([np.nan, np.inf]))
@@ -489,8 +625,9 @@ def corrupt_coverage(draw, c: PackedPieces):
     elif how == "ring_off":
         c.ring_offsets[-1] += draw(pick([1, -1, 100]))
     elif how == "poly_off":
-        c.polygon_offsets = draw(pick([c.polygon_offsets[:-1], c.polygon_offsets + 1,
-                                                  c.polygon_offsets[::-1].copy()]))
+        c.polygon_offsets = draw(
+            pick([c.polygon_offsets[:-1], c.polygon_offsets + 1, c.polygon_offsets[::-1].copy()])
+        )
     elif how == "source":
         c.source_ids[0] = draw(pick([0, -1, validate.MAX_ROBOT_ID + 1]))
     elif how == "dtype":
@@ -564,19 +701,33 @@ def test_fuzz_replies(scene):
         COUNTS["maps/tried"] += len(reply.maps)
         COUNTS["maps/rejected"] += len(reply.maps) - len(clean.maps)
         COUNTS["coverage/tried"] += reply.coverage is not None
-        COUNTS["coverage/rejected"] += (reply.coverage is not None and clean.coverage is None)
+        COUNTS["coverage/rejected"] += reply.coverage is not None and clean.coverage is None
 
     run()
 
 
 BAD_ENVELOPES = one_of(
     st.tuples(pick([1, 0, 99, -2, "2", None, 2.0, True, 10**9]), st.just("good")),
-    st.tuples(st.just(2), pick([
-        None, 5, "reply", types.SimpleNamespace(answered=True),
-        MapReply(1, "", []), MapReply(None, "", []), MapReply("yes", "", []),
-        MapReply(True, "", None), MapReply(True, "", "maps"), MapReply(True, "", 5),
-        MapReply(True, "", {"a": 1}), MapReply(False, "", ["unanswered with maps"]),
-        MapReply(True, "", [None] * (validate.MAX_MAPS + 1))])),
+    st.tuples(
+        st.just(2),
+        pick(
+            [
+                None,
+                5,
+                "reply",
+                types.SimpleNamespace(answered=True),
+                MapReply(1, "", []),
+                MapReply(None, "", []),
+                MapReply("yes", "", []),
+                MapReply(True, "", None),
+                MapReply(True, "", "maps"),
+                MapReply(True, "", 5),
+                MapReply(True, "", {"a": 1}),
+                MapReply(False, "", ["unanswered with maps"]),
+                MapReply(True, "", [None] * (validate.MAX_MAPS + 1)),
+            ]
+        ),
+    ),
 )
 
 
@@ -630,13 +781,18 @@ def polygons(draw):
             ring_off.append(ring_off[-1] + len(pts))
         poly_off.append(poly_off[-1] + n_rings)
         sources.append(draw(pick([2, 1, 3])))
-    return PackedPieces(np.array(sources, np.int64), np.array(poly_off, np.int64),
-                        np.array(ring_off, np.int64), np.array(coords))
+    return PackedPieces(
+        np.array(sources, np.int64),
+        np.array(poly_off, np.int64),
+        np.array(ring_off, np.int64),
+        np.array(coords),
+    )
 
 
 def test_fuzz_coverage_geometry(scene):
     """Well-formed arrays of ill-formed polygons: refused unchanged, or taken in and
     relayed on in a form that passes the same checks."""
+
     @settings(max_examples=400 * SCALE, **FUZZ)
     @given(polygons(), ints(0, 100))
     def run(packed, version):
@@ -665,9 +821,16 @@ def random_map(draw, robot_id=None):
     rng = np.random.default_rng(seed)
     lids = draw(st.lists(ints(1, 12), max_size=6, unique=True))
     others = draw(st.lists(ints(1, 6).filter(lambda r: r != rid), max_size=2, unique=True))
-    ids = [entries.origin_id(rid)] + lids + [entries.sighting_id(o, 3, 1 + (o + rid) % 6) for o in others]
-    kinds = [entries.ORIGIN] + [entries.UNIQUE_LANDMARK if lid % unique_mod == 0 else entries.LANDMARK
-                                for lid in lids] + [entries.SIGHTING] * len(others)
+    ids = (
+        [entries.origin_id(rid)]
+        + lids
+        + [entries.sighting_id(o, 3, 1 + (o + rid) % 6) for o in others]
+    )
+    kinds = (
+        [entries.ORIGIN]
+        + [entries.UNIQUE_LANDMARK if lid % unique_mod == 0 else entries.LANDMARK for lid in lids]
+        + [entries.SIGHTING] * len(others)
+    )
     m = len(ids)
     n = 3 + 2 * m
     A = rng.normal(size=(n, draw(ints(1, n)))) * draw(pick([1e-3, 0.1, 1.0]))
@@ -702,6 +865,7 @@ def mangled_map(draw):
 
 def test_fuzz_validate_map(scene):
     """validate_map raises MapError or passes, never anything else; valid maps pass."""
+
     @settings(max_examples=1000 * SCALE, **FUZZ)
     @given(mangled_map())
     def run(arg):
@@ -720,6 +884,7 @@ def test_fuzz_validate_map(scene):
 
 def test_fuzz_fuse(scene):
     """fuse of two valid maps: None, a finite symmetric PSD map, or MapError (kind clash)."""
+
     @settings(max_examples=600 * SCALE, **FUZZ)
     @given(random_map(robot_id=1), random_map(robot_id=2))
     def run(F, M):
@@ -743,14 +908,16 @@ def test_fuzz_fuse(scene):
 
 # ---------------------------------------------------------------- through a real node
 I64 = st.integers(-(2**63), 2**63 - 1)
-F64 = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
-                pick([0.0, 1.0, -2.5, 0.3, 1e308, -1e-308]))
+F64 = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), pick([0.0, 1.0, -2.5, 0.3, 1e308, -1e-308])
+)
 U8 = st.integers(0, 255)
 
 
 @st.composite
 def det_msg(draw):
     from maslam_msgs_py.msg import Detection
+
     d = Detection()
     if draw(BOOL):  # plausible
         d.kind = draw(pick([0, 0, 0, 1]))
@@ -772,9 +939,13 @@ NB_IDS = st.lists(one_of(pick([2, 2, 1, 0, -1, validate.MAX_ROBOT_ID + 1]), I64)
 def map_msg(draw, good_msg):
     """A MapState: the good one, one with a field replaced, or random arrays."""
     from maslam_msgs_py.msg import MapState
+
     m = copy.deepcopy(good_msg)
-    how = draw(pick(["good", "x", "covariance", "ids", "kinds", "shapes", "robot_id",
-                     "version", "random"]))
+    how = draw(
+        pick(
+            ["good", "x", "covariance", "ids", "kinds", "shapes", "robot_id", "version", "random"]
+        )
+    )
     if how in ("x", "covariance", "shapes"):
         a = np.array(getattr(m, how), dtype=float)
         if a.size and draw(BOOL):
@@ -814,23 +985,48 @@ def test_fuzz_node(ros_domain):
     from rclpy.parameter import Parameter
     from maslam_msgs_py.msg import Detection, MapState
     from maslam_msgs_py.srv import GetMap, GetReport, TakeTurn
-    from maslam_robot.ros.conversions import map_from_msg, map_to_msg, reply_from_msg, request_from_msg
+    from maslam_robot.ros.conversions import (
+        map_from_msg,
+        map_to_msg,
+        reply_from_msg,
+        request_from_msg,
+    )
     from maslam_robot.ros.node import SlamRobotNode
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain)
     executor = MultiThreadedExecutor(num_threads=4, context=context)
-    node = SlamRobotNode(context=context, namespace="/robot1", parameter_overrides=[
-        # generous: under load a call to the fake peer must not time out (the twin never does)
-        Parameter("robot_id", value=1), Parameter("exchange_timeout", value=2.0),
-        Parameter("command_kinds", value=["move", "turn"]),
-        Parameter("command_amounts", value=[0.5, 0.3]), Parameter("repeat", value=True)])
+    node = SlamRobotNode(
+        context=context,
+        namespace="/robot1",
+        parameter_overrides=[
+            # generous: under load a call to the fake peer must not time out (the twin never does)
+            Parameter("robot_id", value=1),
+            Parameter("exchange_timeout", value=2.0),
+            Parameter("command_kinds", value=["move", "turn"]),
+            Parameter("command_amounts", value=[0.5, 0.3]),
+            Parameter("repeat", value=True),
+        ],
+    )
     # robot 2: a fake peer whose get_map answers whatever the test sets
     peer = rclpy.create_node("slam_robot", namespace="/robot2", context=context)
     peer_core = RobotCore(config_from_params({"robot_id": 2}))
-    peer_core.take_turn(0, [types.SimpleNamespace(kind=0, id=3, unique=True, dx=1.0, dy=0.5,
-                                                  radius=0.0, half_extent_x=0.0,
-                                                  half_extent_y=1.0)], [])
+    peer_core.take_turn(
+        0,
+        [
+            types.SimpleNamespace(
+                kind=0,
+                id=3,
+                unique=True,
+                dx=1.0,
+                dy=0.5,
+                radius=0.0,
+                half_extent_x=0.0,
+                half_extent_y=1.0,
+            )
+        ],
+        [],
+    )
     good_map = map_to_msg(peer_core.own_map(), MapState)
     served = {"response": None}
 
@@ -883,11 +1079,17 @@ def test_fuzz_node(ros_domain):
             t.fused_map()
             if state(node.core) != state(t):
                 a, b = node.core, t
-                diff = [k for k in vars(a) if k not in _CACHES
-                        and pickle.dumps(getattr(a, k)) != pickle.dumps(getattr(b, k))]
+                diff = [
+                    k
+                    for k in vars(a)
+                    if k not in _CACHES
+                    and pickle.dumps(getattr(a, k)) != pickle.dumps(getattr(b, k))
+                ]
                 diff += [k for k in vars(a.stats) if getattr(a.stats, k) != getattr(b.stats, k)]
-                raise AssertionError(f"node and twin differ in {diff}: "
-                                     f"{a.stats.rejected_reasons[-3:]} / {b.stats.rejected_reasons[-3:]}")
+                raise AssertionError(
+                    f"node and twin differ in {diff}: "
+                    f"{a.stats.rejected_reasons[-3:]} / {b.stats.rejected_reasons[-3:]}"
+                )
             assert node.core.stats.rejected == t.stats.rejected
             assert np.all(np.isfinite(node.core.ekf.x)) and np.all(np.isfinite(node.core.ekf.P))
 
@@ -905,12 +1107,18 @@ def test_fuzz_node(ros_domain):
         next_round = [3]
 
         @settings(max_examples=150 * SCALE, **FUZZ)
-        @given(st.lists(det_msg(), max_size=6), NB_IDS,
-               one_of(pick(["next", "next", "next", "old"]), I64))
+        @given(
+            st.lists(det_msg(), max_size=6),
+            NB_IDS,
+            one_of(pick(["next", "next", "next", "old"]), I64),
+        )
         def fuzz_turns(dets, nbs, rnd):
             req = TakeTurn.Request()
-            req.round = {"next": next_round[0], "old": next_round[0] - 1}.get(rnd, rnd) \
-                if isinstance(rnd, str) else rnd
+            req.round = (
+                {"next": next_round[0], "old": next_round[0] - 1}.get(rnd, rnd)
+                if isinstance(rnd, str)
+                else rnd
+            )
             req.detections.detections = dets
             req.neighbours.robot_ids = nbs
             served["response"] = GetMap.Response()  # unanswered: "nothing new"
@@ -945,19 +1153,28 @@ def test_fuzz_node(ros_domain):
             return st.tuples(ints(0, 3), valid, other).map(lambda t: t[2] if t[0] == 3 else t[1])
 
         @settings(max_examples=150 * SCALE, **FUZZ)
-        @given(mostly(pick([2, 2, 2, 2, 1, 3, 0]), I64), BOOL,
-               mostly(pick([-1, -1, current, current - 1, current + 5]), I64),
-               ints(0, 3), st.lists(mostly(pick([3, 5, 7]), I64), max_size=3),
-               st.lists(mostly(pick([0, 1, 40]), I64), max_size=3),
-               st.lists(mostly(pick([1, 3]), I64), max_size=3), mostly(pick([-1, 0]), I64),
-               pick([False, False, False, True]))
+        @given(
+            mostly(pick([2, 2, 2, 2, 1, 3, 0]), I64),
+            BOOL,
+            mostly(pick([-1, -1, current, current - 1, current + 5]), I64),
+            ints(0, 3),
+            st.lists(mostly(pick([3, 5, 7]), I64), max_size=3),
+            st.lists(mostly(pick([0, 1, 40]), I64), max_size=3),
+            st.lists(mostly(pick([1, 3]), I64), max_size=3),
+            mostly(pick([-1, 0]), I64),
+            pick([False, False, False, True]),
+        )
         def fuzz_requests(rid, hard, sighting, k, have_ids, versions, counts, since, ragged):
             if not ragged:  # consistent lengths, unique ids: the values get checked too
                 have_ids = list(dict.fromkeys(have_ids + [3, 5, 7]))[:k]
                 versions, counts = ((v * 3)[:k] for v in (versions or [0], counts or [1]))
             req = GetMap.Request()
             req.requester_id, req.hard, req.sighting_round = rid, hard, sighting
-            req.have_robot_ids, req.have_versions, req.have_entry_counts = have_ids, versions, counts
+            req.have_robot_ids, req.have_versions, req.have_entry_counts = (
+                have_ids,
+                versions,
+                counts,
+            )
             req.coverage_since = since
             t = twin()
             try:
@@ -977,8 +1194,12 @@ def test_fuzz_node(ros_domain):
 
         # peer replies: robot 1 asks robot 2 in its turn and gets the fake's answer
         @settings(max_examples=120 * SCALE, **FUZZ)
-        @given(st.lists(map_msg(good_map), max_size=3), BOOL,
-               st.lists(I64, max_size=3), st.lists(F64, max_size=8))
+        @given(
+            st.lists(map_msg(good_map), max_size=3),
+            BOOL,
+            st.lists(I64, max_size=3),
+            st.lists(F64, max_size=8),
+        )
         def fuzz_replies(maps, answered, offsets, coords):
             resp = GetMap.Response()
             resp.answered, resp.maps = answered, maps

@@ -1,6 +1,7 @@
 """The live ROS graph of a run, listed from a separate process with rclpy's graph API
 (what `ros2 node list`, `ros2 topic list -t`, `ros2 service list -t` print), against the
 README's table."""
+
 import re
 import subprocess
 import time
@@ -12,8 +13,10 @@ from maslam_testbed.ros.launcher import executable, robot_command, write_params
 from maslam_testbed.world import load_world
 
 # Names every rclpy node has; not ours to document.
-STANDARD = re.compile(r"/(rosout|parameter_events)$|/(describe|get|list|set)_parameters(_atomically)?$|"
-                      r"/get_parameter_types$|/get_type_description$")
+STANDARD = re.compile(
+    r"/(rosout|parameter_events)$|/(describe|get|list|set)_parameters(_atomically)?$|"
+    r"/get_parameter_types$|/get_type_description$"
+)
 
 
 def readme_table():
@@ -40,16 +43,29 @@ def expand(rows, robot_ids):
 
 def test_live_graph_matches_readme(ros_domain, tmp_path):
     import rclpy
+
     world = load_world(WORLDS / "tiny.yaml")
     pdir = write_params(tmp_path, world, {}, seed=0, rounds=100000, progress=False)
     procs = []
     try:
         for spec in world.robots:
-            procs.append(subprocess.Popen(robot_command(spec, pdir), stdout=subprocess.DEVNULL,
-                                          stderr=subprocess.DEVNULL))
-        procs.append(subprocess.Popen(
-            [executable("maslam_testbed", "testbed"), "--ros-args", "--params-file",
-             str(pdir / "testbed.yaml")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(
+                subprocess.Popen(
+                    robot_command(spec, pdir), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+                )
+            )
+        procs.append(
+            subprocess.Popen(
+                [
+                    executable("maslam_testbed", "testbed"),
+                    "--ros-args",
+                    "--params-file",
+                    str(pdir / "testbed.yaml"),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         expected = expand(readme_table(), [s.id for s in world.robots])
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=ros_domain)
@@ -61,7 +77,7 @@ def test_live_graph_matches_readme(ros_domain, tmp_path):
                 time.sleep(0.3)  # discovery is asynchronous; poll the graph
                 seen = set()
                 for name, ns in node.get_node_names_and_namespaces():
-                    full = (ns.rstrip("/") + "/" + name)
+                    full = ns.rstrip("/") + "/" + name
                     if full != "/graph_probe":
                         seen.add(("node", full, "-"))
                 for name, types in node.get_topic_names_and_types():

@@ -1,5 +1,6 @@
 """The paper's three ways of learning another robot's origin (2.2.1), end to end
 in-process, checked against the true starts."""
+
 import pytest
 
 from conftest import WORLDS
@@ -40,8 +41,10 @@ def test_no_origin_without_sight_relay_or_unique_landmark():
     """Two robots that never meet and share only ordinary landmarks learn nothing."""
     world = load_world(WORLDS / "unique_landmark.yaml")
     import dataclasses
-    plain = dataclasses.replace(world, landmarks=tuple(
-        dataclasses.replace(lm, unique=False) for lm in world.landmarks))
+
+    plain = dataclasses.replace(
+        world, landmarks=tuple(dataclasses.replace(lm, unique=False) for lm in world.landmarks)
+    )
     loop, cores = run_in_process(plain, 0, 80)
     for core in cores.values():
         assert core.report()["origins"] == []

@@ -2,6 +2,7 @@
 <out>/run.mcap holds every topic of the README's graph table with its ros2msg schema and
 every message the run published (read back with the mcap reader and the mcap_ros2
 decoder), and <out>/run.gif animates it."""
+
 import math
 
 import numpy as np
@@ -27,11 +28,14 @@ def recorded_run(ros_domain, tmp_path):
 def _read(path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
+
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
-        messages = [(channel.topic, msg, decoded)
-                    for _, channel, msg, decoded in reader.iter_decoded_messages()]
+        messages = [
+            (channel.topic, msg, decoded)
+            for _, channel, msg, decoded in reader.iter_decoded_messages()
+        ]
     return summary, messages
 
 
@@ -43,8 +47,9 @@ def test_run_is_recorded_and_animated(recorded_run):
     mcap_summary, messages = _read(out / "run.mcap")
     channels = {ch.topic: ch for ch in mcap_summary.channels.values()}
     # every topic of the README's table, for both robots, with its ros2msg schema
-    readme_topics = {(name, typ) for kind, name, typ in expand(readme_table(), ids)
-                     if kind == "topic"}
+    readme_topics = {
+        (name, typ) for kind, name, typ in expand(readme_table(), ids) if kind == "topic"
+    }
     assert len(readme_topics) == 7 * len(ids) + 1
     for topic, typ in readme_topics:
         assert topic in channels, topic
@@ -61,13 +66,21 @@ def test_run_is_recorded_and_animated(recorded_run):
         counts[topic] += 1
     expected = {"/testbed/ground_truth": ROUNDS}
     for rid in ids:
-        for name in ("state", "fused_state", "covariance", "pose", "map_markers",
-                     "detections", "neighbours"):
+        for name in (
+            "state",
+            "fused_state",
+            "covariance",
+            "pose",
+            "map_markers",
+            "detections",
+            "neighbours",
+        ):
             expected[f"/robot{rid}/{name}"] = ROUNDS
     assert {t: counts[t] for t in expected} == expected
     assert summarize_mcap(out / "run.mcap") == {
         t: {"type": mcap_summary.schemas[ch.schema_id].name, "count": counts[t]}
-        for t, ch in channels.items()}
+        for t, ch in channels.items()
+    }
     # log_time = publish_time = receive time, ns since the epoch
     assert all(m.log_time == m.publish_time > 1e18 for _, m, _ in messages)
 
@@ -78,9 +91,15 @@ def test_run_is_recorded_and_animated(recorded_run):
     # a MapState decodes to a consistent x / P / ids layout; the last fused pose is the
     # estimate the summary evaluated against the truth
     truth = [m for t, _, m in messages if t == "/testbed/ground_truth"][-1]
-    true_pose = {mk.id: (mk.pose.position.x, mk.pose.position.y,
-                         2 * math.atan2(mk.pose.orientation.z, mk.pose.orientation.w))
-                 for mk in truth.markers if mk.ns == "robots"}
+    true_pose = {
+        mk.id: (
+            mk.pose.position.x,
+            mk.pose.position.y,
+            2 * math.atan2(mk.pose.orientation.z, mk.pose.orientation.w),
+        )
+        for mk in truth.markers
+        if mk.ns == "robots"
+    }
     for r in summary["robots"]:
         rid = r["id"]
         last = [m for t, _, m in messages if t == f"/robot{rid}/fused_state"][-1]
@@ -89,14 +108,16 @@ def test_run_is_recorded_and_animated(recorded_run):
         assert len(x) == 3 + 2 * len(last.ids) and len(last.kinds) == len(last.ids)
         assert last.robot_id == rid and last.header.frame_id == f"robot{rid}/map"
         start = world.robot_by_id(rid).start
-        err = math.hypot(x[0] - (true_pose[rid][0] - start[0]),
-                         x[1] - (true_pose[rid][1] - start[1]))
+        err = math.hypot(
+            x[0] - (true_pose[rid][0] - start[0]), x[1] - (true_pose[rid][1] - start[1])
+        )
         assert err == pytest.approx(r["pose_error"]["xy"], abs=1e-9)
         dphi = math.remainder(x[2] - true_pose[rid][2], 2 * math.pi)
         assert abs(dphi) == pytest.approx(r["pose_error"]["heading"], abs=1e-9)
 
     # the animation
     from PIL import Image
+
     gif = out / "run.gif"
     assert 0 < gif.stat().st_size < 5_000_000
     with Image.open(gif) as im:

@@ -1,6 +1,7 @@
 """slam_robot node on an rclpy executor (one Context per test, own domain id):
 services answer, radio range is enforced on the responder's side, outputs are published
 with the right shapes and labels."""
+
 import threading
 
 import numpy as np
@@ -50,15 +51,25 @@ def call(node, client, request, timeout=10.0):
 
 def test_turn_exchange_and_outputs(graph):
     context, add, thread = graph
-    add(SlamRobotNode(context=context, namespace="/robot1", parameter_overrides=[
-        Parameter("robot_id", value=1), Parameter("heading", value=0.5),
-        Parameter("command_kinds", value=["move", "turn"]),
-        Parameter("command_amounts", value=[1.0, 0.3]), Parameter("repeat", value=True)]))
+    add(
+        SlamRobotNode(
+            context=context,
+            namespace="/robot1",
+            parameter_overrides=[
+                Parameter("robot_id", value=1),
+                Parameter("heading", value=0.5),
+                Parameter("command_kinds", value=["move", "turn"]),
+                Parameter("command_amounts", value=[1.0, 0.3]),
+                Parameter("repeat", value=True),
+            ],
+        )
+    )
     probe = add(rclpy.create_node("probe", context=context))
     got = {}
     probe.create_subscription(MapState, "/robot1/state", lambda m: got.setdefault("state", m), 10)
-    probe.create_subscription(Float64MultiArray, "/robot1/covariance",
-                              lambda m: got.setdefault("cov", m), 10)
+    probe.create_subscription(
+        Float64MultiArray, "/robot1/covariance", lambda m: got.setdefault("cov", m), 10
+    )
     thread.start()
     turn = probe.create_client(TakeTurn, "/robot1/take_turn")
     req = TakeTurn.Request()

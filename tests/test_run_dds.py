@@ -3,6 +3,7 @@
 Checks summary.json against ground truth, the in-process mode against the DDS mode
 (same world and seed: same final estimates to 1e-9), and that every executable is found
 the way `ros2 run <pkg> <exe>` finds it."""
+
 import os
 import pathlib
 import subprocess
@@ -57,8 +58,9 @@ def test_dds_run_matches_ground_truth_and_in_process(tiny, ros_domain, tmp_path)
         assert r["origins"][0]["how"] == "sight"
         assert r["origins"][0]["error"] < 0.5
         assert r["exchanges"]["hard"] >= 1 and r["exchanges"]["bytes_received"] > 0
-    local = run_in_process_cmd(tiny, 3, ROUNDS, tmp_path / "local", {"fusion": "exact"},
-                               progress=False)
+    local = run_in_process_cmd(
+        tiny, 3, ROUNDS, tmp_path / "local", {"fusion": "exact"}, progress=False
+    )
     a, b = _flatten(dds), _flatten(local)
     assert a.keys() == b.keys()
     for k in a:
@@ -67,22 +69,34 @@ def test_dds_run_matches_ground_truth_and_in_process(tiny, ros_domain, tmp_path)
 
 def test_executables_resolve_like_ros2_run(ros_domain, tmp_path):
     from ament_index_python.packages import get_package_prefix
-    for pkg, exe in [("maslam_robot", "slam_robot"), ("maslam_testbed", "testbed"),
-                     ("maslam_testbed", "maslam")]:
+
+    for pkg, exe in [
+        ("maslam_robot", "slam_robot"),
+        ("maslam_testbed", "testbed"),
+        ("maslam_testbed", "maslam"),
+    ]:
         path = pathlib.Path(get_package_prefix(pkg)) / "lib" / pkg / exe
         assert path.is_file() and os.access(path, os.X_OK), path
         assert executable(pkg, exe) == str(path)
     # the CLI entry point starts and lists its subcommands
-    out = subprocess.run([executable("maslam_testbed", "maslam"), "--help"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [executable("maslam_testbed", "maslam"), "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0
     for sub in ("run", "montecarlo", "bench", "demo", "test"):
         assert sub in out.stdout
     # the testbed refuses a bad world with exit status 2 and no traceback
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\n")
-    out = subprocess.run([executable("maslam_testbed", "testbed"), "--ros-args", "-p",
-                          f"world_file:={bad}"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [executable("maslam_testbed", "testbed"), "--ros-args", "-p", f"world_file:={bad}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2, out.stderr
     assert "bad.yaml" in out.stderr and "Traceback" not in out.stderr
 
@@ -91,8 +105,9 @@ def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
     """Exploration, coverage exchange and all: the two modes make the same decisions."""
     world = load_world(WORLDS / "courtyard.yaml")
     dds = run_dds(world, 1, 30, tmp_path / "dds", {"fusion": "exact"}, progress=False)
-    local = run_in_process_cmd(world, 1, 30, tmp_path / "local", {"fusion": "exact"},
-                               progress=False)
+    local = run_in_process_cmd(
+        world, 1, 30, tmp_path / "local", {"fusion": "exact"}, progress=False
+    )
     a, b = _flatten(dds), _flatten(local)
     assert a.keys() == b.keys()
     for k in a:

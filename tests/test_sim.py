@@ -1,5 +1,6 @@
 """Simulator and geometry: determinism, motion and sensor statistics, collisions, sight,
 visibility polygons against a brute-force reference, and how the shipped worlds behave."""
+
 import math
 from pathlib import Path
 
@@ -18,18 +19,30 @@ from maslam_testbed.world import load_world, world_from_dict
 WORLDS = Path(__file__).resolve().parents[1] / "config" / "worlds"
 
 
-def make_world(robots, landmarks=(), bounds=(0.0, 0.0, 30.0, 20.0), forward=0.05, turn=0.02,
-               sensor_range=6.0, sigma=0.05, radio=15.0):
-    return world_from_dict({
-        "name": "t",
-        "bounds": list(bounds),
-        "noise": {"sensor": {"range": sensor_range, "sigma": sigma},
-                  "motion": {"forward": forward, "turn": turn}},
-        "radio": {"range": radio},
-        "robot_radius": 0.2,
-        "landmarks": list(landmarks),
-        "robots": [{"id": i, "start": list(xy), "heading": h} for i, xy, h in robots],
-    })
+def make_world(
+    robots,
+    landmarks=(),
+    bounds=(0.0, 0.0, 30.0, 20.0),
+    forward=0.05,
+    turn=0.02,
+    sensor_range=6.0,
+    sigma=0.05,
+    radio=15.0,
+):
+    return world_from_dict(
+        {
+            "name": "t",
+            "bounds": list(bounds),
+            "noise": {
+                "sensor": {"range": sensor_range, "sigma": sigma},
+                "motion": {"forward": forward, "turn": turn},
+            },
+            "radio": {"range": radio},
+            "robot_radius": 0.2,
+            "landmarks": list(landmarks),
+            "robots": [{"id": i, "start": list(xy), "heading": h} for i, xy, h in robots],
+        }
+    )
 
 
 def circle(i, x, y, r, unique=False):
@@ -70,8 +83,9 @@ def test_different_seeds_differ():
 
 
 def test_one_robots_extra_calls_do_not_change_another_robots_noise():
-    world = make_world([(1, (2.0, 2.0), 0.0), (2, (2.0, 18.0), 0.0)],
-                       landmarks=[circle(1, 6.0, 18.0, 0.3)])
+    world = make_world(
+        [(1, (2.0, 2.0), 0.0), (2, (2.0, 18.0), 0.0)], landmarks=[circle(1, 6.0, 18.0, 0.3)]
+    )
     quiet, busy = Simulator(world, 3), Simulator(world, 3)
     for _ in range(20):
         for _ in range(3):  # robot 1 senses and turns more often in `busy`
@@ -84,9 +98,15 @@ def test_one_robots_extra_calls_do_not_change_another_robots_noise():
 
 def test_noise_of_one_object_does_not_depend_on_what_else_is_visible():
     # Robot b drives 2 m north, where the wall (3) hides landmark 1; landmark 2 stays visible.
-    world = make_world([(1, (2.0, 10.0), math.pi / 2)], forward=0.0,
-                       landmarks=[circle(1, 6.0, 10.0, 0.3), circle(2, 2.0, 14.5, 0.3),
-                                  segment(3, (4.0, 10.5), (4.0, 13.0))])
+    world = make_world(
+        [(1, (2.0, 10.0), math.pi / 2)],
+        forward=0.0,
+        landmarks=[
+            circle(1, 6.0, 10.0, 0.3),
+            circle(2, 2.0, 14.5, 0.3),
+            segment(3, (4.0, 10.5), (4.0, 13.0)),
+        ],
+    )
     a, b = Simulator(world, 5), Simulator(world, 5)
     b.apply(1, MOVE, 2.0)  # motion stream only
     for _ in range(5):
@@ -109,8 +129,9 @@ def test_seed_must_be_non_negative_int():
 
 
 def open_strip(forward=0.05, turn=0.02):
-    return make_world([(1, (1.0, 0.0), 0.0)], bounds=(0.0, -50.0, 1e5, 50.0),
-                      forward=forward, turn=turn)
+    return make_world(
+        [(1, (1.0, 0.0), 0.0)], bounds=(0.0, -50.0, 1e5, 50.0), forward=forward, turn=turn
+    )
 
 
 def test_move_statistics_match_fractional_noise():
@@ -170,11 +191,14 @@ def test_none_command_does_nothing_but_consumes_one_draw():
     assert len(a.path(1)) == 3
 
 
-@pytest.mark.parametrize("kind, amount, pattern", [
-    (MOVE, -1.0, "move amount must be >= 0"),
-    (TURN, float("nan"), "finite"),
-    (7, 1.0, "command kind"),
-])
+@pytest.mark.parametrize(
+    "kind, amount, pattern",
+    [
+        (MOVE, -1.0, "move amount must be >= 0"),
+        (TURN, float("nan"), "finite"),
+        (7, 1.0, "command kind"),
+    ],
+)
 def test_bad_commands_raise(kind, amount, pattern):
     sim = Simulator(make_world([(1, (2.0, 2.0), 0.0)]), 0)
     with pytest.raises(ValueError, match=pattern):
@@ -187,8 +211,9 @@ def test_bad_commands_raise(kind, amount, pattern):
 
 
 def test_move_into_circle_stops_at_contact_and_counts():
-    world = make_world([(1, (2.0, 5.0), 0.0)], landmarks=[circle(1, 6.0, 5.0, 0.5)],
-                       forward=0.0, turn=0.0)
+    world = make_world(
+        [(1, (2.0, 5.0), 0.0)], landmarks=[circle(1, 6.0, 5.0, 0.5)], forward=0.0, turn=0.0
+    )
     sim = Simulator(world, 0)
     out = sim.apply(1, MOVE, 10.0)
     assert out.collided and out.commanded == 10.0
@@ -205,17 +230,21 @@ def test_move_into_circle_stops_at_contact_and_counts():
 
 
 def test_move_short_of_obstacle_is_not_a_collision():
-    world = make_world([(1, (2.0, 5.0), 0.0)], landmarks=[circle(1, 6.0, 5.0, 0.5)],
-                       forward=0.0, turn=0.0)
+    world = make_world(
+        [(1, (2.0, 5.0), 0.0)], landmarks=[circle(1, 6.0, 5.0, 0.5)], forward=0.0, turn=0.0
+    )
     sim = Simulator(world, 0)
     out = sim.apply(1, MOVE, 3.2)
     assert not out.collided and out.actual == 3.2 and sim.collisions[1] == 0
 
 
 def test_move_into_segment_wall_and_robot_collide():
-    world = make_world([(1, (2.0, 5.0), 0.0), (2, (2.0, 10.0), math.pi / 2),
-                        (3, (2.0, 14.0), 0.0)],
-                       landmarks=[segment(1, (8.0, 3.0), (8.0, 7.0))], forward=0.0, turn=0.0)
+    world = make_world(
+        [(1, (2.0, 5.0), 0.0), (2, (2.0, 10.0), math.pi / 2), (3, (2.0, 14.0), 0.0)],
+        landmarks=[segment(1, (8.0, 3.0), (8.0, 7.0))],
+        forward=0.0,
+        turn=0.0,
+    )
     sim = Simulator(world, 0)
     out = sim.apply(1, MOVE, 20.0)  # segment at x = 8
     assert out.collided and sim.pose(1)[0] == pytest.approx(8.0 - 0.2 - CONTACT_EPSILON)
@@ -236,8 +265,9 @@ def test_collision_consumes_the_same_draws():
 
 
 def test_grazing_a_circle_sideways_is_free():
-    world = make_world([(1, (2.0, 5.0), 0.0)], landmarks=[circle(1, 6.0, 5.71, 0.5)],
-                       forward=0.0, turn=0.0)
+    world = make_world(
+        [(1, (2.0, 5.0), 0.0)], landmarks=[circle(1, 6.0, 5.71, 0.5)], forward=0.0, turn=0.0
+    )
     assert not Simulator(world, 0).apply(1, MOVE, 8.0).collided
 
 
@@ -258,25 +288,30 @@ def test_line_of_sight_blocked_by_circle():
 
 def test_line_of_sight_blocked_by_segment():
     target = circle(1, 8.0, 5.0, 0.3)
-    blocked = make_world([(1, (2.0, 5.0), 0.0)],
-                         landmarks=[target, segment(2, (5.0, 3.0), (5.0, 7.0))])
-    clear = make_world([(1, (2.0, 5.0), 0.0)],
-                       landmarks=[target, segment(2, (5.0, 5.5), (5.0, 7.0))])
+    blocked = make_world(
+        [(1, (2.0, 5.0), 0.0)], landmarks=[target, segment(2, (5.0, 3.0), (5.0, 7.0))]
+    )
+    clear = make_world(
+        [(1, (2.0, 5.0), 0.0)], landmarks=[target, segment(2, (5.0, 5.5), (5.0, 7.0))]
+    )
     assert ids(Simulator(blocked, 0).detections(1)) == [2]
     assert ids(Simulator(clear, 0).detections(1)) == [1, 2]
 
 
 def test_landmarks_block_robots_but_robots_block_nothing():
-    world = make_world([(1, (2.0, 5.0), 0.0), (2, (4.0, 5.0), 0.0), (3, (2.0, 9.0), 0.0)],
-                       landmarks=[circle(1, 6.0, 5.0, 0.3), segment(2, (1.0, 7.0), (3.0, 7.0))])
+    world = make_world(
+        [(1, (2.0, 5.0), 0.0), (2, (4.0, 5.0), 0.0), (3, (2.0, 9.0), 0.0)],
+        landmarks=[circle(1, 6.0, 5.0, 0.3), segment(2, (1.0, 7.0), (3.0, 7.0))],
+    )
     dets = Simulator(world, 0).detections(1)
     assert ids(dets) == [1, 2]  # landmark 1 seen past robot 2; the segment sees its own point
     assert ids(dets, KIND_ROBOT) == [2]  # robot 3 hidden behind the segment
 
 
 def test_sensor_range_cut_off():
-    world = make_world([(1, (2.0, 10.0), 0.0)],
-                       landmarks=[circle(1, 7.99, 10.0, 0.3), circle(2, 2.0, 16.01, 0.3)])
+    world = make_world(
+        [(1, (2.0, 10.0), 0.0)], landmarks=[circle(1, 7.99, 10.0, 0.3), circle(2, 2.0, 16.01, 0.3)]
+    )
     assert ids(Simulator(world, 0).detections(1)) == [1]
     world = make_world([(1, (2.0, 10.0), 0.0), (2, (8.01, 10.0), 0.0), (3, (2.0, 4.01), 0.0)])
     assert ids(Simulator(world, 0).detections(1), KIND_ROBOT) == [3]
@@ -284,24 +319,36 @@ def test_sensor_range_cut_off():
 
 def test_per_robot_sensor_override_is_used(tmp_path):
     data = {
-        "name": "o", "bounds": [0, 0, 30, 20],
-        "noise": {"sensor": {"range": 6.0, "sigma": 0.05}, "motion": {"forward": 0.0, "turn": 0.0}},
-        "radio": {"range": 15.0}, "robot_radius": 0.2,
+        "name": "o",
+        "bounds": [0, 0, 30, 20],
+        "noise": {
+            "sensor": {"range": 6.0, "sigma": 0.05},
+            "motion": {"forward": 0.0, "turn": 0.0},
+        },
+        "radio": {"range": 15.0},
+        "robot_radius": 0.2,
         "landmarks": [circle(1, 10.0, 10.0, 0.3)],
-        "robots": [{"id": 1, "start": [2.0, 10.0], "heading": 0.0, "sensor": {"range": 9.0}},
-                   {"id": 2, "start": [18.0, 10.0], "heading": 0.0}],
+        "robots": [
+            {"id": 1, "start": [2.0, 10.0], "heading": 0.0, "sensor": {"range": 9.0}},
+            {"id": 2, "start": [18.0, 10.0], "heading": 0.0},
+        ],
     }
     sim = Simulator(world_from_dict(data), 0)
     assert ids(sim.detections(1)) == [1] and ids(sim.detections(2)) == []
 
 
 def test_detection_fields_and_order():
-    world = make_world([(1, (5.0, 5.0), 0.0), (3, (5.0, 8.0), 0.0), (2, (8.0, 5.0), 0.0)],
-                       landmarks=[segment(4, (3.0, 2.0), (7.0, 2.0), unique=True),
-                                  circle(2, 2.0, 5.0, 0.4)])
+    world = make_world(
+        [(1, (5.0, 5.0), 0.0), (3, (5.0, 8.0), 0.0), (2, (8.0, 5.0), 0.0)],
+        landmarks=[segment(4, (3.0, 2.0), (7.0, 2.0), unique=True), circle(2, 2.0, 5.0, 0.4)],
+    )
     dets = Simulator(world, 0).detections(1)
-    assert [(d.kind, d.id) for d in dets] == [(KIND_LANDMARK, 2), (KIND_LANDMARK, 4),
-                                              (KIND_ROBOT, 2), (KIND_ROBOT, 3)]
+    assert [(d.kind, d.id) for d in dets] == [
+        (KIND_LANDMARK, 2),
+        (KIND_LANDMARK, 4),
+        (KIND_ROBOT, 2),
+        (KIND_ROBOT, 3),
+    ]
     seg = dets[1]
     assert isinstance(seg, Detection) and seg.unique and seg.radius == 0.0
     assert (seg.half_extent_x, seg.half_extent_y) == (2.0, 0.0)
@@ -323,8 +370,15 @@ def test_detection_noise_matches_sigma():
 
 
 def test_neighbours_by_radio_range():
-    world = make_world([(1, (2.0, 2.0), 0.0), (2, (12.0, 2.0), 0.0), (3, (2.0, 18.1), 0.0),
-                        (4, (17.0, 2.0), 0.0)], bounds=(0, 0, 40, 20))
+    world = make_world(
+        [
+            (1, (2.0, 2.0), 0.0),
+            (2, (12.0, 2.0), 0.0),
+            (3, (2.0, 18.1), 0.0),
+            (4, (17.0, 2.0), 0.0),
+        ],
+        bounds=(0, 0, 40, 20),
+    )
     sim = Simulator(world, 0)
     assert sim.neighbours(1) == [2, 4]  # robot 3 is 16.1 m away; robot 4 exactly 15 m
     assert sim.neighbours(3) == []
@@ -393,8 +447,10 @@ def test_swept_disc_walls_and_discs():
     assert t == pytest.approx(math.sqrt(2) * 2.5)
     t = geometry.swept_disc_contact_distance([0, 0], [1, 0], 0.2, other_discs=[((3, 0.1), 0.2)])
     assert t == pytest.approx(3 - math.sqrt(0.16 - 0.01))
-    assert geometry.swept_disc_contact_distance([0, 0], [-1, 0], 0.2,
-                                                other_discs=[((3, 0), 0.2)]) == math.inf
+    assert (
+        geometry.swept_disc_contact_distance([0, 0], [-1, 0], 0.2, other_discs=[((3, 0), 0.2)])
+        == math.inf
+    )
 
 
 def brute_force_check(origin, sensor_range, obstacles, bounds, grow=None, n=1500, seed=0):
@@ -408,8 +464,11 @@ def brute_force_check(origin, sensor_range, obstacles, bounds, grow=None, n=1500
     checked = 0
     for p in pts:
         inside_bounds = bounds[0] <= p[0] <= bounds[2] and bounds[1] <= p[1] <= bounds[3]
-        ref = (inside_bounds and np.linalg.norm(p - origin) <= sensor_range
-               and geometry.line_of_sight(origin, p, obstacles, grow=grow))
+        ref = (
+            inside_bounds
+            and np.linalg.norm(p - origin) <= sensor_range
+            and geometry.line_of_sight(origin, p, obstacles, grow=grow)
+        )
         got = vis.contains(Point(p))
         if got and not ref:  # never claims hidden area as seen, beyond float noise
             assert boundary.distance(Point(p)) < 2e-3, (p, ref, got)
@@ -426,15 +485,21 @@ def test_visibility_polygon_matches_brute_force():
         obstacles = random_capsules(rng, 6)
         origin = rng.uniform(2, 18, 2)
         starts, ends, radii = geometry.obstacle_arrays(obstacles)
-        keep = [ob for ob, a, b, r in zip(obstacles, starts, ends, radii)
-                if geometry.point_segment_distance(origin, a, b) > r + 0.3]
+        keep = [
+            ob
+            for ob, a, b, r in zip(obstacles, starts, ends, radii)
+            if geometry.point_segment_distance(origin, a, b) > r + 0.3
+        ]
         vis, _ = brute_force_check(origin, 7.0, keep, bounds, seed=trial)
         assert 0.0 < vis.area <= math.pi * 49.0
 
 
 def test_visibility_polygon_with_grow_matches_brute_force():
-    obstacles = [((6.0, 5.0), 0.5, (0.0, 0.0)), ((5.0, 9.0), 0.0, (1.5, 0.5)),
-                 ((2.0, 8.0), 0.0, (0.0, 1.0))]
+    obstacles = [
+        ((6.0, 5.0), 0.5, (0.0, 0.0)),
+        ((5.0, 9.0), 0.0, (1.5, 0.5)),
+        ((2.0, 8.0), 0.0, (0.0, 1.0)),
+    ]
     grow = [0.3, 0.4, 0.0]
     vis_grown, _ = brute_force_check((3.0, 5.0), 6.0, obstacles, (0, 0, 12, 12), grow=grow)
     vis, _ = brute_force_check((3.0, 5.0), 6.0, obstacles, (0, 0, 12, 12))
@@ -473,9 +538,16 @@ def run(world_name, seed, rounds, sense=False):
     return sim, sim.run_scripted(rounds, sense=sense)
 
 
-@pytest.mark.parametrize("name, rounds", [("tiny", 100), ("loop", 500),
-                                          ("courtyard_scripted", 300), ("relay", 300),
-                                          ("unique_landmark", 300)])
+@pytest.mark.parametrize(
+    "name, rounds",
+    [
+        ("tiny", 100),
+        ("loop", 500),
+        ("courtyard_scripted", 300),
+        ("relay", 300),
+        ("unique_landmark", 300),
+    ],
+)
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_shipped_scripted_worlds_never_collide(name, rounds, seed):
     sim, _ = run(name, seed, rounds)
@@ -488,7 +560,9 @@ def test_loop_world_closes_the_loop():
     lap = 76
     later = set().union(*(set(log[k][1][0]) for k in range(lap, lap + 5)))
     assert seen_first and seen_first & later  # back at the start, the first landmarks again
-    assert set().union(*(set(entry[1][0]) for entry in log)) == {lm.id for lm in sim.world.landmarks}
+    assert set().union(*(set(entry[1][0]) for entry in log)) == {
+        lm.id for lm in sim.world.landmarks
+    }
     assert np.linalg.norm(sim.path(1)[lap][:2] - sim.start(1)[:2]) < 1.5
 
 

@@ -1,4 +1,5 @@
 """World files: loading, the dataclasses, and one test per class of malformed file."""
+
 import copy
 import math
 from pathlib import Path
@@ -25,9 +26,14 @@ BASE = {
     ],
     "robots": [
         {"id": 2, "start": [15.0, 5.0], "heading": math.pi},
-        {"id": 1, "start": [2.0, 2.0], "heading": 0.0,
-         "sensor": {"range": 8.0, "sigma": 0.03},
-         "commands": [["move", 1.0], ["turn", 1.5708], ["move", 2.0]], "repeat": True},
+        {
+            "id": 1,
+            "start": [2.0, 2.0],
+            "heading": 0.0,
+            "sensor": {"range": 8.0, "sigma": 0.03},
+            "commands": [["move", 1.0], ["turn", 1.5708], ["move", 2.0]],
+            "repeat": True,
+        },
     ],
 }
 
@@ -123,7 +129,11 @@ def test_shipped_worlds_load_and_are_sane(name):
         assert world.radio_range > robot.sensor.range  # laser range < radio range (3.3.1)
     ids = [lm.id for lm in world.landmarks]
     assert ids == sorted(set(ids))
-    assert 0.0 < world.free_area() < (world.bounds[2] - world.bounds[0]) * (world.bounds[3] - world.bounds[1])
+    assert (
+        0.0
+        < world.free_area()
+        < (world.bounds[2] - world.bounds[0]) * (world.bounds[3] - world.bounds[1])
+    )
 
 
 def test_courtyard_pair_share_the_world():
@@ -170,7 +180,9 @@ def test_missing_top_level_field(tmp_path):
 def test_mistyped_field(tmp_path):
     data = base()
     data["landmarks"][0]["circle"]["radius"] = "big"
-    assert_world_error(tmp_path, data, "landmarks[0].circle.radius", "must be a number, got str 'big'")
+    assert_world_error(
+        tmp_path, data, "landmarks[0].circle.radius", "must be a number, got str 'big'"
+    )
 
 
 def test_mistyped_bool_is_not_a_number(tmp_path):
@@ -200,7 +212,9 @@ def test_unknown_top_level_key(tmp_path):
 def test_duplicate_landmark_id(tmp_path):
     data = base()
     data["landmarks"][1]["id"] = 1
-    assert_world_error(tmp_path, data, "landmarks[1].id", r"duplicate id 1 \(also landmarks\[0\]\)")
+    assert_world_error(
+        tmp_path, data, "landmarks[1].id", r"duplicate id 1 \(also landmarks\[0\]\)"
+    )
 
 
 def test_duplicate_robot_id(tmp_path):
@@ -292,7 +306,9 @@ def test_empty_robots(tmp_path):
 def test_bad_command_name(tmp_path):
     data = base()
     data["robots"][1]["commands"][1] = ["jump", 1.0]
-    assert_world_error(tmp_path, data, "robots[1].commands[1][0]", "must be 'move' or 'turn', got 'jump'")
+    assert_world_error(
+        tmp_path, data, "robots[1].commands[1][0]", "must be 'move' or 'turn', got 'jump'"
+    )
 
 
 def test_non_finite_amount(tmp_path):
@@ -304,7 +320,9 @@ def test_non_finite_amount(tmp_path):
 def test_negative_move_amount(tmp_path):
     data = base()
     data["robots"][1]["commands"][2] = ["move", -2.0]
-    assert_world_error(tmp_path, data, "robots[1].commands[2][1]", "move amount must be >= 0, got -2.0")
+    assert_world_error(
+        tmp_path, data, "robots[1].commands[2][1]", "move amount must be >= 0, got -2.0"
+    )
 
 
 def test_negative_turn_amount_is_fine(tmp_path):

@@ -6,6 +6,7 @@ The wheels' exported CMake files name the wheel builder's interpreter paths
 the venv's own files only, to this interpreter's include dir and numpy's.
 Idempotent: a second run changes nothing. See shared notes ros2-jazzy-from-pypi.md.
 """
+
 import pathlib
 import sys
 import sysconfig

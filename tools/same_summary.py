@@ -12,8 +12,10 @@ its internals. Every run gets ``ROS_DOMAIN_ID`` from ``--domain`` (default 180) 
 cannot cross a test's graph.
 
 ``compare`` drops ``wall_s``, compares ``world_file`` by file name (the trees live in
-different folders) and everything else exactly (floats to the bit, as JSON writes them); it prints one line per pair and exits 1 if any differs or is missing.
+different folders) and everything else exactly (floats to the bit, as JSON writes them);
+it prints one line per pair and exits 1 if any differs or is missing.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,21 +33,39 @@ IGNORED = ("wall_s",)
 def record(out: pathlib.Path, top: pathlib.Path, seeds, worlds, domain: int, rounds) -> int:
     out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    world_files = [pathlib.Path(w) for w in worlds] if worlds else \
-        sorted((top / "config" / "worlds").glob("*.yaml"))
+    world_files = (
+        [pathlib.Path(w) for w in worlds]
+        if worlds
+        else sorted((top / "config" / "worlds").glob("*.yaml"))
+    )
     failures = 0
     for wf in world_files:
         for seed in seeds:
             for mode in ("dds", "in-process"):
                 with tempfile.TemporaryDirectory() as tmp:
-                    cmd = [str(top / "maslam"), "run", "--world", str(wf.resolve()), "--seed", str(seed),
-                           "--out", tmp, "--no-record"]
+                    cmd = [
+                        str(top / "maslam"),
+                        "run",
+                        "--world",
+                        str(wf.resolve()),
+                        "--seed",
+                        str(seed),
+                        "--out",
+                        tmp,
+                        "--no-record",
+                    ]
                     if rounds:
                         cmd += ["--rounds", str(rounds)]
                     if mode == "in-process":
                         cmd.append("--in-process")
-                    res = subprocess.run(cmd, cwd=top, env=env, stdout=subprocess.PIPE,
-                                         stderr=subprocess.STDOUT, text=True)
+                    res = subprocess.run(
+                        cmd,
+                        cwd=top,
+                        env=env,
+                        stdout=subprocess.PIPE,
+                        stderr=subprocess.STDOUT,
+                        text=True,
+                    )
                     name = f"{wf.stem}.{seed}.{mode}.json"
                     summary = pathlib.Path(tmp) / "summary.json"
                     if res.returncode != 0 or not summary.exists():
@@ -65,7 +85,9 @@ def _strip(d: dict) -> dict:
 
 
 def compare(before: pathlib.Path, after: pathlib.Path) -> int:
-    names = sorted({p.name for p in before.glob("*.json")} | {p.name for p in after.glob("*.json")})
+    names = sorted(
+        {p.name for p in before.glob("*.json")} | {p.name for p in after.glob("*.json")}
+    )
     bad = 0
     for n in names:
         a, b = before / n, after / n
@@ -99,8 +121,14 @@ def main(argv=None) -> int:
     c.add_argument("after")
     a = p.parse_args(argv)
     if a.cmd == "record":
-        return record(pathlib.Path(a.out), pathlib.Path(a.top).resolve(), a.seeds, a.worlds, a.domain,
-                      a.rounds)
+        return record(
+            pathlib.Path(a.out),
+            pathlib.Path(a.top).resolve(),
+            a.seeds,
+            a.worlds,
+            a.domain,
+            a.rounds,
+        )
     return compare(pathlib.Path(a.before), pathlib.Path(a.after))
 
 

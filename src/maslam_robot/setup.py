@@ -14,7 +14,7 @@ setup(
     zip_safe=True,
     maintainer="MASLAM maintainers",
     maintainer_email="maintainers@maslam.org",
-    description="EKF-SLAM robot of MASLAM: filter, map fusion, exploration and the slam_robot node.",
+    description="EKF-SLAM robot of MASLAM: filter, map fusion, exploration, slam_robot node.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -1,1 +1,2 @@
-"""MASLAM robot: EKF-SLAM filter, map fusion, exploration (pure numpy/shapely) and the slam_robot node."""
+"""MASLAM robot: EKF-SLAM filter, map fusion, exploration
+(pure numpy/shapely) and the slam_robot node."""

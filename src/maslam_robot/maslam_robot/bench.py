@@ -23,6 +23,7 @@ ours at every N.  The dense references run under the same setting.
 
 Run:  python3 -m maslam_robot.bench [--quick]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -57,7 +58,9 @@ def _build_filter(N: int, rng) -> EkfSlam:
     ekf.predict_move(2.0)
     ekf.predict_turn(0.8)
     ekf.predict_move(1.0)
-    ekf.augment_points(np.arange(1, N + 1), entries.LANDMARK, rng.uniform(-20, 20, (N, 2)), SIGMA**2 * np.eye(2))
+    ekf.augment_points(
+        np.arange(1, N + 1), entries.LANDMARK, rng.uniform(-20, 20, (N, 2)), SIGMA**2 * np.eye(2)
+    )
     for _ in range(3):
         ekf.predict_move(0.5)
         ekf.predict_turn(0.3)
@@ -69,7 +72,9 @@ def _build_filter(N: int, rng) -> EkfSlam:
 def _detections(ekf: EkfSlam, N: int, rng):
     """k consistent detections of random landmarks (they pass the gate)."""
     ids = rng.choice(np.arange(1, N + 1), size=K_VISIBLE, replace=False)
-    zs = ekf.x[ekf.cols_of(ids)].reshape(-1, 2) - ekf.x[:2] + rng.normal(0.0, SIGMA, (K_VISIBLE, 2))
+    zs = (
+        ekf.x[ekf.cols_of(ids)].reshape(-1, 2) - ekf.x[:2] + rng.normal(0.0, SIGMA, (K_VISIBLE, 2))
+    )
     return ids, zs
 
 
@@ -77,8 +82,8 @@ def _dense_H(ekf: EkfSlam, ids) -> np.ndarray:
     H = np.zeros((2 * len(ids), ekf.n))
     for a, i in enumerate(ids):
         c = entry_cols([ekf.index(i)])
-        H[2 * a:2 * a + 2, 0:2] = -np.eye(2)
-        H[2 * a:2 * a + 2, c] = np.eye(2)
+        H[2 * a : 2 * a + 2, 0:2] = -np.eye(2)
+        H[2 * a : 2 * a + 2, c] = np.eye(2)
     return H
 
 
@@ -151,14 +156,14 @@ def _time_paper(ekf: EkfSlam, N: int, rng, repeats: int):
         H[c, c] = 1.0
         z[c] = zs[a]
     R = SIGMA**2 * np.eye(n)
-    I = np.eye(n)
+    eye = np.eye(n)
     state = {"x": ekf.x.copy(), "P": ekf.P.copy()}
 
     def update():
         P = state["P"]
         K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
         state["x"] = state["x"] + K @ (z - H @ state["x"])
-        state["P"] = (I - K @ H) @ P
+        state["P"] = (eye - K @ H) @ P
 
     A = np.eye(n)
     A[0:3, 0:3] = models.move_jacobian(float(ekf.x[2]), 0.1)
@@ -201,25 +206,36 @@ def run_filter_bench(quick: bool = False, seed: int = 0) -> dict:
     with threadpool_limits(limits=blas_threads, user_api="blas"):
         for N in sizes:
             ekf = filters[N]
-            ours_update, ours_predict, t_pass = _time_ours(ekf, N, rng, repeats=50 if N <= 500 else 25)
+            ours_update, ours_predict, t_pass = _time_ours(
+                ekf, N, rng, repeats=50 if N <= 500 else 25
+            )
             reps = _repeats_dense(N)
             fp_update, fp_predict = _time_filterpy(ekf, N, rng, reps)
             paper_update, paper_predict = _time_paper(ekf, N, rng, max(1, reps - 1))
-            rows.append({
-                "N": N, "n": ekf.n, "k": K_VISIBLE,
-                "ours_update_s": ours_update, "ours_predict_s": ours_predict,
-                "ours_update_1thread_s": threads[N][1][0], "ours_update_2threads_s": threads[N][2][0],
-                "ours_predict_1thread_s": threads[N][1][1], "ours_predict_2threads_s": threads[N][2][1],
-                "filterpy_update_s": fp_update, "filterpy_predict_s": fp_predict,
-                "paper_update_s": paper_update, "paper_predict_s": paper_predict,
-                "pass_over_P_s": t_pass,
-                "peak_extra_fraction": _peak_fraction(ekf, N, rng),
-                "speedup_vs_filterpy": fp_update / ours_update,
-                "speedup_vs_paper": paper_update / ours_update,
-                "ours_over_pass": ours_update / t_pass,
-                "predict_speedup_vs_filterpy": fp_predict / ours_predict,
-                "predict_speedup_vs_paper": paper_predict / ours_predict,
-            })
+            rows.append(
+                {
+                    "N": N,
+                    "n": ekf.n,
+                    "k": K_VISIBLE,
+                    "ours_update_s": ours_update,
+                    "ours_predict_s": ours_predict,
+                    "ours_update_1thread_s": threads[N][1][0],
+                    "ours_update_2threads_s": threads[N][2][0],
+                    "ours_predict_1thread_s": threads[N][1][1],
+                    "ours_predict_2threads_s": threads[N][2][1],
+                    "filterpy_update_s": fp_update,
+                    "filterpy_predict_s": fp_predict,
+                    "paper_update_s": paper_update,
+                    "paper_predict_s": paper_predict,
+                    "pass_over_P_s": t_pass,
+                    "peak_extra_fraction": _peak_fraction(ekf, N, rng),
+                    "speedup_vs_filterpy": fp_update / ours_update,
+                    "speedup_vs_paper": paper_update / ours_update,
+                    "ours_over_pass": ours_update / t_pass,
+                    "predict_speedup_vs_filterpy": fp_predict / ours_predict,
+                    "predict_speedup_vs_paper": paper_predict / ours_predict,
+                }
+            )
     by_n = {r["N"]: r for r in rows}
 
     def target(name, N, value_of, op, limit):
@@ -238,34 +254,61 @@ def run_filter_bench(quick: bool = False, seed: int = 0) -> dict:
     # Extra memory is O(n m): a fraction ~3m/n of P, so the target is for the large sizes.
     big = [r for r in rows if r["N"] >= 500] or [rows[-1]]
     worst_peak = max(r["peak_extra_fraction"] for r in big)
-    targets.append({"name": f"peak extra memory / P bytes (N>={big[0]['N']})", "value": worst_peak,
-                    "target": "< 0.2", "pass": worst_peak < 0.2})
-    return {"sizes": list(sizes), "k": K_VISIBLE, "quick": quick, "blas_threads": blas_threads,
-            "rows": rows, "targets": targets}
+    targets.append(
+        {
+            "name": f"peak extra memory / P bytes (N>={big[0]['N']})",
+            "value": worst_peak,
+            "target": "< 0.2",
+            "pass": worst_peak < 0.2,
+        }
+    )
+    return {
+        "sizes": list(sizes),
+        "k": K_VISIBLE,
+        "quick": quick,
+        "blas_threads": blas_threads,
+        "rows": rows,
+        "targets": targets,
+    }
 
 
 def format_table(result: dict) -> str:
     """Human-readable table of run_filter_bench's dict, targets with PASS/FAIL."""
     us = 1e6
-    lines = [f"EKF-SLAM bench: k = {result['k']} detections per update, BLAS threads = {result['blas_threads']}"
-             " (references under the same setting)", ""]
-    head = (f"{'N':>5} {'n':>5} | {'ours':>9} {'filterpy':>11} {'paper':>11} {'pass P':>9} | "
-            f"{'x fp':>7} {'x paper':>8} {'/pass':>6} | {'peak/P':>6} | {'ours 1t':>8} {'ours 2t':>8}")
+    lines = [
+        f"EKF-SLAM bench: k = {result['k']} detections per "
+        f"update, BLAS threads = {result['blas_threads']}"
+        " (references under the same setting)",
+        "",
+    ]
+    head = (
+        f"{'N':>5} {'n':>5} | {'ours':>9} {'filterpy':>11} {'paper':>11} {'pass P':>9} | "
+        f"{'x fp':>7} {'x paper':>8} {'/pass':>6} | {'peak/P':>6} | {'ours 1t':>8} {'ours 2t':>8}"
+    )
     lines += ["update [us]".center(len(head)), head, "-" * len(head)]
     for r in result["rows"]:
         lines.append(
-            f"{r['N']:>5} {r['n']:>5} | {r['ours_update_s'] * us:>9.0f} {r['filterpy_update_s'] * us:>11.0f} "
-            f"{r['paper_update_s'] * us:>11.0f} {r['pass_over_P_s'] * us:>9.0f} | {r['speedup_vs_filterpy']:>7.1f} "
-            f"{r['speedup_vs_paper']:>8.1f} {r['ours_over_pass']:>6.2f} | {r['peak_extra_fraction']:>6.3f} | "
-            f"{r['ours_update_1thread_s'] * us:>8.0f} {r['ours_update_2threads_s'] * us:>8.0f}")
-    head2 = f"{'N':>5} {'n':>5} | {'ours':>9} {'filterpy':>11} {'paper':>11} | {'x fp':>8} {'x paper':>8} | {'ours 1t':>8} {'ours 2t':>8}"
+            f"{r['N']:>5} {r['n']:>5} | {r['ours_update_s'] * us:>9.0f} "
+            f"{r['filterpy_update_s'] * us:>11.0f} "
+            f"{r['paper_update_s'] * us:>11.0f} {r['pass_over_P_s'] * us:>9.0f} "
+            f"| {r['speedup_vs_filterpy']:>7.1f} "
+            f"{r['speedup_vs_paper']:>8.1f} {r['ours_over_pass']:>6.2f} "
+            f"| {r['peak_extra_fraction']:>6.3f} | "
+            f"{r['ours_update_1thread_s'] * us:>8.0f} {r['ours_update_2threads_s'] * us:>8.0f}"
+        )
+    head2 = (
+        f"{'N':>5} {'n':>5} | {'ours':>9} {'filterpy':>11} {'paper':>11} | "
+        f"{'x fp':>8} {'x paper':>8} | {'ours 1t':>8} {'ours 2t':>8}"
+    )
     lines += ["", "prediction (move) [us]".center(len(head2)), head2, "-" * len(head2)]
     for r in result["rows"]:
         lines.append(
-            f"{r['N']:>5} {r['n']:>5} | {r['ours_predict_s'] * us:>9.1f} {r['filterpy_predict_s'] * us:>11.0f} "
+            f"{r['N']:>5} {r['n']:>5} | {r['ours_predict_s'] * us:>9.1f} "
+            f"{r['filterpy_predict_s'] * us:>11.0f} "
             f"{r['paper_predict_s'] * us:>11.0f} | {r['predict_speedup_vs_filterpy']:>8.0f} "
             f"{r['predict_speedup_vs_paper']:>8.0f} | {r['ours_predict_1thread_s'] * us:>8.1f} "
-            f"{r['ours_predict_2threads_s'] * us:>8.1f}")
+            f"{r['ours_predict_2threads_s'] * us:>8.1f}"
+        )
     lines += ["", "targets:"]
     for t in result["targets"]:
         verdict = "n/a (size not run)" if t["pass"] is None else ("PASS" if t["pass"] else "FAIL")

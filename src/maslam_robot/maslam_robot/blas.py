@@ -15,6 +15,7 @@ Call limit_blas_threads() at the start of every program.  threadpoolctl limits t
 libraries loaded *at that moment*, and numpy and scipy each ship their own OpenBLAS,
 so the function loads both first.
 """
+
 from __future__ import annotations
 
 import os
@@ -56,4 +57,8 @@ def blas_threads() -> list:
         from threadpoolctl import threadpool_info
     except ImportError:
         return []
-    return [(i.get("filepath"), i.get("num_threads")) for i in threadpool_info() if i.get("user_api") == "blas"]
+    return [
+        (i.get("filepath"), i.get("num_threads"))
+        for i in threadpool_info()
+        if i.get("user_api") == "blas"
+    ]

@@ -24,6 +24,7 @@ With equal dof d in every run D_k = M d and this is the usual ANEES normalised b
 dimension.  A consistent filter has ANEES inside [lo, hi] at a fraction ~p of the
 steps; an over-confident one sits above hi.
 """
+
 from __future__ import annotations
 
 from typing import Optional, Sequence, Tuple
@@ -64,7 +65,9 @@ def chi2_bounds(runs: int, dof: int, prob: float = 0.95) -> Tuple[float, float]:
     return float(lo), float(hi)
 
 
-def anees_series(per_run: Sequence[Sequence[Optional[Tuple[float, int]]]], prob: float = 0.95) -> dict:
+def anees_series(
+    per_run: Sequence[Sequence[Optional[Tuple[float, int]]]], prob: float = 0.95
+) -> dict:
     """ANEES per step over runs, with its chi-square interval.
 
     per_run[i][k] is (nees, dof) of run i at step k, or None where run i has no value
@@ -89,6 +92,16 @@ def anees_series(per_run: Sequence[Sequence[Optional[Tuple[float, int]]]], prob:
             lo[k], hi[k] = chi2_bounds(1, dof[k], prob)
     valid = dof > 0
     inside = valid & (anees >= lo) & (anees <= hi)
-    fraction = float(np.count_nonzero(inside) / np.count_nonzero(valid)) if valid.any() else float("nan")
-    return {"anees": anees, "lo": lo, "hi": hi, "runs": runs, "dof": dof, "inside": inside,
-            "fraction_inside": fraction, "prob": prob}
+    fraction = (
+        float(np.count_nonzero(inside) / np.count_nonzero(valid)) if valid.any() else float("nan")
+    )
+    return {
+        "anees": anees,
+        "lo": lo,
+        "hi": hi,
+        "runs": runs,
+        "dof": dof,
+        "inside": inside,
+        "fraction_inside": fraction,
+        "prob": prob,
+    }

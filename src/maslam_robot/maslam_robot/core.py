@@ -28,6 +28,7 @@ Fusion policies (parameter ``fusion``):
   which is then sent on. Kept as a negative control: it over-counts (data incest).
 - ``none``: no exchange at all (``--no-share``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -37,7 +38,7 @@ import numpy as np
 from . import entries, validate
 from .coverage import Coverage, seen_area
 from .ekf import EkfSlam
-from .exchange import HeldMap, MapExchange, MapReply, MapRequest, Peers
+from .exchange import MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, fuse_all, how_learned
 from .models import MOVE, NONE, TURN, MotionNoise
@@ -72,7 +73,9 @@ class RobotConfig:
         if not self.sensor_sigma > 0:
             raise ValueError(f"sensor_sigma must be > 0, got {self.sensor_sigma}")
         if not 0.0 <= self.drop_reply_probability <= 1.0:
-            raise ValueError(f"drop_reply_probability must be in [0, 1], got {self.drop_reply_probability}")
+            raise ValueError(
+                f"drop_reply_probability must be in [0, 1], got {self.drop_reply_probability}"
+            )
         if self.drop_seed < 0:
             raise ValueError(f"drop_seed must be >= 0, got {self.drop_seed}")
 
@@ -99,8 +102,12 @@ class RobotCore:
     def __init__(self, config: RobotConfig):
         self.config = config
         self.id = int(config.robot_id)
-        self.ekf = EkfSlam(self.id, config.motion, heading=config.heading,
-                           gate_probability=config.gate_probability)
+        self.ekf = EkfSlam(
+            self.id,
+            config.motion,
+            heading=config.heading,
+            gate_probability=config.gate_probability,
+        )
         self.round = -1
         self.neighbours: tuple = ()
         self.seen_robots: set = set()
@@ -121,8 +128,13 @@ class RobotCore:
         self._command_index_before = 0
         self.coverage = Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
         self.explore_options = ExploreOptions(
-            config.sensor_range, config.robot_radius, config.motion, config.arena_in_own,
-            step=config.explore_step, safety_sigmas=config.safety_sigmas)
+            config.sensor_range,
+            config.robot_radius,
+            config.motion,
+            config.arena_in_own,
+            step=config.explore_step,
+            safety_sigmas=config.safety_sigmas,
+        )
 
     @property
     def held(self) -> dict:
@@ -136,9 +148,15 @@ class RobotCore:
     # ------------------------------------------------------------------ maps
     def own_map(self) -> GaussianMap:
         e = self.ekf
-        return GaussianMap(self.id, max(self.round, 0), e.x.copy(), e.P.copy(),
-                           np.asarray(e.ids, dtype=np.int64), np.asarray(e.kinds, dtype=np.uint8),
-                           np.asarray(e.shapes, dtype=float).reshape(-1, 3))
+        return GaussianMap(
+            self.id,
+            max(self.round, 0),
+            e.x.copy(),
+            e.P.copy(),
+            np.asarray(e.ids, dtype=np.int64),
+            np.asarray(e.kinds, dtype=np.uint8),
+            np.asarray(e.shapes, dtype=float).reshape(-1, 3),
+        )
 
     def fused_map(self) -> GaussianMap:
         """Own map fused with every held map (cached until something changes)."""
@@ -167,8 +185,14 @@ class RobotCore:
                     self.origin_how.setdefault(-e, "sight")
 
     # ------------------------------------------------------------------ turn
-    def take_turn(self, round_: int, detections, neighbours, peers: Peers | None = None,
-                  previous_applied: bool = True):
+    def take_turn(
+        self,
+        round_: int,
+        detections,
+        neighbours,
+        peers: Peers | None = None,
+        previous_applied: bool = True,
+    ):
         """Run one turn; returns the motion command ``(kind, amount)``.
 
         ``previous_applied`` False says the testbed did not carry out our previous command
@@ -209,7 +233,7 @@ class RobotCore:
     def _sense(self, detections):
         """EKF update with this turn's (checked) detections; returns
         {robot_id: (sighting round, first sight)}."""
-        R = self.config.sensor_sigma ** 2 * np.eye(2)
+        R = self.config.sensor_sigma**2 * np.eye(2)
         ids, kinds, zs, Rs, shapes = [], [], [], [], []
         sightings = {}
         self.last_nis = []
@@ -222,7 +246,10 @@ class RobotCore:
                 if self.config.fusion == "none":
                     continue
                 first = other not in self.seen_robots
-                due = self.round - self.last_sighting.get(other, -10**9) >= self.config.sighting_interval
+                due = (
+                    self.round - self.last_sighting.get(other, -(10**9))
+                    >= self.config.sighting_interval
+                )
                 if first or due:
                     sid = entries.sighting_id(other, self.round, self.id)
                     ids.append(sid)
@@ -271,8 +298,9 @@ class RobotCore:
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
         sigmas = [float(position_sigma(c)) for c in covs]
-        area = seen_area(M.x[:2], self.config.sensor_range, obstacles, sigmas,
-                         bounds=self.config.arena_in_own)
+        area = seen_area(
+            M.x[:2], self.config.sensor_range, obstacles, sigmas, bounds=self.config.arena_in_own
+        )
         self.coverage.add_view(self.id, area)
 
     def reject(self, reason: str) -> None:
@@ -287,13 +315,16 @@ class RobotCore:
         """InputError if map M gives an entry another kind than the own or a held map."""
         conflicts = validate.kind_conflicts(M, self._known_kinds(skip_robot=int(M.robot_id)))
         if conflicts:
-            raise validate.InputError(f"map of robot {M.robot_id} gives entries {conflicts[:5]} "
-                                      f"another kind than known")
+            raise validate.InputError(
+                f"map of robot {M.robot_id} gives entries {conflicts[:5]} another kind than known"
+            )
 
     def _known_kinds(self, skip_robot=None) -> dict:
         """{entry id: kind} of the own map and the held maps (but ``skip_robot``'s)."""
-        return validate.known_kinds([(self.ekf.ids, self.ekf.kinds)] + [
-            (h.map.ids, h.map.kinds) for r, h in self.exchange.held.items() if r != skip_robot])
+        return validate.known_kinds(
+            [(self.ekf.ids, self.ekf.kinds)]
+            + [(h.map.ids, h.map.kinds) for r, h in self.exchange.held.items() if r != skip_robot]
+        )
 
     # ------------------------------------------------------------------ exchange
     def receive(self, sender: int, reply: MapReply) -> None:
@@ -352,21 +383,25 @@ class RobotCore:
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
         # Robots seen this turn are obstacles too, uncertain by our position and the sensor.
-        R = self.config.sensor_sigma ** 2 * np.eye(2)
+        R = self.config.sensor_sigma**2 * np.eye(2)
         for _, z in self.robots_in_view:
             obstacles.append((M.x[:2] + z, self.config.robot_radius, np.zeros(2)))
             covs = np.concatenate([covs, (M.P[:2, :2] + R)[None]])
         # Heading uncertainty becomes lateral position uncertainty over one step.
         P_pose = M.P[:3, :3].copy()
-        P_pose[:2, :2] += self.config.explore_step ** 2 * max(P_pose[2, 2], 0.0) * np.eye(2)
-        return choose_command(M.x[:3], P_pose, obstacles, covs, self.coverage.union(),
-                              self.explore_options)
+        P_pose[:2, :2] += self.config.explore_step**2 * max(P_pose[2, 2], 0.0) * np.eye(2)
+        return choose_command(
+            M.x[:3], P_pose, obstacles, covs, self.coverage.union(), self.explore_options
+        )
 
     def _predict(self, kind, amount):
         self.invalidate_fused()  # the fused map holds our pose: it is stale once we move
         # Prediction changes only the pose rows/columns: keep them to undo it, O(n).
-        self._before_predict = (self.ekf.x[:3].copy(), self.ekf.P[:3, :].copy(),
-                                self._command_index_before)
+        self._before_predict = (
+            self.ekf.x[:3].copy(),
+            self.ekf.P[:3, :].copy(),
+            self._command_index_before,
+        )
         if kind == MOVE:
             self.ekf.predict_move(amount)
         elif kind == TURN:
@@ -381,20 +416,29 @@ class RobotCore:
             if k == entries.ORIGIN and e != entries.origin_id(self.id):
                 origins.append({"of": -e, "how": self.origin_how.get(-e, "sight")})
         s = self.stats
-        landmark_ids = {e for e, k in zip(fused.ids.tolist(), fused.kinds.tolist())
-                        if entries.is_landmark_kind(k)}
+        landmark_ids = {
+            e
+            for e, k in zip(fused.ids.tolist(), fused.kinds.tolist())
+            if entries.is_landmark_kind(k)
+        }
         return {
             "id": self.id,
             "fusion": self.config.fusion,
             "landmarks_own": len(self.landmarks_own),
             "landmarks_received": len(landmark_ids - self.landmarks_own),
             "origins": origins,
-            "exchanges": {"hard": s.hard, "conditional": s.conditional, "answered": s.answered,
-                          "timeouts": s.timeouts, "dropped": s.dropped,
-                          "refused_out_of_range": s.out_of_range, "bytes_sent": s.bytes_sent,
-                          "unapplied_undone": s.unapplied_undone,
-                          "unapplied_kept": s.unapplied_kept,
-                          "bytes_received": s.bytes_received},
+            "exchanges": {
+                "hard": s.hard,
+                "conditional": s.conditional,
+                "answered": s.answered,
+                "timeouts": s.timeouts,
+                "dropped": s.dropped,
+                "refused_out_of_range": s.out_of_range,
+                "bytes_sent": s.bytes_sent,
+                "unapplied_undone": s.unapplied_undone,
+                "unapplied_kept": s.unapplied_kept,
+                "bytes_received": s.bytes_received,
+            },
             "rejected": s.rejected,
             "rejected_reasons": list(s.rejected_reasons),
             "gated_out": s.gated_out,

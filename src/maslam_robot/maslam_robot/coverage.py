@@ -20,6 +20,7 @@ Model
 - Wire format (:class:`PackedPieces`): flat CSR arrays, the layout of
   ``maslam_msgs_py/msg/Coverage``.
 """
+
 from __future__ import annotations
 
 import math
@@ -92,8 +93,14 @@ class Coverage:
         m^2, new parts smaller than this are dropped (numerical slivers).
     """
 
-    def __init__(self, robot_id: int, simplify_tolerance: float = 0.02, max_chunks: int = 32,
-                 min_piece_area: float = 1e-4, sliver_width: float = 0.0):
+    def __init__(
+        self,
+        robot_id: int,
+        simplify_tolerance: float = 0.02,
+        max_chunks: int = 32,
+        min_piece_area: float = 1e-4,
+        sliver_width: float = 0.0,
+    ):
         if simplify_tolerance < 0.0 or max_chunks < 2 or min_piece_area < 0.0:
             raise ValueError("need simplify_tolerance >= 0, max_chunks >= 2, min_piece_area >= 0")
         self.robot_id = int(robot_id)
@@ -133,13 +140,16 @@ class Coverage:
         return float(self.union().area)
 
     def received_version(self, sender_id: int) -> int:
-        """Sender's version last merged from ``sender_id`` (-1: none): the next ``since_version``."""
+        """Sender's version last merged from ``sender_id``
+        (-1: none): the next ``since_version``."""
         return self._received.get(int(sender_id), -1)
 
     def n_coordinates(self) -> int:
         """Stored size (vertices of unions and chunk logs), for memory accounting."""
         n = sum(shapely.get_num_coordinates(g) for g in self._by_source.values())
-        return int(n + sum(shapely.get_num_coordinates(g) for c in self._chunks.values() for _, g in c))
+        return int(
+            n + sum(shapely.get_num_coordinates(g) for c in self._chunks.values() for _, g in c)
+        )
 
     # ---- changes
     def _simplify(self, g: BaseGeometry) -> BaseGeometry:
@@ -158,10 +168,14 @@ class Coverage:
         old = self._by_source.get(source_id)
         if old is not None and not old.is_valid:
             old = shapely.make_valid(old)
-        new_part = polygonal(geometry if old is None else _overlay(shapely.difference, geometry, old))
+        new_part = polygonal(
+            geometry if old is None else _overlay(shapely.difference, geometry, old)
+        )
         if self.sliver_width > 0.0 and old is not None:
             h = self.sliver_width / 2.0
-            new_part = polygonal(shapely.buffer(shapely.buffer(new_part, -h, quad_segs=2), h, quad_segs=2))
+            new_part = polygonal(
+                shapely.buffer(shapely.buffer(new_part, -h, quad_segs=2), h, quad_segs=2)
+            )
         if new_part.area < self.min_piece_area:
             return False
         new_part = self._simplify(new_part)
@@ -169,7 +183,9 @@ class Coverage:
         merged = geometry if old is None else _overlay(shapely.union, old, new_part)
         if self.sliver_width > 0.0 and old is not None:
             h = self.sliver_width / 2.0
-            merged = polygonal(shapely.buffer(shapely.buffer(merged, h, quad_segs=2), -h, quad_segs=2))
+            merged = polygonal(
+                shapely.buffer(shapely.buffer(merged, h, quad_segs=2), -h, quad_segs=2)
+            )
         self._by_source[source_id] = self._simplify(merged)
         log = self._chunks.setdefault(source_id, [])
         log.append((self.version, new_part))
@@ -182,8 +198,13 @@ class Coverage:
         self._union = None
         return True
 
-    def merge_received(self, source_id: int, geometry_in_own_frame: BaseGeometry, version: int,
-                       sender_id: Optional[int] = None) -> bool:
+    def merge_received(
+        self,
+        source_id: int,
+        geometry_in_own_frame: BaseGeometry,
+        version: int,
+        sender_id: Optional[int] = None,
+    ) -> bool:
         """Merge a piece that ``sender_id`` (default: ``source_id``) sent at its ``version``.
 
         The piece must already be in the own frame (:func:`translate`). Pieces whose
@@ -242,16 +263,26 @@ def serialise_pieces(pieces: Sequence[Piece]) -> PackedPieces:
         polys.extend(parts)
         sources.extend([int(source_id)] * len(parts))
     if not polys:
-        return PackedPieces(np.zeros(0, np.int64), np.zeros(1, np.int64), np.zeros(1, np.int64),
-                            np.zeros(0, np.float64))
-    _, coords, (ring_offsets, polygon_offsets) = shapely.to_ragged_array(np.array(polys, dtype=object))
-    return PackedPieces(np.asarray(sources, dtype=np.int64), np.asarray(polygon_offsets, dtype=np.int64),
-                        np.asarray(ring_offsets, dtype=np.int64),
-                        np.ascontiguousarray(coords, dtype=np.float64).ravel())
+        return PackedPieces(
+            np.zeros(0, np.int64),
+            np.zeros(1, np.int64),
+            np.zeros(1, np.int64),
+            np.zeros(0, np.float64),
+        )
+    _, coords, (ring_offsets, polygon_offsets) = shapely.to_ragged_array(
+        np.array(polys, dtype=object)
+    )
+    return PackedPieces(
+        np.asarray(sources, dtype=np.int64),
+        np.asarray(polygon_offsets, dtype=np.int64),
+        np.asarray(ring_offsets, dtype=np.int64),
+        np.ascontiguousarray(coords, dtype=np.float64).ravel(),
+    )
 
 
 def deserialise_pieces(packed: PackedPieces) -> List[Piece]:
-    """Inverse of :func:`serialise_pieces`: one geometry per source, sources in order of appearance.
+    """Inverse of :func:`serialise_pieces`: one geometry per source, sources in order of
+    appearance.
 
     Raises ValueError on inconsistent arrays (e.g. a corrupt message).
     """
@@ -262,11 +293,21 @@ def deserialise_pieces(packed: PackedPieces) -> List[Piece]:
     if len(sources) == 0:
         return []
     n_pts = len(coords) // 2
-    if (len(coords) % 2 or len(poly_off) != len(sources) + 1 or poly_off[0] != 0 or ring_off[0] != 0
-            or np.any(np.diff(poly_off) < 1) or np.any(np.diff(ring_off) < 4)
-            or poly_off[-1] != len(ring_off) - 1 or ring_off[-1] != n_pts or not np.all(np.isfinite(coords))):
+    if (
+        len(coords) % 2
+        or len(poly_off) != len(sources) + 1
+        or poly_off[0] != 0
+        or ring_off[0] != 0
+        or np.any(np.diff(poly_off) < 1)
+        or np.any(np.diff(ring_off) < 4)
+        or poly_off[-1] != len(ring_off) - 1
+        or ring_off[-1] != n_pts
+        or not np.all(np.isfinite(coords))
+    ):
         raise ValueError("inconsistent packed pieces (offsets, sizes or coordinates)")
-    polys = shapely.from_ragged_array(shapely.GeometryType.POLYGON, coords.reshape(-1, 2), (ring_off, poly_off))
+    polys = shapely.from_ragged_array(
+        shapely.GeometryType.POLYGON, coords.reshape(-1, 2), (ring_off, poly_off)
+    )
     out: Dict[int, list] = {}
     for s, p in zip(sources, polys):
         out.setdefault(int(s), []).append(p)
@@ -283,12 +324,19 @@ def deserialise_pieces(packed: PackedPieces) -> List[Piece]:
     return result
 
 
-
 # ---------------------------------------------------------------------- seen area
 
 
-def seen_areas(origins_in_own, sensor_range: float, known_obstacles, obstacle_sigmas, bounds=None,
-               n_sigma: float = 2.0, *, circle_segments: int = 64) -> list:
+def seen_areas(
+    origins_in_own,
+    sensor_range: float,
+    known_obstacles,
+    obstacle_sigmas,
+    bounds=None,
+    n_sigma: float = 2.0,
+    *,
+    circle_segments: int = 64,
+) -> list:
     """:func:`seen_area` for several positions (same obstacles), a list of geometries.
 
     ``circle_segments``: arc resolution of the obstacles (see
@@ -304,12 +352,24 @@ def seen_areas(origins_in_own, sensor_range: float, known_obstacles, obstacle_si
         # (cos: just outside the tangent-polygon bulge, so visibility never shrinks it back.)
         limit = dist * math.cos(math.pi / max(2, int(circle_segments))) * (1.0 - 1e-9) - r[None, :]
         grow = np.clip(np.minimum(grow[None, :], limit), 0.0, None)
-    return visibility_polygons(origins, sensor_range, (A, B, r), bounds=bounds,
-                               grow=grow if len(r) else None, circle_segments=circle_segments)
+    return visibility_polygons(
+        origins,
+        sensor_range,
+        (A, B, r),
+        bounds=bounds,
+        grow=grow if len(r) else None,
+        circle_segments=circle_segments,
+    )
 
 
-def seen_area(pose_xy, sensor_range: float, known_obstacles, obstacle_sigmas, bounds=None,
-              n_sigma: float = 2.0) -> BaseGeometry:
+def seen_area(
+    pose_xy,
+    sensor_range: float,
+    known_obstacles,
+    obstacle_sigmas,
+    bounds=None,
+    n_sigma: float = 2.0,
+) -> BaseGeometry:
     """Area the robot may count as seen from ``pose_xy`` (own frame).
 
     The visibility polygon among ``known_obstacles`` ((point, radius, half_extent) in
@@ -317,8 +377,14 @@ def seen_area(pose_xy, sensor_range: float, known_obstacles, obstacle_sigmas, bo
     :func:`position_sigma` of its covariance), the growth capped so the robot's
     estimated position stays outside; clipped to ``bounds``.
     """
-    return seen_areas(np.asarray(pose_xy, dtype=float)[:2], sensor_range, known_obstacles, obstacle_sigmas,
-                      bounds, n_sigma)[0]
+    return seen_areas(
+        np.asarray(pose_xy, dtype=float)[:2],
+        sensor_range,
+        known_obstacles,
+        obstacle_sigmas,
+        bounds,
+        n_sigma,
+    )[0]
 
 
 def coverage_fraction(union: BaseGeometry, free_area_geometry: BaseGeometry) -> float:

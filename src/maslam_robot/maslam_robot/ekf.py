@@ -80,6 +80,7 @@ Diagnostics are attributes, like filterpy's: ``last_nis`` (d^2 of the accepted
 measurements), ``last_innovation`` and ``last_S`` (of the fused batch),
 ``gated_out`` and ``updates`` (counters).
 """
+
 from __future__ import annotations
 
 import math
@@ -117,7 +118,9 @@ def entry_cols(indices) -> np.ndarray:
     return (POSE_DIM + POINT_DIM * idx[:, None] + np.arange(POINT_DIM)).reshape(-1)
 
 
-def check_covariance(P, rtol: float = SYMMETRY_RTOL, jitter: float = CHOLESKY_JITTER, raise_on_error: bool = True) -> dict:
+def check_covariance(
+    P, rtol: float = SYMMETRY_RTOL, jitter: float = CHOLESKY_JITTER, raise_on_error: bool = True
+) -> dict:
     """Diagnostics of a covariance matrix; raises ValueError on failure (unless told not to).
 
     Checks: square, finite, max|P - P^T| <= rtol * max|P|, and Cholesky of
@@ -143,12 +146,17 @@ def check_covariance(P, rtol: float = SYMMETRY_RTOL, jitter: float = CHOLESKY_JI
         diag["asymmetry_rel"] = asym / scale if scale > 0.0 else 0.0
         diag["min_diag"] = float(np.min(np.diag(P))) if P.size else 0.0
         if asym > rtol * scale:
-            problems.append(f"P not symmetric: max|P-P^T| = {asym:.3g} > {rtol:g} * max|P| = {rtol * scale:.3g}")
+            problems.append(
+                f"P not symmetric: max|P-P^T| = {asym:.3g} "
+                f"> {rtol:g} * max|P| = {rtol * scale:.3g}"
+            )
         try:
             np.linalg.cholesky(P + jitter * np.eye(P.shape[0]))
             diag["cholesky_ok"] = True
         except np.linalg.LinAlgError:
-            problems.append(f"P + {jitter:g} I is not positive definite (min diag {diag['min_diag']:.3g})")
+            problems.append(
+                f"P + {jitter:g} I is not positive definite (min diag {diag['min_diag']:.3g})"
+            )
     diag["ok"] = not problems
     diag["problems"] = problems
     if problems and raise_on_error:
@@ -197,8 +205,13 @@ class EkfSlam:
         Probability of the chi-square gate of each measurement; 1.0 disables gating.
     """
 
-    def __init__(self, robot_id: int, motion_noise: models.MotionNoise, heading: float = 0.0,
-                 gate_probability: float = 0.999):
+    def __init__(
+        self,
+        robot_id: int,
+        motion_noise: models.MotionNoise,
+        heading: float = 0.0,
+        gate_probability: float = 0.999,
+    ):
         if not (0.0 < gate_probability <= 1.0):
             raise ValueError(f"gate_probability must be in (0, 1], got {gate_probability}")
         self.robot_id = int(robot_id)
@@ -253,7 +266,11 @@ class EkfSlam:
         """chi2.ppf(gate_probability, dof) (inf when gating is disabled)."""
         t = self._gate_cache.get(dof)
         if t is None:
-            t = float(chi2.ppf(self.gate_probability, dof)) if self.gate_probability < 1.0 else math.inf
+            t = (
+                float(chi2.ppf(self.gate_probability, dof))
+                if self.gate_probability < 1.0
+                else math.inf
+            )
             self._gate_cache[dof] = t
         return t
 
@@ -303,7 +320,9 @@ class EkfSlam:
         try:
             idx = np.array([self._index[int(e)] for e in ids], dtype=np.intp)
         except KeyError as err:
-            raise KeyError(f"update of an unknown entry {err.args[0]}; use observe() or augment_points()") from None
+            raise KeyError(
+                f"update of an unknown entry {err.args[0]}; use observe() or augment_points()"
+            ) from None
 
         # Gate each measurement alone (vectorised 2x2 blocks):
         # S_i = P_jj - P_jr - P_rj + P_rr + R_i, nu_i = z_i - (p_j - p_r).
@@ -316,7 +335,9 @@ class EkfSlam:
         nu = zs - (x[cols] - x[:2])
         # d^2 = nu^T S^-1 nu with the closed-form 2x2 inverse (S_i symmetric PD since R_i is)
         s00, s01, s11 = S_i[:, 0, 0], 0.5 * (S_i[:, 0, 1] + S_i[:, 1, 0]), S_i[:, 1, 1]
-        d2 = (s11 * nu[:, 0] ** 2 - 2.0 * s01 * nu[:, 0] * nu[:, 1] + s00 * nu[:, 1] ** 2) / (s00 * s11 - s01 * s01)
+        d2 = (s11 * nu[:, 0] ** 2 - 2.0 * s01 * nu[:, 0] * nu[:, 1] + s00 * nu[:, 1] ** 2) / (
+            s00 * s11 - s01 * s01
+        )
         accepted = d2 <= self.gate_threshold(POINT_DIM)
         self.gated_out += int(k - np.count_nonzero(accepted))
         if not accepted.any():
@@ -337,7 +358,9 @@ class EkfSlam:
         Hs[a, 0, 2 + POINT_DIM * where] = 1.0
         Hs[a, 1, 3 + POINT_DIM * where] = 1.0
         Hs = Hs.reshape(POINT_DIM * k_acc, -1)
-        R = np.zeros((k_acc, POINT_DIM, k_acc, POINT_DIM))  # block diagonal: independent detections
+        R = np.zeros(
+            (k_acc, POINT_DIM, k_acc, POINT_DIM)
+        )  # block diagonal: independent detections
         R[a, :, a, :] = Rs[accepted]
         R = R.reshape(POINT_DIM * k_acc, POINT_DIM * k_acc)
         nu_acc = nu[accepted].reshape(-1)
@@ -361,8 +384,10 @@ class EkfSlam:
         R = np.atleast_2d(np.asarray(R, dtype=float))
         mdim = z.shape[0]
         if Hs.shape != (mdim, cols.shape[0]) or R.shape != (mdim, mdim):
-            raise ValueError(f"update_linear: Hs {Hs.shape} must be (m, len(cols)) = ({mdim}, {cols.shape[0]}) "
-                             f"and R {R.shape} must be (m, m)")
+            raise ValueError(
+                f"update_linear: Hs {Hs.shape} must be (m, len(cols)) = ({mdim}, {cols.shape[0]}) "
+                f"and R {R.shape} must be (m, m)"
+            )
         if cols.size and (cols.min() < 0 or cols.max() >= self.n):
             raise ValueError(f"update_linear: state columns must be in [0, {self.n}), got {cols}")
         if not (np.all(np.isfinite(Hs)) and np.all(np.isfinite(z)) and np.all(np.isfinite(R))):
@@ -405,7 +430,9 @@ class EkfSlam:
             raise np.linalg.LinAlgError(f"dtrtrs failed with info {info}")
         self.x += W @ e
         _subtract_gram_inplace(P, W.T)
-        self.x[2] = models.wrap_angle(float(self.x[2]))  # the heading moves through its correlations
+        self.x[2] = models.wrap_angle(
+            float(self.x[2])
+        )  # the heading moves through its correlations
         self.updates += 1
         return S, float(e @ e)
 
@@ -428,8 +455,13 @@ class EkfSlam:
 
         P_pp = P_rr(xy), P_p,* = P[0:2, :].  Returns the new entry's index.
         """
-        self._augment(np.array([entry_id], dtype=np.int64), _as_kinds([kind], 1), np.zeros((1, 2)),
-                      np.zeros((1, 2, 2)), _as_shapes(None if shape is None else [shape], 1))
+        self._augment(
+            np.array([entry_id], dtype=np.int64),
+            _as_kinds([kind], 1),
+            np.zeros((1, 2)),
+            np.zeros((1, 2, 2)),
+            _as_shapes(None if shape is None else [shape], 1),
+        )
         return self.m - 1
 
     def _augment(self, ids, kinds, zs, Rs, shapes) -> None:
@@ -445,7 +477,9 @@ class EkfSlam:
         P_old, x_old = self.P, self.x
         P = np.empty((n2, n2))
         P[:n, :n] = P_old
-        cross = np.tile(P_old[0:2, :], (a, 1))  # (2a, n): every new point inherits the robot's xy rows
+        cross = np.tile(
+            P_old[0:2, :], (a, 1)
+        )  # (2a, n): every new point inherits the robot's xy rows
         P[n:, :n] = cross
         P[:n, n:] = cross.T
         del cross
@@ -484,8 +518,11 @@ class EkfSlam:
         new = ~known
         self._augment(ids[new], kinds[new], zs[new], Rs[new], shapes[new])
         known_ids = ids[known]
-        return ObserveResult(accepted=known_ids[accepted].tolist(), rejected=known_ids[~accepted].tolist(),
-                             added=ids[new].tolist())
+        return ObserveResult(
+            accepted=known_ids[accepted].tolist(),
+            rejected=known_ids[~accepted].tolist(),
+            added=ids[new].tolist(),
+        )
 
     # ----------------------------------------------------------- whole state
     def set_state(self, x, P, ids, kinds, shapes=None, tol: float = SYMMETRY_RTOL) -> None:
@@ -498,7 +535,9 @@ class EkfSlam:
         shapes = _as_shapes(shapes, m)
         n = entries.state_dim(m)
         if x.shape[0] != n:
-            raise ValueError(f"set_state: x has {x.shape[0]} elements, expected 3 + 2 * {m} ids = {n}")
+            raise ValueError(
+                f"set_state: x has {x.shape[0]} elements, expected 3 + 2 * {m} ids = {n}"
+            )
         if P.shape != (n, n):
             raise ValueError(f"set_state: P must be square {n} x {n}, got shape {P.shape}")
         if not np.all(np.isfinite(x)):
@@ -510,7 +549,9 @@ class EkfSlam:
         scale = float(np.max(np.abs(P))) if P.size else 0.0
         asym = float(np.max(np.abs(P - P.T))) if P.size else 0.0
         if asym > tol * scale:
-            raise ValueError(f"set_state: P not symmetric (max|P-P^T| = {asym:.3g} > {tol:g} * {scale:.3g})")
+            raise ValueError(
+                f"set_state: P not symmetric (max|P-P^T| = {asym:.3g} > {tol:g} * {scale:.3g})"
+            )
         if np.any(np.diag(P) < -tol * max(scale, 1.0)):
             raise ValueError("set_state: P has negative diagonal elements")
         if len(set(ids.tolist())) != m:
@@ -585,5 +626,8 @@ def _as_shapes(shapes, k: int) -> np.ndarray:
         return np.zeros((k, 3))
     shapes = np.asarray(shapes, dtype=float).reshape(-1, 3) if k else np.zeros((0, 3))
     if shapes.shape != (k, 3):
-        raise ValueError(f"expected {k} shapes (k, 3) = (radius, half_extent_x, half_extent_y), got {shapes.shape}")
+        raise ValueError(
+            f"expected {k} shapes (k, 3) = (radius, "
+            f"half_extent_x, half_extent_y), got {shapes.shape}"
+        )
     return shapes

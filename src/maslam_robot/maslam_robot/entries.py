@@ -18,6 +18,7 @@ and so are the kind numbers, on the Python side: entry kinds match the ``KIND_*`
 constants of ``maslam_msgs_py/msg/MapState``, detection kinds those of
 ``maslam_msgs_py/msg/Detection`` (``tests/test_structure.py`` ties them together).
 """
+
 from __future__ import annotations
 
 POSE_DIM = 3  # x, y, phi
@@ -55,7 +56,12 @@ LANDMARK = 0
 UNIQUE_LANDMARK = 1
 ORIGIN = 2
 SIGHTING = 3
-KIND_NAMES = {LANDMARK: "landmark", UNIQUE_LANDMARK: "unique_landmark", ORIGIN: "origin", SIGHTING: "sighting"}
+KIND_NAMES = {
+    LANDMARK: "landmark",
+    UNIQUE_LANDMARK: "unique_landmark",
+    ORIGIN: "origin",
+    SIGHTING: "sighting",
+}
 
 MAX_ROBOT_ID = 999  # robot ids 1..999 (sighting ids pack two of them)
 MAX_ROUND = 10**12 - 1
@@ -70,8 +76,10 @@ def sighting_id(robot_id: int, round_: int, observer_id: int) -> int:
     """Id of robot ``robot_id``'s position as ``observer_id`` saw it in ``round_``."""
     r, k, o = int(robot_id), int(round_), int(observer_id)
     if not (1 <= r <= MAX_ROBOT_ID and 1 <= o <= MAX_ROBOT_ID and 0 <= k <= MAX_ROUND):
-        raise ValueError(f"sighting_id needs robot ids in 1..{MAX_ROBOT_ID} and a round in "
-                         f"0..{MAX_ROUND}, got ({r}, {k}, {o})")
+        raise ValueError(
+            f"sighting_id needs robot ids in 1..{MAX_ROBOT_ID} and a round in "
+            f"0..{MAX_ROUND}, got ({r}, {k}, {o})"
+        )
     return -(_SIGHTING_OFFSET + r * 10**15 + o * 10**12 + k)
 
 

@@ -22,6 +22,7 @@ checked by :mod:`maslam_robot.validate`) and answers requests
 
 The ROS adapter (``maslam_robot.ros``) turns these into ``maslam_msgs_py/srv/GetMap``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -58,7 +59,16 @@ class MapReply:
         cov = 0
         if self.coverage is not None:
             c = self.coverage
-            cov = 8 * (len(c.coords) + len(c.ring_offsets) + len(c.polygon_offsets) + len(c.source_ids)) + 8
+            cov = (
+                8
+                * (
+                    len(c.coords)
+                    + len(c.ring_offsets)
+                    + len(c.polygon_offsets)
+                    + len(c.source_ids)
+                )
+                + 8
+            )
         return 8 + cov + sum(M.payload_bytes() for M in self.maps)
 
 
@@ -112,9 +122,13 @@ class MapExchange:
                 continue
             sight = sightings.get(other)
             hard = bool(sight and sight[1])
-            request = MapRequest(robot.id, hard=hard,
-                                 sighting_round=sight[0] if sight else -1, have=self.have(),
-                                 coverage_since=robot.coverage.received_version(other))
+            request = MapRequest(
+                robot.id,
+                hard=hard,
+                sighting_round=sight[0] if sight else -1,
+                have=self.have(),
+                coverage_since=robot.coverage.received_version(other),
+            )
             if hard:
                 stats.hard += 1
             else:
@@ -159,8 +173,10 @@ class MapExchange:
         per_robot = [int(M.robot_id) for M in checked]
         for M in checked:
             if per_robot.count(int(M.robot_id)) > 1:
-                robot.reject(f"reply from robot {sender}: {per_robot.count(int(M.robot_id))} "
-                             f"maps of robot {M.robot_id}")
+                robot.reject(
+                    f"reply from robot {sender}: {per_robot.count(int(M.robot_id))} "
+                    f"maps of robot {M.robot_id}"
+                )
                 continue
             try:  # again: an earlier map of this reply may have been taken in
                 robot.check_kinds(M)
@@ -169,8 +185,11 @@ class MapExchange:
                 continue
             if robot.config.fusion == "exact":
                 held = self.held.get(M.robot_id)
-                if held is None or M.version > held.map.version or (
-                        M.version == held.map.version and M.m > held.map.m):
+                if (
+                    held is None
+                    or M.version > held.map.version
+                    or (M.version == held.map.version and M.m > held.map.m)
+                ):
                     # Once heard first hand, a robot's map stays "direct" (for `how`).
                     direct = sender == M.robot_id or (held is not None and held.via == M.robot_id)
                     self.held[M.robot_id] = HeldMap(M.copy(), M.robot_id if direct else sender)
@@ -203,8 +222,9 @@ class MapExchange:
             return
         origin_in_own = M.x[entries.entry_slice(i)]
         for source, g in pieces:
-            robot.coverage.merge_received(source, translate(g, origin_in_own),
-                                          reply.coverage_version, sender_id=sender)
+            robot.coverage.merge_received(
+                source, translate(g, origin_in_own), reply.coverage_version, sender_id=sender
+            )
 
     # ------------------------------------------------------------ answering
     def answer(self, request: MapRequest) -> MapReply:
@@ -233,8 +253,11 @@ class MapExchange:
         if request.hard or request.sighting_round >= 0:
             maps = [M for M in candidates if M.robot_id != rid]
         else:
-            maps = [M for M in candidates
-                    if M.robot_id != rid and is_new_for(M, request.have, robot.config.resend_interval)]
+            maps = [
+                M
+                for M in candidates
+                if M.robot_id != rid and is_new_for(M, request.have, robot.config.resend_interval)
+            ]
         version, pieces = robot.coverage.pieces_for(rid, int(request.coverage_since))
         if not maps and not pieces:
             return MapReply(False, "nothing new")

@@ -14,6 +14,7 @@ wins, else TURN towards the winner (the next turn then MOVEs). With nothing new 
 down a grid distance field towards the nearest uncovered region reachable through free
 space (:func:`frontier_field`).
 """
+
 from __future__ import annotations
 
 import math
@@ -75,14 +76,25 @@ class ExploreOptions:
     safety_sigmas: float = 1.0
 
     def __post_init__(self):
-        if not (self.step > 0.0 and self.n_headings >= 1 and self.sensor_range > 0.0
-                and self.robot_radius >= 0.0):
+        if not (
+            self.step > 0.0
+            and self.n_headings >= 1
+            and self.sensor_range > 0.0
+            and self.robot_radius >= 0.0
+        ):
             raise ValueError("need step > 0, n_headings >= 1, sensor_range > 0, robot_radius >= 0")
 
 
-def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, options: ExploreOptions,
-                   rng: Optional[np.random.Generator] = None,
-                   info: Optional[dict] = None) -> Tuple[int, float]:
+def choose_command(
+    pose,
+    P_pose,
+    obstacles,
+    obstacle_covs,
+    coverage_union,
+    options: ExploreOptions,
+    rng: Optional[np.random.Generator] = None,
+    info: Optional[dict] = None,
+) -> Tuple[int, float]:
     """Next command of a FindAll robot: ``(models.MOVE, metres)`` or ``(models.TURN, radians)``.
 
     Parameters (all in the own frame)
@@ -144,11 +156,15 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, optio
     if not np.any(safe):
         if o.escape and free.max() <= 0.0:
             # Inflated robot touches something already: get out along the nominal geometry.
-            nominal_free = free_distance((x, y), headings, robot_radius, caps, np.zeros(n_obs), bounds)
+            nominal_free = free_distance(
+                (x, y), headings, robot_radius, caps, np.zeros(n_obs), bounds
+            )
             d_esc = np.minimum(step, nominal_free / (1.0 + s_f) * (1.0 - 1e-9))
             ends = np.array([x, y]) + d_esc[:, None] * u
-            gain = clearance(ends, caps, sig, robot_radius + pose_sigma, bounds) \
+            gain = (
+                clearance(ends, caps, sig, robot_radius + pose_sigma, bounds)
                 - clearance([(x, y)], caps, sig, robot_radius + pose_sigma, bounds)[0]
+            )
             ok = (d_esc >= min_step) & (gain > 0.0)
             if np.any(ok):
                 g = np.where(ok, gain, -np.inf)
@@ -162,8 +178,15 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, optio
     idx = np.flatnonzero(safe)
     ends = np.array([x, y]) + dist[idx, None] * u[idx]
     # Predictions only: coarser arcs (still circumscribed, so never over-optimistic).
-    views = seen_areas(ends, sensor_range, caps, sig_seen, bounds, n_sigma=o.seen_n_sigma,
-                       circle_segments=o.candidate_circle_segments)
+    views = seen_areas(
+        ends,
+        sensor_range,
+        caps,
+        sig_seen,
+        bounds,
+        n_sigma=o.seen_n_sigma,
+        circle_segments=o.candidate_circle_segments,
+    )
     cov = polygonal(coverage_union) if coverage_union is not None else Polygon()
     views_arr = np.array(views, dtype=object)
     if cov.is_empty:
@@ -171,8 +194,12 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, optio
     else:
         # The coverage clipped around each view: differences with far fewer vertices.
         # (intersection with a box, not clip_by_rect: GEOS's clip can emit 3-point rings)
-        boxes = shapely.box(ends[:, 0] - sensor_range, ends[:, 1] - sensor_range,
-                            ends[:, 0] + sensor_range, ends[:, 1] + sensor_range)
+        boxes = shapely.box(
+            ends[:, 0] - sensor_range,
+            ends[:, 1] - sensor_range,
+            ends[:, 0] + sensor_range,
+            ends[:, 1] + sensor_range,
+        )
         near_cov = shapely.intersection(cov, boxes)
         new_area = shapely.area(shapely.difference(views_arr, near_cov))
     gain = np.full(n_headings, -np.inf)
@@ -193,8 +220,15 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, optio
     if bounds is not None:
         # Same clearance as the safety test, else the field leads through gaps no
         # safe move can pass and the robot dithers in front of them.
-        field = frontier_field(coverage_union, caps, sig, bounds, robot_radius + pose_sigma, o.seen_n_sigma * sig_seen,
-                               max_cells=o.frontier_cells)
+        field = frontier_field(
+            coverage_union,
+            caps,
+            sig,
+            bounds,
+            robot_radius + pose_sigma,
+            o.seen_n_sigma * sig_seen,
+            max_cells=o.frontier_cells,
+        )
     if field is None:
         info["reason"] = "explored"
         return models.TURN, signed(float(o.fallback_turn))
@@ -204,7 +238,9 @@ def choose_command(pose, P_pose, obstacles, obstacle_covs, coverage_union, optio
         info["reason"] = "frontier unreachable"
         return models.TURN, signed(float(o.fallback_turn))
     best = d_end.min()
-    i = 0 if d_end[0] <= best + field.cell else int(np.argmin(d_end))  # keep heading if about as good
+    i = (
+        0 if d_end[0] <= best + field.cell else int(np.argmin(d_end))
+    )  # keep heading if about as good
     info["reason"] = "frontier"
     return turn_or_move(i, dist[i])
 
@@ -261,9 +297,17 @@ def _raster_capsules(cx, cy, A, B, radii_sets) -> list:
     return masks
 
 
-def frontier_field(coverage_union, obstacles, obstacle_sigmas, bounds, robot_radius: float, seen_grow=0.0,
-                   max_cells: int = 64) -> Optional[FrontierField]:
-    """Distance field to the frontier on a grid over ``bounds`` (own frame); None if all is covered.
+def frontier_field(
+    coverage_union,
+    obstacles,
+    obstacle_sigmas,
+    bounds,
+    robot_radius: float,
+    seen_grow=0.0,
+    max_cells: int = 64,
+) -> Optional[FrontierField]:
+    """Distance field to the frontier on a grid over ``bounds`` (own frame); None if all is
+    covered.
 
     Free cells: centre farther than ``robot_radius`` from every obstacle grown by its
     sigma and from the walls. Targets: free cells around whose centre two points 15 %
@@ -275,7 +319,10 @@ def frontier_field(coverage_union, obstacles, obstacle_sigmas, bounds, robot_rad
     xmin, ymin, xmax, ymax = (float(v) for v in bounds)
     size = max(xmax - xmin, ymax - ymin)
     cell = size / max_cells
-    nx, ny = max(1, int(math.ceil((xmax - xmin) / cell))), max(1, int(math.ceil((ymax - ymin) / cell)))
+    nx, ny = (
+        max(1, int(math.ceil((xmax - xmin) / cell))),
+        max(1, int(math.ceil((ymax - ymin) / cell))),
+    )
     cx = xmin + (np.arange(nx) + 0.5) * cell
     cy = ymin + (np.arange(ny) + 0.5) * cell
     A, B, r = obstacle_arrays(obstacles)
@@ -284,7 +331,9 @@ def frontier_field(coverage_union, obstacles, obstacle_sigmas, bounds, robot_rad
     free[:, (cx - xmin <= robot_radius) | (xmax - cx <= robot_radius)] = False
     free[(cy - ymin <= robot_radius) | (ymax - cy <= robot_radius), :] = False
     seen_grow = np.broadcast_to(np.asarray(seen_grow, dtype=float), r.shape)
-    blocked, unseeable = _raster_capsules(cx, cy, A, B, [r + sig + robot_radius, r + seen_grow + 0.5 * cell])
+    blocked, unseeable = _raster_capsules(
+        cx, cy, A, B, [r + sig + robot_radius, r + seen_grow + 0.5 * cell]
+    )
     free &= ~blocked
     target = free & ~unseeable
     target = target.ravel()

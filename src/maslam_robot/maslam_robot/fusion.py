@@ -42,6 +42,7 @@ recomputes its fused map from scratch. The ``naive`` policy (the paper's) fuses 
 reply into a running estimate that is itself sent on: the same information is counted
 again and again (data incest), and the map becomes over-confident.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -100,8 +101,15 @@ class GaussianMap:
         return self.P[s, s]
 
     def copy(self) -> "GaussianMap":
-        return GaussianMap(self.robot_id, self.version, self.x.copy(), self.P.copy(),
-                           self.ids.copy(), self.kinds.copy(), self.shapes.copy())
+        return GaussianMap(
+            self.robot_id,
+            self.version,
+            self.x.copy(),
+            self.P.copy(),
+            self.ids.copy(),
+            self.kinds.copy(),
+            self.shapes.copy(),
+        )
 
     def payload_bytes(self) -> int:
         """Bytes of the arrays this map puts on the wire (x, P, ids, kinds, shapes)."""
@@ -121,7 +129,9 @@ def validate_map(M: GaussianMap, psd_tol: float = 1e-9) -> None:
         raise MapError(f"covariance is {M.P.shape}, ({n}, {n}) expected")
     if M.kinds.shape != M.ids.shape or M.shapes.shape != (M.m, 3):
         raise MapError("ids, kinds and shapes lengths differ")
-    if not (np.all(np.isfinite(M.x)) and np.all(np.isfinite(M.P)) and np.all(np.isfinite(M.shapes))):
+    if not (
+        np.all(np.isfinite(M.x)) and np.all(np.isfinite(M.P)) and np.all(np.isfinite(M.shapes))
+    ):
         raise MapError("non-finite value")
     if len(set(M.ids.tolist())) != M.m:
         raise MapError("duplicate entry ids")
@@ -185,8 +195,10 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
             new.append(j)
         else:
             if F.kinds[i] != k:
-                raise MapError(f"entry {e} is a {entries.KIND_NAMES[int(F.kinds[i])]} here "
-                               f"but a {entries.KIND_NAMES[k]} in robot {M.robot_id}'s map")
+                raise MapError(
+                    f"entry {e} is a {entries.KIND_NAMES[int(F.kinds[i])]} here "
+                    f"but a {entries.KIND_NAMES[k]} in robot {M.robot_id}'s map"
+                )
             if e != c0:
                 common.append((i, j))
     j0 = M.index()[c0]
@@ -207,8 +219,8 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
     I2 = np.eye(2)
     # t = c0^a - y_c0 as a 2 x (nF+nY) row block.
     T = np.zeros((2, nF + nY))
-    T[:, col_f(i0):col_f(i0) + 2] = I2
-    T[:, col_y(j0):col_y(j0) + 2] -= I2
+    T[:, col_f(i0) : col_f(i0) + 2] = I2
+    T[:, col_y(j0) : col_y(j0) + 2] -= I2
 
     nU = nF + 2 * len(new)
     J_U = np.zeros((nU, nF + nY))
@@ -216,13 +228,13 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
     for r, j in enumerate(new):
         rows = slice(nF + 2 * r, nF + 2 * r + 2)
         J_U[rows] = T
-        J_U[rows, col_y(j):col_y(j) + 2] += I2
+        J_U[rows, col_y(j) : col_y(j) + 2] += I2
     J_D = np.zeros((2 * len(common), nF + nY))
     for r, (i, j) in enumerate(common):
         rows = slice(2 * r, 2 * r + 2)
         J_D[rows] = -T
-        J_D[rows, col_f(i):col_f(i) + 2] += I2
-        J_D[rows, col_y(j):col_y(j) + 2] -= I2
+        J_D[rows, col_f(i) : col_f(i) + 2] += I2
+        J_D[rows, col_y(j) : col_y(j) + 2] -= I2
 
     U = J_U @ Z
     P_U = J_U @ P_Z @ J_U.T
@@ -242,7 +254,10 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
         P_U = P_U - W @ W.T
     P_U = 0.5 * (P_U + P_U.T)
     fused = GaussianMap(
-        F.robot_id, F.version, U, P_U,
+        F.robot_id,
+        F.version,
+        U,
+        P_U,
         np.concatenate([F.ids, M.ids[new]]),
         np.concatenate([F.kinds, M.kinds[new]]),
         np.concatenate([F.shapes, M.shapes[new]]),

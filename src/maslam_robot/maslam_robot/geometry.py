@@ -28,6 +28,7 @@ Conventions
 - Visibility polygons (sensor disc minus shadows) live in one place,
   :mod:`maslam_robot.visibility`; the testbed uses that with the true obstacles.
 """
+
 from __future__ import annotations
 
 import math
@@ -69,8 +70,12 @@ def obstacle_arrays(obstacles, grow=None) -> Capsules:
     """
     if isinstance(obstacles, Capsules):
         return _grown(obstacles, grow)
-    if isinstance(obstacles, tuple) and len(obstacles) == 3 and isinstance(obstacles[0], np.ndarray) \
-            and obstacles[0].ndim == 2:
+    if (
+        isinstance(obstacles, tuple)
+        and len(obstacles) == 3
+        and isinstance(obstacles[0], np.ndarray)
+        and obstacles[0].ndim == 2
+    ):
         starts, ends, radii = (np.array(a, dtype=float) for a in obstacles)
         if np.any(radii < 0.0):
             raise ValueError("obstacle radii must be >= 0")
@@ -104,8 +109,10 @@ def _grown(capsules: Capsules, grow) -> Capsules:
     try:
         grow_arr = np.broadcast_to(np.asarray(grow, dtype=float), (n,))
     except ValueError:
-        raise ValueError(f"grow must be a scalar or one value per obstacle ({n}), "
-                         f"got {np.asarray(grow).tolist()}") from None
+        raise ValueError(
+            f"grow must be a scalar or one value per obstacle ({n}), "
+            f"got {np.asarray(grow).tolist()}"
+        ) from None
     if np.any(~np.isfinite(grow_arr)) or np.any(grow_arr < 0.0):
         raise ValueError(f"grow must be finite and >= 0, got {np.asarray(grow).tolist()}")
     return Capsules(capsules.starts, capsules.ends, capsules.radii + grow_arr)
@@ -180,12 +187,14 @@ def _segment_segments_distance(p, q, A: np.ndarray, B: np.ndarray) -> np.ndarray
     n = A.shape[0]
     P = np.broadcast_to(p, (n, 2))
     Q = np.broadcast_to(q, (n, 2))
-    dist = np.minimum.reduce([
-        point_segments_distance(P, A, B),
-        point_segments_distance(Q, A, B),
-        point_segments_distance(A, P, Q),
-        point_segments_distance(B, P, Q),
-    ])
+    dist = np.minimum.reduce(
+        [
+            point_segments_distance(P, A, B),
+            point_segments_distance(Q, A, B),
+            point_segments_distance(A, P, Q),
+            point_segments_distance(B, P, Q),
+        ]
+    )
     return np.where(_segments_intersect(p, q, A, B), 0.0, dist)
 
 
@@ -215,8 +224,9 @@ def blocking_obstacles(p_from, p_to, obstacles: Sequence[Obstacle], grow=None) -
     return np.where(radii > 0.0, dist < radii, hits)
 
 
-def line_of_sight(p_from, p_to, obstacles: Sequence[Obstacle], skip: Iterable[int] = (),
-                  grow=None) -> bool:
+def line_of_sight(
+    p_from, p_to, obstacles: Sequence[Obstacle], skip: Iterable[int] = (), grow=None
+) -> bool:
     """Whether ``p_to`` is visible from ``p_from`` (no obstacle blocks the segment).
 
     ``obstacles``: capsules ``(point_xy, radius, half_extent_xy)`` or a :class:`Capsules`.
@@ -299,9 +309,14 @@ def _unit(direction_xy) -> np.ndarray:
     return u / norm
 
 
-def swept_disc_contact_distance(start_xy, direction_xy, disc_radius: float,
-                                obstacles: Sequence[Obstacle] = (), bounds=None,
-                                other_discs: Sequence = ()) -> float:
+def swept_disc_contact_distance(
+    start_xy,
+    direction_xy,
+    disc_radius: float,
+    obstacles: Sequence[Obstacle] = (),
+    bounds=None,
+    other_discs: Sequence = (),
+) -> float:
     """How far a disc can slide from ``start_xy`` along ``direction_xy`` before contact.
 
     Parameters
@@ -331,8 +346,10 @@ def swept_disc_contact_distance(start_xy, direction_xy, disc_radius: float,
         best = min(best, _ray_disc(p, u, c, rho + float(radius)))
     if bounds is not None:
         xmin, ymin, xmax, ymax = (float(v) for v in bounds)
-        for pos, vel, lo, hi in ((p[0], u[0], xmin + rho, xmax - rho),
-                                 (p[1], u[1], ymin + rho, ymax - rho)):
+        for pos, vel, lo, hi in (
+            (p[0], u[0], xmin + rho, xmax - rho),
+            (p[1], u[1], ymin + rho, ymax - rho),
+        ):
             if vel > _TINY:
                 best = min(best, max((hi - pos) / vel, 0.0))
             elif vel < -_TINY:

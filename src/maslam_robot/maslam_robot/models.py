@@ -17,6 +17,7 @@ Notation (paper sections 3.1, 3.2, errata in shared/notes/paper-notes.md):
 - Sensor: an object at ``p_o`` seen from a robot at ``p_r`` gives
   ``z = p_o - p_r + v``, ``v ~ N(0, sigma^2 I_2)``, in world-aligned axes.
 """
+
 from __future__ import annotations
 
 import math

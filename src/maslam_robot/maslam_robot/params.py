@@ -4,6 +4,7 @@ files the runner writes, and the in-process runner's :class:`RobotConfig`.
 Units: m, rad (REP-103). ``arena`` is the walls (xmin, ymin, xmax, ymax) in the robot's
 own frame (origin at its start), which the person who places the robot tells it.
 """
+
 from __future__ import annotations
 
 from .core import RobotConfig
@@ -28,7 +29,10 @@ ROBOT_PARAMETERS = {
     "exchange_timeout": (2.0, "s, a peer that has not answered by then is skipped"),
     "arena": ([-1e3, -1e3, 1e3, 1e3], "m, walls in the own frame: xmin ymin xmax ymax"),
     "explore_step": (1.0, "m, length of one exploration move"),
-    "drop_reply_probability": (0.0, "fault injection: probability that a received map reply is lost"),
+    "drop_reply_probability": (
+        0.0,
+        "fault injection: probability that a received map reply is lost",
+    ),
     "drop_seed": (0, "seed of the lost replies (with robot_id: deterministic per robot)"),
     "turn_delay": (0.0, "s, fault injection: answer every turn this much later"),
     "safety_sigmas": (3.0, "collision margins in standard deviations (paper: 1)"),

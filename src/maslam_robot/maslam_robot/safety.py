@@ -8,6 +8,7 @@ position uncertainty (``obstacle_sigmas``, m) and leaves no wall of ``bounds``
 (known in the own frame). Callers scale every sigma by ``safety_sigmas``.
 Obstacles are capsules (:mod:`maslam_robot.geometry`).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -42,8 +43,9 @@ def checked_sigmas(obstacle_sigmas, n) -> np.ndarray:
     return s
 
 
-
-def free_distance(start_in_own, headings, clearance: float, obstacles, obstacle_sigmas, bounds=None) -> np.ndarray:
+def free_distance(
+    start_in_own, headings, clearance: float, obstacles, obstacle_sigmas, bounds=None
+) -> np.ndarray:
     """How far a disc of radius ``clearance`` can travel from ``start_in_own`` along each heading.
 
     Distance until the disc first touches an obstacle grown by its sigma
@@ -79,7 +81,14 @@ def free_distance(start_in_own, headings, clearance: float, obstacles, obstacle_
             t = np.where(np.isfinite(t), t, -1.0)  # parallel to the side: no crossing
             xs = p[None, None, :] + t[..., None] * u[:, None, :] - A[None]
             proj = np.einsum("mnj,nj->mn", xs, e)
-            ok = seg[None, :] & (un != 0.0) & (t >= 0.0) & (proj >= 0.0) & (proj <= L[None, :]) & (t < best)
+            ok = (
+                seg[None, :]
+                & (un != 0.0)
+                & (t >= 0.0)
+                & (proj >= 0.0)
+                & (proj <= L[None, :])
+                & (t < best)
+            )
             best = np.where(ok, t, best)
         # Already touching: no move at all is free.
         d0 = point_segments_distance(p[None, :], A, B)
@@ -97,17 +106,36 @@ def free_distance(start_in_own, headings, clearance: float, obstacles, obstacle_
     return t_free
 
 
-def max_safe_distance(pose_in_own, robot_radius: float, overshoot_sigma: float, obstacles, obstacle_sigmas,
-                      bounds=None, pose_sigma: float = 0.0, headings=None) -> np.ndarray:
-    """Longest commanded move that :func:`is_move_safe` accepts, per heading (default: the pose's)."""
+def max_safe_distance(
+    pose_in_own,
+    robot_radius: float,
+    overshoot_sigma: float,
+    obstacles,
+    obstacle_sigmas,
+    bounds=None,
+    pose_sigma: float = 0.0,
+    headings=None,
+) -> np.ndarray:
+    """Longest commanded move that :func:`is_move_safe`
+    accepts, per heading (default: the pose's)."""
     pose = np.asarray(pose_in_own, dtype=float)
     hs = pose[2] if headings is None else headings
-    free = free_distance(pose[:2], hs, float(robot_radius) + float(pose_sigma), obstacles, obstacle_sigmas, bounds)
+    free = free_distance(
+        pose[:2], hs, float(robot_radius) + float(pose_sigma), obstacles, obstacle_sigmas, bounds
+    )
     return free / (1.0 + float(overshoot_sigma))
 
 
-def is_move_safe(pose_in_own, distance: float, robot_radius: float, overshoot_sigma: float, obstacles,
-                 obstacle_sigmas, bounds=None, pose_sigma: float = 0.0) -> bool:
+def is_move_safe(
+    pose_in_own,
+    distance: float,
+    robot_radius: float,
+    overshoot_sigma: float,
+    obstacles,
+    obstacle_sigmas,
+    bounds=None,
+    pose_sigma: float = 0.0,
+) -> bool:
     """tentativeMove's test: can the robot at ``pose_in_own`` (x, y, phi) MOVE ``distance``?
 
     The disc of radius ``robot_radius + pose_sigma`` (``pose_sigma``: one std of the
@@ -120,8 +148,14 @@ def is_move_safe(pose_in_own, distance: float, robot_radius: float, overshoot_si
     if distance < 0.0:
         raise ValueError("a move distance is >= 0")
     pose = np.asarray(pose_in_own, dtype=float)
-    free = free_distance(pose[:2], pose[2], float(robot_radius) + float(pose_sigma), obstacles, obstacle_sigmas,
-                         bounds)[0]
+    free = free_distance(
+        pose[:2],
+        pose[2],
+        float(robot_radius) + float(pose_sigma),
+        obstacles,
+        obstacle_sigmas,
+        bounds,
+    )[0]
     length = float(distance) * (1.0 + float(overshoot_sigma))
     # free == 0 means touching at the start: then no move, not even 0, is safe.
     return bool(free > 0.0 and length <= free)
@@ -138,6 +172,8 @@ def clearance(points, obstacles, sigmas, disc_radius: float, bounds) -> np.ndarr
         gap = (d - (r + sigmas)[None, :]).min(axis=1)
     if bounds is not None:
         xmin, ymin, xmax, ymax = bounds
-        wall = np.minimum.reduce([pts[:, 0] - xmin, xmax - pts[:, 0], pts[:, 1] - ymin, ymax - pts[:, 1]])
+        wall = np.minimum.reduce(
+            [pts[:, 0] - xmin, xmax - pts[:, 0], pts[:, 1] - ymin, ymax - pts[:, 1]]
+        )
         gap = np.minimum(gap, wall)
     return gap - disc_radius

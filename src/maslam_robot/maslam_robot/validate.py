@@ -54,6 +54,7 @@ What is refused (and how much of the input goes with it):
   shell, a bow tie) pass: ``explore.deserialise_pieces`` repairs them, and refuses
   (counted as rejected) what it cannot merge.
 """
+
 from __future__ import annotations
 
 import math
@@ -174,8 +175,9 @@ def detection(d, own_id: int, reach: float, kinds: dict) -> Detection:
     dx = real(raw[3], f"{name}: dx")
     dy = real(raw[4], f"{name}: dy")
     if math.hypot(dx, dy) > reach:
-        raise InputError(f"{name}: offset {math.hypot(dx, dy):.6g} m beyond the sensor's "
-                         f"reach {reach:.6g} m")
+        raise InputError(
+            f"{name}: offset {math.hypot(dx, dy):.6g} m beyond the sensor's reach {reach:.6g} m"
+        )
     radius = real(raw[5], f"{name}: radius", 0.0, MAX_SIZE)
     hx = real(raw[6], f"{name}: half_extent_x", -MAX_SIZE, MAX_SIZE)
     hy = real(raw[7], f"{name}: half_extent_y", -MAX_SIZE, MAX_SIZE)
@@ -190,8 +192,10 @@ def detection(d, own_id: int, reach: float, kinds: dict) -> Detection:
         expected = entries.UNIQUE_LANDMARK if unique else entries.LANDMARK
         have = kinds.get(oid)
         if have is not None and have != expected:
-            raise InputError(f"{name}: flagged unique={unique} but known as a "
-                             f"{entries.KIND_NAMES.get(have, have)}")
+            raise InputError(
+                f"{name}: flagged unique={unique} but known as a "
+                f"{entries.KIND_NAMES.get(have, have)}"
+            )
     return Detection(kind, oid, unique, dx, dy, radius, hx, hy)
 
 
@@ -213,8 +217,10 @@ def detections(raw, own_id: int, reach: float, kinds: dict):
     good = []
     for d in checked:
         if count[(d.kind, d.id)] > 1:
-            reasons.append(f"{'robot' if d.kind else 'landmark'} {d.id} detected "
-                           f"{count[(d.kind, d.id)]} times in one turn")
+            reasons.append(
+                f"{'robot' if d.kind else 'landmark'} {d.id} detected "
+                f"{count[(d.kind, d.id)]} times in one turn"
+            )
         else:
             good.append(d)
     return good, reasons
@@ -241,6 +247,7 @@ def neighbours(raw, own_id: int):
 def request(req, own_id: int, in_range, current_round: int):
     """Checked copy of a map request, or :class:`InputError`."""
     from .exchange import MapRequest
+
     try:
         fields = (req.requester_id, req.hard, req.sighting_round, req.have, req.coverage_since)
     except AttributeError as exc:
@@ -294,16 +301,22 @@ def gaussian_map(M, own_id: int, current_round: int) -> GaussianMap:
     if rid == own_id:
         raise InputError("our own map sent back to us")
     integer(M.version, f"map of robot {rid}: version", 0, max(current_round + 1, 0))
-    for name, dtype in (("x", np.float64), ("P", np.float64), ("shapes", np.float64),
-                        ("ids", np.int64), ("kinds", np.uint8)):
+    for name, dtype in (
+        ("x", np.float64),
+        ("P", np.float64),
+        ("shapes", np.float64),
+        ("ids", np.int64),
+        ("kinds", np.uint8),
+    ):
         a = getattr(M, name)
         if not isinstance(a, np.ndarray) or a.dtype != dtype:
             raise InputError(f"map of robot {rid}: {name} is not a {np.dtype(dtype).name} array")
     if M.kinds.size and int(np.max(M.kinds)) > entries.SIGHTING:
         raise InputError(f"map of robot {rid}: unknown entry kind {int(np.max(M.kinds))}")
     if M.ids.ndim != 1 or M.ids.size > MAX_MAP_ENTRIES:
-        raise InputError(f"map of robot {rid}: {M.ids.size} entries, at most "
-                         f"{MAX_MAP_ENTRIES} allowed")
+        raise InputError(
+            f"map of robot {rid}: {M.ids.size} entries, at most {MAX_MAP_ENTRIES} allowed"
+        )
     try:
         validate_map(M)
     except MapError as exc:
@@ -326,8 +339,7 @@ def gaussian_map(M, own_id: int, current_round: int) -> GaussianMap:
 
 def kind_conflicts(M: GaussianMap, kinds: dict) -> list:
     """Ids of ``M`` whose kind differs from the one in ``kinds``."""
-    return [e for e, k in zip(M.ids.tolist(), M.kinds.tolist())
-            if kinds.get(e, k) != k]
+    return [e for e, k in zip(M.ids.tolist(), M.kinds.tolist()) if kinds.get(e, k) != k]
 
 
 def reply_envelope(reply) -> list:
@@ -350,8 +362,11 @@ def coverage(packed, version) -> None:
         arrays = (packed.source_ids, packed.polygon_offsets, packed.ring_offsets, packed.coords)
     except AttributeError as exc:
         raise InputError(f"coverage is not packed pieces ({exc})") from None
-    for name, a, dtype in zip(("source_ids", "polygon_offsets", "ring_offsets", "coords"), arrays,
-                              (np.integer, np.integer, np.integer, np.floating)):
+    for name, a, dtype in zip(
+        ("source_ids", "polygon_offsets", "ring_offsets", "coords"),
+        arrays,
+        (np.integer, np.integer, np.integer, np.floating),
+    ):
         if not isinstance(a, np.ndarray) or a.ndim != 1 or not np.issubdtype(a.dtype, dtype):
             raise InputError(f"coverage {name} is not a 1-D {dtype.__name__} array")
     sources, poly_off, ring_off, coords = arrays
@@ -369,10 +384,11 @@ def coverage(packed, version) -> None:
     if ring_off.size < 2 or poly_off[-1] != ring_off.size - 1:
         raise InputError("coverage ring_offsets inconsistent with polygon_offsets")
     if ring_off[0] != 0 or np.any(np.diff(ring_off) < 4) or ring_off[-1] != n_pts:
-        raise InputError("coverage ring_offsets inconsistent (rings need 4 points, sizes must match)")
+        raise InputError(
+            "coverage ring_offsets inconsistent (rings need 4 points, sizes must match)"
+        )
     if not np.all(np.isfinite(coords)) or np.max(np.abs(coords)) > MAX_COORD:
         raise InputError(f"coverage coordinate not finite or beyond {MAX_COORD:g} m")
     xy = coords.reshape(-1, 2)
     if np.any(xy[ring_off[:-1]] != xy[ring_off[1:] - 1]):
         raise InputError("coverage ring not closed")
-

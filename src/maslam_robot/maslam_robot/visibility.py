@@ -39,6 +39,7 @@ An origin strictly inside an obstacle sees nothing (empty polygon). An origin wi
 ``r (1/cos(pi/64) - 1)`` of a capsule's straight side (grazing it) sees that capsule
 shrunk to keep the origin outside: the only case where less is hidden than exact.
 """
+
 from __future__ import annotations
 
 import math
@@ -111,7 +112,8 @@ def _near_arc_points(o, C, r, k):
     mids = psi[:, None] - gamma[:, None] + delta[:, None] * (np.arange(k) + 0.5)
     angles = np.concatenate([ends[:, :1], mids, ends[:, 1:]], axis=1)
     radii = np.concatenate(
-        [r[:, None], np.repeat((r / np.cos(delta / 2.0))[:, None], k, axis=1), r[:, None]], axis=1)
+        [r[:, None], np.repeat((r / np.cos(delta / 2.0))[:, None], k, axis=1), r[:, None]], axis=1
+    )
     return C[:, None, :] + radii[..., None] * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
 
 
@@ -119,7 +121,8 @@ def _shadow_hulls(o, A, B, r, far, k):
     """Shadow polygons of capsules (A, B, r) seen from origins o; all arrays per pair.
 
     The origin must be outside each capsule (distance > r). ``far``: (n,) distance of
-    the far arc from the origin, beyond the capsule. ``k``: pieces per near arc (a near arc spans < pi).
+    the far arc from the origin, beyond the capsule. ``k``: pieces per near arc (a near arc
+    spans < pi).
     Returns an array of shapely geometries (convex hulls; a degenerate hull is a
     LineString or Point).
     """
@@ -142,8 +145,13 @@ def _shadow_hulls(o, A, B, r, far, k):
     return shapely.convex_hull(lines)
 
 
-_UNIT_CIRCLE = np.stack([np.cos(np.arange(CIRCLE_SEGMENTS + 1) * (2.0 * math.pi / CIRCLE_SEGMENTS)),
-                         np.sin(np.arange(CIRCLE_SEGMENTS + 1) * (2.0 * math.pi / CIRCLE_SEGMENTS))], axis=-1)
+_UNIT_CIRCLE = np.stack(
+    [
+        np.cos(np.arange(CIRCLE_SEGMENTS + 1) * (2.0 * math.pi / CIRCLE_SEGMENTS)),
+        np.sin(np.arange(CIRCLE_SEGMENTS + 1) * (2.0 * math.pi / CIRCLE_SEGMENTS)),
+    ],
+    axis=-1,
+)
 _UNIT_CIRCLE[-1] = _UNIT_CIRCLE[0]
 
 
@@ -153,8 +161,15 @@ def _discs(origins, sensor_range):
     return shapely.polygons(ring)
 
 
-def visibility_polygons(origins_xy, sensor_range: float, obstacles, bounds=None, grow=None, *,
-                        circle_segments: int = CIRCLE_SEGMENTS) -> list:
+def visibility_polygons(
+    origins_xy,
+    sensor_range: float,
+    obstacles,
+    bounds=None,
+    grow=None,
+    *,
+    circle_segments: int = CIRCLE_SEGMENTS,
+) -> list:
     """:func:`visibility_polygon` for several origins at once (same obstacles); a list.
 
     ``grow`` may also be an (m, n) array: one row of extra radii per origin.
@@ -172,8 +187,11 @@ def visibility_polygons(origins_xy, sensor_range: float, obstacles, bounds=None,
     if grow is None:
         r = np.broadcast_to(r0, (m, n))
     else:
-        g = np.broadcast_to(np.asarray(grow, dtype=float), (m, n)) if np.ndim(grow) == 2 \
+        g = (
+            np.broadcast_to(np.asarray(grow, dtype=float), (m, n))
+            if np.ndim(grow) == 2
             else np.broadcast_to(np.asarray(grow, dtype=float), (n,))[None, :].repeat(m, axis=0)
+        )
         if np.any(g < 0.0):
             raise ValueError("grow must be >= 0")
         r = r0[None, :] + g
@@ -199,7 +217,9 @@ def visibility_polygons(origins_xy, sensor_range: float, obstacles, bounds=None,
     # bulge past its straight sides by up to r (1/cos(pi/2k) - 1): an origin closer to a
     # side than that would fall inside the hull, so shrink such a capsule to keep it out.
     capsule = np.any(Ap != Bp, axis=1) & (rp > 0.0)
-    rp = np.where(use & capsule, np.minimum(rp, dist * math.cos(math.pi / (2 * k)) * (1.0 - 1e-9)), rp)
+    rp = np.where(
+        use & capsule, np.minimum(rp, dist * math.cos(math.pi / (2 * k)) * (1.0 - 1e-9)), rp
+    )
     # Far arc beyond both the sensor disc and the obstacle's farthest point: the far
     # points must lie in the shadow (behind the obstacle) for the hull to be exact.
     reach = np.maximum(np.hypot(*(Ap - o).T), np.hypot(*(Bp - o).T)) + rp
@@ -230,8 +250,15 @@ def visibility_polygons(origins_xy, sensor_range: float, obstacles, bounds=None,
     return out
 
 
-def visibility_polygon(origin_xy, sensor_range: float, obstacles: Sequence, bounds: Optional[Sequence] = None,
-                       grow=None, *, circle_segments: int = CIRCLE_SEGMENTS) -> BaseGeometry:
+def visibility_polygon(
+    origin_xy,
+    sensor_range: float,
+    obstacles: Sequence,
+    bounds: Optional[Sequence] = None,
+    grow=None,
+    *,
+    circle_segments: int = CIRCLE_SEGMENTS,
+) -> BaseGeometry:
     """Region a range-limited sensor at ``origin_xy`` sees among obstacles.
 
     Parameters
@@ -257,5 +284,11 @@ def visibility_polygon(origin_xy, sensor_range: float, obstacles: Sequence, boun
         docstring for the polygonisation, which errs on the hidden side). Empty when
         the origin is inside an obstacle.
     """
-    return visibility_polygons(np.asarray(origin_xy, dtype=float).reshape(1, 2), sensor_range, obstacles,
-                               bounds=bounds, grow=grow, circle_segments=circle_segments)[0]
+    return visibility_polygons(
+        np.asarray(origin_xy, dtype=float).reshape(1, 2),
+        sensor_range,
+        obstacles,
+        bounds=bounds,
+        grow=grow,
+        circle_segments=circle_segments,
+    )[0]

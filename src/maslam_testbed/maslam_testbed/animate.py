@@ -7,6 +7,7 @@ the world's bounds and landmarks (grey), each robot's true pose and path (solid,
 its true start). Estimated origins of other robots are squares with dotted ellipses.
 Reads the file with the ``mcap`` reader and the ``mcap_ros2`` decoder only (no ROS).
 """
+
 from __future__ import annotations
 
 import math
@@ -49,8 +50,11 @@ def _truth_of(msg) -> dict:
     for mk in msg.markers:
         if mk.ns == "robots" and int(mk.type) == ARROW:
             q = mk.pose.orientation
-            out[int(mk.id)] = (float(mk.pose.position.x), float(mk.pose.position.y),
-                               2.0 * math.atan2(float(q.z), float(q.w)))
+            out[int(mk.id)] = (
+                float(mk.pose.position.x),
+                float(mk.pose.position.y),
+                2.0 * math.atan2(float(q.z), float(q.w)),
+            )
     return out
 
 
@@ -67,8 +71,7 @@ def read_run(mcap_path, robot_ids) -> list:
     rounds = []
     with open(mcap_path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(topics=topics,
-                                                                log_time_order=True):
+        for _, channel, _, msg in reader.iter_decoded_messages(topics=topics, log_time_order=True):
             if channel.topic == GROUND_TRUTH:
                 rounds.append({"truth": _truth_of(msg), "maps": dict(latest)})
                 continue
@@ -85,11 +88,13 @@ def _frame_indices(n: int, max_frames: int) -> list:
     return sorted(set(picks.tolist()))  # the first and the last round always
 
 
-def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 100,
-                 frame_ms: int = 100) -> dict:
+def animate_mcap(
+    mcap_path, world, out_path, max_frames: int = 150, dpi: int = 100, frame_ms: int = 100
+) -> dict:
     """Write an animated GIF of the run recorded in ``mcap_path``. Returns
     ``{"frames", "rounds", "bytes"}``; ValueError if the file has no ground truth."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
@@ -103,11 +108,20 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
 
     # Paths up to each round, from the start: true from the ground truth, estimated from
     # the fused poses (row k + 1 is after round k).
-    true_path = {r: np.array([starts[r]] + [k["truth"].get(r, (np.nan,) * 3)[:2]
-                                            for k in rounds]) for r in robot_ids}
-    est_path = {r: np.array([starts[r]] + [(k["maps"][r][0][:2] + starts[r])
-                                           if k["maps"][r] is not None else (np.nan, np.nan)
-                                           for k in rounds]) for r in robot_ids}
+    true_path = {
+        r: np.array([starts[r]] + [k["truth"].get(r, (np.nan,) * 3)[:2] for k in rounds])
+        for r in robot_ids
+    }
+    est_path = {
+        r: np.array(
+            [starts[r]]
+            + [
+                (k["maps"][r][0][:2] + starts[r]) if k["maps"][r] is not None else (np.nan, np.nan)
+                for k in rounds
+            ]
+        )
+        for r in robot_ids
+    }
 
     xmin, ymin, xmax, ymax = world.bounds
     width = 7.0
@@ -118,8 +132,14 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
         if lm.shape == "circle":
             ax.add_patch(plt.Circle(lm.point, lm.radius, color="0.7", zorder=1))
         else:
-            ax.plot([lm.start[0], lm.end[0]], [lm.start[1], lm.end[1]], "-", color="0.55",
-                    lw=3, zorder=1)
+            ax.plot(
+                [lm.start[0], lm.end[0]],
+                [lm.start[1], lm.end[1]],
+                "-",
+                color="0.55",
+                lw=3,
+                zorder=1,
+            )
         ax.plot(*lm.point, "+", color="0.3", ms=5, zorder=2)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     color = {spec.id: colors[n % len(colors)] for n, spec in enumerate(world.robots)}
@@ -130,11 +150,12 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
     ax.set_xlabel("x [m] (world)")
     ax.set_ylabel("y [m] (world)")
     handles = [Line2D([], [], color=color[r], lw=1.5, label=f"robot {r}") for r in robot_ids]
-    handles += [Line2D([], [], color="k", lw=1, label="true"),
-                Line2D([], [], color="k", lw=1, ls="--", label="estimated, 95 %")]
+    handles += [
+        Line2D([], [], color="k", lw=1, label="true"),
+        Line2D([], [], color="k", lw=1, ls="--", label="estimated, 95 %"),
+    ]
     # Legend under the axes, where nothing moves (a legend is slow to draw every frame).
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7,
-               frameon=False)
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7, frameon=False)
     title = ax.set_title(" ")
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     title.set_animated(True)
@@ -144,15 +165,22 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
     def line(r, *fmt, **kw):
         return ax.plot([], [], *fmt, color=color[r], animated=True, **kw)[0]
 
-    art = {r: {"true_path": line(r, "-", lw=0.8, alpha=0.5),
-               "est_path": line(r, "--", lw=0.8, alpha=0.7),
-               "lm_ell": line(r, "-", lw=0.8), "lm": line(r, "x", ms=5, ls="none"),
-               "org_ell": line(r, ":", lw=0.8),
-               "org": line(r, "s", ms=4, mfc="none", ls="none"),
-               "true_pos": line(r, "o", ms=6, zorder=5), "true_dir": line(r, "-", lw=2, zorder=5),
-               "pose_ell": line(r, "--", lw=0.8),
-               "pose": line(r, "o", ms=7, mfc="none", zorder=6),
-               "pose_dir": line(r, "--", lw=1.2, zorder=6)} for r in robot_ids}
+    art = {
+        r: {
+            "true_path": line(r, "-", lw=0.8, alpha=0.5),
+            "est_path": line(r, "--", lw=0.8, alpha=0.7),
+            "lm_ell": line(r, "-", lw=0.8),
+            "lm": line(r, "x", ms=5, ls="none"),
+            "org_ell": line(r, ":", lw=0.8),
+            "org": line(r, "s", ms=4, mfc="none", ls="none"),
+            "true_pos": line(r, "o", ms=6, zorder=5),
+            "true_dir": line(r, "-", lw=2, zorder=5),
+            "pose_ell": line(r, "--", lw=0.8),
+            "pose": line(r, "o", ms=7, mfc="none", zorder=6),
+            "pose_dir": line(r, "--", lw=1.2, zorder=6),
+        }
+        for r in robot_ids
+    }
     fig.canvas.draw()
     background = fig.canvas.copy_from_bbox(fig.bbox)
 
@@ -172,8 +200,8 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
         snap = rounds[k]
         for r in robot_ids:
             a, s = art[r], starts[r]
-            a["true_path"].set_data(true_path[r][:k + 2, 0], true_path[r][:k + 2, 1])
-            a["est_path"].set_data(est_path[r][:k + 2, 0], est_path[r][:k + 2, 1])
+            a["true_path"].set_data(true_path[r][: k + 2, 0], true_path[r][: k + 2, 1])
+            a["est_path"].set_data(est_path[r][: k + 2, 0], est_path[r][: k + 2, 1])
             t = snap["truth"].get(r)
             a["true_pos"].set_data(*(([t[0]], [t[1]]) if t else ([], [])))
             a["true_dir"].set_data(*(heading(t, t[2]) if t else ([], [])))
@@ -194,8 +222,9 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
                         lm_ell.append(ell)
                         lm.append(centre)
                 pose = x[:2] + s
-                a["pose_ell"].set_data(*joined([_ellipse_points(pose, P[:2, :2],
-                                                                k=CHI2_2DOF_95, n=32)]))
+                a["pose_ell"].set_data(
+                    *joined([_ellipse_points(pose, P[:2, :2], k=CHI2_2DOF_95, n=32)])
+                )
                 a["pose"].set_data([pose[0]], [pose[1]])
                 a["pose_dir"].set_data(*heading(pose, x[2]))
             else:
@@ -212,16 +241,16 @@ def animate_mcap(mcap_path, world, out_path, max_frames: int = 150, dpi: int = 1
                 ax.draw_artist(artist)
         fig.draw_artist(title)
         rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
-        frames.append(Image.fromarray(rgb).quantize(colors=64,
-                                                    method=Image.Quantize.FASTOCTREE))
+        frames.append(Image.fromarray(rgb).quantize(colors=64, method=Image.Quantize.FASTOCTREE))
     plt.close(fig)
 
     out = pathlib.Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     durations = [frame_ms] * len(frames)
     durations[-1] = max(frame_ms, 2000)  # hold the last frame
-    frames[0].save(out, save_all=True, append_images=frames[1:], duration=durations, loop=0,
-                   optimize=False)
+    frames[0].save(
+        out, save_all=True, append_images=frames[1:], duration=durations, loop=0, optimize=False
+    )
     return {"frames": len(frames), "rounds": len(rounds), "bytes": out.stat().st_size}
 
 

@@ -4,6 +4,7 @@ Subcommands: ``run`` (a world, over DDS or in-process), ``montecarlo`` (consiste
 ``bench`` (filter speed), ``demo`` (the showcase), ``test`` (the test suite).
 Bad arguments and bad world files end with a one-line message and exit status 2.
 """
+
 from __future__ import annotations
 
 import os
@@ -28,6 +29,7 @@ class CommandLineParser(argparse.ArgumentParser):
 
 def _checked(cast, ok, expected):
     """An argparse type: ``cast(text)`` that must satisfy ``ok``, else "expected ..."."""
+
     def parse(text):
         try:
             v = cast(text)
@@ -36,6 +38,7 @@ def _checked(cast, ok, expected):
         if not ok(v):
             raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
         return v
+
     return parse
 
 
@@ -51,17 +54,27 @@ def fusion_overrides(args) -> dict:
 
 def load(world_path):
     from .world import load_world
+
     return load_world(world_path)
 
 
-def run_in_process_cmd(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
-                       coverage_stop: float = 1.0):
+def run_in_process_cmd(
+    world,
+    seed,
+    rounds,
+    out: pathlib.Path,
+    overrides: dict,
+    progress=True,
+    coverage_stop: float = 1.0,
+):
     from .outputs import Progress, write_outputs
     from .runner import build_summary, core_result, run_in_process
+
     bar = Progress(rounds, enabled=progress)
     t0 = time.monotonic()
-    loop, cores = run_in_process(world, seed, rounds, overrides, progress=bar,
-                                 coverage_stop=coverage_stop)
+    loop, cores = run_in_process(
+        world, seed, rounds, overrides, progress=bar, coverage_stop=coverage_stop
+    )
     bar.close()
     wall = time.monotonic() - t0
     results = {rid: core_result(c) for rid, c in cores.items()}
@@ -72,6 +85,7 @@ def run_in_process_cmd(world, seed, rounds, out: pathlib.Path, overrides: dict, 
 
 def cmd_run(args):
     from .outputs import format_table
+
     world = load(args.world)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
@@ -79,16 +93,27 @@ def cmd_run(args):
     for n in names:  # a reused folder must not show an earlier run's files as this one's
         (out / n).unlink(missing_ok=True)
     if args.in_process:
-        summary = run_in_process_cmd(world, args.seed, args.rounds, out, overrides,
-                                     coverage_stop=args.coverage_stop)
+        summary = run_in_process_cmd(
+            world, args.seed, args.rounds, out, overrides, coverage_stop=args.coverage_stop
+        )
     else:
         from .ros.launcher import run_dds
-        summary = run_dds(world, args.seed, args.rounds, out, overrides,
-                          coverage_stop=args.coverage_stop, record=not args.no_record)
+
+        summary = run_dds(
+            world,
+            args.seed,
+            args.rounds,
+            out,
+            overrides,
+            coverage_stop=args.coverage_stop,
+            record=not args.no_record,
+        )
     print(format_table(summary))
     if summary["rounds"] < summary.get("rounds_requested", summary["rounds"]):
-        print(f"stopped after {summary['rounds']} rounds: the robots have seen "
-              f"{100 * summary['world_coverage']:.1f} % of the free area")
+        print(
+            f"stopped after {summary['rounds']} rounds: the robots have seen "
+            f"{100 * summary['world_coverage']:.1f} % of the free area"
+        )
     elif "world_coverage" in summary:
         print(f"the robots have seen {100 * summary['world_coverage']:.1f} % of the free area")
     written = [str(out / n) for n in names if (out / n).exists()]
@@ -98,9 +123,11 @@ def cmd_run(args):
 
 def cmd_montecarlo(args):
     from .montecarlo import run_montecarlo
+
     world = load(args.world)
-    result = run_montecarlo(world, args.runs, args.rounds, args.seed, pathlib.Path(args.out),
-                            fusion_overrides(args))
+    result = run_montecarlo(
+        world, args.runs, args.rounds, args.seed, pathlib.Path(args.out), fusion_overrides(args)
+    )
     print(result["text"])
     return 0
 
@@ -111,10 +138,12 @@ def cmd_bench(args):
     result, text = {}, []
     if args.section in ("filter", "all"):
         from maslam_robot.bench import format_table, run_filter_bench
+
         result["filter"] = run_filter_bench(quick=args.quick)
         text.append(format_table(result["filter"]))
     if args.section in ("coverage", "all"):
         from .coverage_bench import format_coverage_table, run_coverage_bench
+
         world = load(TOP / "config" / "worlds" / "courtyard.yaml")
         result["coverage"] = run_coverage_bench(world, seeds=(0,) if args.quick else (0, 1, 2))
         text.append(format_coverage_table(result["coverage"]))
@@ -141,13 +170,19 @@ def cmd_test(args):
 
 
 def build_parser():
-    p = CommandLineParser(prog="maslam", description="MASLAM: multi-robot EKF-SLAM on ROS 2 Jazzy.")
+    p = CommandLineParser(
+        prog="maslam", description="MASLAM: multi-robot EKF-SLAM on ROS 2 Jazzy."
+    )
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandLineParser)
     sub.required = True
 
     def fusion_flags(sp):
-        sp.add_argument("--fusion", choices=["exact", "naive"], default="exact",
-                        help="map fusion policy (default exact: consistent; naive: the paper's)")
+        sp.add_argument(
+            "--fusion",
+            choices=["exact", "naive"],
+            default="exact",
+            help="map fusion policy (default exact: consistent; naive: the paper's)",
+        )
         sp.add_argument("--no-share", action="store_true", help="robots exchange nothing")
 
     r = sub.add_parser("run", help="run a world and write summary.json and map.png")
@@ -156,11 +191,16 @@ def build_parser():
     r.add_argument("--rounds", type=_positive_int, default=100)
     r.add_argument("--out", default="runs/latest")
     r.add_argument("--in-process", action="store_true", help="run without ROS, same numbers")
-    r.add_argument("--no-record", action="store_true",
-                   help="DDS mode: do not record run.mcap / run.gif")
-    r.add_argument("--coverage-stop", type=_fraction, default=0.95,
-                   help="worlds with exploring robots: stop when the robots have truly seen "
-                        "this fraction of the free area (default 0.95; 1 = never)")
+    r.add_argument(
+        "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
+    )
+    r.add_argument(
+        "--coverage-stop",
+        type=_fraction,
+        default=0.95,
+        help="worlds with exploring robots: stop when the robots have truly seen "
+        "this fraction of the free area (default 0.95; 1 = never)",
+    )
     fusion_flags(r)
     r.set_defaults(func=cmd_run)
 
@@ -175,8 +215,12 @@ def build_parser():
 
     b = sub.add_parser("bench", help="filter speed vs dense references; exploration speed-up")
     b.add_argument("--quick", action="store_true", help="fewer sizes and seeds")
-    b.add_argument("--section", choices=["filter", "coverage", "all"], default="all",
-                   help="filter: EKF speed and memory; coverage: collaborative exploration")
+    b.add_argument(
+        "--section",
+        choices=["filter", "coverage", "all"],
+        default="all",
+        help="filter: EKF speed and memory; coverage: collaborative exploration",
+    )
     b.add_argument("--out", default="runs/bench")
     b.set_defaults(func=cmd_bench)
 
@@ -194,6 +238,7 @@ def build_parser():
 
 def main(argv=None):
     from .world import WorldError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

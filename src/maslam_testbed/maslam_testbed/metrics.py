@@ -5,6 +5,7 @@ So the truth of a point ``p_in_world`` in robot ``a``'s frame is ``p_in_world - 
 of robot ``b``'s origin, ``start_b - start_a``; of a sighting of robot ``r`` at round
 ``k``, ``r``'s true position then minus ``start_a`` (the turn loop records it).
 """
+
 from __future__ import annotations
 
 import math
@@ -34,8 +35,9 @@ def truth_of_entry(entry_id: int, kind: int, world, sighting_truth: dict):
 def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) -> dict:
     """Errors and NEES of map ``M`` (robot ``robot_id``'s frame) against the truth."""
     start = np.asarray(world.robot_by_id(robot_id).start, dtype=float)
-    true_pose_own = np.array([true_pose_in_world[0] - start[0], true_pose_in_world[1] - start[1],
-                              true_pose_in_world[2]])
+    true_pose_own = np.array(
+        [true_pose_in_world[0] - start[0], true_pose_in_world[1] - start[1], true_pose_in_world[2]]
+    )
     err_pose = M.x[:3] - true_pose_own
     err_pose[2] = wrap_angle(err_pose[2])
     pose_nees, pose_dof = nees(err_pose, M.P[:3, :3])
@@ -60,11 +62,14 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
             map_err += err.tolist()
         if k == entries.ORIGIN:
             o_nees, o_dof = nees(err, M.P[np.ix_(cols, cols)])
-            origins.append({"of": -e, "error": float(math.hypot(*err)), "nees": o_nees,
-                            "nees_dof": o_dof})
+            origins.append(
+                {"of": -e, "error": float(math.hypot(*err)), "nees": o_nees, "nees_dof": o_dof}
+            )
     out = {
-        "pose_error": {"xy": float(math.hypot(err_pose[0], err_pose[1])),
-                       "heading": float(abs(err_pose[2]))},
+        "pose_error": {
+            "xy": float(math.hypot(err_pose[0], err_pose[1])),
+            "heading": float(abs(err_pose[2])),
+        },
         "landmarks_known": len(lm_sq),
         "landmark_rmse": float(math.sqrt(np.mean(lm_sq))) if lm_sq else None,
         "nees": {"pose": pose_nees, "pose_dof": pose_dof},

@@ -13,6 +13,7 @@ The ANEES (sum NEES / sum dof) is compared with the two-sided 95 % chi-square in
 for that many dof (:mod:`maslam_robot.consistency`). ``over`` is the fraction of rounds
 at or below the upper bound: the "never over-confident" criterion.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,13 +38,23 @@ def _series_stats(series: dict) -> dict:
     return {
         "steps": n_valid,
         "fraction_inside": series["fraction_inside"],
-        "fraction_not_over": float(np.count_nonzero(below_hi) / n_valid) if n_valid else float("nan"),
+        "fraction_not_over": float(np.count_nonzero(below_hi) / n_valid)
+        if n_valid
+        else float("nan"),
         "mean_anees": float(np.nanmean(series["anees"])) if n_valid else float("nan"),
     }
 
 
-def run_montecarlo(world, runs: int, rounds: int, seed: int, out: pathlib.Path,
-                   overrides: dict | None = None, progress: bool = True, plot: bool = True) -> dict:
+def run_montecarlo(
+    world,
+    runs: int,
+    rounds: int,
+    seed: int,
+    out: pathlib.Path,
+    overrides: dict | None = None,
+    progress: bool = True,
+    plot: bool = True,
+) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     robot_ids = [spec.id for spec in world.robots]
     # records[name][run] = list over rounds of (nees, dof) or None
@@ -77,11 +88,17 @@ def run_montecarlo(world, runs: int, rounds: int, seed: int, out: pathlib.Path,
                 nees = ev["nees"]
                 per_run.setdefault(f"robot{rid}/pose", []).append((nees["pose"], nees["pose_dof"]))
                 per_run.setdefault(f"robot{rid}/landmarks", []).append(
-                    (nees["landmarks"], nees["landmarks_dof"]) if nees["landmarks"] is not None else None)
-                contact = any(k == entries.ORIGIN and e != entries.origin_id(rid)
-                              for e, k in zip(M.ids.tolist(), M.kinds.tolist()))
+                    (nees["landmarks"], nees["landmarks_dof"])
+                    if nees["landmarks"] is not None
+                    else None
+                )
+                contact = any(
+                    k == entries.ORIGIN and e != entries.origin_id(rid)
+                    for e, k in zip(M.ids.tolist(), M.kinds.tolist())
+                )
                 per_run.setdefault(f"robot{rid}/map", []).append(
-                    (nees["map"], nees["map_dof"]) if contact and nees["map"] is not None else None)
+                    (nees["map"], nees["map_dof"]) if contact and nees["map"] is not None else None
+                )
                 for o in ev["origins"]:
                     key = f"robot{rid}/origin{o['of']}"
                     per_run.setdefault(key, [None] * r)
@@ -92,13 +109,18 @@ def run_montecarlo(world, runs: int, rounds: int, seed: int, out: pathlib.Path,
                 nis = core.last_nis
                 nis_run[rid].append((float(sum(nis)), 2 * len(nis)) if nis else None)
 
-        loop, cores = run_in_process(world, seed + i, rounds, overrides, on_round=on_round,
-                                     track_coverage=False)
+        loop, cores = run_in_process(
+            world, seed + i, rounds, overrides, on_round=on_round, track_coverage=False
+        )
         for rid, core in cores.items():
             ev = evaluate(core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth)
-            final_errors[rid].append({"landmark_rmse": ev["landmark_rmse"],
-                                      "pose_xy": ev["pose_error"]["xy"],
-                                      "collisions": int(loop.sim.collisions.get(rid, 0))})
+            final_errors[rid].append(
+                {
+                    "landmark_rmse": ev["landmark_rmse"],
+                    "pose_xy": ev["pose_error"]["xy"],
+                    "collisions": int(loop.sim.collisions.get(rid, 0)),
+                }
+            )
         for key, lst in per_run.items():
             records.setdefault(key, []).append(lst)
         for rid in robot_ids:
@@ -106,9 +128,18 @@ def run_montecarlo(world, runs: int, rounds: int, seed: int, out: pathlib.Path,
         bar(i + 1, runs)
     bar.close()
 
-    result = {"world": world.name, "runs": runs, "rounds": rounds, "seed": seed,
-              "fusion": (overrides or {}).get("fusion", "exact"), "wall_s": time.monotonic() - t0,
-              "checks": checks, "series": {}, "summary": {}, "final": {}}
+    result = {
+        "world": world.name,
+        "runs": runs,
+        "rounds": rounds,
+        "seed": seed,
+        "fusion": (overrides or {}).get("fusion", "exact"),
+        "wall_s": time.monotonic() - t0,
+        "checks": checks,
+        "series": {},
+        "summary": {},
+        "final": {},
+    }
     series_all = {}
     for key, per in sorted(records.items()):
         s = anees_series(per)
@@ -119,7 +150,9 @@ def run_montecarlo(world, runs: int, rounds: int, seed: int, out: pathlib.Path,
         s = anees_series(nis_records[rid])
         series_all[f"robot{rid}/nis"] = s
         result["summary"][f"robot{rid}/nis"] = _series_stats(s)
-        result["series"][f"robot{rid}/nis"] = {k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")}
+        result["series"][f"robot{rid}/nis"] = {
+            k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")
+        }
         rmse = [e["landmark_rmse"] for e in final_errors[rid] if e["landmark_rmse"] is not None]
         result["final"][f"robot{rid}"] = {
             "mean_landmark_rmse": float(np.mean(rmse)) if rmse else None,
@@ -129,47 +162,66 @@ def run_montecarlo(world, runs: int, rounds: int, seed: int, out: pathlib.Path,
     (out / "consistency.json").write_text(json.dumps(result, indent=1))
     if plot:
         plot_consistency(out / "consistency.png", series_all, result)
-    result["text"] = format_result(result) + f"\nwrote {out / 'consistency.json'}" + (
-        f" and {out / 'consistency.png'}" if plot else "")
+    result["text"] = (
+        format_result(result)
+        + f"\nwrote {out / 'consistency.json'}"
+        + (f" and {out / 'consistency.png'}" if plot else "")
+    )
     return result
 
 
 def _jsonable(a):
-    return [None if (isinstance(v, float) and math.isnan(v)) else v for v in np.asarray(a).tolist()]
+    return [
+        None if (isinstance(v, float) and math.isnan(v)) else v for v in np.asarray(a).tolist()
+    ]
 
 
 def format_result(result: dict) -> str:
-    lines = [f"{result['world']}: {result['runs']} runs x {result['rounds']} rounds, "
-             f"fusion {result['fusion']}, {result['wall_s']:.1f} s",
-             f"{'series':<24} {'steps':>5} {'inside 95%':>10} {'<= upper':>9} {'mean ANEES':>10}"]
+    lines = [
+        f"{result['world']}: {result['runs']} runs x {result['rounds']} rounds, "
+        f"fusion {result['fusion']}, {result['wall_s']:.1f} s",
+        f"{'series':<24} {'steps':>5} {'inside 95%':>10} {'<= upper':>9} {'mean ANEES':>10}",
+    ]
     for key, s in result["summary"].items():
-        lines.append(f"{key:<24} {s['steps']:>5} {s['fraction_inside']:>10.3f} "
-                     f"{s['fraction_not_over']:>9.3f} {s['mean_anees']:>10.3f}")
+        lines.append(
+            f"{key:<24} {s['steps']:>5} {s['fraction_inside']:>10.3f} "
+            f"{s['fraction_not_over']:>9.3f} {s['mean_anees']:>10.3f}"
+        )
     c = result["checks"]
-    lines.append(f"covariance checks over {c['steps']} robot-steps: non-finite {c['nonfinite']}, "
-                 f"asymmetric {c['asymmetric']}, not PSD {c['not_psd']}")
+    lines.append(
+        f"covariance checks over {c['steps']} robot-steps: non-finite {c['nonfinite']}, "
+        f"asymmetric {c['asymmetric']}, not PSD {c['not_psd']}"
+    )
     return "\n".join(lines)
 
 
 def plot_consistency(path, series_all: dict, result: dict):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     keys = list(series_all)
-    fig, axes = plt.subplots(len(keys), 1, figsize=(9, 2.0 * len(keys) + 0.5), sharex=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(keys), 1, figsize=(9, 2.0 * len(keys) + 0.5), sharex=True, squeeze=False
+    )
     for ax, key in zip(axes[:, 0], keys):
         s = series_all[key]
         k = np.arange(len(s["anees"]))
         ax.fill_between(k, s["lo"], s["hi"], color="0.85", label="95% bounds")
-        ax.plot(k, s["anees"], lw=0.8, label="ANEES / dim" if not key.endswith("nis") else "ANIS / dim")
+        ax.plot(
+            k, s["anees"], lw=0.8, label="ANEES / dim" if not key.endswith("nis") else "ANIS / dim"
+        )
         ax.axhline(1.0, color="k", lw=0.5)
         ax.set_ylabel(key, fontsize=7)
-        ax.set_ylim(0, max(3.0, float(np.nanmax(s["hi"])) * 1.2 if np.any(np.isfinite(s["hi"])) else 3.0))
+        ax.set_ylim(
+            0, max(3.0, float(np.nanmax(s["hi"])) * 1.2 if np.any(np.isfinite(s["hi"])) else 3.0)
+        )
         ax.legend(fontsize=6, loc="upper right")
     axes[-1, 0].set_xlabel("round")
-    fig.suptitle(f"{result['world']}: {result['runs']} runs, fusion {result['fusion']}", fontsize=9)
+    fig.suptitle(
+        f"{result['world']}: {result['runs']} runs, fusion {result['fusion']}", fontsize=9
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -1,4 +1,5 @@
 """What a run leaves behind: summary.json, map.png, a progress bar and a table."""
+
 from __future__ import annotations
 
 import json
@@ -35,7 +36,9 @@ class Progress:
         width = 30
         filled = int(width * done / total)
         end = "" if self._tty else "\n"
-        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {self.label}{end}")
+        sys.stderr.write(
+            f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {self.label}{end}"
+        )
         sys.stderr.flush()
 
     def close(self):
@@ -54,37 +57,64 @@ def _ellipse_points(center, P2, k=CHI2_2DOF_95, n=48):
 
 def plot_map(path, world, loop, results: dict):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(10, 10 * (world.bounds[3] - world.bounds[1]) /
-                                    max(world.bounds[2] - world.bounds[0], 1e-9) + 0.5))
+    fig, ax = plt.subplots(
+        figsize=(
+            10,
+            10 * (world.bounds[3] - world.bounds[1]) / max(world.bounds[2] - world.bounds[0], 1e-9)
+            + 0.5,
+        )
+    )
     xmin, ymin, xmax, ymax = world.bounds
     ax.plot([xmin, xmax, xmax, xmin, xmin], [ymin, ymin, ymax, ymax, ymin], "k-", lw=2)
     for lm in world.landmarks:
         if lm.shape == "circle":
             ax.add_patch(plt.Circle(lm.point, lm.radius, color="0.6", zorder=1))
         else:
-            ax.plot([lm.start[0], lm.end[0]], [lm.start[1], lm.end[1]], "-", color="0.45", lw=3, zorder=1)
+            ax.plot(
+                [lm.start[0], lm.end[0]],
+                [lm.start[1], lm.end[1]],
+                "-",
+                color="0.45",
+                lw=3,
+                zorder=1,
+            )
         ax.plot(*lm.point, "k+", ms=6, zorder=2)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for n, spec in enumerate(world.robots):
         c = colors[n % len(colors)]
         true_path = np.array(loop.sim.path(spec.id))
-        ax.plot(true_path[:, 0], true_path[:, 1], "-", color=c, lw=1.0, alpha=0.5,
-                label=f"robot {spec.id} true path")
+        ax.plot(
+            true_path[:, 0],
+            true_path[:, 1],
+            "-",
+            color=c,
+            lw=1.0,
+            alpha=0.5,
+            label=f"robot {spec.id} true path",
+        )
         res = results.get(spec.id)
         if res is None:
             continue
         start = np.asarray(spec.start, dtype=float)
         est_path = np.array(res["stats"].get("path_in_own", []))
         if len(est_path):
-            ax.plot(est_path[:, 0] + start[0], est_path[:, 1] + start[1], "--", color=c, lw=1.0,
-                    label=f"robot {spec.id} estimated path")
+            ax.plot(
+                est_path[:, 0] + start[0],
+                est_path[:, 1] + start[1],
+                "--",
+                color=c,
+                lw=1.0,
+                label=f"robot {spec.id} estimated path",
+            )
         wkt = res["stats"].get("coverage_wkt")
         if wkt:
             import shapely
             from shapely import affinity
+
             believed = affinity.translate(shapely.from_wkt(wkt), float(start[0]), float(start[1]))
             for poly in shapely.get_parts(believed):
                 if poly.geom_type == "Polygon":
@@ -108,9 +138,11 @@ def plot_map(path, world, loop, results: dict):
     ax.set_aspect("equal")
     ax.set_xlabel("x [m] (world)")
     ax.set_ylabel("y [m] (world)")
-    ax.set_title(f"{world.name}: truth (grey), each robot's fused map with 95% ellipses,\n"
-                 "paths (true solid, estimated dashed), area each robot believes seen (shaded)",
-                 fontsize=9)
+    ax.set_title(
+        f"{world.name}: truth (grey), each robot's fused map with 95% ellipses,\n"
+        "paths (true solid, estimated dashed), area each robot believes seen (shaded)",
+        fontsize=9,
+    )
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -130,6 +162,7 @@ def write_outputs(out_dir, summary: dict, world, loop, results: dict):
 def plot_coverage(path, summary: dict):
     """True coverage over rounds: each robot's own, and all robots together."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -144,8 +177,10 @@ def plot_coverage(path, summary: dict):
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
-    ax.set_title(f"{summary['world']}: coverage measured by the testbed (true poses, true occlusion)",
-                 fontsize=9)
+    ax.set_title(
+        f"{summary['world']}: coverage measured by the testbed (true poses, true occlusion)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -162,10 +197,15 @@ def _json_default(o):
 
 
 def format_table(summary: dict) -> str:
-    head = f"{'robot':>5} {'pose xy m':>9} {'head rad':>8} {'lm':>4} {'lm rmse m':>9} " \
-           f"{'NEES pose':>9} {'NEES lm':>8} {'coll':>4} {'origins (m, how)':<30}"
-    lines = [f"world {summary['world']}  seed {summary['seed']}  rounds {summary['rounds']}  "
-             f"mode {summary['mode']}  {summary['wall_s']:.1f} s", head]
+    head = (
+        f"{'robot':>5} {'pose xy m':>9} {'head rad':>8} {'lm':>4} {'lm rmse m':>9} "
+        f"{'NEES pose':>9} {'NEES lm':>8} {'coll':>4} {'origins (m, how)':<30}"
+    )
+    lines = [
+        f"world {summary['world']}  seed {summary['seed']}  rounds {summary['rounds']}  "
+        f"mode {summary['mode']}  {summary['wall_s']:.1f} s",
+        head,
+    ]
 
     def f(v, fmt):
         return format(v, fmt) if isinstance(v, (int, float)) else "-"
@@ -175,12 +215,21 @@ def format_table(summary: dict) -> str:
             lines.append(f"{r['id']:>5}  lost")
             continue
         nees = r["nees"]
-        origins = ", ".join(f"O{o['of']} {o['error']:.2f} {o.get('how', '')}" for o in r["origins"])
+        landmark_nees = (
+            nees["landmarks"] / max(nees["landmarks_dof"], 1)
+            if nees["landmarks"] is not None
+            else None
+        )
+        origins = ", ".join(
+            f"O{o['of']} {o['error']:.2f} {o.get('how', '')}" for o in r["origins"]
+        )
         lines.append(
-            f"{r['id']:>5} {f(r['pose_error']['xy'], '9.3f')} {f(r['pose_error']['heading'], '8.4f')} "
+            f"{r['id']:>5} {f(r['pose_error']['xy'], '9.3f')} "
+            f"{f(r['pose_error']['heading'], '8.4f')} "
             f"{r['landmarks_known']:>4} {f(r['landmark_rmse'], '9.3f')} "
             f"{f(nees['pose'] / max(nees['pose_dof'], 1), '9.2f')} "
-            f"{f(nees['landmarks'] / max(nees['landmarks_dof'], 1) if nees['landmarks'] is not None else None, '8.2f')} "
-            f"{r['collisions']:>4} {origins:<30}")
+            f"{f(landmark_nees, '8.2f')} "
+            f"{r['collisions']:>4} {origins:<30}"
+        )
     lines.append("NEES columns are normalised by their dimension (about 1 when consistent).")
     return "\n".join(lines)

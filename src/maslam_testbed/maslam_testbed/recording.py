@@ -10,6 +10,7 @@
 The recorder node itself is :mod:`maslam_testbed.ros.recorder`; starting it is
 :mod:`maslam_testbed.ros.launcher`'s.
 """
+
 from __future__ import annotations
 
 import functools
@@ -43,8 +44,23 @@ RUN_TOPIC = re.compile(r"^/(robot\d+|testbed)/")  # names a recorder scans for
 
 # ---------------------------------------------------------------- message definitions
 
-_PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16",
-               "uint16", "int32", "uint32", "int64", "uint64", "string", "wstring"}
+_PRIMITIVES = {
+    "bool",
+    "byte",
+    "char",
+    "float32",
+    "float64",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+    "string",
+    "wstring",
+}
 _SEPARATOR = "=" * 80
 
 
@@ -70,6 +86,7 @@ def _share_dirs(pkg: str):
     environment's prefixes (the ROS wheels install theirs under the venv, sys.prefix)."""
     try:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
         try:
             yield pathlib.Path(get_package_share_directory(pkg))
         except PackageNotFoundError:
@@ -142,15 +159,18 @@ def concatenated_definition(type_name: str) -> str:
 def message_class(type_name: str):
     """The Python class of 'pkg/msg/Name' (what rosidl_runtime_py's get_message does)."""
     import importlib
+
     pkg, name = _split_type(type_name)
     return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
 # ---------------------------------------------------------------- reading back
 
+
 def summarize_mcap(path) -> dict:
     """topic -> {"type": schema name, "count": messages} of an MCAP file."""
     from mcap.reader import make_reader
+
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -159,8 +179,10 @@ def summarize_mcap(path) -> dict:
             out = {}
             for cid, ch in summary.channels.items():
                 schema = summary.schemas.get(ch.schema_id)
-                out[ch.topic] = {"type": schema.name if schema else "",
-                                 "count": int(counts.get(cid, 0))}
+                out[ch.topic] = {
+                    "type": schema.name if schema else "",
+                    "count": int(counts.get(cid, 0)),
+                }
             return out
         out = {}  # no summary section (a file not finalised): count by reading it all
         for schema, channel, _ in reader.iter_messages():
@@ -171,5 +193,9 @@ def summarize_mcap(path) -> dict:
 
 def robot_published_topics(robot_ids) -> list:
     """The topics the robots themselves publish (the others are the testbed's)."""
-    return [f"/robot{int(r)}/{name}" for r in robot_ids for name in ROBOT_TOPICS
-            if name not in ("detections", "neighbours")]
+    return [
+        f"/robot{int(r)}/{name}"
+        for r in robot_ids
+        for name in ROBOT_TOPICS
+        if name not in ("detections", "neighbours")
+    ]

@@ -6,6 +6,7 @@ hands them over through ``turn_fn`` (a direct call in-process, a ROS service cal
 DDS) and applies the motion command it gets back with noise. The loop's random draws
 come from per-robot streams, so the two modes give the same run for a seed.
 """
+
 from __future__ import annotations
 
 import copy
@@ -66,8 +67,12 @@ class TurnLoop:
         """True once exploring robots (any without scripted commands) have, all robots
         together, seen ``coverage_stop`` of the free area. Scripted runs go to the end."""
         explorers = any(spec.commands is None for spec in self.world.robots)
-        return explorers and self.coverage is not None and self.coverage_stop < 1.0 and \
-            self.coverage.world_fraction() >= self.coverage_stop
+        return (
+            explorers
+            and self.coverage is not None
+            and self.coverage_stop < 1.0
+            and self.coverage.world_fraction() >= self.coverage_stop
+        )
 
     def play_round(self, round_: int, turn_fn):
         for spec in self.world.robots:
@@ -78,8 +83,9 @@ class TurnLoop:
                 self.coverage.add_view(rid, self.sim.true_visibility(rid))
             for d in detections:
                 if int(d.kind) == entries.DETECTED_ROBOT:
-                    self.sighting_truth[entries.sighting_id(int(d.id), round_, rid)] = \
+                    self.sighting_truth[entries.sighting_id(int(d.id), round_, rid)] = (
                         self.sim.pose(int(d.id))[:2].copy()
+                    )
             command = turn_fn(rid, round_, detections, neighbours)
             if command is None:  # robot did not answer its turn
                 self.turn_failures[rid] = self.turn_failures.get(rid, 0) + 1
@@ -108,12 +114,22 @@ class InProcessPeers:
 
 
 def make_cores(world, overrides=None) -> dict:
-    return {spec.id: RobotCore(config_from_params(robot_parameters(world, spec, overrides)))
-            for spec in world.robots}
+    return {
+        spec.id: RobotCore(config_from_params(robot_parameters(world, spec, overrides)))
+        for spec in world.robots
+    }
 
 
-def run_in_process(world, seed: int, rounds: int, overrides=None, progress=None,
-                   on_round=None, track_coverage=True, coverage_stop=1.0):
+def run_in_process(
+    world,
+    seed: int,
+    rounds: int,
+    overrides=None,
+    progress=None,
+    on_round=None,
+    track_coverage=True,
+    coverage_stop=1.0,
+):
     """Run ``rounds`` rounds without ROS (fewer if coverage reaches ``coverage_stop``).
     Returns ``(loop, cores)``."""
     cores = make_cores(world, overrides)
@@ -147,36 +163,50 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
     for spec in world.robots:
         rid = spec.id
         res = results.get(rid)
-        entry = {"id": rid, "collisions": int(loop.sim.collisions.get(rid, 0)),
-                 "lost": res is None or rid in loop.lost,
-                 "turn_failures": int(loop.turn_failures.get(rid, 0))}
+        entry = {
+            "id": rid,
+            "collisions": int(loop.sim.collisions.get(rid, 0)),
+            "lost": res is None or rid in loop.lost,
+            "turn_failures": int(loop.turn_failures.get(rid, 0)),
+        }
         if res is not None:
             ev = evaluate(res["fused"], world, rid, loop.sim.pose(rid), loop.sighting_truth)
             stats = res["stats"]
             how = {o["of"]: o["how"] for o in stats.get("origins", [])}
             for o in ev["origins"]:
                 o["how"] = how.get(o["of"], "sight")
-            entry.update({
-                "pose_error": ev["pose_error"],
-                "landmarks_known": ev["landmarks_known"],
-                "landmark_rmse": ev["landmark_rmse"],
-                "nees": ev["nees"],
-                "origins": ev["origins"],
-                "landmarks_own": stats.get("landmarks_own"),
-                "landmarks_received": stats.get("landmarks_received"),
-                "exchanges": stats.get("exchanges"),
-                "rejected": stats.get("rejected", 0),
-                "gated_out": stats.get("gated_out", 0),
-                "fusion": stats.get("fusion"),
-            })
+            entry.update(
+                {
+                    "pose_error": ev["pose_error"],
+                    "landmarks_known": ev["landmarks_known"],
+                    "landmark_rmse": ev["landmark_rmse"],
+                    "nees": ev["nees"],
+                    "origins": ev["origins"],
+                    "landmarks_own": stats.get("landmarks_own"),
+                    "landmarks_received": stats.get("landmarks_received"),
+                    "exchanges": stats.get("exchanges"),
+                    "rejected": stats.get("rejected", 0),
+                    "gated_out": stats.get("gated_out", 0),
+                    "fusion": stats.get("fusion"),
+                }
+            )
             if loop.coverage is not None:
                 sources = stats.get("coverage_sources") or [rid]
-                entry["coverage"] = {"own": loop.coverage.fraction([rid]),
-                                     "fused": loop.coverage.fraction(set(sources) | {rid})}
+                entry["coverage"] = {
+                    "own": loop.coverage.fraction([rid]),
+                    "fused": loop.coverage.fraction(set(sources) | {rid}),
+                }
         robots.append(entry)
-    out = {"world": world.name, "world_file": str(world.path), "seed": int(seed),
-           "rounds": int(loop.rounds_played or rounds), "rounds_requested": int(rounds),
-           "mode": mode, "wall_s": float(wall_s), "robots": robots}
+    out = {
+        "world": world.name,
+        "world_file": str(world.path),
+        "seed": int(seed),
+        "rounds": int(loop.rounds_played or rounds),
+        "rounds_requested": int(rounds),
+        "mode": mode,
+        "wall_s": float(wall_s),
+        "robots": robots,
+    }
     if loop.coverage is not None:
         out["world_coverage"] = loop.coverage.world_fraction()
         out["coverage_overlap"] = loop.coverage.overlap()

@@ -31,6 +31,7 @@ call draws the noise of *every* object in a fixed order (landmarks by id, then t
 robots by id, two normals each) and reports only the visible ones, so the noise a given
 object gets in the n-th call does not depend on what else was visible.
 """
+
 from __future__ import annotations
 
 import math
@@ -45,8 +46,7 @@ from maslam_robot.visibility import visibility_polygon
 
 from .world import World
 
-__all__ = ["Simulator", "MotionOutcome", "Detection",
-           "CONTACT_EPSILON"]
+__all__ = ["Simulator", "MotionOutcome", "Detection", "CONTACT_EPSILON"]
 
 CONTACT_EPSILON = 1e-6  # m, a blocked move stops this far short of contact
 
@@ -128,8 +128,9 @@ class Simulator:
         if not math.isfinite(amount):
             raise ValueError(f"command amount must be finite, got {amount}")
         if kind not in (MOVE, TURN, NONE):
-            raise ValueError(f"command kind must be MOVE ({MOVE}), TURN ({TURN}) or "
-                             f"NONE ({NONE}), got {kind!r}")
+            raise ValueError(
+                f"command kind must be MOVE ({MOVE}), TURN ({TURN}) or NONE ({NONE}), got {kind!r}"
+            )
         if kind == MOVE and amount < 0.0:
             raise ValueError(f"move amount must be >= 0, got {amount}")
         rng = self._motion_rng[robot_id]
@@ -158,11 +159,17 @@ class Simulator:
             return 0.0, False
         sign = 1.0 if distance > 0.0 else -1.0
         heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
-        others = [(self._poses[r][:2], self.world.robot_radius)
-                  for r in self._poses if r != robot_id]
+        others = [
+            (self._poses[r][:2], self.world.robot_radius) for r in self._poses if r != robot_id
+        ]
         contact = geometry.swept_disc_contact_distance(
-            pose[:2], sign * heading, self.world.robot_radius, self._obstacles,
-            bounds=self.world.bounds, other_discs=others)
+            pose[:2],
+            sign * heading,
+            self.world.robot_radius,
+            self._obstacles,
+            bounds=self.world.bounds,
+            other_discs=others,
+        )
         if contact < abs(distance):
             return sign * max(0.0, contact - CONTACT_EPSILON), True
         return distance, False
@@ -182,9 +189,18 @@ class Simulator:
             measured = sensor.sample(rng, offset)  # drawn for every object (fixed order)
             if self._visible(here, point_in_world, sensor.range, skip=(index,)):
                 half = landmark.half_extent
-                out.append(Detection(DETECTED_LANDMARK, landmark.id, landmark.unique,
-                                     float(measured[0]), float(measured[1]),
-                                     float(landmark.radius), float(half[0]), float(half[1])))
+                out.append(
+                    Detection(
+                        DETECTED_LANDMARK,
+                        landmark.id,
+                        landmark.unique,
+                        float(measured[0]),
+                        float(measured[1]),
+                        float(landmark.radius),
+                        float(half[0]),
+                        float(half[1]),
+                    )
+                )
         for other in self.world.robots:
             if other.id == robot_id:
                 continue
@@ -192,9 +208,18 @@ class Simulator:
             offset = point_in_world - here
             measured = sensor.sample(rng, offset)
             if self._visible(here, point_in_world, sensor.range, skip=()):
-                out.append(Detection(DETECTED_ROBOT, other.id, False,
-                                     float(measured[0]), float(measured[1]),
-                                     float(self.world.robot_radius), 0.0, 0.0))
+                out.append(
+                    Detection(
+                        DETECTED_ROBOT,
+                        other.id,
+                        False,
+                        float(measured[0]),
+                        float(measured[1]),
+                        float(self.world.robot_radius),
+                        0.0,
+                        0.0,
+                    )
+                )
         return out
 
     def _visible(self, here, point_in_world, sensor_range: float, skip) -> bool:
@@ -207,18 +232,28 @@ class Simulator:
         self._check_robot(robot_id)
         sensor_range = self.world.robot_by_id(robot_id).sensor.range
         here = self._poses[robot_id][:2]
-        landmarks = [lm.id for i, lm in enumerate(self.world.landmarks)
-                     if self._visible(here, lm.point, sensor_range, skip=(i,))]
-        robots = [r for r in sorted(self._poses) if r != robot_id
-                  and self._visible(here, self._poses[r][:2], sensor_range, skip=())]
+        landmarks = [
+            lm.id
+            for i, lm in enumerate(self.world.landmarks)
+            if self._visible(here, lm.point, sensor_range, skip=(i,))
+        ]
+        robots = [
+            r
+            for r in sorted(self._poses)
+            if r != robot_id and self._visible(here, self._poses[r][:2], sensor_range, skip=())
+        ]
         return landmarks, robots
 
     def neighbours(self, robot_id: int) -> list:
         """Other robots within radio range (true distance), ascending ids."""
         self._check_robot(robot_id)
         here = self._poses[robot_id][:2]
-        return [r for r in sorted(self._poses) if r != robot_id
-                and float(np.linalg.norm(self._poses[r][:2] - here)) <= self.world.radio_range]
+        return [
+            r
+            for r in sorted(self._poses)
+            if r != robot_id
+            and float(np.linalg.norm(self._poses[r][:2] - here)) <= self.world.radio_range
+        ]
 
     def true_visibility(self, robot_id: int, circle_segments: int = 64):
         """Shapely region the robot's sensor covers now (true pose, true obstacles).
@@ -227,8 +262,13 @@ class Simulator:
         the true obstacles and no growth."""
         self._check_robot(robot_id)
         sensor_range = self.world.robot_by_id(robot_id).sensor.range
-        return visibility_polygon(self._poses[robot_id][:2], sensor_range, self._obstacles,
-                                  bounds=self.world.bounds, circle_segments=circle_segments)
+        return visibility_polygon(
+            self._poses[robot_id][:2],
+            sensor_range,
+            self._obstacles,
+            bounds=self.world.bounds,
+            circle_segments=circle_segments,
+        )
 
     # ------------------------------------------------------------------ scripts
     def scripted_command(self, robot_id: int, step: int):

@@ -10,6 +10,7 @@ state size, so a leak or a filter that slowly goes bad shows.
     from maslam_testbed.soak import soak
     print(soak("config/worlds/loop.yaml", 10_000))
 """
+
 from __future__ import annotations
 
 import inspect
@@ -45,17 +46,26 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
-def soak(world_path, rounds: int, check_every: int = 1, seed: int = 0, overrides=None,
-         progress=None) -> dict:
+def soak(
+    world_path, rounds: int, check_every: int = 1, seed: int = 0, overrides=None, progress=None
+) -> dict:
     """Run ``world_path`` for ``rounds`` rounds in-process, checking as described above.
 
     Returns ``{"rounds", "checks", "failures" (first 20), "n_failures", "peak_rss_mb_1000",
     "peak_rss_mb_end", "state_dim" (per robot, at the end), "wall_s", ...}``.
     """
     world = load_world(world_path)
-    result = {"world": str(world_path), "rounds": int(rounds), "seed": int(seed),
-              "check_every": int(check_every), "checks": 0, "n_failures": 0, "failures": [],
-              "peak_rss_mb_start": peak_rss_mb(), "peak_rss_mb_1000": None}
+    result = {
+        "world": str(world_path),
+        "rounds": int(rounds),
+        "seed": int(seed),
+        "check_every": int(check_every),
+        "checks": 0,
+        "n_failures": 0,
+        "failures": [],
+        "peak_rss_mb_start": peak_rss_mb(),
+        "peak_rss_mb_1000": None,
+    }
     t0 = time.monotonic()
 
     def on_round(r, loop, cores):
@@ -67,7 +77,7 @@ def soak(world_path, rounds: int, check_every: int = 1, seed: int = 0, overrides
                 result["checks"] += 2
                 result["n_failures"] += len(problems)
                 room = 20 - len(result["failures"])
-                result["failures"].extend(problems[:max(room, 0)])
+                result["failures"].extend(problems[: max(room, 0)])
         if r + 1 == 1000:
             result["peak_rss_mb_1000"] = peak_rss_mb()
             result["wall_s_1000"] = time.monotonic() - t0

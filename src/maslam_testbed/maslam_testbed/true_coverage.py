@@ -7,6 +7,7 @@ seen by that robot. Fractions are of the free cells. A robot's *fused* coverage 
 union of the cells seen by the robots whose coverage it holds (its own included).
 A grid keeps the cost per turn bounded whatever the history (polygon unions grow).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -21,8 +22,11 @@ class TrueCoverage:
         gx, gy = np.meshgrid(xs, ys)
         pts = np.column_stack([gx.ravel(), gy.ravel()])
         obstacles = world.obstacles_geometry()
-        free = ~shapely.contains_xy(obstacles, pts[:, 0], pts[:, 1]) if not obstacles.is_empty \
+        free = (
+            ~shapely.contains_xy(obstacles, pts[:, 0], pts[:, 1])
+            if not obstacles.is_empty
             else np.ones(len(pts), bool)
+        )
         self.points = pts[free]
         self.resolution = resolution
         self.seen = {int(r): np.zeros(len(self.points), bool) for r in robot_ids}
@@ -33,7 +37,9 @@ class TrueCoverage:
             return
         x0, y0, x1, y1 = polygon.bounds
         p = self.points
-        near = np.flatnonzero((p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1))
+        near = np.flatnonzero(
+            (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+        )
         inside = shapely.contains_xy(polygon, p[near, 0], p[near, 1])
         self.seen[int(robot_id)][near[inside]] = True
 
@@ -52,5 +58,10 @@ class TrueCoverage:
         return float(sum(self.fraction([r]) for r in self.seen) - self.world_fraction())
 
     def end_round(self, round_: int) -> None:
-        self.series.append({"round": int(round_), "world": self.world_fraction(),
-                            "own": {str(r): self.fraction([r]) for r in self.seen}})
+        self.series.append(
+            {
+                "round": int(round_),
+                "world": self.world_fraction(),
+                "own": {str(r): self.fraction([r]) for r in self.seen},
+            }
+        )

@@ -33,6 +33,7 @@ Validation failures raise :class:`WorldError` with ``str(err) ==
 world is rejected when a landmark sticks out of the bounds, a robot's disc at its start
 overlaps a landmark, another robot or leaves the bounds, or ids repeat.
 """
+
 from __future__ import annotations
 
 import math
@@ -271,9 +272,11 @@ class WorldFileReader:
 
     # ---- sections
     def world(self, data) -> World:
-        top = self.mapping(data, "(root)",
-                           required=("name", "bounds", "noise", "radio", "robot_radius",
-                                     "landmarks", "robots"))
+        top = self.mapping(
+            data,
+            "(root)",
+            required=("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots"),
+        )
         name = top["name"]
         if not isinstance(name, str) or not name.strip():
             self.fail("name", f"must be a non-empty string, got {name!r}")
@@ -290,8 +293,10 @@ class WorldFileReader:
         for i, raw in enumerate(self.sequence(top["landmarks"], "landmarks")):
             landmark = self.landmark(raw, f"landmarks[{i}]", bounds)
             if landmark.id in seen:
-                self.fail(f"landmarks[{i}].id",
-                          f"duplicate id {landmark.id} (also landmarks[{seen[landmark.id]}])")
+                self.fail(
+                    f"landmarks[{i}].id",
+                    f"duplicate id {landmark.id} (also landmarks[{seen[landmark.id]}])",
+                )
             seen[landmark.id] = i
             landmarks.append(landmark)
 
@@ -304,7 +309,9 @@ class WorldFileReader:
             field = f"robots[{i}]"
             robot = self.robot(raw, field, sensor)
             if robot.id in seen:
-                self.fail(f"{field}.id", f"duplicate id {robot.id} (also robots[{seen[robot.id]}])")
+                self.fail(
+                    f"{field}.id", f"duplicate id {robot.id} (also robots[{seen[robot.id]}])"
+                )
             seen[robot.id] = i
             self.check_start(robot, f"{field}.start", bounds, robot_radius, landmarks, robots)
             robots.append(robot)
@@ -338,10 +345,16 @@ class WorldFileReader:
             raw = self.mapping(value, field, optional=("range", "sigma"))
             if not raw:
                 self.fail(field, "must set range and/or sigma (or be left out)")
-        rng = (self.number(raw["range"], f"{field}.range", positive=True)
-               if "range" in raw else default.range)
-        sigma = (self.number(raw["sigma"], f"{field}.sigma", positive=True)
-                 if "sigma" in raw else default.sigma)
+        rng = (
+            self.number(raw["range"], f"{field}.range", positive=True)
+            if "range" in raw
+            else default.range
+        )
+        sigma = (
+            self.number(raw["sigma"], f"{field}.sigma", positive=True)
+            if "sigma" in raw
+            else default.sigma
+        )
         return SensorNoise(range=rng, sigma=sigma)
 
     def motion(self, value) -> MotionNoise:
@@ -351,7 +364,9 @@ class WorldFileReader:
         return MotionNoise(forward=forward, turn=turn)
 
     def landmark(self, value, field: str, bounds) -> Landmark:
-        raw = self.mapping(value, field, required=("id",), optional=("circle", "segment", "unique"))
+        raw = self.mapping(
+            value, field, required=("id",), optional=("circle", "segment", "unique")
+        )
         landmark_id = self.identifier(raw["id"], f"{field}.id")
         unique = self.boolean(raw["unique"], f"{field}.unique") if "unique" in raw else False
         shapes = [key for key in ("circle", "segment") if key in raw]
@@ -363,12 +378,20 @@ class WorldFileReader:
             circle = self.mapping(raw["circle"], sub, required=("center", "radius"))
             center = self.point(circle["center"], f"{sub}.center")
             radius = self.number(circle["radius"], f"{sub}.radius", positive=True)
-            if not (xmin <= center[0] - radius and center[0] + radius <= xmax
-                    and ymin <= center[1] - radius and center[1] + radius <= ymax):
-                self.fail(sub, f"circle at {list(center)} radius {radius} is not inside "
-                               f"bounds {list(bounds)}")
-            return Landmark(id=landmark_id, shape="circle", center=center, radius=radius,
-                            unique=unique)
+            if not (
+                xmin <= center[0] - radius
+                and center[0] + radius <= xmax
+                and ymin <= center[1] - radius
+                and center[1] + radius <= ymax
+            ):
+                self.fail(
+                    sub,
+                    f"circle at {list(center)} radius {radius} is not inside "
+                    f"bounds {list(bounds)}",
+                )
+            return Landmark(
+                id=landmark_id, shape="circle", center=center, radius=radius, unique=unique
+            )
         sub = f"{field}.segment"
         segment = self.mapping(raw["segment"], sub, required=("start", "end"))
         start = self.point(segment["start"], f"{sub}.start")
@@ -381,24 +404,37 @@ class WorldFileReader:
         return Landmark(id=landmark_id, shape="segment", start=start, end=end, unique=unique)
 
     def robot(self, value, field: str, default_sensor: SensorNoise) -> RobotSpec:
-        raw = self.mapping(value, field, required=("id", "start", "heading"),
-                           optional=("sensor", "commands", "repeat"))
+        raw = self.mapping(
+            value,
+            field,
+            required=("id", "start", "heading"),
+            optional=("sensor", "commands", "repeat"),
+        )
         robot_id = self.identifier(raw["id"], f"{field}.id")
         if robot_id > MAX_ROBOT_ID:  # sighting ids pack robot ids (maslam_robot.entries)
             self.fail(f"{field}.id", f"must be <= {MAX_ROBOT_ID}, got {robot_id}")
         start = np.array(self.point(raw["start"], f"{field}.start"))
         start.setflags(write=False)
         heading = wrap_angle(self.number(raw["heading"], f"{field}.heading"))
-        sensor = (self.sensor(raw["sensor"], f"{field}.sensor", default_sensor)
-                  if "sensor" in raw else default_sensor)
+        sensor = (
+            self.sensor(raw["sensor"], f"{field}.sensor", default_sensor)
+            if "sensor" in raw
+            else default_sensor
+        )
         commands = None
         if "commands" in raw:
             commands = self.commands(raw["commands"], f"{field}.commands")
         repeat = self.boolean(raw["repeat"], f"{field}.repeat") if "repeat" in raw else False
         if repeat and commands is None:
             self.fail(f"{field}.repeat", "repeat: true needs commands")
-        return RobotSpec(id=robot_id, start=start, heading=heading, sensor=sensor,
-                         commands=commands, repeat=repeat)
+        return RobotSpec(
+            id=robot_id,
+            start=start,
+            heading=heading,
+            sensor=sensor,
+            commands=commands,
+            repeat=repeat,
+        )
 
     def commands(self, value, field: str) -> tuple:
         items = self.sequence(value, field)
@@ -418,25 +454,35 @@ class WorldFileReader:
             out.append((COMMAND_KINDS[name], amount))
         return tuple(out)
 
-    def check_start(self, robot: RobotSpec, field: str, bounds, robot_radius: float,
-                    landmarks, robots):
+    def check_start(
+        self, robot: RobotSpec, field: str, bounds, robot_radius: float, landmarks, robots
+    ):
         x, y = float(robot.start[0]), float(robot.start[1])
         xmin, ymin, xmax, ymax = bounds
-        if not (xmin + robot_radius <= x <= xmax - robot_radius
-                and ymin + robot_radius <= y <= ymax - robot_radius):
-            self.fail(field, f"robot disc (radius {robot_radius}) at {[x, y]} is not inside "
-                             f"bounds {list(bounds)}")
+        if not (
+            xmin + robot_radius <= x <= xmax - robot_radius
+            and ymin + robot_radius <= y <= ymax - robot_radius
+        ):
+            self.fail(
+                field,
+                f"robot disc (radius {robot_radius}) at {[x, y]} is not inside "
+                f"bounds {list(bounds)}",
+            )
         for landmark in landmarks:
             gap = landmark.distance_to(robot.start) - robot_radius
             if gap < 0.0:
-                self.fail(field, f"robot disc (radius {robot_radius}) at {[x, y]} overlaps "
-                                 f"landmark {landmark.id} ({landmark.shape}) by {-gap:.3g} m")
+                self.fail(
+                    field,
+                    f"robot disc (radius {robot_radius}) at {[x, y]} overlaps "
+                    f"landmark {landmark.id} ({landmark.shape}) by {-gap:.3g} m",
+                )
         for other in robots:
             if float(np.linalg.norm(robot.start - other.start)) < 2.0 * robot_radius:
-                self.fail(field, f"robot disc (radius {robot_radius}) at {[x, y]} overlaps "
-                                 f"robot {other.id}")
+                self.fail(
+                    field,
+                    f"robot disc (radius {robot_radius}) at {[x, y]} overlaps robot {other.id}",
+                )
 
 
 def _join(field: str, key: str) -> str:
     return key if field == "(root)" else f"{field}.{key}"
-

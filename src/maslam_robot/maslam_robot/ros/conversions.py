@@ -5,6 +5,7 @@ memcpy, ~1 ms for 8 MB) instead of element-by-element assignment (~50 ms); readi
 back uses ``np.frombuffer`` on the message's array (zero-copy, then copied once so the
 result owns its memory).
 """
+
 from __future__ import annotations
 
 import array
@@ -59,8 +60,11 @@ def map_to_msg(M: GaussianMap, msg_cls, stamp=None, frame_id=""):
 def map_from_msg(msg) -> GaussianMap:
     """MapState -> GaussianMap. Raises ValueError on inconsistent sizes (never indexes blindly)."""
     ids = from_int64(msg.ids)
-    kinds = np.frombuffer(bytes(msg.kinds), dtype=np.uint8).copy() if not isinstance(
-        msg.kinds, np.ndarray) else msg.kinds.astype(np.uint8)
+    kinds = (
+        np.frombuffer(bytes(msg.kinds), dtype=np.uint8).copy()
+        if not isinstance(msg.kinds, np.ndarray)
+        else msg.kinds.astype(np.uint8)
+    )
     x = from_float64(msg.x)
     P = from_float64(msg.covariance)
     shapes = from_float64(msg.shapes)
@@ -74,8 +78,9 @@ def map_from_msg(msg) -> GaussianMap:
         raise ValueError(f"covariance has {P.size} values, {n * n} expected")
     if shapes.size != 3 * m:
         raise ValueError(f"shapes has {shapes.size} values, {3 * m} expected")
-    return GaussianMap(int(msg.robot_id), int(msg.version), x, P.reshape(n, n), ids, kinds,
-                       shapes.reshape(m, 3))
+    return GaussianMap(
+        int(msg.robot_id), int(msg.version), x, P.reshape(n, n), ids, kinds, shapes.reshape(m, 3)
+    )
 
 
 def request_to_msg(req: MapRequest, srv_cls):
@@ -100,8 +105,13 @@ def request_from_msg(msg) -> MapRequest:
     if np.unique(rids).size != rids.size:
         raise ValueError("have_robot_ids lists a robot twice")
     have = {int(r): (int(v), int(c)) for r, v, c in zip(rids, versions, counts)}
-    return MapRequest(int(msg.requester_id), bool(msg.hard), int(msg.sighting_round), have,
-                      int(msg.coverage_since))
+    return MapRequest(
+        int(msg.requester_id),
+        bool(msg.hard),
+        int(msg.sighting_round),
+        have,
+        int(msg.coverage_since),
+    )
 
 
 def reply_to_msg(reply: MapReply, srv_cls, map_cls, stamp=None):
@@ -121,9 +131,18 @@ def reply_to_msg(reply: MapReply, srv_cls, map_cls, stamp=None):
 
 def reply_from_msg(msg) -> MapReply:
     c = msg.coverage
-    packed = PackedPieces(from_int64(c.source_ids), from_int64(c.polygon_offsets),
-                          from_int64(c.ring_offsets), from_float64(c.coords))
+    packed = PackedPieces(
+        from_int64(c.source_ids),
+        from_int64(c.polygon_offsets),
+        from_int64(c.ring_offsets),
+        from_float64(c.coords),
+    )
     if packed.source_ids.size == 0:
         packed = None
-    return MapReply(bool(msg.answered), str(msg.reason), [map_from_msg(m) for m in msg.maps],
-                    packed, int(c.version))
+    return MapReply(
+        bool(msg.answered),
+        str(msg.reason),
+        [map_from_msg(m) for m in msg.maps],
+        packed,
+        int(c.version),
+    )

@@ -13,6 +13,7 @@ One process per robot, namespace ``/robot<id>``, all names relative:
 
 The node only translates messages and calls the core; all math is in pure modules.
 """
+
 from __future__ import annotations
 
 import os
@@ -42,8 +43,14 @@ from ..core import RobotCore
 from ..exchange import MapReply, MapRequest
 from ..params import ROBOT_PARAMETERS, config_from_params
 from ..validate import InputError
-from .conversions import (map_to_msg, reply_from_msg, reply_to_msg, request_from_msg,
-                          request_to_msg, to_float64_array)
+from .conversions import (
+    map_to_msg,
+    reply_from_msg,
+    reply_to_msg,
+    request_from_msg,
+    request_to_msg,
+    to_float64_array,
+)
 
 CHI2_2DOF_95 = 5.991464547107979
 
@@ -64,7 +71,8 @@ class RosPeers:
     def _client(self, robot_id: int):
         if robot_id not in self.clients:
             self.clients[robot_id] = self.node.create_client(
-                GetMap, f"/robot{robot_id}/get_map", callback_group=self.node.client_group)
+                GetMap, f"/robot{robot_id}/get_map", callback_group=self.node.client_group
+            )
         return self.clients[robot_id]
 
     def _count(self, delta: int) -> None:
@@ -114,10 +122,13 @@ class SlamRobotNode(Node):
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, "pose", 1)
         self.pub_state = self.create_publisher(MapState, "state", 1)
         self.pub_fused = self.create_publisher(MapState, "fused_state", 1)
-        self.create_service(TakeTurn, "take_turn", self.on_take_turn, callback_group=self.turn_group)
+        self.create_service(
+            TakeTurn, "take_turn", self.on_take_turn, callback_group=self.turn_group
+        )
         self.create_service(GetMap, "get_map", self.on_get_map, callback_group=self.serve_group)
-        self.create_service(GetReport, "get_report", self.on_get_report,
-                            callback_group=self.serve_group)
+        self.create_service(
+            GetReport, "get_report", self.on_get_report, callback_group=self.serve_group
+        )
         self.get_logger().info(f"robot {self.robot_id} ready, fusion={self.core.config.fusion}")
 
     # -------------------------------------------------------------- services
@@ -125,9 +136,12 @@ class SlamRobotNode(Node):
         with self.lock:
             try:
                 kind, amount = self.core.take_turn(
-                    request.round, request.detections.detections,
-                    request.neighbours.robot_ids, self.peers,
-                    previous_applied=not bool(request.previous_missed))
+                    request.round,
+                    request.detections.detections,
+                    request.neighbours.robot_ids,
+                    self.peers,
+                    previous_applied=not bool(request.previous_missed),
+                )
             except InputError as exc:  # counted and logged by the core; nothing changed
                 response.ok = False
                 response.message = f"rejected: {exc}"
@@ -194,7 +208,9 @@ class SlamRobotNode(Node):
 def state_labels(M) -> list:
     labels = ["x", "y", "heading"]
     for e, k in zip(M.ids.tolist(), M.kinds.tolist()):
-        name = {entries.ORIGIN: f"origin{-e}", entries.SIGHTING: f"sighting{e}"}.get(k, f"landmark{e}")
+        name = {entries.ORIGIN: f"origin{-e}", entries.SIGHTING: f"sighting{e}"}.get(
+            k, f"landmark{e}"
+        )
         labels += [f"{name}.x", f"{name}.y"]
     return labels
 
@@ -203,8 +219,10 @@ def covariance_msg(M) -> Float64MultiArray:
     msg = Float64MultiArray()
     n = M.n
     labels = ",".join(state_labels(M))
-    msg.layout.dim = [MultiArrayDimension(label=f"rows:{labels}", size=n, stride=n * n),
-                      MultiArrayDimension(label=f"cols:{labels}", size=n, stride=n)]
+    msg.layout.dim = [
+        MultiArrayDimension(label=f"rows:{labels}", size=n, stride=n * n),
+        MultiArrayDimension(label=f"cols:{labels}", size=n, stride=n),
+    ]
     msg.data = to_float64_array(M.P.reshape(-1))
     return msg
 
@@ -251,7 +269,12 @@ def markers_msg(M, stamp, frame_id) -> MarkerArray:
     robot.ns, robot.id, robot.type, robot.action = "robot", 0, Marker.ARROW, Marker.ADD
     robot.pose.position.x, robot.pose.position.y = float(M.x[0]), float(M.x[1])
     q = _yaw_quaternion(float(M.x[2]))
-    robot.pose.orientation.x, robot.pose.orientation.y, robot.pose.orientation.z, robot.pose.orientation.w = q
+    (
+        robot.pose.orientation.x,
+        robot.pose.orientation.y,
+        robot.pose.orientation.z,
+        robot.pose.orientation.w,
+    ) = q
     robot.scale.x, robot.scale.y, robot.scale.z = 0.5, 0.1, 0.1
     robot.color.r, robot.color.g, robot.color.b, robot.color.a = 0.1, 0.3, 0.9, 1.0
     out.markers.append(robot)
@@ -268,7 +291,12 @@ def markers_msg(M, stamp, frame_id) -> MarkerArray:
         mk.type, mk.action = Marker.CYLINDER, Marker.ADD
         mk.pose.position.x, mk.pose.position.y = float(M.x[s][0]), float(M.x[s][1])
         q = _yaw_quaternion(angle)
-        mk.pose.orientation.x, mk.pose.orientation.y, mk.pose.orientation.z, mk.pose.orientation.w = q
+        (
+            mk.pose.orientation.x,
+            mk.pose.orientation.y,
+            mk.pose.orientation.z,
+            mk.pose.orientation.w,
+        ) = q
         mk.scale.x, mk.scale.y, mk.scale.z = max(major, 0.01), max(minor, 0.01), 0.05
         if k == entries.ORIGIN:
             mk.color.r, mk.color.g, mk.color.b, mk.color.a = 0.9, 0.2, 0.2, 0.6

@@ -8,6 +8,7 @@ one for fault tests. Every process is stopped by one loop, :func:`stop_processes
 (SIGINT, then SIGKILL after a timeout). This module starts processes; it does not
 import rclpy itself.
 """
+
 from __future__ import annotations
 
 import json
@@ -47,6 +48,7 @@ def stop_processes(procs: dict, timeout: float = 10.0) -> dict:
 def executable(package: str, name: str) -> str:
     """Resolve an executable the way ``ros2 run`` does: ament index prefix, lib/<pkg>/<exe>."""
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
     try:
         prefix = get_package_prefix(package)
     except PackageNotFoundError:
@@ -57,20 +59,42 @@ def executable(package: str, name: str) -> str:
     return str(path)
 
 
-def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: int,
-                 progress: bool = True, coverage_stop: float = 1.0, per_robot: dict | None = None):
+def write_params(
+    out: pathlib.Path,
+    world,
+    overrides: dict,
+    seed: int,
+    rounds: int,
+    progress: bool = True,
+    coverage_stop: float = 1.0,
+    per_robot: dict | None = None,
+):
     """Parameter files of a run; ``per_robot[id]`` overrides one robot's parameters."""
     from ..runner import robot_parameters
+
     pdir = out / "params"
     pdir.mkdir(parents=True, exist_ok=True)
-    robots = {f"/robot{spec.id}/slam_robot": {"ros__parameters": robot_parameters(
-        world, spec, {**(overrides or {}), **(per_robot or {}).get(spec.id, {})})}
-        for spec in world.robots}
+    robots = {
+        f"/robot{spec.id}/slam_robot": {
+            "ros__parameters": robot_parameters(
+                world, spec, {**(overrides or {}), **(per_robot or {}).get(spec.id, {})}
+            )
+        }
+        for spec in world.robots
+    }
     (pdir / "robots.yaml").write_text(yaml.safe_dump(robots, sort_keys=True))
-    testbed = {"/testbed": {"ros__parameters": {
-        "world_file": str(pathlib.Path(world.path).resolve()), "seed": int(seed),
-        "rounds": int(rounds), "out_dir": str(out.resolve()), "progress": bool(progress),
-        "coverage_stop": float(coverage_stop)}}}
+    testbed = {
+        "/testbed": {
+            "ros__parameters": {
+                "world_file": str(pathlib.Path(world.path).resolve()),
+                "seed": int(seed),
+                "rounds": int(rounds),
+                "out_dir": str(out.resolve()),
+                "progress": bool(progress),
+                "coverage_stop": float(coverage_stop),
+            }
+        }
+    }
     (pdir / "testbed.yaml").write_text(yaml.safe_dump(testbed, sort_keys=True))
     return pdir
 
@@ -78,8 +102,12 @@ def write_params(out: pathlib.Path, world, overrides: dict, seed: int, rounds: i
 def robot_command(world_spec, pdir: pathlib.Path, extra_args=()) -> list:
     """Command line of one robot process: ``ros2 run``'s executable, its namespace, the
     default parameters and the per-run file (later files override earlier ones)."""
-    cmd = [executable("maslam_robot", "slam_robot"), "--ros-args", "-r",
-           f"__ns:=/robot{world_spec.id}"]
+    cmd = [
+        executable("maslam_robot", "slam_robot"),
+        "--ros-args",
+        "-r",
+        f"__ns:=/robot{world_spec.id}",
+    ]
     defaults = TOP / "config" / "robot.yaml"
     if defaults.exists():
         cmd += ["--params-file", str(defaults)]
@@ -91,8 +119,9 @@ def start_robots(world, pdir: pathlib.Path, logs: pathlib.Path, extra_args=()) -
     robots = {}
     for spec in world.robots:
         with open(logs / f"robot{spec.id}.log", "w") as log:
-            robots[spec.id] = subprocess.Popen(robot_command(spec, pdir, extra_args),
-                                               stdout=log, stderr=subprocess.STDOUT)
+            robots[spec.id] = subprocess.Popen(
+                robot_command(spec, pdir, extra_args), stdout=log, stderr=subprocess.STDOUT
+            )
     return robots
 
 
@@ -106,11 +135,15 @@ class RecorderProcess:
         if robot_ids:
             params["expected_robots"] = [int(r) for r in robot_ids]
         pfile = pathlib.Path(params_dir) / "recorder.yaml"
-        pfile.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": params}},
-                                        sort_keys=True))
+        pfile.write_text(
+            yaml.safe_dump({"/recorder": {"ros__parameters": params}}, sort_keys=True)
+        )
         with open(log_path, "w") as log:
-            self.proc = subprocess.Popen([exe, "--ros-args", "--params-file", str(pfile)],
-                                         stdout=subprocess.PIPE, stderr=log)
+            self.proc = subprocess.Popen(
+                [exe, "--ros-args", "--params-file", str(pfile)],
+                stdout=subprocess.PIPE,
+                stderr=log,
+            )
         self.lines = set()
         self._buf = b""
 
@@ -145,8 +178,9 @@ class RecorderProcess:
         return code
 
 
-def start_recorder(exe: str, output, robot_ids, params_dir, log_path,
-                   timeout: float = 30.0) -> RecorderProcess:
+def start_recorder(
+    exe: str, output, robot_ids, params_dir, log_path, timeout: float = 30.0
+) -> RecorderProcess:
     """Start the recorder and wait until it is subscribed (``ready``); RuntimeError if it
     does not get there in time."""
     rec = RecorderProcess(exe, output, robot_ids, params_dir, log_path)
@@ -156,9 +190,17 @@ def start_recorder(exe: str, output, robot_ids, params_dir, log_path,
     raise LaunchError(f"the recorder did not start (status {code}); see {log_path}")
 
 
-
-def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=True,
-            robot_extra_args=None, record: bool = True, coverage_stop: float = 1.0) -> dict:
+def run_dds(
+    world,
+    seed,
+    rounds,
+    out: pathlib.Path,
+    overrides: dict,
+    progress=True,
+    robot_extra_args=None,
+    record: bool = True,
+    coverage_stop: float = 1.0,
+) -> dict:
     """One process for the testbed and one per robot, over DDS. Returns the summary.
 
     With ``record`` a recorder process, subscribed before the others start, writes every
@@ -171,8 +213,13 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
     logs.mkdir(exist_ok=True)
     recorder, mcap_path = None, out / "run.mcap"
     if record:
-        recorder = start_recorder(executable("maslam_testbed", "recorder"), mcap_path,
-                                  [spec.id for spec in world.robots], pdir, logs / "recorder.log")
+        recorder = start_recorder(
+            executable("maslam_testbed", "recorder"),
+            mcap_path,
+            [spec.id for spec in world.robots],
+            pdir,
+            logs / "recorder.log",
+        )
     robots: dict = {}
     try:
         robots = start_robots(world, pdir, logs, robot_extra_args or ())
@@ -181,13 +228,19 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
             # the robots publish from their first turn on, so the testbed, which gives
             # the turns, starts only once the recorder has seen every robot's topics.
             from ..recording import robot_published_topics
+
             if not recorder.wait_matched(robot_published_topics(world.robot_ids), 60.0):
-                print("maslam: the recorder has not seen every robot's topics; the recording "
-                      "may miss their first messages", file=sys.stderr)
+                print(
+                    "maslam: the recorder has not seen every robot's topics; the recording "
+                    "may miss their first messages",
+                    file=sys.stderr,
+                )
         tb_log = open(logs / "testbed.log", "w")
         testbed = subprocess.Popen(
             [testbed_exe, "--ros-args", "--params-file", str(pdir / "testbed.yaml")],
-            stdout=tb_log, stderr=None if progress else tb_log)
+            stdout=tb_log,
+            stderr=None if progress else tb_log,
+        )
         code = testbed.wait()
     finally:
         stop_processes(robots)
@@ -197,10 +250,14 @@ def run_dds(world, seed, rounds, out: pathlib.Path, overrides: dict, progress=Tr
         raise LaunchError(f"testbed exited with status {code}; see {logs}/testbed.log")
     if recorder is not None:
         if recorder_code != 0:
-            print(f"maslam: the recorder exited with status {recorder_code}; see "
-                  f"{logs}/recorder.log", file=sys.stderr)
+            print(
+                f"maslam: the recorder exited with status {recorder_code}; see "
+                f"{logs}/recorder.log",
+                file=sys.stderr,
+            )
         else:
             from ..animate import write_run_animation
+
             write_run_animation(mcap_path, world, out / "run.gif")
     return json.loads((out / "summary.json").read_text())
 
@@ -213,12 +270,20 @@ class DdsProcesses:
 
     def stop(self, timeout: float = 10.0) -> dict:
         """SIGINT every live process, SIGKILL what is left after ``timeout``; exit codes."""
-        return stop_processes({"testbed": self.testbed,
-                               **{f"robot{r}": p for r, p in self.robots.items()}}, timeout)
+        return stop_processes(
+            {"testbed": self.testbed, **{f"robot{r}": p for r, p in self.robots.items()}}, timeout
+        )
 
 
-def start_dds(world, seed, rounds, out: pathlib.Path, overrides: dict,
-              testbed_params: dict | None = None, per_robot: dict | None = None) -> DdsProcesses:
+def start_dds(
+    world,
+    seed,
+    rounds,
+    out: pathlib.Path,
+    overrides: dict,
+    testbed_params: dict | None = None,
+    per_robot: dict | None = None,
+) -> DdsProcesses:
     """Start the processes of a DDS run as :func:`run_dds` does, without waiting for them.
 
     ``testbed_params`` (e.g. ``turn_timeout``) go to the testbed in a second parameter
@@ -233,8 +298,12 @@ def start_dds(world, seed, rounds, out: pathlib.Path, overrides: dict,
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     robots = start_robots(world, pdir, logs)
-    cmd = [executable("maslam_testbed", "testbed"), "--ros-args", "--params-file",
-           str(pdir / "testbed.yaml")]
+    cmd = [
+        executable("maslam_testbed", "testbed"),
+        "--ros-args",
+        "--params-file",
+        str(pdir / "testbed.yaml"),
+    ]
     if testbed_params:
         cmd += ["--params-file", str(extra)]
     with open(logs / "testbed.log", "w") as log:

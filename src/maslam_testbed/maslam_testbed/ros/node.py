@@ -12,6 +12,7 @@ Names (the testbed node is ``/testbed``; robots live under ``/robot<id>``):
 The turn loop itself is :class:`maslam_testbed.runner.TurnLoop`, the same code as the
 in-process mode. The node calls services from its main loop, never from a callback.
 """
+
 from __future__ import annotations
 
 import os
@@ -70,8 +71,12 @@ class TestbedNode(Node):
             ns = f"/robot{spec.id}"
             self.turn_clients[spec.id] = self.create_client(TakeTurn, f"{ns}/take_turn")
             self.report_clients[spec.id] = self.create_client(GetReport, f"{ns}/get_report")
-            self.pub_detections[spec.id] = self.create_publisher(Detections, f"{ns}/detections", 10)
-            self.pub_neighbours[spec.id] = self.create_publisher(Neighbours, f"{ns}/neighbours", 10)
+            self.pub_detections[spec.id] = self.create_publisher(
+                Detections, f"{ns}/detections", 10
+            )
+            self.pub_neighbours[spec.id] = self.create_publisher(
+                Neighbours, f"{ns}/neighbours", 10
+            )
         self.pub_truth = self.create_publisher(MarkerArray, "~/ground_truth", 1)
         self.pending = 0  # requests sent, neither answered nor withdrawn: 0 unless one leaked
 
@@ -128,9 +133,14 @@ class TestbedNode(Node):
                 self.get_logger().warning(f"robot {rid} turn {round_}: {resp.message}")
             return None
         kind, amount = int(resp.command.kind), float(resp.command.amount)
-        if kind not in (NONE, MOVE, TURN) or not math.isfinite(amount) or (kind == MOVE and amount < 0):
-            self.get_logger().warning(f"robot {rid} turn {round_}: rejected command "
-                                      f"kind {kind} amount {amount}")
+        if (
+            kind not in (NONE, MOVE, TURN)
+            or not math.isfinite(amount)
+            or (kind == MOVE and amount < 0)
+        ):
+            self.get_logger().warning(
+                f"robot {rid} turn {round_}: rejected command kind {kind} amount {amount}"
+            )
             self.applied[rid] = False
             return None  # as a missed turn: the truth never takes a bad command
         return kind, amount
@@ -172,8 +182,11 @@ class TestbedNode(Node):
             if resp is None:
                 continue
             try:
-                result = {"own": map_from_msg(resp.own), "fused": map_from_msg(resp.fused),
-                          "stats": json.loads(resp.stats_json)}
+                result = {
+                    "own": map_from_msg(resp.own),
+                    "fused": map_from_msg(resp.fused),
+                    "stats": json.loads(resp.stats_json),
+                }
                 for M in (result["own"], result["fused"]):
                     if not (np.all(np.isfinite(M.x)) and np.all(np.isfinite(M.P))):
                         raise ValueError(f"map of robot {M.robot_id} has non-finite values")
@@ -201,11 +214,15 @@ class TestbedNode(Node):
         progress.close()
         wall = time.monotonic() - t0
         results = self.collect()
-        summary = build_summary(self.world, int(self.params["seed"]), rounds, "dds", wall,
-                                self.loop, results)
+        summary = build_summary(
+            self.world, int(self.params["seed"]), rounds, "dds", wall, self.loop, results
+        )
         summary["pending_requests"] = {  # requests still waiting: 0 unless one leaked
             "testbed": self.pending,
-            "robots": {str(rid): res["stats"].get("pending_requests") for rid, res in results.items()}}
+            "robots": {
+                str(rid): res["stats"].get("pending_requests") for rid, res in results.items()
+            },
+        }
         write_outputs(self.params["out_dir"], summary, self.world, self.loop, results)
         return 0
 

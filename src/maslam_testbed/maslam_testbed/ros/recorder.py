@@ -23,6 +23,7 @@ SIGINT or SIGTERM stop it: it handles what is already queued, then finalises the
 
 Parameters: ``output`` (path, default ``run.mcap``), ``expected_robots`` (int array).
 """
+
 from __future__ import annotations
 
 import functools
@@ -32,8 +33,20 @@ import signal
 import sys
 import time
 
-from ..recording import (RECORDED_TYPES, RUN_TOPIC, concatenated_definition, expected_topics,
-                         message_class)
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from ..recording import (
+    RECORDED_TYPES,
+    RUN_TOPIC,
+    concatenated_definition,
+    expected_topics,
+    message_class,
+)
 
 SCAN_PERIOD = 0.5  # s
 MATCH_PERIOD = 0.05  # s
@@ -42,117 +55,131 @@ QOS_DEPTH = 100
 
 # ---------------------------------------------------------------- the node
 
-def _make_node_class():
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    class RecorderNode(Node):
-        def __init__(self, **kwargs):
-            super().__init__("recorder", **kwargs)
-            self.declare_parameter("output", "run.mcap")
-            self.declare_parameter("expected_robots", Parameter.Type.INTEGER_ARRAY)
-            self.output = pathlib.Path(self.get_parameter("output").value)
-            robots = self.get_parameter("expected_robots").value or []
-            self.output.parent.mkdir(parents=True, exist_ok=True)
+class RecorderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("recorder", **kwargs)
+        self.declare_parameter("output", "run.mcap")
+        self.declare_parameter("expected_robots", Parameter.Type.INTEGER_ARRAY)
+        self.output = pathlib.Path(self.get_parameter("output").value)
+        robots = self.get_parameter("expected_robots").value or []
+        self.output.parent.mkdir(parents=True, exist_ok=True)
 
-            from mcap.well_known import Profile
-            from mcap.writer import Writer
-            self._file = open(self.output, "wb")
-            self.writer = Writer(self._file)
-            self.writer.start(profile=Profile.ROS2, library="maslam recorder (mcap-python)")
-            self.schemas = {}    # type -> schema id
-            self.channels = {}   # topic -> (channel id, type)
-            self.counts = {}     # channel id -> messages written
-            self.total = 0
-            self.closed = False
-            self.subs = {}       # topic -> Subscription
-            self._qos_cls = (QoSProfile, HistoryPolicy, ReliabilityPolicy, DurabilityPolicy)
-            expected = expected_topics(robots)
-            for topic, type_name in expected.items():
-                self.subscribe(topic, type_name)
-            self.unmatched = [t for t in expected if t in self.subs]
-            self.scan()
-            self.create_timer(SCAN_PERIOD, self.scan)
-            self.match_timer = self.create_timer(MATCH_PERIOD, self.report_matches)
+        from mcap.well_known import Profile
+        from mcap.writer import Writer
 
-        def _qos(self, topic, known: bool):
-            QoSProfile, HistoryPolicy, ReliabilityPolicy, DurabilityPolicy = self._qos_cls
-            reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
-            if not known:  # a topic found by discovery: match what its publishers offer
-                infos = self.get_publishers_info_by_topic(topic)
-                if infos and any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                                 for i in infos):
-                    reliability = ReliabilityPolicy.BEST_EFFORT
-                if infos and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                                 for i in infos):
-                    durability = DurabilityPolicy.TRANSIENT_LOCAL
-            return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH,
-                              reliability=reliability, durability=durability)
+        self._file = open(self.output, "wb")
+        self.writer = Writer(self._file)
+        self.writer.start(profile=Profile.ROS2, library="maslam recorder (mcap-python)")
+        self.schemas = {}  # type -> schema id
+        self.channels = {}  # topic -> (channel id, type)
+        self.counts = {}  # channel id -> messages written
+        self.total = 0
+        self.closed = False
+        self.subs = {}  # topic -> Subscription
+        expected = expected_topics(robots)
+        for topic, type_name in expected.items():
+            self.subscribe(topic, type_name)
+        self.unmatched = [t for t in expected if t in self.subs]
+        self.scan()
+        self.create_timer(SCAN_PERIOD, self.scan)
+        self.match_timer = self.create_timer(MATCH_PERIOD, self.report_matches)
 
-        def subscribe(self, topic: str, type_name: str, known: bool = True) -> bool:
-            if topic in self.channels:
-                return False
-            try:
-                msg_type = message_class(type_name)
-                schema_id = self.schemas.get(type_name)
-                if schema_id is None:
-                    schema_id = self.writer.register_schema(
-                        name=type_name, encoding="ros2msg",
-                        data=concatenated_definition(type_name).encode())
-                    self.schemas[type_name] = schema_id
-            except (FileNotFoundError, ValueError, AttributeError, ModuleNotFoundError) as exc:
-                self.get_logger().error(f"not recording {topic} ({type_name}): {exc}")
-                self.channels[topic] = (None, type_name)  # do not try again every scan
-                return False
-            cid = self.writer.register_channel(topic=topic, message_encoding="cdr",
-                                               schema_id=schema_id)
-            self.channels[topic] = (cid, type_name)
-            self.counts[cid] = 0
-            self.subs[topic] = self.create_subscription(
-                msg_type, topic, functools.partial(self.on_message, cid),
-                self._qos(topic, known), raw=True)
-            self.get_logger().debug(f"recording {topic} ({type_name})")
-            return True
+    def _qos(self, topic, known: bool):
+        reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
+        if not known:  # a topic found by discovery: match what its publishers offer
+            infos = self.get_publishers_info_by_topic(topic)
+            if infos and any(
+                i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos
+            ):
+                reliability = ReliabilityPolicy.BEST_EFFORT
+            if infos and all(
+                i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos
+            ):
+                durability = DurabilityPolicy.TRANSIENT_LOCAL
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=QOS_DEPTH,
+            reliability=reliability,
+            durability=durability,
+        )
 
-        def scan(self):
-            for topic, types in self.get_topic_names_and_types():
-                if topic in self.channels or not RUN_TOPIC.match(topic):
-                    continue
-                for t in types:
-                    if t in RECORDED_TYPES:
-                        self.subscribe(topic, t, known=False)
-                        break
+    def subscribe(self, topic: str, type_name: str, known: bool = True) -> bool:
+        if topic in self.channels:
+            return False
+        try:
+            msg_type = message_class(type_name)
+            schema_id = self.schemas.get(type_name)
+            if schema_id is None:
+                schema_id = self.writer.register_schema(
+                    name=type_name,
+                    encoding="ros2msg",
+                    data=concatenated_definition(type_name).encode(),
+                )
+                self.schemas[type_name] = schema_id
+        except (FileNotFoundError, ValueError, AttributeError, ModuleNotFoundError) as exc:
+            self.get_logger().error(f"not recording {topic} ({type_name}): {exc}")
+            self.channels[topic] = (None, type_name)  # do not try again every scan
+            return False
+        cid = self.writer.register_channel(
+            topic=topic, message_encoding="cdr", schema_id=schema_id
+        )
+        self.channels[topic] = (cid, type_name)
+        self.counts[cid] = 0
+        self.subs[topic] = self.create_subscription(
+            msg_type,
+            topic,
+            functools.partial(self.on_message, cid),
+            self._qos(topic, known),
+            raw=True,
+        )
+        self.get_logger().debug(f"recording {topic} ({type_name})")
+        return True
 
-        def report_matches(self):
-            """``matched <topic>`` on stdout once an expected topic has a publisher."""
-            for topic in [t for t in self.unmatched if self.subs[t].get_publisher_count() > 0]:
-                self.unmatched.remove(topic)
-                print(f"matched {topic}", flush=True)
-                self.get_logger().info(f"matched {topic}")
-            if not self.unmatched:
-                self.match_timer.cancel()
+    def scan(self):
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.channels or not RUN_TOPIC.match(topic):
+                continue
+            for t in types:
+                if t in RECORDED_TYPES:
+                    self.subscribe(topic, t, known=False)
+                    break
 
-        def on_message(self, cid: int, data: bytes):
-            if self.closed:
-                return
-            now = time.time_ns()
-            self.writer.add_message(channel_id=cid, log_time=now, data=bytes(data),
-                                    publish_time=now, sequence=self.counts[cid])
-            self.counts[cid] += 1
-            self.total += 1
+    def report_matches(self):
+        """``matched <topic>`` on stdout once an expected topic has a publisher."""
+        for topic in [t for t in self.unmatched if self.subs[t].get_publisher_count() > 0]:
+            self.unmatched.remove(topic)
+            print(f"matched {topic}", flush=True)
+            self.get_logger().info(f"matched {topic}")
+        if not self.unmatched:
+            self.match_timer.cancel()
 
-        def finish(self):
-            if self.closed:
-                return
-            self.closed = True
-            self.writer.finish()
-            self._file.close()
-            recorded = sum(1 for cid, _ in self.channels.values() if cid is not None)
-            print(f"recorder: wrote {self.total} messages on {recorded} topics to {self.output}",
-                  file=sys.stderr, flush=True)
+    def on_message(self, cid: int, data: bytes):
+        if self.closed:
+            return
+        now = time.time_ns()
+        self.writer.add_message(
+            channel_id=cid,
+            log_time=now,
+            data=bytes(data),
+            publish_time=now,
+            sequence=self.counts[cid],
+        )
+        self.counts[cid] += 1
+        self.total += 1
 
-    return RecorderNode
+    def finish(self):
+        if self.closed:
+            return
+        self.closed = True
+        self.writer.finish()
+        self._file.close()
+        recorded = sum(1 for cid, _ in self.channels.values() if cid is not None)
+        print(
+            f"recorder: wrote {self.total} messages on {recorded} topics to {self.output}",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 # Fast DDS participant profile of the recorder alone: announce itself every 0.1 s instead
@@ -185,6 +212,7 @@ def _use_announce_profile():
     if any(os.environ.get(v) for v in _PROFILE_VARS):
         return None
     import tempfile
+
     fd, path = tempfile.mkstemp(prefix="maslam-recorder-", suffix=".xml")
     with os.fdopen(fd, "w") as f:
         f.write(ANNOUNCE_PROFILE)
@@ -206,10 +234,6 @@ def _drop_announce_profile(path):
 
 
 def main(args=None):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(True))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
@@ -219,7 +243,7 @@ def main(args=None):
     code = 0
     profile = _use_announce_profile()
     try:
-        node = _make_node_class()()  # the DDS participant is made with the first node
+        node = RecorderNode()  # the DDS participant is made with the first node
         _drop_announce_profile(profile)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
