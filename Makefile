@@ -1,6 +1,8 @@
 # MASLAM: two commands do everything on a fresh machine.
 #   make demo   set up (venv, ROS 2 Jazzy wheels, colcon build) and run the showcase world
 #   make test   set up and run the whole test suite
+#   make lint   ruff (pyflakes, pycodestyle, complexity, format) and mypy on the pure modules
+#   make test-fast  the unit tests alone (no DDS, no end-to-end scenarios)
 # Every step is skipped when already done (stamp files).
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -12,7 +14,7 @@ SOURCES := $(shell find src -type f -not -path '*/__pycache__/*' 2>/dev/null) co
 
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test test-fast lint bench clean
 
 setup: $(BUILD_STAMP)
 
@@ -37,6 +39,14 @@ demo: setup
 
 test: setup
 	./maslam test
+
+test-fast: setup
+	./maslam test -m "not ros and not scenario"
+
+lint: $(DEPS_STAMP)
+	$(VENV)/bin/ruff check src tests tools
+	$(VENV)/bin/ruff format --check src tests tools
+	cd $(CURDIR) && $(VENV)/bin/mypy
 
 bench: setup
 	./maslam bench --out runs/bench

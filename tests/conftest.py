@@ -14,6 +14,14 @@ TOP = pathlib.Path(__file__).resolve().parent.parent
 WORLDS = TOP / "config" / "worlds"
 
 
+def pytest_collection_modifyitems(config, items):
+    """A test that takes a ROS domain needs DDS: mark it ``ros`` (``make test-fast``
+    deselects ``ros`` and ``scenario``; the modules of whole-world runs mark themselves)."""
+    for item in items:
+        if "ros_domain" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.ros)
+
+
 @pytest.fixture
 def ros_domain(monkeypatch):
     """A free ROS_DOMAIN_ID for this test, exported to the processes it starts."""

@@ -17,6 +17,8 @@ from maslam_robot.exchange import MapRequest
 from maslam_testbed.runner import InProcessPeers, TurnLoop, make_cores, run_in_process
 from maslam_testbed.world import load_world
 
+pytestmark = pytest.mark.scenario  # end-to-end runs of whole worlds
+
 
 def test_single_robot_loop_is_consistent(tmp_path):
     world = load_world(WORLDS / "loop.yaml")

@@ -10,6 +10,8 @@ from conftest import WORLDS
 from maslam_testbed.runner import build_summary, core_result, run_in_process
 from maslam_testbed.world import load_world
 
+pytestmark = pytest.mark.scenario  # end-to-end runs of whole worlds
+
 SCRIPTED = ["tiny", "loop", "courtyard_scripted", "relay", "unique_landmark"]
 
 

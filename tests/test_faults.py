@@ -24,6 +24,8 @@ from maslam_testbed.montecarlo import run_montecarlo
 from maslam_testbed.runner import run_in_process
 from maslam_testbed.world import load_world
 
+pytestmark = pytest.mark.scenario  # end-to-end runs of whole worlds
+
 TURN_TIMEOUT = 1.0
 EXCHANGE_TIMEOUT = 0.25
 

@@ -2,6 +2,7 @@
 (what `ros2 node list`, `ros2 topic list -t`, `ros2 service list -t` print), against the
 README's table."""
 
+import pytest
 import re
 import subprocess
 import time
@@ -11,6 +12,8 @@ from conftest import TOP, WORLDS
 
 from maslam_testbed.ros.launcher import executable, robot_command, write_params
 from maslam_testbed.world import load_world
+
+pytestmark = pytest.mark.scenario  # end-to-end runs of whole worlds
 
 # Names every rclpy node has; not ours to document.
 STANDARD = re.compile(

@@ -8,6 +8,8 @@ from conftest import WORLDS
 from maslam_testbed.runner import build_summary, core_result, run_in_process
 from maslam_testbed.world import load_world
 
+pytestmark = pytest.mark.scenario  # end-to-end runs of whole worlds
+
 
 def run(name, rounds=120, seed=0):
     world = load_world(WORLDS / f"{name}.yaml")

@@ -15,6 +15,8 @@ from maslam_testbed.ros.launcher import run_dds
 from maslam_testbed.recording import summarize_mcap
 from maslam_testbed.world import load_world
 
+pytestmark = pytest.mark.scenario  # end-to-end runs of whole worlds
+
 ROUNDS = 15
 
 

@@ -16,6 +16,8 @@ from maslam_testbed.cli import run_in_process_cmd
 from maslam_testbed.ros.launcher import executable, run_dds
 from maslam_testbed.world import load_world
 
+pytestmark = pytest.mark.scenario  # end-to-end runs of whole worlds
+
 ROUNDS = 40
 
 

@@ -69,7 +69,7 @@ def _build_filter(N: int, rng) -> EkfSlam:
     return ekf
 
 
-def _detections(ekf: EkfSlam, N: int, rng):
+def _detections(ekf: EkfSlam, N: int, rng) -> tuple[np.ndarray, np.ndarray]:
     """k consistent detections of random landmarks (they pass the gate)."""
     ids = rng.choice(np.arange(1, N + 1), size=K_VISIBLE, replace=False)
     zs = (

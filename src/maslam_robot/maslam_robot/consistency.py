@@ -27,7 +27,7 @@ steps; an over-confident one sits above hi.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple, cast
 
 import numpy as np
 from scipy.stats import chi2
@@ -84,7 +84,10 @@ def anees_series(
     runs = np.zeros(steps, dtype=int)
     dof = np.zeros(steps, dtype=int)
     for k in range(steps):
-        values = [r[k] for r in per_run if k < len(r) and r[k] is not None]
+        values = cast(  # the None entries are filtered out
+            List[Tuple[float, int]],
+            [r[k] for r in per_run if k < len(r) and r[k] is not None],
+        )
         runs[k] = len(values)
         dof[k] = sum(int(d) for _, d in values)
         if dof[k] > 0:

@@ -32,6 +32,7 @@ Fusion policies (parameter ``fusion``):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -55,7 +56,7 @@ class RobotConfig:
     sensor_sigma: float  # m, std of this robot's (dx, dy) noise per axis
     sensor_range: float = 6.0  # m
     robot_radius: float = 0.2  # m
-    commands: tuple = None  # ((kind, amount), ...) or None: explore
+    commands: Optional[tuple] = None  # ((kind, amount), ...) or None: explore
     repeat: bool = False
     fusion: str = "exact"
     sighting_interval: int = 10  # rounds between sightings of the same robot
@@ -63,7 +64,7 @@ class RobotConfig:
     drop_reply_probability: float = 0.0  # fault injection: a received reply is lost
     drop_seed: int = 0  # seed of the drops (with robot_id): deterministic per robot
     gate_probability: float = 0.999
-    arena_in_own: tuple = None  # (xmin, ymin, xmax, ymax) walls in the own frame
+    arena_in_own: Optional[tuple] = None  # (xmin, ymin, xmax, ymax) walls in the own frame
     explore_step: float = 1.0  # m
     safety_sigmas: float = 3.0  # collision margins in stds (the paper's tentativeMove: 1)
 
@@ -116,15 +117,17 @@ class RobotCore:
         self.on_reject = None  # callable(reason): the node logs every rejected input
         self.exchange = MapExchange(self)
         self._command_index = 0
-        self._fused = None  # cache of fused_map(); invalidate_fused() clears it
-        self._anchors = {}
+        # cache of fused_map(); invalidate_fused() clears it
+        self._fused: Optional[GaussianMap] = None
+        self._anchors: dict[int, int] = {}
         self.origin_how: dict = {}
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
         self.nis: list = []
         self.last_nis: list = []
         self.robots_in_view: list = []
-        self._before_predict = None  # pose block before the last prediction (to undo it)
+        # pose block before the last prediction (to undo it)
+        self._before_predict: Optional[tuple[np.ndarray, np.ndarray, int]] = None
         self._command_index_before = 0
         self.coverage = Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
         self.explore_options = ExploreOptions(
@@ -162,6 +165,7 @@ class RobotCore:
         """Own map fused with every held map (cached until something changes)."""
         if self._fused is None:
             self._rebuild_fused()
+        assert self._fused is not None  # _rebuild_fused() sets it on every path
         return self._fused
 
     def invalidate_fused(self) -> None:
@@ -281,6 +285,7 @@ class RobotCore:
     def _obstacles(self, M: GaussianMap):
         """Known obstacles of map M: (point, radius, half_extent) and 2x2 covariances."""
         obstacles, covs = [], []
+        assert M.shapes is not None  # __post_init__ made it an array
         for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
             if not entries.is_landmark_kind(k):
                 continue

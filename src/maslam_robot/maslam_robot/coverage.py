@@ -309,6 +309,7 @@ def deserialise_pieces(packed: PackedPieces) -> List[Piece]:
         shapely.GeometryType.POLYGON, coords.reshape(-1, 2), (ring_off, poly_off)
     )
     out: Dict[int, list] = {}
+    s: int | np.int64  # an array element in the first loop, a dict key in the second
     for s, p in zip(sources, polys):
         out.setdefault(int(s), []).append(p)
     result = []

@@ -365,7 +365,7 @@ class EkfSlam:
         R = R.reshape(POINT_DIM * k_acc, POINT_DIM * k_acc)
         nu_acc = nu[accepted].reshape(-1)
         S, _ = self._fuse(state_cols, Hs, nu_acc, R)
-        self.last_nis = [float(v) for v in d2[accepted]]
+        self.last_nis: list = [float(v) for v in d2[accepted]]
         self.last_innovation = nu_acc
         self.last_S = S
         return accepted
@@ -574,7 +574,7 @@ class EkfSlam:
         return other
 
     def _reset_diagnostics(self) -> None:
-        self.last_nis: list = []
+        self.last_nis = []
         self.last_innovation = np.zeros(0)
         self.last_S = np.zeros((0, 0))
 

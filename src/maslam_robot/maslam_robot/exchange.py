@@ -215,6 +215,7 @@ class MapExchange:
         i = M.index().get(entries.origin_id(sender))
         if i is None:
             return
+        assert reply.coverage is not None  # the one caller checked it
         try:
             pieces = deserialise_pieces(reply.coverage)
         except ValueError as exc:

@@ -46,6 +46,7 @@ again and again (data incest), and the map becomes over-confident.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -69,7 +70,8 @@ class GaussianMap:
     P: np.ndarray  # (n, n)
     ids: np.ndarray  # (m,) int64
     kinds: np.ndarray  # (m,) uint8
-    shapes: np.ndarray = field(default=None)  # (m, 3): radius, half_extent_x, half_extent_y
+    # (m, 3): radius, half_extent_x, half_extent_y; None: zeros (set by __post_init__)
+    shapes: Optional[np.ndarray] = field(default=None)
 
     def __post_init__(self):
         self.x = np.asarray(self.x, dtype=float)
@@ -101,6 +103,7 @@ class GaussianMap:
         return self.P[s, s]
 
     def copy(self) -> "GaussianMap":
+        assert self.shapes is not None  # __post_init__ made it an array
         return GaussianMap(
             self.robot_id,
             self.version,
@@ -127,6 +130,7 @@ def validate_map(M: GaussianMap, psd_tol: float = 1e-9) -> None:
         raise MapError(f"x has {M.x.size} values, {n} expected for {M.m} entries")
     if M.P.shape != (n, n):
         raise MapError(f"covariance is {M.P.shape}, ({n}, {n}) expected")
+    assert M.shapes is not None  # __post_init__ made it an array
     if M.kinds.shape != M.ids.shape or M.shapes.shape != (M.m, 3):
         raise MapError("ids, kinds and shapes lengths differ")
     if not (
@@ -253,6 +257,7 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
         U = U - W @ (factor.T @ d)
         P_U = P_U - W @ W.T
     P_U = 0.5 * (P_U + P_U.T)
+    assert M.shapes is not None  # __post_init__ made it an array
     fused = GaussianMap(
         F.robot_id,
         F.version,

@@ -212,7 +212,9 @@ def point_in_obstacle(p, obstacle: Obstacle, margin: float = 0.0) -> bool:
 # --------------------------------------------------------------------------- line of sight
 
 
-def blocking_obstacles(p_from, p_to, obstacles: Sequence[Obstacle], grow=None) -> np.ndarray:
+def blocking_obstacles(
+    p_from, p_to, obstacles: Capsules | Sequence[Obstacle], grow=None
+) -> np.ndarray:
     """Boolean mask: which obstacles block the sight line from ``p_from`` to ``p_to``."""
     p = _as_xy(p_from, "p_from")
     q = _as_xy(p_to, "p_to")
@@ -225,7 +227,11 @@ def blocking_obstacles(p_from, p_to, obstacles: Sequence[Obstacle], grow=None) -
 
 
 def line_of_sight(
-    p_from, p_to, obstacles: Sequence[Obstacle], skip: Iterable[int] = (), grow=None
+    p_from,
+    p_to,
+    obstacles: Capsules | Sequence[Obstacle],
+    skip: Iterable[int] = (),
+    grow=None,
 ) -> bool:
     """Whether ``p_to`` is visible from ``p_from`` (no obstacle blocks the segment).
 
@@ -313,7 +319,7 @@ def swept_disc_contact_distance(
     start_xy,
     direction_xy,
     disc_radius: float,
-    obstacles: Sequence[Obstacle] = (),
+    obstacles: Capsules | Sequence[Obstacle] = (),
     bounds=None,
     other_discs: Sequence = (),
 ) -> float:

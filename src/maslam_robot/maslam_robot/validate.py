@@ -152,7 +152,7 @@ def turn_round(value, last_round: int) -> int:
 
 def known_kinds(maps) -> dict:
     """{entry id: kind} over ``maps``, an iterable of ``(ids, kinds)`` pairs."""
-    out = {}
+    out: dict[int, int] = {}
     for ids, kinds in maps:
         out.update(zip(np.asarray(ids).tolist(), np.asarray(kinds).tolist()))
     return out
@@ -211,7 +211,7 @@ def detections(raw, own_id: int, reach: float, kinds: dict):
             checked.append(detection(d, own_id, reach, kinds))
         except InputError as exc:
             reasons.append(f"detection {i}: {exc}")
-    count = {}
+    count: dict[tuple[int, int], int] = {}
     for d in checked:
         count[(d.kind, d.id)] = count.get((d.kind, d.id), 0) + 1
     good = []
@@ -332,6 +332,7 @@ def gaussian_map(M, own_id: int, current_round: int) -> GaussianMap:
         raise InputError(f"map of robot {rid}: heading {float(M.x[2]):.6g} not in [-pi, pi]")
     if np.max(np.abs(M.P)) > MAX_VARIANCE:
         raise InputError(f"map of robot {rid}: a covariance element above {MAX_VARIANCE:g}")
+    assert M.shapes is not None  # checked to be an array above
     if M.m and (np.min(M.shapes[:, 0]) < 0.0 or np.max(np.abs(M.shapes)) > MAX_SIZE):
         raise InputError(f"map of robot {rid}: a negative radius or a size above {MAX_SIZE:g} m")
     return M

@@ -202,6 +202,8 @@ def visibility_polygons(
         bounds_box = (xmin, ymin, xmax, ymax)
 
     # All (origin, obstacle) pairs at once.
+    oi: np.ndarray
+    ki: np.ndarray
     oi, ki = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
     oi, ki = oi.ravel(), ki.ravel()
     o = origins[oi]

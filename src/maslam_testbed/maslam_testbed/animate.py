@@ -14,12 +14,16 @@ import math
 import pathlib
 import re
 import sys
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from maslam_robot import entries
 
 from .outputs import CHI2_2DOF_95, _ellipse_points
+
+if TYPE_CHECKING:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 GROUND_TRUTH = "/testbed/ground_truth"
 _FUSED = re.compile(r"^/robot(\d+)/fused_state$")
@@ -182,7 +186,8 @@ def animate_mcap(
         for r in robot_ids
     }
     fig.canvas.draw()
-    background = fig.canvas.copy_from_bbox(fig.bbox)
+    # matplotlib.use("Agg") above: the canvas is an Agg one
+    background = cast("FigureCanvasAgg", fig.canvas).copy_from_bbox(fig.bbox)
 
     def joined(parts):  # polylines separated by NaN rows: one artist draws them all
         if not parts:
@@ -235,12 +240,12 @@ def animate_mcap(
             a["lm"].set_data(*(np.array(lm).T if lm else ([], [])))
             a["org"].set_data(*(np.array(org).T if org else ([], [])))
         title.set_text(f"{world.name}: round {k + 1}/{len(rounds)}")
-        fig.canvas.restore_region(background)
+        cast("FigureCanvasAgg", fig.canvas).restore_region(background)
         for r in robot_ids:
             for artist in art[r].values():
                 ax.draw_artist(artist)
         fig.draw_artist(title)
-        rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+        rgb = np.asarray(cast("FigureCanvasAgg", fig.canvas).buffer_rgba())[..., :3]
         frames.append(Image.fromarray(rgb).quantize(colors=64, method=Image.Quantize.FASTOCTREE))
     plt.close(fig)
 

@@ -240,6 +240,10 @@ def main(argv=None):
     from .world import WorldError
 
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["test"] and len(argv) > 1 and argv[1] not in ("-h", "--help"):
+        # everything after `test` is pytest's (argparse's REMAINDER stops at a leading option)
+        return cmd_test(argparse.Namespace(pytest_args=argv[1:]))
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -9,6 +9,7 @@ of robot ``b``'s origin, ``start_b - start_a``; of a sighting of robot ``r`` at 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +66,7 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
             origins.append(
                 {"of": -e, "error": float(math.hypot(*err)), "nees": o_nees, "nees_dof": o_dof}
             )
-    out = {
+    out: dict[str, Any] = {
         "pose_error": {
             "xy": float(math.hypot(err_pose[0], err_pose[1])),
             "heading": float(abs(err_pose[2])),

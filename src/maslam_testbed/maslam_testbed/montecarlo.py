@@ -61,13 +61,13 @@ def run_montecarlo(
     records: dict = {}
     nis_records: dict = {rid: [] for rid in robot_ids}
     checks = {"steps": 0, "nonfinite": 0, "asymmetric": 0, "not_psd": 0}
-    final_errors = {rid: [] for rid in robot_ids}
+    final_errors: dict[int, list[dict]] = {rid: [] for rid in robot_ids}
     bar = Progress(runs, enabled=progress, label="runs")
     t0 = time.monotonic()
 
     for i in range(runs):
-        per_run = {}
-        nis_run = {rid: [] for rid in robot_ids}
+        per_run: dict[str, list] = {}
+        nis_run: dict[int, list] = {rid: [] for rid in robot_ids}
 
         def on_round(r, loop, cores):
             for rid, core in cores.items():

@@ -18,6 +18,7 @@ import os
 import pathlib
 import re
 import sys
+from typing import Any
 
 RECORDED_TYPES = (
     "maslam_msgs_py/msg/Detections",
@@ -176,7 +177,7 @@ def summarize_mcap(path) -> dict:
         summary = reader.get_summary()
         if summary is not None and summary.statistics is not None:
             counts = summary.statistics.channel_message_counts
-            out = {}
+            out: dict[str, dict[str, Any]] = {}
             for cid, ch in summary.channels.items():
                 schema = summary.schemas.get(ch.schema_id)
                 out[ch.topic] = {

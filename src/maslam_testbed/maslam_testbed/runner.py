@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field
+from typing import Optional
 
 from maslam_robot import entries
 from maslam_robot.core import RobotCore
@@ -20,6 +21,7 @@ from maslam_robot.params import config_from_params, commands_to_params
 from .true_coverage import TrueCoverage
 from .metrics import evaluate
 from .sim import Simulator
+from .world import World
 
 
 def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
@@ -46,15 +48,15 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
 
 @dataclass
 class TurnLoop:
-    world: object
+    world: World
     seed: int
-    sim: Simulator = None
+    sim: Optional[Simulator] = None  # None: a new Simulator(world, seed)
     sighting_truth: dict = field(default_factory=dict)
     lost: set = field(default_factory=set)
     turn_failures: dict = field(default_factory=dict)
     track_coverage: bool = True
     coverage_stop: float = 1.0  # stop once the true free area is covered to this fraction
-    coverage: TrueCoverage = None
+    coverage: Optional[TrueCoverage] = None
     rounds_played: int = 0
 
     def __post_init__(self):
@@ -75,6 +77,7 @@ class TurnLoop:
         )
 
     def play_round(self, round_: int, turn_fn):
+        assert self.sim is not None  # set by __post_init__
         for spec in self.world.robots:
             rid = spec.id
             detections = self.sim.detections(rid)
@@ -159,6 +162,7 @@ def core_result(core: RobotCore) -> dict:
 
 def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: dict) -> dict:
     """summary.json content from the truth and each robot's final result."""
+    assert loop.sim is not None  # set by TurnLoop.__post_init__
     robots = []
     for spec in world.robots:
         rid = spec.id

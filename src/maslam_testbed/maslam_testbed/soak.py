@@ -17,6 +17,7 @@ import inspect
 import math
 import resource
 import time
+from typing import Any
 
 import numpy as np
 
@@ -55,7 +56,7 @@ def soak(
     "peak_rss_mb_end", "state_dim" (per robot, at the end), "wall_s", ...}``.
     """
     world = load_world(world_path)
-    result = {
+    result: dict[str, Any] = {
         "world": str(world_path),
         "rounds": int(rounds),
         "seed": int(seed),

@@ -30,7 +30,7 @@ class TrueCoverage:
         self.points = pts[free]
         self.resolution = resolution
         self.seen = {int(r): np.zeros(len(self.points), bool) for r in robot_ids}
-        self.series = []  # per round: {"round", "world", "own": {rid: fraction}}
+        self.series: list[dict] = []  # per round: {"round", "world", "own": {rid: fraction}}
 
     def add_view(self, robot_id: int, polygon) -> None:
         if polygon.is_empty:

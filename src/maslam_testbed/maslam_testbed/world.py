@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Optional, cast
 
 import numpy as np
 import shapely
@@ -289,7 +289,7 @@ class WorldFileReader:
         robot_radius = self.number(top["robot_radius"], "robot_radius", positive=True)
 
         landmarks = []
-        seen = {}
+        seen: dict[int, int] = {}
         for i, raw in enumerate(self.sequence(top["landmarks"], "landmarks")):
             landmark = self.landmark(raw, f"landmarks[{i}]", bounds)
             if landmark.id in seen:
@@ -303,7 +303,7 @@ class WorldFileReader:
         robots_raw = self.sequence(top["robots"], "robots")
         if not robots_raw:
             self.fail("robots", "must list at least one robot")
-        robots = []
+        robots: list[RobotSpec] = []
         seen = {}
         for i, raw in enumerate(robots_raw):
             field = f"robots[{i}]"
@@ -348,12 +348,12 @@ class WorldFileReader:
         rng = (
             self.number(raw["range"], f"{field}.range", positive=True)
             if "range" in raw
-            else default.range
+            else cast(SensorNoise, default).range  # "range" is required when no default
         )
         sigma = (
             self.number(raw["sigma"], f"{field}.sigma", positive=True)
             if "sigma" in raw
-            else default.sigma
+            else cast(SensorNoise, default).sigma  # "sigma" is required when no default
         )
         return SensorNoise(range=rng, sigma=sigma)
 

@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+from typing import Any
 
 import yaml
 
@@ -131,7 +132,7 @@ class RecorderProcess:
 
     def __init__(self, exe: str, output, robot_ids, params_dir, log_path):
         self.log_path = log_path
-        params = {"output": str(pathlib.Path(output).resolve())}
+        params: dict[str, Any] = {"output": str(pathlib.Path(output).resolve())}
         if robot_ids:
             params["expected_robots"] = [int(r) for r in robot_ids]
         pfile = pathlib.Path(params_dir) / "recorder.yaml"
@@ -144,12 +145,13 @@ class RecorderProcess:
                 stdout=subprocess.PIPE,
                 stderr=log,
             )
-        self.lines = set()
+        self.lines: set[str] = set()
         self._buf = b""
 
     def wait_for(self, lines, timeout: float) -> bool:
         """Read its stdout until every one of ``lines`` was printed (True) or the timeout
         or its exit (False)."""
+        assert self.proc.stdout is not None  # started with stdout=PIPE
         want = set(lines)
         deadline = time.monotonic() + timeout
         with selectors.DefaultSelector() as sel:
@@ -174,6 +176,7 @@ class RecorderProcess:
     def stop(self, timeout: float = 15.0) -> int:
         """SIGINT it and wait until it has finalised its file; its exit status."""
         code = stop_processes({"recorder": self.proc}, timeout)["recorder"]
+        assert self.proc.stdout is not None  # started with stdout=PIPE
         self.proc.stdout.close()
         return code
 
