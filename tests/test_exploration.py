@@ -43,8 +43,19 @@ def test_exploring_robots_cover_the_courtyard_without_collisions(courtyard):
             loop,
             {rid: core_result(c) for rid, c in cores.items()},
         )
-        assert s["rounds"] == loop.rounds_played and s["world_coverage"] >= 0.9
+        assert s["world_coverage"] >= 0.9
+        # rounds, counted independently of the runner's counter: one true pose per
+        # applied command (start + one per round, as no turn fails), one coverage point
+        # per round; and the run stopped in the first round that reached 90 %
+        series = s["coverage_series"]
+        assert [p["round"] for p in series] == list(range(s["rounds"]))
+        for rid in loop.sim.robot_ids:
+            assert len(loop.sim.path(rid)) == s["rounds"] + 1, (seed, rid)
+        assert series[-1]["world"] >= 0.9 > series[-2]["world"], (seed, series[-2:])
         for r in s["robots"]:
+            # clean run
+            assert r["collisions"] == 0 and r["rejected"] == 0 and r["turn_failures"] == 0
+            assert r["exchanges"]["timeouts"] == 0 and not r["lost"]
             # own <= fused <= everything; fused includes what the others saw and shared
             assert (
                 0 < r["coverage"]["own"] <= r["coverage"]["fused"] <= s["world_coverage"] + 1e-12

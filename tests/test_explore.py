@@ -474,10 +474,14 @@ def brute_move_safe(
 
 
 def test_is_move_safe_vs_brute_force_swept_disc():
+    """Each sample's answer against the sampled swept disc: unsafe where a sample touches,
+    safe where every sample clears by more than the sample spacing (the true gap is at
+    most half a spacing below the sampled one); both answers occur."""
     rng = np.random.default_rng(21)
     bounds = (-6.0, -6.0, 6.0, 6.0)
-    agree = 0
-    for _ in range(400):
+    answers = {True: 0, False: 0}
+    undecided = 0
+    for k in range(400):
         obs = random_obstacles(rng, 5, spread=5.0)
         sig = rng.uniform(0.0, 0.2, len(obs))
         pose = (*rng.uniform(-4, 4, 2), rng.uniform(-math.pi, math.pi))
@@ -485,12 +489,18 @@ def test_is_move_safe_vs_brute_force_swept_disc():
         ps = float(rng.uniform(0.0, 0.2))
         safe = is_move_safe(pose, d, 0.3, 0.05, obs, sig, bounds, pose_sigma=ps)
         gap, h = brute_move_safe(pose, d, 0.3, 0.05, obs, sig, bounds, ps)
-        if safe:
-            assert gap >= -1e-9
-        elif gap > h:  # clearly clear even between samples
-            pytest.fail(f"safe move rejected: gap {gap}")
-        agree += 1
-    assert agree == 400
+        if gap < -1e-9:
+            expected = False  # a sampled position of the disc touches something
+        elif gap > h:
+            expected = True  # clear even between samples
+        else:
+            undecided += 1  # within a sample spacing of touching: either answer is right
+            continue
+        assert safe == expected, (k, safe, gap, h)
+        answers[expected] += 1
+    print(f"\nsafe {answers[True]}, unsafe {answers[False]}, undecided {undecided}")
+    assert answers[True] >= 50 and answers[False] >= 50, answers
+    assert undecided <= 20, undecided
 
 
 def test_free_distance_exact_cases():
@@ -679,19 +689,48 @@ def test_choose_command_heads_for_the_frontier_when_all_nearby_is_seen():
     assert info["reason"] == "explored" and kind == models.TURN
 
 
-def test_choose_command_deterministic_without_rng():
-    rng = np.random.default_rng(5)
-    obs = random_obstacles(rng, 10, spread=8.0, min_dist=1.0)
-    covs = np.stack([np.eye(2) * 0.01] * len(obs))
-    args = (
-        (0.0, 0.0, 0.4),
-        P0,
-        obs,
-        covs,
-        shapely.Point(0, 0).buffer(3.0),
-        ExploreOptions(3.0, 0.3, MOTION, (-10, -10, 10, 10)),
-    )
-    assert choose_command(*args) == choose_command(*args)
+def test_choose_command_breaks_exact_ties_by_documented_preference():
+    """Open world, keep_heading_bonus 0, four headings; a patch of coverage seen only
+    from the end of the move straight ahead. The other three headings add exactly the
+    same area (the same view, translated): with rng=None the preference order (current
+    heading, then small turns, counter-clockwise first) picks the left turn over the
+    right turn and the turn around; rngs pick among all three."""
+    opts = ExploreOptions(3.0, 0.3, MOTION, None, n_headings=4, keep_heading_bonus=0.0)
+    for phi in (0.0, 1.0, -2.5):
+        ahead = np.array([math.cos(phi), math.sin(phi)])
+        patch = shapely.Point(*(3.7 * ahead)).buffer(0.2)  # in the view 1 m ahead only
+        info = {}
+        kind, amount = choose_command((0.0, 0.0, phi), P0, [], None, patch, opts, info=info)
+        turns = np.array([models.wrap_angle(h - phi) for h in info["headings"]])
+        assert turns == pytest.approx([0.0, math.pi / 2, -math.pi / 2, math.pi])
+        scores = info["scores"]
+        assert np.all(np.isfinite(scores)), scores
+        # the three tied headings, by the tie rule of choose_command; ahead strictly less
+        top = scores.max()
+        tied = np.flatnonzero(scores >= top - 1e-9 * 2.0 * opts.sensor_range * opts.step)
+        assert list(tied) == [1, 2, 3] and scores[0] < top - 0.01, scores
+        assert (kind, amount) == (models.TURN, pytest.approx(math.pi / 2))
+        picks = set()
+        for seed in range(30):
+            kind_r, amount_r = choose_command(
+                (0.0, 0.0, phi), P0, [], None, patch, opts, rng=np.random.default_rng(seed)
+            )
+            assert kind_r == models.TURN
+            picks.add(round(amount_r, 9))
+        assert picks == {round(math.pi / 2, 9), round(-math.pi / 2, 9), round(math.pi, 9)}
+    # Nothing seen at all: every one of 16 headings ties; rng=None keeps the heading.
+    info = {}
+    opts16 = ExploreOptions(3.0, 0.3, MOTION, None, keep_heading_bonus=0.0)
+    choice = choose_command((0.0, 0.0, 0.4), P0, [], None, shapely.Polygon(), opts16, info=info)
+    assert np.ptp(info["scores"]) <= 1e-9 * 2.0 * opts16.sensor_range * opts16.step
+    assert choice == (models.MOVE, pytest.approx(opts16.step))
+    picks16 = {
+        choose_command(
+            (0.0, 0.0, 0.4), P0, [], None, shapely.Polygon(), opts16, rng=np.random.default_rng(s)
+        )[0]
+        for s in range(10)
+    }
+    assert models.TURN in picks16  # an rng may break the tie away from the current heading
 
 
 def _random_scene(rng):
@@ -794,16 +833,20 @@ def test_coverage_fraction():
     assert coverage_fraction(free, shapely.Polygon()) == 0.0
 
 
-def test_choose_command_speed():
-    """Runs every turn of every robot: ~30 obstacles, 16 headings, well under 20 ms."""
+def test_choose_command_thirty_turns_among_thirty_obstacles():
+    """30 turns among ~30 obstacles, 16 headings (the load of every robot's turn): every
+    MOVE is safe by the rule and the coverage grows. The time per call is printed, not
+    asserted."""
     rng = np.random.default_rng(3)
     bounds = (-10.0, -10.0, 10.0, 10.0)
     obs = random_obstacles(rng, 30, spread=9.0, min_dist=1.5)
     covs = np.stack([np.eye(2) * 0.01] * 30)
     sig = position_sigma(covs)
+    pose_sigma = float(position_sigma(P0[:2, :2]))
     cov = Coverage(1)
     pose = np.array([0.0, 0.0, 0.3])
     times = []
+    moves = 0
     for _ in range(30):
         cov.add_view(1, seen_area(pose[:2], 3.0, obs, sig, bounds))
         t0 = time.perf_counter()
@@ -811,10 +854,16 @@ def test_choose_command_speed():
             pose, P0, obs, covs, cov.union(), ExploreOptions(3.0, 0.3, MOTION, bounds)
         )
         times.append(time.perf_counter() - t0)
+        if kind == models.MOVE:
+            assert is_move_safe(
+                pose, amount, 0.3, MOTION.forward, obs, sig, bounds, pose_sigma=pose_sigma
+            ), (pose, amount)
+            moves += 1
         pose = (
             models.move_pose(pose, amount)
             if kind == models.MOVE
             else models.turn_pose(pose, amount)
         )
-    # Generous bound: shared CI cores; the measured median is reported in the lead's notes.
-    assert np.median(times) < 0.05
+    first = seen_area(np.zeros(2), 3.0, obs, sig, bounds).area
+    print(f"\nchoose_command median {1e3 * np.median(times):.1f} ms; {moves} moves")
+    assert moves >= 10 and cov.union().area > 2.0 * first

@@ -16,6 +16,9 @@ def run(name, rounds=120, seed=0):
     loop, cores = run_in_process(world, seed, rounds)
     results = {rid: core_result(c) for rid, c in cores.items()}
     s = build_summary(world, seed, rounds, "in-process", 0.0, loop, results)
+    for r in s["robots"]:  # a clean run
+        assert r["collisions"] == 0 and r["rejected"] == 0, (name, seed, r)
+        assert r["exchanges"]["timeouts"] == 0 and r["turn_failures"] == 0, (name, seed, r)
     return {r["id"]: {o["of"]: o for o in r["origins"]} for r in s["robots"]}
 
 

@@ -574,7 +574,18 @@ def test_courtyard_scripted_pairs_meet_early():
             for other in robots:
                 first.setdefault(frozenset((rid, other)), step)
     assert set(first) == {frozenset(p) for p in [(1, 2), (1, 3), (2, 3)]}
-    assert max(first.values()) < 50
+    # The world exists for consistency after contact: every pair must have met within
+    # the first half of these 50 rounds (measured: steps 12, 19, 20).
+    assert max(first.values()) <= 25
+    # ... and at a step where the truth puts them within sensor range of each other
+    # (an independent check of the detection: true positions, not the sensor model).
+    world = load_world(WORLDS / "courtyard_scripted.yaml")
+    for pair, step in first.items():
+        a, b = sorted(pair)
+        # the log is taken after every robot moved in that step: poses step + 1
+        pa, pb = (np.asarray(sim.path(r)[step + 1][:2]) for r in (a, b))
+        reach = max(world.robot_by_id(r).sensor.range for r in (a, b))
+        assert np.linalg.norm(pa - pb) <= reach
 
 
 def test_relay_world_meets_in_order_and_never_links_1_and_3():
