@@ -11,17 +11,27 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Optional, Protocol, Sequence
 
 from maslam_robot import entries
 from maslam_robot.core import RobotCore
-from maslam_robot.models import NONE
+from maslam_robot.models import NONE, Detection
 from maslam_robot.params import config_from_params, commands_to_params
 
 from .true_coverage import TrueCoverage
 from .metrics import evaluate
 from .sim import Simulator
 from .world import World
+
+
+class TurnFunction(Protocol):
+    """How the loop hands a robot its turn: a direct call in-process, a TakeTurn service
+    call over DDS. Returns the motion command ``(kind, amount)``, or None when the robot
+    did not answer (a missed turn)."""
+
+    def __call__(
+        self, rid: int, round_: int, detections: Sequence[Detection], neighbours: Sequence[int]
+    ) -> Optional[tuple[int, float]]: ...
 
 
 def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
@@ -76,7 +86,7 @@ class TurnLoop:
             and self.coverage.world_fraction() >= self.coverage_stop
         )
 
-    def play_round(self, round_: int, turn_fn):
+    def play_round(self, round_: int, turn_fn: TurnFunction) -> None:
         assert self.sim is not None  # set by __post_init__
         for spec in self.world.robots:
             rid = spec.id
