@@ -25,6 +25,21 @@ NOISE = models.MotionNoise(forward=0.05, turn=0.03)
 
 
 # ----------------------------------------------------------------- dense reference
+def displacement_moments(phi, s2, f, s_f):
+    """Moments of the displacement f (1 + e) (cos, sin)(phi + d), e ~ N(0, s_f^2),
+    d ~ N(0, s2), by Gauss-Hermite quadrature (independent of models.move_moments'
+    closed form): the mean, the Jacobian column for the heading (Stein's lemma:
+    Cov(state, displacement) = Cov(state, d) E[d displacement / d phi]) and the noise
+    part Q (the displacement's covariance minus what the heading explains)."""
+    t, wq = np.polynomial.hermite_e.hermegauss(60)
+    wq = wq / wq.sum()
+    W = np.stack([np.cos(phi + math.sqrt(s2) * t), np.sin(phi + math.sqrt(s2) * t)])
+    mean_w = W @ wq
+    cov_w = (W * wq) @ W.T * (1 + s_f**2) - np.outer(mean_w, mean_w)
+    deriv = f * (np.stack([-W[1], W[0]]) @ wq)
+    return f * mean_w, deriv, f * f * cov_w - s2 * np.outer(deriv, deriv)
+
+
 class DenseEkf:
     """Textbook dense EKF-SLAM with the same model, written without the filter's code."""
 
@@ -35,14 +50,13 @@ class DenseEkf:
         self.s_f, self.s_t = s_f, s_t
 
     def move(self, f):
-        n, phi = self.x.size, self.x[2]
+        n = self.x.size
+        mean, deriv, Q2 = displacement_moments(self.x[2], self.P[2, 2], f, self.s_f)
         A = np.eye(n)
-        A[0, 2], A[1, 2] = -f * math.sin(phi), f * math.cos(phi)
+        A[0:2, 2] = deriv
         Q = np.zeros((n, n))
-        u = np.array([math.cos(phi), math.sin(phi)])
-        Q[:2, :2] = (self.s_f * f) ** 2 * np.outer(u, u)
-        self.x[0] += f * math.cos(phi)
-        self.x[1] += f * math.sin(phi)
+        Q[:2, :2] = Q2
+        self.x[:2] += mean
         self.P = A @ self.P @ A.T + Q
 
     def turn(self, theta):
@@ -166,13 +180,12 @@ def test_prediction_against_dense():
     for step in range(10):
         if step % 2:
             f = rng.uniform(0, 2)
-            phi = ref_x[2]
+            mean, deriv, Q2 = displacement_moments(ref_x[2], ref_P[2, 2], f, NOISE.forward)
             A = np.eye(n)
-            A[0, 2], A[1, 2] = -f * math.sin(phi), f * math.cos(phi)
-            u = np.array([math.cos(phi), math.sin(phi)])
+            A[0:2, 2] = deriv
             Q = np.zeros((n, n))
-            Q[:2, :2] = (NOISE.forward * f) ** 2 * np.outer(u, u)
-            ref_x[:2] += f * u
+            Q[:2, :2] = Q2
+            ref_x[:2] += mean
             ref_P = A @ ref_P @ A.T + Q
             ekf.predict_move(f)
         else:

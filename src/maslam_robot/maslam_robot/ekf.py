@@ -24,11 +24,13 @@ origin entry keeps zero variance for ever: it *is* the map frame.
 
 Motion (commands of models.py: either MOVE f or TURN theta, never both)
 
-    x_r <- move_pose(x_r, f)  = (x + f cos phi, y + f sin phi, phi)
+    x_r <- move_pose(x_r, g)  = (x + g cos phi, y + g sin phi, phi),  g = f exp(-P_phiphi / 2)
     x_r <- turn_pose(x_r, th) = (x, y, wrap(phi + th))
     P   <- A P A^T + Q,  A = I except the 3x3 pose block
                          (models.move_jacobian at the prior heading; identity for a turn)
-                         Q = MotionNoise.Q_move(prior heading, f) or Q_turn(th)
+                         Q = Q_turn(th), or for a move the exact moments for a Gaussian
+                         heading (models.move_moments: the mean and A use the distance
+                         f exp(-P_phiphi / 2), Q includes the distance x heading term)
 
 Only the pose rows and columns of P change, so a prediction is O(n).
 
@@ -285,11 +287,19 @@ class EkfSlam:
             raise ValueError(f"unknown motion command {command}")
 
     def predict_move(self, distance: float) -> None:
-        """Drive ``distance`` along the heading: nonlinear mean, linearised P, O(n)."""
+        """Drive ``distance`` along the heading: exact moments for a Gaussian heading, O(n)."""
+        self.predict_travel(*self.motion_noise.move_distance_moments(distance))
+
+    def predict_travel(self, distance_mean: float, distance_second_moment: float) -> None:
+        """Move along the heading by a random distance independent of the state (mean,
+        second moment; m, m^2): :func:`models.move_moments`. Only the pose rows/cols
+        change, O(n)."""
         phi_prior = float(self.x[2])
-        A = models.move_jacobian(phi_prior, distance)
-        Q = self.motion_noise.Q_move(phi_prior, distance)
-        self.x[:POSE_DIM] = models.move_pose(self.x[:POSE_DIM], distance)
+        g, Q = models.move_moments(
+            phi_prior, distance_mean, distance_second_moment, float(self.P[2, 2])
+        )
+        A = models.move_jacobian(phi_prior, g)
+        self.x[:POSE_DIM] = models.move_pose(self.x[:POSE_DIM], g)
         P = self.P
         # Only the pose rows/cols change: P[:3,:] <- A P[:3,:]; the pose block gets A P_rr A^T + Q.
         rows = A @ P[:POSE_DIM, :]

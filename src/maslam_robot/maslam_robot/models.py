@@ -11,9 +11,29 @@ Notation (paper sections 3.1, 3.2, errata in shared/notes/paper-notes.md):
 - Motion noise is proportional to the commanded amount:
   actual distance ``f (1 + e_f)``, ``e_f ~ N(0, s_f^2)``;
   actual turn ``theta (1 + e_t)``, ``e_t ~ N(0, s_t^2)``.
-  Hence, linearised at the estimated heading, the pose noise of a move is rank one
-  along the heading, ``Q_move = (s_f f)^2 u u^T`` with ``u = (cos phi, sin phi, 0)``,
-  and that of a turn is ``Q_turn = diag(0, 0, (s_t theta)^2)``.
+  Linearised at the estimated heading, the pose noise of a move would be rank one
+  along the heading, ``Q_move = (s_f f)^2 u u^T`` with ``u = (cos phi, sin phi, 0)``;
+  that of a turn is ``Q_turn = diag(0, 0, (s_t theta)^2)`` (exact: a turn is linear).
+- The filter predicts a move with its *exact* first two moments for a Gaussian heading
+  (:func:`move_moments`), not the linearisation: the linearisation drops the product
+  of the distance error and the heading error, so after a large turn it claims a
+  zero-variance direction of (lateral position, heading) that the truth leaves. With
+  ``Phi = phi + d``, ``d ~ N(0, s^2)`` (the filter's heading variance), a travelled
+  distance ``D`` independent of it (mean ``mu``, second moment ``m2``; for a command,
+  ``mu = f``, ``m2 = f^2 (1 + s_f^2)``) and ``c = exp(-s^2 / 2)``:
+
+      E[D (cos Phi, sin Phi)]       = mu c (cos phi, sin phi)
+      Cov(z, D (cos Phi, sin Phi))  = Cov(z, d) mu c (-sin phi, cos phi)   (Stein's lemma,
+                                      any z jointly Gaussian with the heading)
+      Cov(D (cos Phi, sin Phi))     = m2 E[w w^T] - mu^2 c^2 w0 w0^T,
+          E[cos^2] = (1 + c^4 cos 2phi) / 2, E[sin^2] = (1 - c^4 cos 2phi) / 2,
+          E[cos sin] = c^4 sin(2phi) / 2,  w0 = (cos phi, sin phi).
+
+  So the prediction is the usual one with the distance ``g = mu c`` (mean and
+  Jacobian) and the noise ``Q = Cov(D w) - s^2 j j^T``, ``j = g (-sin phi, cos phi)``
+  (the part of the displacement uncorrelated with the state). For small ``s`` the
+  lateral variance is ``(f^2 + (s_f f)^2) s^2``: the linearised ``f^2 s^2`` plus the
+  product term ``(s_f f)^2 s^2``. With ``s = 0`` it is exactly ``Q_move``.
 - Sensor: an object at ``p_o`` seen from a robot at ``p_r`` gives
   ``z = p_o - p_r + v``, ``v ~ N(0, sigma^2 I_2)``, in world-aligned axes.
 """
@@ -64,6 +84,12 @@ class MotionNoise:
         u = np.array([math.cos(heading), math.sin(heading), 0.0])
         return (self.forward * distance) ** 2 * np.outer(u, u)
 
+    def move_distance_moments(self, distance: float) -> tuple[float, float]:
+        """Mean and second moment of the distance travelled for a commanded ``distance``:
+        ``f`` and ``f^2 (1 + s_f^2)``."""
+        f = float(distance)
+        return f, f * f * (1.0 + self.forward**2)
+
     def Q_turn(self, angle: float) -> np.ndarray:
         """3x3 pose noise of a turn by ``angle``."""
         Q = np.zeros((3, 3))
@@ -81,6 +107,31 @@ def turn_pose(pose, angle: float) -> np.ndarray:
     """Motion model of a turn: (x, y, wrap(phi + theta))."""
     x, y, phi = pose
     return np.array([x, y, wrap_angle(phi + angle)])
+
+
+def move_moments(
+    heading: float, distance_mean: float, distance_second_moment: float, heading_var: float
+) -> tuple[float, np.ndarray]:
+    """Exact moments of a move for a Gaussian heading (see the module docstring).
+
+    Returns ``(g, Q)``: the mean displacement is ``g (cos phi, sin phi)``, the pose rows
+    of the predicted covariance are ``A(g) P`` with ``A`` = :func:`move_jacobian` at the
+    distance ``g``, and the pose block gains the 3x3 ``Q`` (zero heading row/column).
+    ``distance_mean``, ``distance_second_moment``: of the travelled distance, m, m^2.
+    """
+    s2 = max(float(heading_var), 0.0)
+    c = math.exp(-0.5 * s2)
+    c4 = c**4
+    g = float(distance_mean) * c
+    cos_p, sin_p = math.cos(heading), math.sin(heading)
+    cos2, sin2 = math.cos(2.0 * heading), math.sin(2.0 * heading)
+    m2 = float(distance_second_moment)
+    mu2c2 = float(distance_mean) ** 2 * c * c
+    Q = np.zeros((3, 3))
+    Q[0, 0] = m2 * 0.5 * (1.0 + c4 * cos2) - mu2c2 * cos_p * cos_p - s2 * g * g * sin_p * sin_p
+    Q[1, 1] = m2 * 0.5 * (1.0 - c4 * cos2) - mu2c2 * sin_p * sin_p - s2 * g * g * cos_p * cos_p
+    Q[0, 1] = Q[1, 0] = m2 * 0.5 * c4 * sin2 - mu2c2 * cos_p * sin_p + s2 * g * g * sin_p * cos_p
+    return g, Q
 
 
 def move_jacobian(heading: float, distance: float) -> np.ndarray:
