@@ -1,8 +1,9 @@
 """CI-sized Monte Carlo consistency runs (bounds computed for the number of runs used).
 
 Single robot (loop world): the EKF's pose and landmark ANEES stay inside the chi-square
-bounds. Two robots (tiny world): the default fusion is never over-confident, the paper's
-naive fusion is (so this test can fail), and sharing lowers the error of landmarks both
+bounds. Two robots (tiny world): the default fusion's map and origin ANEES stay inside
+them (never over-confident, nor under-confident), the paper's naive fusion is
+over-confident (so this test can fail), and sharing lowers the error of landmarks both
 robots saw."""
 
 import copy
@@ -39,7 +40,7 @@ def tiny():
     return load_world(WORLDS / "tiny.yaml")
 
 
-def test_exact_fusion_never_over_confident_naive_is(tiny, tmp_path):
+def test_exact_fusion_consistent_naive_over_confident(tiny, tmp_path):
     exact = run_montecarlo(
         tiny, runs=10, rounds=80, seed=7, out=tmp_path / "e", progress=False, plot=False
     )
@@ -55,8 +56,14 @@ def test_exact_fusion_never_over_confident_naive_is(tiny, tmp_path):
     )
     for rid, other in ((1, 2), (2, 1)):
         for key in (f"robot{rid}/map", f"robot{rid}/origin{other}"):
-            assert exact["summary"][key]["steps"] > 50
-            assert exact["summary"][key]["fraction_not_over"] >= 0.9, (key, exact["summary"][key])
+            s = exact["summary"][key]
+            assert s["steps"] > 50
+            assert s["fraction_not_over"] >= 0.9, (key, s)
+            # Two-sided: ANEES inside the 95 % chi-square bounds, neither over- nor
+            # under-confident (a fused covariance inflated 1.5x passes the check above,
+            # with the map ANEES below the lower bound at every step). Measured: 1.0 for
+            # all four series (seed 7).
+            assert s["fraction_inside"] >= 0.85, (key, s)
             assert naive["summary"][key]["fraction_not_over"] < 0.5, (key, naive["summary"][key])
 
 
@@ -86,8 +93,8 @@ def test_same_reply_twice_changes_nothing(tiny):
     peers = InProcessPeers(cores)
     loop = TurnLoop(tiny, 0)
 
-    def turn(rid, r, d, n):
-        return cores[rid].take_turn(r, d, n, peers)
+    def turn(rid, r, d, n, bumped=False):  # the runner's TurnFunction
+        return cores[rid].take_turn(r, d, n, peers, previous_bumped=bumped)
 
     for r in range(40):
         loop.play_round(r, turn)

@@ -5,11 +5,16 @@ differ by the translation t_b = O_b^a. The GLS solution over all maps, with no p
 the translations, is the exact fused estimate; :func:`fusion.fuse` must equal it.
 """
 
+import copy
+
 import numpy as np
 import pytest
 
 from maslam_robot import entries
+from maslam_robot.core import RobotConfig, RobotCore
+from maslam_robot.exchange import MapReply
 from maslam_robot.fusion import GaussianMap, MapError, fuse, fuse_all, how_learned, validate_map
+from maslam_robot.models import MotionNoise
 
 
 def random_spd(rng, n, scale=0.05):
@@ -191,7 +196,7 @@ def test_fused_estimate_is_consistent_monte_carlo():
     assert 0.93 < mean < 1.07, mean
 
 
-def test_naive_double_fusion_is_over_confident_and_exact_replace_is_idempotent():
+def test_naive_double_fusion_is_over_confident():
     rng = np.random.default_rng(5)
     sid = entries.sighting_id(2, 1, 1)
     pts, kinds = sighting_scene(rng, 5, sid)
@@ -202,11 +207,88 @@ def test_naive_double_fusion_is_over_confident_and_exact_replace_is_idempotent()
     i = once.index()[2]
     s = slice(3 + 2 * i, 5 + 2 * i)
     assert np.trace(twice.P[s, s]) < 0.95 * np.trace(once.P[s, s])
-    # exact policy: the fused map is a function of the held copies, so a repeat is a no-op
-    f1, _ = fuse_all(Ma, [Mb])
-    f2, _ = fuse_all(Ma, [Mb.copy()])
-    np.testing.assert_allclose(f1.x, f2.x, atol=1e-12)
-    np.testing.assert_allclose(f1.P, f2.P, atol=1e-12)
+
+
+def test_core_keeps_only_the_newest_map_of_each_robot():
+    """RobotCore (policy exact) holds one copy of robot b's map, the newest (a higher
+    version, or the same version with more entries), and fuses that copy alone.
+
+    What each check catches: an older reply taken in (last one wins, or more entries
+    beating a lower version); a newer one ignored, or added to the held one instead of
+    replacing it (its points counted twice: the GLS of own + newer differs); a stale
+    fused map (the cache not invalidated); a repeated reply fused again."""
+    rng = np.random.default_rng(7)
+    sid = entries.sighting_id(2, 3, 1)  # robot 1 saw robot 2 in round 3: the anchor
+    pts, kinds = sighting_scene(rng, 8, sid)
+    start_a, start_b = np.array([0.0, 0.0]), np.array([12.0, 4.0])
+    Ma, _ = make_map(rng, 1, start_a, [2, 2, 0.3], {e: pts[e] for e in [1, 2, 3, sid]}, kinds)
+
+    def b_map(version, lids):
+        M, _ = make_map(rng, 2, start_b, [9, 9, -0.5], {e: pts[e] for e in lids + [sid]}, kinds)
+        M.version = version
+        return M
+
+    held_first = b_map(10, [3, 4, 5])
+    older = b_map(5, [3, 4, 5, 6, 7])  # lower version, yet more entries: still older
+    newer = b_map(15, [3, 4, 5, 6])
+    same_fewer = b_map(15, [3, 4])  # the newer one's version, fewer entries: ignored
+    same_more = b_map(15, [3, 4, 5, 6, 7, 8])  # the newer one's version, more: replaces
+
+    a = RobotCore(RobotConfig(1, 0.0, MotionNoise(0.05, 0.02), sensor_sigma=0.05))
+    a.ekf.set_state(Ma.x, Ma.P, Ma.ids, Ma.kinds)
+    a.round, a.neighbours = 20, (2,)
+    own = a.own_map()
+
+    def receive(M):
+        a.receive(2, MapReply(True, "", [M.copy()]))
+        assert a.stats.rejected == 0, a.stats.rejected_reasons
+        return a.held[2].map, a.fused_map()
+
+    def assert_fused_from(fused, M):
+        """fused == GLS over own map and M alone."""
+        ids = [e for e in own.ids.tolist() if e != entries.origin_id(1)]
+        order = ids + [e for e in M.ids.tolist() if e not in ids]
+        ref_x, ref_P, col = gls_reference([(own, start_a), (M, start_b)], order)
+        assert sorted(fused.ids.tolist()) == sorted(order + [entries.origin_id(1)])
+        compare(fused, ref_x, ref_P, col)
+
+    def assert_same(a_map, b_map_):
+        for name in ("x", "P", "ids", "kinds", "shapes"):
+            np.testing.assert_array_equal(getattr(a_map, name), getattr(b_map_, name))
+        assert a_map.version == b_map_.version
+
+    def snapshot():
+        return a.held[2].map.copy(), a.fused_map().copy()
+
+    held, fused = receive(held_first)
+    assert_same(held, held_first)
+    assert_fused_from(fused, held_first)
+    before = snapshot()
+
+    held, fused = receive(older)  # ignored: held and fused map unchanged, bit for bit
+    assert_same(held, before[0])
+    assert_same(fused, before[1])
+
+    held, fused = receive(newer)  # replaces: the fused map is built from it alone
+    assert_same(held, newer)
+    assert_fused_from(fused, newer)
+    with pytest.raises(AssertionError):  # (the check tells the two apart)
+        assert_fused_from(fused, held_first)
+
+    reply = MapReply(True, "", [newer.copy()])
+    before = snapshot()
+    for _ in range(2):  # the same reply again, twice: nothing changes
+        a.receive(2, copy.deepcopy(reply))
+        assert_same(a.held[2].map, before[0])
+        assert_same(a.fused_map(), before[1])
+
+    held, fused = receive(same_fewer)
+    assert_same(held, before[0])
+    assert_same(fused, before[1])
+    held, fused = receive(same_more)
+    assert_same(held, same_more)
+    assert_fused_from(fused, same_more)
+    assert sorted(a.held) == [2] and a.stats.rejected == 0
 
 
 def test_validate_map_rejects_bad_maps():

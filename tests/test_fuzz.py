@@ -12,7 +12,8 @@ few hundred through a real ``slam_robot`` node on an rclpy executor. The propert
   exactly the state of the same input without them, plus one rejection per bad part;
 - afterwards the robot still serves: a valid request gets a valid answer.
 
-The counts (inputs tried, refused) are printed and written to runs/fuzz/counts.json.
+The counts (inputs tried, refused) are printed and written to runs/fuzz/counts.json;
+they repeat exactly from run to run and are checked (EXPECTED_COUNTS, scale 1).
 """
 
 import copy
@@ -20,6 +21,7 @@ import json
 import math
 import os
 import pickle
+import re
 import threading
 import types
 from collections import Counter
@@ -58,6 +60,26 @@ FUZZ = dict(
 
 
 @pytest.fixture(scope="module", autouse=True)
+def strategies_alone():
+    """Fuzz from the strategies alone. Hypothesis also draws (about 1 draw in 20) from the
+    literals of every local module imported so far (maslam_robot, maslam_testbed, ...):
+    the examples, and so the counts, would depend on which test files the session
+    collected (``pytest tests/`` imports more modules than ``pytest tests/test_fuzz.py``)
+    and on any literal edited anywhere in src/. (Private API: if it is gone, the counts
+    show it.)"""
+    from hypothesis.internal.conjecture import providers
+
+    patch = pytest.MonkeyPatch()
+    if hasattr(providers, "_get_local_constants") and hasattr(providers, "CONSTANTS_CACHE"):
+        patch.setattr(providers, "_get_local_constants", providers.Constants)  # empty
+        providers.CONSTANTS_CACHE.cache.clear()  # what was computed with local literals
+    yield
+    patch.undo()
+    if hasattr(providers, "CONSTANTS_CACHE"):
+        providers.CONSTANTS_CACHE.cache.clear()
+
+
+@pytest.fixture(scope="module", autouse=True)
 def report_counts():
     yield
     out = TOP / "runs" / "fuzz"
@@ -67,6 +89,78 @@ def report_counts():
     data["total/rejected"] = sum(v for k, v in COUNTS.items() if k.endswith("/rejected"))
     (out / "counts.json").write_text(json.dumps(data, indent=1))
     print("\nfuzz counts:", json.dumps(data, indent=1))
+
+
+# What each fuzz test counts at MASLAM_FUZZ_SCALE=1. They repeat exactly from run to run
+# (any PYTHONHASHSEED, any set of test files collected): derandomize=True seeds each test
+# from its source, and nothing else may steer the draws (a set of strings iterates in
+# hash-seed order, so draws from one are sorted; literals of src/ are kept out, see
+# strategies_alone). A change of a strategy, a test or the code under test shows here
+# (then re-measure: the failure prints the new counts). Their sums are the README's
+# figures (test_fuzz_counts_are_the_readme_figures). Pinned to the installed hypothesis.
+EXPECTED_COUNTS = {
+    "test_fuzz_turn_detections_and_neighbours": {
+        "detections/rejected": 2694,
+        "detections/tried": 4151,
+        "neighbours/rejected": 1353,
+        "neighbours/tried": 1762,
+    },
+    "test_fuzz_whole_turn_refused": {"turns/rejected": 23, "turns/tried": 23},
+    "test_fuzz_requests": {
+        "requests/refused_out_of_range": 17,
+        "requests/rejected": 1159,
+        "requests/tried": 1500,
+    },
+    "test_fuzz_replies": {
+        "coverage/rejected": 183,
+        "coverage/tried": 428,
+        "maps/rejected": 2126,
+        "maps/tried": 2416,
+    },
+    "test_fuzz_reply_envelopes": {"replies/rejected": 22, "replies/tried": 22},
+    "test_fuzz_coverage_geometry": {"coverage/rejected": 68, "coverage/tried": 400},
+    "test_fuzz_validate_map": {"validate_map/rejected": 407, "validate_map/tried": 1000},
+    "test_fuzz_fuse": {"fuse/rejected": 19, "fuse/tried": 600},
+    "test_fuzz_node": {
+        "node/replies/rejected": 66,
+        "node/replies/tried": 120,
+        "node/requests/rejected": 109,
+        "node/requests/tried": 150,
+        "node/turns/rejected": 74,
+        "node/turns/tried": 150,
+    },
+}
+
+
+def check_counts(test, before: Counter) -> None:
+    """What ``test`` added to COUNTS since ``before`` is what it always adds (scale 1)."""
+    got = {k: v - before[k] for k, v in sorted(COUNTS.items()) if v != before[k]}
+    print(f"\n{test}: {got}")
+    if SCALE == 1:
+        assert got == EXPECTED_COUNTS[test], (test, got)
+
+
+def totals(counts: dict) -> tuple:
+    tried = sum(v for k, v in counts.items() if k.endswith("/tried"))
+    return tried, sum(v for k, v in counts.items() if k.endswith("/rejected"))
+
+
+def test_fuzz_counts_are_the_readme_figures():
+    """The README quotes the totals of EXPECTED_COUNTS (pure code; through the node)."""
+    pure, node = Counter(), Counter()
+    for test, counts in EXPECTED_COUNTS.items():
+        (node if test == "test_fuzz_node" else pure).update(counts)
+    text = (TOP / "README.md").read_text()
+    quoted = {
+        where: re.search(rf"{where}[^|]*\| ([\d,]+) tried, ([\d,]+) refused", text)
+        for where in ("fuzzed inputs, pure code", "fuzzed inputs through a live node")
+    }
+    assert all(quoted.values()), "README: the fuzz figures are not where they were"
+    figures = {k: tuple(int(g.replace(",", "")) for g in v.groups()) for k, v in quoted.items()}
+    assert figures == {
+        "fuzzed inputs, pure code": totals(pure),
+        "fuzzed inputs through a live node": totals(node),
+    }
 
 
 # ---------------------------------------------------------------- state
@@ -111,8 +205,12 @@ def scene():
     cores = make_cores(world)
     peers = InProcessPeers(cores)
     loop = TurnLoop(world, 5)
+
+    def turn(rid, rr, d, n, bumped=False):  # the runner's TurnFunction
+        return cores[rid].take_turn(rr, d, n, peers, previous_bumped=bumped)
+
     for r in range(45):
-        loop.play_round(r, lambda rid, rr, d, n: cores[rid].take_turn(rr, d, n, peers))
+        loop.play_round(r, turn)
     a, b = cores[1], cores[2]
     assert 2 in a.held and entries.origin_id(2) in a.fused_map().index()
     a.neighbours, b.neighbours = (2,), (1,)
@@ -311,6 +409,8 @@ def test_fuzz_turn_detections_and_neighbours(scene):
     """A turn with bad detections / neighbour entries == the same turn without them."""
     base = scene.a
 
+    counted = COUNTS.copy()
+
     @settings(max_examples=800 * SCALE, **FUZZ)
     @given(turn_inputs(base))
     def run(inputs):
@@ -333,6 +433,7 @@ def test_fuzz_turn_detections_and_neighbours(scene):
         COUNTS["neighbours/rejected"] += len(nb_items) - len(nbs)
 
     run()
+    check_counts("test_fuzz_turn_detections_and_neighbours", counted)
 
 
 BAD_TURNS = one_of(
@@ -370,6 +471,8 @@ def test_fuzz_whole_turn_refused(scene):
     core = fresh(scene.a)
     before = state(core)
 
+    counted = COUNTS.copy()
+
     @settings(max_examples=600 * SCALE, **FUZZ)
     @given(BAD_TURNS)
     def run(args):
@@ -386,6 +489,7 @@ def test_fuzz_whole_turn_refused(scene):
         COUNTS["turns/rejected"] += 1
 
     run()
+    check_counts("test_fuzz_whole_turn_refused", counted)
     # still serving: a valid turn goes through
     core.take_turn(core.round + 1, [], [2])
 
@@ -424,7 +528,9 @@ def requests(draw, core):
         have=(draw(GOOD_HAVE), True),
         coverage_since=(draw(pick([-1, 0, 7, 2**62])), True),
     )
-    for name in draw(sets(pick(sorted(fields)), max_size=3)):
+    # sorted: a set of strings iterates in hash-seed order (PYTHONHASHSEED), and the order
+    # decides which draws go to which field: the counts would change from run to run
+    for name in sorted(draw(sets(pick(sorted(fields)), max_size=3))):
         bad = {
             "requester_id": one_of(pick([2, 0, -1, 3, validate.MAX_ROBOT_ID + 1, 2**63]), BAD_INT),
             "hard": pick([1, 0, None, "y", 1.0]),
@@ -442,6 +548,8 @@ def requests(draw, core):
 
 def test_fuzz_requests(scene):
     core = fresh(scene.b)
+
+    counted = COUNTS.copy()
 
     @settings(max_examples=1500 * SCALE, **FUZZ)
     @given(requests(core))
@@ -468,6 +576,7 @@ def test_fuzz_requests(scene):
             assert state(core) == before
 
     run()
+    check_counts("test_fuzz_requests", counted)
     reply = core.handle_request(MapRequest(1, hard=True))
     assert reply.answered and reply.maps[0].robot_id == 2
 
@@ -687,6 +796,8 @@ def test_fuzz_replies(scene):
             cache[key] = (state(c), c.stats.rejected)
         return cache[key]
 
+    counted = COUNTS.copy()
+
     @settings(max_examples=1000 * SCALE, **FUZZ)
     @given(replies(base, scene.reply))
     def run(arg):
@@ -704,6 +815,7 @@ def test_fuzz_replies(scene):
         COUNTS["coverage/rejected"] += reply.coverage is not None and clean.coverage is None
 
     run()
+    check_counts("test_fuzz_replies", counted)
 
 
 BAD_ENVELOPES = one_of(
@@ -736,6 +848,8 @@ def test_fuzz_reply_envelopes(scene):
     core = fresh(scene.a)
     before = state(core)
 
+    counted = COUNTS.copy()
+
     @settings(max_examples=500 * SCALE, **FUZZ)
     @given(BAD_ENVELOPES)
     def run(arg):
@@ -750,6 +864,7 @@ def test_fuzz_reply_envelopes(scene):
         COUNTS["replies/rejected"] += 1
 
     run()
+    check_counts("test_fuzz_reply_envelopes", counted)
     n = core.stats.rejected
     core.receive(2, copy.deepcopy(scene.reply))  # still takes a good one
     assert core.stats.rejected == n
@@ -793,6 +908,8 @@ def test_fuzz_coverage_geometry(scene):
     """Well-formed arrays of ill-formed polygons: refused unchanged, or taken in and
     relayed on in a form that passes the same checks."""
 
+    counted = COUNTS.copy()
+
     @settings(max_examples=400 * SCALE, **FUZZ)
     @given(polygons(), ints(0, 100))
     def run(packed, version):
@@ -809,6 +926,7 @@ def test_fuzz_coverage_geometry(scene):
             validate.coverage(reply.coverage, reply.coverage_version)
 
     run()
+    check_counts("test_fuzz_coverage_geometry", counted)
 
 
 # ---------------------------------------------------------------- validate_map / fuse
@@ -843,47 +961,244 @@ def random_map(draw, robot_id=None):
     return GaussianMap(rid, draw(ints(0, 40)), x, P, ids, kinds, np.abs(rng.normal(size=(m, 3))))
 
 
+# Each corruption of mangled_map: (array, mode) -> the rule it breaks, and whose rule it is:
+# "map" = fusion.validate_map's own (sizes, non-finite, duplicate ids, unknown kind, id sign
+# for its kind, P symmetric and PSD, own origin), "input" = only validate.gaussian_map's
+# (id decoding, heading, coordinate, variance and size limits), None = harmless: the map
+# stays valid. Every rule holds whatever the other corruption of the same map did (each
+# touches other entries or breaks a rule the other cannot undo).
+CORRUPTIONS = {
+    "ids": {
+        "random": "map",  # random ids, random count: no own origin (and sizes differ)
+        "dup": "map",  # an id repeated
+        "sign": "map",  # an id of the wrong sign for its kind
+        "bad_sighting": "input",  # a sighting id that names no robot
+        "renumber": None,  # landmarks renumbered to unused ids
+    },
+    "kinds": {
+        "size": "map",
+        "unknown": "map",  # a kind above SIGHTING
+        "origin_landmark": "map",  # the own origin (id < 0) as a landmark
+        "origin_sighting": "input",  # the own origin's id is no sighting id
+        "sighting_origin": "input",  # a sighting's id is no origin id
+        "flip": None,  # landmark <-> unique landmark
+    },
+    "shapes": {
+        "size": "map",
+        "nonfinite": "map",
+        "negative": "input",  # a negative radius
+        "huge": "input",  # a size above MAX_SIZE
+        "values": None,
+    },
+    "x": {
+        "size": "map",
+        "nonfinite": "map",
+        "heading": "input",  # outside [-pi, pi]
+        "far": "input",  # a coordinate beyond MAX_COORD
+        "values": None,
+    },
+    "P": {
+        "shape": "map",
+        "nonfinite": "map",
+        "asym": "map",
+        "negative": "map",  # a negative diagonal element: not PSD
+        "huge": "input",  # an element above MAX_VARIANCE (symmetric, PSD)
+        "values": None,  # another PSD covariance
+    },
+}
+CORRUPTION_MODES = {name: sorted(modes) for name, modes in CORRUPTIONS.items()}
+
+
+def _corrupt_ids(draw, M, rng, mode):
+    m = M.m
+    sightings = [k for k in range(m) if M.kinds[k] == entries.SIGHTING]
+    if mode == "dup" and m < 2 or mode == "bad_sighting" and not sightings:
+        mode = "sign"  # not applicable to this map: another defect of the same rule set
+    ids = M.ids.copy()
+    if mode == "random":  # |id| >= 7 > every robot id drawn: never the own origin -rid
+        size = draw(ints(0, 12))
+        M.ids = rng.integers(7, 2**62, size=size) * rng.choice([-1, 1], size=size)
+        return mode
+    if mode == "dup":
+        k = draw(ints(1, m - 1))
+        ids[k] = ids[k - 1]
+    elif mode == "sign":
+        k = draw(ints(0, m - 1))
+        ids[k] = -ids[k]
+    elif mode == "bad_sighting":  # decodes to robot 0 (and is no origin id either)
+        ids[sightings[0]] = -(10**18) - draw(ints(0, 10**6))
+    else:  # renumber: landmarks to ids no map uses (1..12 are the drawn ones)
+        for k in range(m):
+            if entries.is_landmark_kind(int(M.kinds[k])):
+                ids[k] += draw(pick([100, 10**6, 2**61]))
+    M.ids = ids
+    return mode
+
+
+def _corrupt_kinds(draw, M, rng, mode):
+    m = M.kinds.size  # == M.m unless ids changed size (then the map is broken already)
+    sightings = [k for k in range(m) if M.kinds[k] == entries.SIGHTING]
+    landmarks = [k for k in range(m) if entries.is_landmark_kind(int(M.kinds[k]))]
+    if mode == "sighting_origin" and not sightings:
+        mode = "origin_sighting"
+    kinds = M.kinds.copy()
+    origin = M.index().get(entries.origin_id(M.robot_id), 0)
+    if mode == "size":
+        size = draw(ints(0, m + 3).filter(lambda s: s != m))
+        kinds = rng.integers(0, 4, size=size).astype(np.uint8)
+    elif mode == "unknown":
+        kinds[draw(ints(0, m - 1))] = draw(ints(entries.SIGHTING + 1, 255))
+    elif mode == "origin_landmark":
+        kinds[origin] = draw(pick([entries.LANDMARK, entries.UNIQUE_LANDMARK]))
+    elif mode == "origin_sighting":
+        kinds[origin] = entries.SIGHTING
+    elif mode == "sighting_origin":
+        kinds[sightings[0]] = entries.ORIGIN
+    else:  # flip
+        for k in landmarks:
+            if draw(BOOL):
+                kinds[k] = entries.LANDMARK + entries.UNIQUE_LANDMARK - kinds[k]
+    M.kinds = kinds
+    return mode
+
+
+def _corrupt_shapes(draw, M, rng, mode):
+    m = len(M.shapes)  # as in _corrupt_kinds
+    shapes = M.shapes.copy()
+    if mode == "size":
+        shapes = rng.normal(size=(draw(ints(0, m + 3).filter(lambda s: s != m)), 3))
+    elif mode == "nonfinite":
+        shapes[draw(ints(0, m - 1)), draw(ints(0, 2))] = draw(pick([np.nan, np.inf, -np.inf]))
+    elif mode == "negative":
+        shapes[draw(ints(0, m - 1)), 0] = -draw(floats(1e-9, 1e3))
+    elif mode == "huge":
+        shapes[draw(ints(0, m - 1)), draw(ints(0, 2))] = draw(pick([1, -1])) * draw(
+            floats(validate.MAX_SIZE * (1 + 1e-9), 1e300)
+        )
+    else:  # values: radius >= 0, half extents of either sign, all within MAX_SIZE
+        scale = draw(pick([1e-3, 1.0, 1e3]))
+        shapes = np.clip(rng.normal(size=(m, 3)) * scale, -9e3, 9e3)
+        shapes[:, 0] = np.abs(shapes[:, 0])
+    M.shapes = shapes
+    return mode
+
+
+def _corrupt_x(draw, M, rng, mode):
+    n = M.n  # after any change of ids: the size the ids call for
+    x = M.x.copy() if M.x.shape == (n,) else np.zeros(n)
+    if mode == "size":
+        x = rng.normal(size=draw(ints(0, n + 4).filter(lambda s: s != n)))
+    elif mode == "nonfinite":
+        x[draw(ints(0, n - 1))] = draw(pick([np.nan, np.inf, -np.inf]))
+    elif mode == "heading":
+        x[2] = draw(pick([1, -1])) * (math.pi + draw(floats(1e-6, 1e6)))
+    elif mode == "far":
+        x[draw(ints(0, n - 1).filter(lambda i: i != 2))] = draw(pick([1, -1])) * draw(
+            floats(validate.MAX_COORD * (1 + 1e-9), 1e300)
+        )
+    else:  # values
+        x = np.clip(rng.normal(size=n) * draw(pick([1.0, 1e3, 1e5])), -9e5, 9e5)
+        x[2] = rng.uniform(-math.pi, math.pi)
+    M.x = x
+    return mode
+
+
+def _corrupt_P(draw, M, rng, mode):
+    n = M.n
+    P = M.P.copy() if M.P.shape == (n, n) else np.eye(n)
+    scale = max(1.0, float(np.max(np.abs(P))))
+    i, j = draw(ints(0, n - 1)), draw(ints(0, n - 1))
+    if mode == "shape":
+        shape = draw(pick(["rows", "cols", "flat", "random"]))
+        P = {
+            "rows": lambda: P[:-1],
+            "cols": lambda: P[:, :-1],
+            "flat": lambda: P.reshape(-1),
+            "random": lambda: rng.normal(size=(n + draw(ints(1, 3)), draw(ints(0, 12)))),
+        }[shape]()
+    elif mode == "nonfinite":
+        P[i, j] = P[j, i] = draw(pick([np.nan, np.inf, -np.inf]))
+    elif mode == "asym":  # well above validate_map's tolerance of 1e-9 * scale
+        j = (i + draw(ints(1, n - 1))) % n
+        P[i, j] += draw(pick([1, -1])) * scale * draw(floats(1e-6, 1e3))
+    elif mode == "negative":  # e_i^T P e_i < 0: an eigenvalue below -1e-9 * scale
+        P[i, i] = -scale * draw(floats(1e-6, 1e3))
+    elif mode == "huge":
+        P = P + draw(floats(2 * validate.MAX_VARIANCE, 1e100)) * np.eye(n)
+    else:  # values
+        A = rng.normal(size=(n, draw(ints(1, n)))) * draw(pick([1e-3, 1.0, 1e3]))
+        P = A @ A.T
+        P = 0.5 * (P + P.T)
+    M.P = P
+    return mode
+
+
 @st.composite
 def mangled_map(draw):
-    """A random map, valid or with random arrays swapped in."""
+    """``(map, breaks)``: a valid random map, with up to two of its arrays changed;
+    ``breaks`` maps each change that makes it invalid to whose rule it breaks ("map":
+    validate_map's, "input": validate.gaussian_map's alone). No entry: a valid map."""
     M = draw(random_map())
-    valid = True
-    for name in draw(sets(pick(["x", "P", "ids", "kinds", "shapes"]), max_size=2)):
+    breaks = {}
+    # sorted: a set of strings iterates in hash-seed order (PYTHONHASHSEED); ids first, as
+    # the other arrays' sizes follow from them
+    names = draw(sets(pick(sorted(CORRUPTIONS)), max_size=2))
+    for name in [a for a in ("ids", "kinds", "shapes", "x", "P") if a in names]:
         rng = np.random.default_rng(draw(ints(0, 2**32 - 1)))
-        size = draw(ints(0, 12))
-        value = {
-            "x": lambda: rng.normal(size=size) * draw(pick([1.0, np.inf, np.nan])),
-            "P": lambda: rng.normal(size=(size, draw(ints(0, 12)))),
-            "ids": lambda: rng.integers(-(2**62), 2**62, size=size),
-            "kinds": lambda: rng.integers(0, 6, size=size).astype(np.uint8),
-            "shapes": lambda: rng.normal(size=(size, 3)),
-        }[name]()
-        setattr(M, name, value)
-        valid = False
-    return M, valid
+        corrupt = {
+            "ids": _corrupt_ids,
+            "kinds": _corrupt_kinds,
+            "shapes": _corrupt_shapes,
+            "x": _corrupt_x,
+            "P": _corrupt_P,
+        }[name]
+        mode = corrupt(draw, M, rng, draw(pick(CORRUPTION_MODES[name])))
+        level = CORRUPTIONS[name][mode]
+        if level is not None:
+            breaks[f"{name}/{mode}"] = level
+    return M, breaks
 
 
 def test_fuzz_validate_map(scene):
-    """validate_map raises MapError or passes, never anything else; valid maps pass."""
+    """validate_map raises MapError or passes, never anything else. A map the strategy
+    broke by one of validate_map's rules is refused by validate_map; one broken only by
+    validate.gaussian_map's passes validate_map and is refused (InputError) by that; every
+    map left valid passes both."""
+    kinds = Counter()
+
+    counted = COUNTS.copy()
 
     @settings(max_examples=1000 * SCALE, **FUZZ)
     @given(mangled_map())
     def run(arg):
-        M, valid = arg
+        M, breaks = arg
         COUNTS["validate_map/tried"] += 1
+        kinds["map" if "map" in breaks.values() else "input" if breaks else "valid"] += 1
         try:
             validate_map(M)
-            validate.gaussian_map(M, 99, 50)
-        except MapError:
+        except MapError as exc:
+            assert "map" in breaks.values(), f"valid by validate_map's rules, refused: {exc}"
             COUNTS["validate_map/rejected"] += 1
-            assert not valid
             return
+        assert "map" not in breaks.values(), f"{breaks} passed validate_map"
+        try:
+            validate.gaussian_map(M, 99, 50)
+        except validate.InputError as exc:
+            assert breaks, f"a valid map refused: {exc}"
+            COUNTS["validate_map/rejected"] += 1
+            return
+        assert not breaks, f"{breaks} passed validate_map and validate.gaussian_map"
 
     run()
+    check_counts("test_fuzz_validate_map", counted)
+    # each class came up often enough that the assertions above mean something
+    assert min(kinds["map"], kinds["input"], kinds["valid"]) >= 50 * SCALE, kinds
 
 
 def test_fuzz_fuse(scene):
     """fuse of two valid maps: None, a finite symmetric PSD map, or MapError (kind clash)."""
+
+    counted = COUNTS.copy()
 
     @settings(max_examples=600 * SCALE, **FUZZ)
     @given(random_map(robot_id=1), random_map(robot_id=2))
@@ -904,6 +1219,7 @@ def test_fuzz_fuse(scene):
         assert np.linalg.eigvalsh(G.P)[0] > -1e-9 * scale
 
     run()
+    check_counts("test_fuzz_fuse", counted)
 
 
 # ---------------------------------------------------------------- through a real node
@@ -993,6 +1309,7 @@ def test_fuzz_node(ros_domain):
     )
     from maslam_robot.ros.node import SlamRobotNode
 
+    counted = COUNTS.copy()
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain)
     executor = MultiThreadedExecutor(num_threads=4, context=context)
@@ -1246,3 +1563,4 @@ def test_fuzz_node(ros_domain):
         for n in (node, peer, probe):
             n.destroy_node()
         rclpy.shutdown(context=context)
+    check_counts("test_fuzz_node", counted)
