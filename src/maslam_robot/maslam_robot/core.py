@@ -31,6 +31,7 @@ Fusion policies (parameter ``fusion``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -43,9 +44,11 @@ from .exchange import MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, fuse_all, how_learned
 from .models import MOVE, NONE, TURN, MotionNoise
-from .safety import position_sigma
+from .geometry import closest_points_on_segments
+from .safety import first_contact, position_sigma
 
 FUSION_POLICIES = ("exact", "naive", "none")
+CONTACT_SIGMA = 1e-3  # m, how exactly a bump puts the robot's disc against what it touched
 
 
 @dataclass
@@ -97,6 +100,12 @@ class Stats:
     unapplied_kept: int = 0  # ... that could not be undone (entries added since)
     gated_out: int = 0
     updates: int = 0
+    bumps: int = 0  # moves the bump sensor reported stopped by contact
+    bumps_kept: int = 0  # ... whose prediction could not be replaced (entries added since)
+    contacts_used: int = 0  # bumps the own map explains: conditioned on the contact
+    contacts_refused: int = 0  # ... whose contact measurement failed its gate
+    contacts_unexplained: int = 0  # bumps with nothing known within reach (uniform alone)
+    bumps_stuck: int = 0  # bumps while pinned against what it touched already (D = 0)
 
 
 class RobotCore:
@@ -127,7 +136,9 @@ class RobotCore:
         self.last_nis: list = []
         self.robots_in_view: list = []
         # pose block before the last prediction (to undo it)
-        self._before_predict: Optional[tuple[np.ndarray, np.ndarray, int]] = None
+        # (x3, pose rows, command index, kind, amount) of the last prediction, to settle it
+        self._in_contact: Optional[tuple] = None  # what a bump left us touching
+        self._before_predict: Optional[tuple] = None
         self._command_index_before = 0
         self.coverage = Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
         self.explore_options = ExploreOptions(
@@ -196,12 +207,15 @@ class RobotCore:
         neighbours,
         peers: Peers | None = None,
         previous_applied: bool = True,
+        previous_bumped: bool = False,
     ):
         """Run one turn; returns the motion command ``(kind, amount)``.
 
         ``previous_applied`` False says the testbed did not carry out our previous command
         (we answered after its timeout): the robot did not move, so that prediction is
-        undone first.
+        undone first. ``previous_bumped`` says the bump sensor fired: our previous move
+        was stopped by contact somewhere along it, so its prediction is replaced by one
+        with the travelled distance unknown in [0, f] (:meth:`_replace_blocked_move`).
 
         Inputs are checked first (:mod:`maslam_robot.validate`): a bad round, or
         detections or neighbours that are not lists, refuse the whole turn
@@ -221,10 +235,7 @@ class RobotCore:
             self.reject(f"turn {round_}: {reason}")
         self.round = round_
         self.neighbours = neighbours
-        if previous_applied:  # our last prediction stands; nothing to undo any more
-            self._before_predict = None
-        else:
-            self._undo_prediction()
+        self._settle_previous(previous_applied, previous_bumped)
         sightings = self._sense(detections)
         if self.config.fusion != "none" and peers is not None:
             self.exchange.talk(peers, sightings)
@@ -341,12 +352,165 @@ class RobotCore:
         return self.exchange.answer(request)
 
     # ------------------------------------------------------------------ control
-    def end_of_run(self, previous_applied: bool = True):
+    def end_of_run(self, previous_applied: bool = True, previous_bumped: bool = False):
         """The run is over: settle the last command as the testbed reports it."""
-        if previous_applied:
-            self._before_predict = None
-        else:
+        self._settle_previous(previous_applied, previous_bumped)
+
+    def _settle_previous(self, applied: bool, bumped: bool) -> None:
+        """What became of our last command: carried out (the prediction stands), not
+        carried out (undone) or stopped by contact (replaced)."""
+        snap = self._before_predict
+        if not applied:
             self._undo_prediction()
+        elif bumped:
+            self._replace_blocked_move()
+        elif snap is not None and snap[3] == MOVE and snap[4] > 0.0:
+            self._in_contact = None  # a move that was not stopped: free again
+        self._before_predict = None
+
+    def _restore_pose_rows(self, snap) -> bool:
+        """Put back the pose rows/cols of ``P`` and the pose from before the last
+        prediction; False (nothing changed) when entries were added since."""
+        x3, rows = snap[0], snap[1]
+        if rows.shape[1] != self.ekf.n:
+            return False
+        self.ekf.x[:3] = x3
+        self.ekf.P[:3, :] = rows
+        self.ekf.P[:, :3] = rows.T
+        return True
+
+    def _replace_blocked_move(self) -> None:
+        """The bump sensor fired: the last MOVE f stopped at contact, somewhere in [0, f]
+        (the testbed never says where). Re-predict it from the prior with the travelled
+        distance D ~ U[0, f]: mean f / 2, second moment f^2 / 3, through the same exact
+        moments as any move (heading error included). Entries added since the prediction
+        (a sighting clone) make that impossible exactly: counted as ``bumps_kept``."""
+        snap = self._before_predict
+        self.stats.bumps += 1
+        if snap is None or snap[3] != MOVE:
+            return
+        if not self._restore_pose_rows(snap):
+            self.stats.bumps_kept += 1
+            return
+        f = float(snap[4])
+        prior_pose, prior_rows = snap[0].copy(), snap[1]
+        hit = self._contact_candidate(prior_pose, prior_rows[:2, :2], f)
+        if hit is not None and self._in_contact == hit[0] and hit[1][2] == 0.0:
+            # Pinned against what it already touches: the move got nowhere (D = 0).
+            self.stats.bumps_stuck += 1
+            self.path_in_own[-1] = self.ekf.x[:3].copy()
+            self.invalidate_fused()
+            return
+        self._in_contact = None
+        if hit is not None:
+            # Explained: the travel is about the distance to the contact along the
+            # heading, as uncertain as our position along it and the obstacle's.
+            t, var = self._travel_to(prior_pose, prior_rows[:2, :2], hit[1], f)
+            self.ekf.predict_travel(t, t * t + var)
+            if self._contact_update(prior_pose, hit[1]):
+                self._in_contact = hit[0]
+                self.path_in_own[-1] = self.ekf.x[:3].copy()
+                self.invalidate_fused()
+                return
+            self._restore_pose_rows(snap)  # the contact did not fit: travel unknown
+        else:
+            self.stats.contacts_unexplained += 1
+        self.ekf.predict_travel(0.5 * f, f * f / 3.0)
+        self.path_in_own[-1] = self.ekf.x[:3].copy()
+        self.invalidate_fused()
+
+    def _travel_to(self, prior_pose, P_prior_xy, hit, f: float) -> tuple[float, float]:
+        """Distance along the heading from ``prior_pose`` to the contact ``hit`` (nominal
+        geometry; in [0, f]) and its variance (our position along the heading, the
+        obstacle's position along it)."""
+        e, cfg = self.ekf, self.config
+        heading = float(prior_pose[2])
+        u = np.array([np.cos(heading), np.sin(heading)])
+        var = float(u @ P_prior_xy @ u)
+        what, idx, t_grown = hit
+        if what == "wall":
+            t = float(
+                first_contact(prior_pose[:2], heading, cfg.robot_radius, [], cfg.arena_in_own)[2]
+            )
+        else:
+            j = [i for i, k in enumerate(e.kinds.tolist()) if entries.is_landmark_kind(k)][idx]
+            sl = entries.entry_slice(j)
+            r, hx, hy = (float(v) for v in e.shapes[j])
+            nominal = first_contact(
+                prior_pose[:2], heading, cfg.robot_radius, [(e.x[sl], r, np.array([hx, hy]))]
+            )
+            t = float(nominal[2]) if nominal is not None else float(t_grown)
+            var += float(u @ e.P[sl, sl] @ u)
+        return min(max(t, 0.0), f), max(var, 0.0)
+
+    def _contact_candidate(self, prior_pose, P_prior_xy, f: float):
+        """What the own map says stopped a move of ``f`` from ``prior_pose``: the first
+        known obstacle or arena wall along the heading, searched with the robot's disc
+        grown by 3 sigma of its position and each obstacle by 3 sigma of its own (a
+        robot pinned against a post its estimate puts a little aside is still explained
+        by that post), within reach of the move. Returns ``(key, hit)`` with ``key`` =
+        ("wall", w) or ("entry", id) and ``hit`` = :func:`safety.first_contact`'s answer,
+        or None (another robot, an obstacle not yet mapped)."""
+        e, cfg = self.ekf, self.config
+        grown, ids = [], []
+        for i, (eid, k) in enumerate(zip(e.ids.tolist(), e.kinds.tolist())):
+            if entries.is_landmark_kind(k):
+                r, hx, hy = e.shapes[i]
+                sl = entries.entry_slice(i)
+                sigma = float(position_sigma(e.P[sl, sl]))
+                grown.append((e.x[sl].copy(), float(r) + 3.0 * sigma, np.array([hx, hy])))
+                ids.append(eid)
+        grow = 3.0 * float(position_sigma(P_prior_xy))
+        heading = float(prior_pose[2])
+        hit = first_contact(
+            prior_pose[:2], heading, cfg.robot_radius + grow, grown, cfg.arena_in_own
+        )
+        u = np.array([np.cos(heading), np.sin(heading)])
+        along = math.sqrt(max(float(u @ P_prior_xy @ u), 0.0))
+        reach = f * (1.0 + 3.0 * cfg.motion.forward) + 3.0 * along
+        if hit is None or hit[2] > reach:
+            return None
+        key = ("wall", hit[1]) if hit[0] == "wall" else ("entry", ids[hit[1]])
+        return key, hit
+
+    def _contact_update(self, prior_pose, hit) -> bool:
+        """Condition on the contact a bump revealed: the robot's disc touches what
+        :meth:`_contact_candidate` found, a scalar measurement ``h(x) = 0`` (distance
+        from the robot's centre to the obstacle's surface minus the robot radius),
+        linearised where the grown disc met it, noise ``CONTACT_SIGMA``, gated at
+        chi-square 1 dof. True if it was fused."""
+        e, cfg = self.ekf, self.config
+        R_robot = cfg.robot_radius
+        what, idx, t = hit
+        heading = float(prior_pose[2])
+        u = np.array([np.cos(heading), np.sin(heading)])
+        if what == "wall":  # walls are known exactly in the own frame: linear
+            axis, sign = idx % 2, (1.0 if idx < 2 else -1.0)  # min walls +, max walls -
+            assert cfg.arena_in_own is not None  # a wall was hit: there are walls
+            limit = float(cfg.arena_in_own[idx])
+            cols = np.array([axis])
+            Hs = np.array([[sign]])
+            z = np.array([sign * limit + R_robot])  # sign (x - limit) - R = 0
+        else:
+            j = [i for i, k in enumerate(e.kinds.tolist()) if entries.is_landmark_kind(k)][idx]
+            p_j = e.x[entries.entry_slice(j)].copy()
+            r_j, hx, hy = (float(v) for v in e.shapes[j])
+            half = np.array([hx, hy])
+            p_lin = np.asarray(prior_pose[:2], dtype=float) + t * u
+            q = closest_points_on_segments(p_lin, p_j - half, p_j + half)
+            d = float(np.hypot(*(p_lin - q)))
+            if d <= 1e-9:
+                return False
+            n = (p_lin - q) / d
+            h0 = d - r_j - R_robot
+            cols = np.concatenate([[0, 1], entries.entry_columns(j)])
+            Hs = np.concatenate([n, -n])[None, :]
+            z = np.array([-h0 + n @ p_lin - n @ p_j])
+        if e.update_linear(cols, Hs, z, np.array([[CONTACT_SIGMA**2]]), gate=True):
+            self.stats.contacts_used += 1
+            return True
+        self.stats.contacts_refused += 1
+        return False
 
     def _undo_prediction(self):
         """The testbed did not carry out our last command: restore the pose block (and
@@ -356,14 +520,10 @@ class RobotCore:
         self._before_predict = None
         if snap is None:
             return
-        x3, rows, command_index = snap
-        if rows.shape[1] != self.ekf.n:
+        if not self._restore_pose_rows(snap):
             self.stats.unapplied_kept += 1
             return
-        self.ekf.x[:3] = x3
-        self.ekf.P[:3, :] = rows
-        self.ekf.P[:, :3] = rows.T
-        self._command_index = command_index
+        self._command_index = snap[2]
         self.path_in_own.pop()
         self.stats.unapplied_undone += 1
         self.invalidate_fused()
@@ -406,6 +566,8 @@ class RobotCore:
             self.ekf.x[:3].copy(),
             self.ekf.P[:3, :].copy(),
             self._command_index_before,
+            kind,
+            amount,
         )
         if kind == MOVE:
             self.ekf.predict_move(amount)
@@ -447,6 +609,14 @@ class RobotCore:
             "rejected": s.rejected,
             "rejected_reasons": list(s.rejected_reasons),
             "gated_out": s.gated_out,
+            "bumps": s.bumps,
+            "bumps_kept": s.bumps_kept,
+            "bumps_stuck": s.bumps_stuck,
+            "contacts": {
+                "used": s.contacts_used,
+                "refused": s.contacts_refused,
+                "unexplained": s.contacts_unexplained,
+            },
             "lost_peers": sorted(self.lost_peers),
             "coverage_sources": self.coverage.sources(),
             "coverage_area_m2": float(self.coverage.area()),

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import obstacle_arrays, point_segments_distance
+from .geometry import closest_points_on_segments, obstacle_arrays, point_segments_distance
 
 __all__ = [
     "position_sigma",
@@ -22,6 +22,7 @@ __all__ = [
     "max_safe_distance",
     "is_move_safe",
     "clearance",
+    "first_contact",
 ]
 
 
@@ -177,3 +178,49 @@ def clearance(points, obstacles, sigmas, disc_radius: float, bounds) -> np.ndarr
         )
         gap = np.minimum(gap, wall)
     return gap - disc_radius
+
+
+def first_contact(start_in_own, heading: float, disc_radius: float, obstacles, bounds=None):
+    """What a disc of radius ``disc_radius`` moving from ``start_in_own`` along
+    ``heading`` touches first, by the nominal geometry (no sigmas).
+
+    ``obstacles``: capsules (point, radius, half_extent) or arrays. Returns
+    ``(kind, index, distance)``: ``("obstacle", i, t)`` for obstacle i, ``("wall", w, t)``
+    for a wall of ``bounds`` (w: 0 xmin, 1 ymin, 2 xmax, 3 ymax), or None when nothing is
+    ever touched. ``t`` is 0 when the disc touches already.
+    """
+    A, B, r = obstacle_arrays(obstacles)
+    best = None
+    p0 = np.asarray(start_in_own, dtype=float).reshape(-1)[:2]
+    u0 = np.array([np.cos(heading), np.sin(heading)])
+    for i in range(len(r)):
+        q = closest_points_on_segments(p0, A[i], B[i])
+        if np.hypot(*(p0 - q)) <= r[i] + disc_radius and float(u0 @ (q - p0)) <= 0.0:
+            continue  # touching it already, but moving away from it
+        t = float(
+            free_distance(
+                start_in_own,
+                heading,
+                disc_radius,
+                (A[i : i + 1], B[i : i + 1], r[i : i + 1]),
+                None,
+            )[0]
+        )
+        if np.isfinite(t) and (best is None or t < best[2]):
+            best = ("obstacle", i, t)
+    if bounds is not None:
+        p = np.asarray(start_in_own, dtype=float).reshape(-1)[:2]
+        u = np.array([np.cos(heading), np.sin(heading)])
+        lo = np.array([bounds[0], bounds[1]], dtype=float) + disc_radius
+        hi = np.array([bounds[2], bounds[3]], dtype=float) - disc_radius
+        for axis in (0, 1):
+            if u[axis] > 0.0:
+                w, t = 2 + axis, (hi[axis] - p[axis]) / u[axis]
+            elif u[axis] < 0.0:
+                w, t = axis, (lo[axis] - p[axis]) / u[axis]
+            else:
+                continue
+            t = max(float(t), 0.0)
+            if best is None or t < best[2]:
+                best = ("wall", w, t)
+    return best

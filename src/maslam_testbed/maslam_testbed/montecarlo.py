@@ -9,6 +9,10 @@ Per round k and robot, over runs i (seed = base seed + i):
 - ``origin<b>``: NEES of the estimated origin of robot b, dim 2;
 - ``nis``: the NIS of that round's accepted detections, normalised by 2 per detection.
 
+Each value is the estimate given everything the robot's sensors said about that round:
+a robot whose move the bump sensor reported blocked learns it at its next turn, so its
+step is evaluated on a copy that has already settled the bump.
+
 The ANEES (sum NEES / sum dof) is compared with the two-sided 95 % chi-square interval
 for that many dof (:mod:`maslam_robot.consistency`). ``over`` is the fraction of rounds
 at or below the upper bound: the "never over-confident" criterion.
@@ -16,6 +20,7 @@ at or below the upper bound: the "never over-confident" criterion.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import pathlib
@@ -71,6 +76,11 @@ def run_montecarlo(
 
         def on_round(r, loop, cores):
             for rid, core in cores.items():
+                if loop.bumped.get(rid, False):
+                    # The bump sensor's report of this round reaches the robot with its
+                    # next turn; the estimate of this step is the one given that report.
+                    core = copy.deepcopy(core)
+                    core.end_of_run(previous_bumped=True)
                 P = core.ekf.P
                 checks["steps"] += 1
                 if not (np.all(np.isfinite(P)) and np.all(np.isfinite(core.ekf.x))):

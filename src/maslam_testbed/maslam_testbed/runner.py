@@ -30,7 +30,12 @@ class TurnFunction(Protocol):
     did not answer (a missed turn)."""
 
     def __call__(
-        self, rid: int, round_: int, detections: Sequence[Detection], neighbours: Sequence[int]
+        self,
+        rid: int,
+        round_: int,
+        detections: Sequence[Detection],
+        neighbours: Sequence[int],
+        bumped: bool,
     ) -> Optional[tuple[int, float]]: ...
 
 
@@ -68,6 +73,7 @@ class TurnLoop:
     coverage_stop: float = 1.0  # stop once the true free area is covered to this fraction
     coverage: Optional[TrueCoverage] = None
     rounds_played: int = 0
+    bumped: dict = field(default_factory=dict)  # robot -> its last move was stopped by contact
 
     def __post_init__(self):
         if self.sim is None:
@@ -99,7 +105,8 @@ class TurnLoop:
                     self.sighting_truth[entries.sighting_id(int(d.id), round_, rid)] = (
                         self.sim.pose(int(d.id))[:2].copy()
                     )
-            command = turn_fn(rid, round_, detections, neighbours)
+            command = turn_fn(rid, round_, detections, neighbours, self.bumped.get(rid, False))
+            self.bumped[rid] = False
             if command is None:  # robot did not answer its turn
                 self.turn_failures[rid] = self.turn_failures.get(rid, 0) + 1
                 self.lost.add(rid)
@@ -107,7 +114,8 @@ class TurnLoop:
             self.lost.discard(rid)
             kind, amount = command
             if kind != NONE:
-                self.sim.apply(rid, kind, amount)
+                # the bump sensor: told in the robot's next turn (never how far it got)
+                self.bumped[rid] = self.sim.apply(rid, kind, amount).collided
         self.rounds_played = round_ + 1
         if self.coverage is not None:
             self.coverage.end_round(round_)
@@ -149,8 +157,8 @@ def run_in_process(
     peers = InProcessPeers(cores)
     loop = TurnLoop(world, seed, track_coverage=track_coverage, coverage_stop=coverage_stop)
 
-    def turn_fn(rid, round_, detections, neighbours):
-        return cores[rid].take_turn(round_, detections, neighbours, peers)
+    def turn_fn(rid, round_, detections, neighbours, bumped):
+        return cores[rid].take_turn(round_, detections, neighbours, peers, previous_bumped=bumped)
 
     for r in range(rounds):
         loop.play_round(r, turn_fn)
@@ -160,6 +168,8 @@ def run_in_process(
             progress(r + 1, rounds)
         if loop.done():
             break
+    for rid, core in cores.items():  # the last move's bump, as the DDS report tells it
+        core.end_of_run(previous_bumped=loop.bumped.get(rid, False))
     return loop, cores
 
 
@@ -201,6 +211,7 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
                     "exchanges": stats.get("exchanges"),
                     "rejected": stats.get("rejected", 0),
                     "gated_out": stats.get("gated_out", 0),
+                    "bumps": stats.get("bumps", 0),
                     "fusion": stats.get("fusion"),
                 }
             )

@@ -141,6 +141,7 @@ class SlamRobotNode(Node):
                     request.neighbours.robot_ids,
                     self.peers,
                     previous_applied=not bool(request.previous_missed),
+                    previous_bumped=bool(request.detections.bumped),
                 )
             except InputError as exc:  # counted and logged by the core; nothing changed
                 response.ok = False
@@ -181,7 +182,10 @@ class SlamRobotNode(Node):
 
     def on_get_report(self, request, response):
         with self.lock:
-            self.core.end_of_run(previous_applied=not bool(request.previous_missed))
+            self.core.end_of_run(
+                previous_applied=not bool(request.previous_missed),
+                previous_bumped=bool(request.previous_bumped),
+            )
             stamp = self.get_clock().now().to_msg()
             response.own = map_to_msg(self.core.own_map(), MapState, stamp, self.frame_id)
             response.fused = map_to_msg(self.core.fused_map(), MapState, stamp, self.frame_id)

@@ -101,7 +101,7 @@ class TestbedNode(Node):
         self.pending -= 1
         return future.result()
 
-    def turn_fn(self, rid, round_, detections, neighbours):
+    def turn_fn(self, rid, round_, detections, neighbours, bumped):
         stamp = self.get_clock().now().to_msg()
         req = TakeTurn.Request()
         req.round = int(round_)
@@ -111,6 +111,7 @@ class TestbedNode(Node):
         d.header.frame_id = f"robot{rid}/base_link"
         d.robot_id, d.round = int(rid), int(round_)
         d.sigma = float(self.world.robot_by_id(rid).sensor.sigma)
+        d.bumped = bool(bumped)
         for det in detections:
             m = DetectionMsg()
             m.kind, m.id, m.unique = int(det.kind), int(det.id), bool(det.unique)
@@ -178,6 +179,7 @@ class TestbedNode(Node):
         for rid, client in self.report_clients.items():
             request = GetReport.Request()
             request.previous_missed = not self.applied.get(rid, True)
+            request.previous_bumped = bool(self.loop.bumped.get(rid, False))
             resp = self._call(client, request, float(self.params["turn_timeout"]))
             if resp is None:
                 continue
