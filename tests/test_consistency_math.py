@@ -88,3 +88,20 @@ def test_anees_series_handles_missing_steps_and_mixed_dof():
     assert out["lo"][0] == lo and out["hi"][0] == hi
     empty = anees_series([[None, (0.0, 0)]])
     assert np.isnan(empty["fraction_inside"]) and not empty["inside"].any()
+
+
+def test_error_outside_the_support_is_reported_not_hidden():
+    """A P that claims no variance along (1, 1)/sqrt(2): the NEES leaves that direction
+    out, and nees_parts says how much error lies there."""
+    from maslam_robot.consistency import nees_parts
+
+    u = np.array([1.0, 1.0]) / np.sqrt(2.0)
+    v = np.array([1.0, -1.0]) / np.sqrt(2.0)
+    P = 0.04 * np.outer(v, v)  # rank one
+    e = 0.3 * u + 0.2 * v
+    value, dof, outside = nees_parts(e, P)
+    assert dof == 1
+    assert value == pytest.approx(0.2**2 / 0.04)
+    assert outside == pytest.approx(0.3)
+    assert nees_parts(0.2 * v, P)[2] == pytest.approx(0.0, abs=1e-15)
+    assert nees_parts(e, np.zeros((2, 2))) == (0.0, 0, pytest.approx(np.hypot(0.3, 0.2)))

@@ -37,7 +37,19 @@ def nees(error, P, tol: float = 1e-12) -> Tuple[float, int]:
     """(e^T P^+ e on the support of P, numerical rank of P).
 
     The support is the span of the eigenvectors of P with eigenvalue > tol * max eigenvalue.
-    A zero P gives (0.0, 0).
+    A zero P gives (0.0, 0). :func:`nees_parts` also says how much error lies outside.
+    """
+    value, dof, _ = nees_parts(error, P, tol)
+    return value, dof
+
+
+def nees_parts(error, P, tol: float = 1e-12) -> Tuple[float, int, float]:
+    """(NEES on the support of P, its rank, norm of the error outside the support).
+
+    A filter that claims a direction of (numerically) zero variance must have no error
+    there: the third value is ``|e - V V^T e|`` with V the support's eigenvectors (the
+    whole ``|e|`` when P is zero), so a false zero-variance direction cannot hide behind
+    a NEES that simply leaves it out.
     """
     e = np.asarray(error, dtype=float).reshape(-1)
     P = np.asarray(P, dtype=float)
@@ -48,10 +60,11 @@ def nees(error, P, tol: float = 1e-12) -> Tuple[float, int]:
     w, V = np.linalg.eigh(0.5 * (P + P.T))
     top = w.max() if w.size else 0.0
     if top <= 0.0:
-        return 0.0, 0
+        return 0.0, 0, float(np.linalg.norm(e))
     keep = w > tol * top
     coords = V[:, keep].T @ e  # error in the eigenbasis of the support
-    return float(np.sum(coords**2 / w[keep])), int(np.count_nonzero(keep))
+    outside = float(np.linalg.norm(e - V[:, keep] @ coords))
+    return float(np.sum(coords**2 / w[keep])), int(np.count_nonzero(keep)), outside
 
 
 def chi2_bounds(runs: int, dof: int, prob: float = 0.95) -> Tuple[float, float]:

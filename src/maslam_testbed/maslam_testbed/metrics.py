@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from maslam_robot import entries
-from maslam_robot.consistency import nees
+from maslam_robot.consistency import nees_parts
 from maslam_robot.models import wrap_angle
 
 
@@ -41,7 +41,7 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
     )
     err_pose = M.x[:3] - true_pose_own
     err_pose[2] = wrap_angle(err_pose[2])
-    pose_nees, pose_dof = nees(err_pose, M.P[:3, :3])
+    pose_nees, pose_dof, pose_out = nees_parts(err_pose, M.P[:3, :3])
     lm_cols, lm_err, lm_sq = [], [], []
     map_cols, map_err = [], []
     origins = []
@@ -62,9 +62,15 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
             map_cols += cols
             map_err += err.tolist()
         if k == entries.ORIGIN:
-            o_nees, o_dof = nees(err, M.P[np.ix_(cols, cols)])
+            o_nees, o_dof, o_out = nees_parts(err, M.P[np.ix_(cols, cols)])
             origins.append(
-                {"of": -e, "error": float(math.hypot(*err)), "nees": o_nees, "nees_dof": o_dof}
+                {
+                    "of": -e,
+                    "error": float(math.hypot(*err)),
+                    "nees": o_nees,
+                    "nees_dof": o_dof,
+                    "outside_support": o_out,
+                }
             )
     out: dict[str, Any] = {
         "pose_error": {
@@ -73,17 +79,19 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
         },
         "landmarks_known": len(lm_sq),
         "landmark_rmse": float(math.sqrt(np.mean(lm_sq))) if lm_sq else None,
-        "nees": {"pose": pose_nees, "pose_dof": pose_dof},
+        "nees": {"pose": pose_nees, "pose_dof": pose_dof, "pose_outside_support": pose_out},
         "origins": origins,
     }
     if lm_cols:
-        v, d = nees(np.array(lm_err), M.P[np.ix_(lm_cols, lm_cols)])
+        v, d, o = nees_parts(np.array(lm_err), M.P[np.ix_(lm_cols, lm_cols)])
         out["nees"]["landmarks"], out["nees"]["landmarks_dof"] = v, d
+        out["nees"]["landmarks_outside_support"] = o
     else:
         out["nees"]["landmarks"], out["nees"]["landmarks_dof"] = None, 0
     if map_cols:
-        v, d = nees(np.array(map_err), M.P[np.ix_(map_cols, map_cols)])
+        v, d, o = nees_parts(np.array(map_err), M.P[np.ix_(map_cols, map_cols)])
         out["nees"]["map"], out["nees"]["map_dof"] = v, d
+        out["nees"]["map_outside_support"] = o
     else:
         out["nees"]["map"], out["nees"]["map_dof"] = None, 0
     return out

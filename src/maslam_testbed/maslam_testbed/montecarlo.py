@@ -36,17 +36,36 @@ from .outputs import Progress
 from .runner import run_in_process
 
 
+REQUIRED_INSIDE = 0.9  # a series is consistent when inside the 95 % bounds this often
+
+
 def _series_stats(series: dict) -> dict:
     valid = series["dof"] > 0
     below_hi = valid & (series["anees"] <= series["hi"])
+    above = valid & (series["anees"] > series["hi"])
+    below = valid & (series["anees"] < series["lo"])
     n_valid = int(np.count_nonzero(valid))
+    frac = (lambda m: float(np.count_nonzero(m) / n_valid)) if n_valid else (lambda m: math.nan)
+    inside = series["fraction_inside"]
+    if not n_valid:
+        verdict = "no data"
+    elif inside >= REQUIRED_INSIDE:
+        verdict = "consistent"
+    elif frac(above) >= frac(below):
+        verdict = "over-confident"
+    else:
+        verdict = "under-confident"
     return {
         "steps": n_valid,
-        "fraction_inside": series["fraction_inside"],
-        "fraction_not_over": float(np.count_nonzero(below_hi) / n_valid)
-        if n_valid
-        else float("nan"),
+        "fraction_inside": inside,
+        "fraction_not_over": frac(below_hi),
+        "fraction_above": frac(above),
+        "fraction_below": frac(below),
         "mean_anees": float(np.nanmean(series["anees"])) if n_valid else float("nan"),
+        "median_bounds": [float(np.nanmedian(series["lo"])), float(np.nanmedian(series["hi"]))]
+        if n_valid
+        else [math.nan, math.nan],
+        "verdict": verdict,
     }
 
 
@@ -96,9 +115,11 @@ def run_montecarlo(
                 M = core.fused_map()
                 ev = evaluate(M, world, rid, loop.sim.pose(rid), loop.sighting_truth)
                 nees = ev["nees"]
-                per_run.setdefault(f"robot{rid}/pose", []).append((nees["pose"], nees["pose_dof"]))
+                per_run.setdefault(f"robot{rid}/pose", []).append(
+                    (nees["pose"], nees["pose_dof"], nees["pose_outside_support"])
+                )
                 per_run.setdefault(f"robot{rid}/landmarks", []).append(
-                    (nees["landmarks"], nees["landmarks_dof"])
+                    (nees["landmarks"], nees["landmarks_dof"], nees["landmarks_outside_support"])
                     if nees["landmarks"] is not None
                     else None
                 )
@@ -107,12 +128,14 @@ def run_montecarlo(
                     for e, k in zip(M.ids.tolist(), M.kinds.tolist())
                 )
                 per_run.setdefault(f"robot{rid}/map", []).append(
-                    (nees["map"], nees["map_dof"]) if contact and nees["map"] is not None else None
+                    (nees["map"], nees["map_dof"], nees["map_outside_support"])
+                    if contact and nees["map"] is not None
+                    else None
                 )
                 for o in ev["origins"]:
                     key = f"robot{rid}/origin{o['of']}"
                     per_run.setdefault(key, [None] * r)
-                    per_run[key].append((o["nees"], o["nees_dof"]))
+                    per_run[key].append((o["nees"], o["nees_dof"], o["outside_support"]))
                 for key, lst in per_run.items():  # keep every series aligned with rounds
                     if key.startswith(f"robot{rid}/") and len(lst) < r + 1:
                         lst.append(None)
@@ -151,10 +174,17 @@ def run_montecarlo(
         "final": {},
     }
     series_all = {}
-    for key, per in sorted(records.items()):
+    for key, per3 in sorted(records.items()):
+        per = [[None if t is None else (t[0], t[1]) for t in run] for run in per3]
+        outside = [t[2] for run in per3 for t in run if t is not None]
         s = anees_series(per)
         series_all[key] = s
         result["summary"][key] = _series_stats(s)
+        # error in directions the filter claims to know exactly (m, rad; 0 when none)
+        result["summary"][key]["outside_support"] = {
+            "max": float(max(outside, default=0.0)),
+            "fraction_over_1e-6": float(np.mean(np.array(outside) > 1e-6)) if outside else 0.0,
+        }
         result["series"][key] = {k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")}
     for rid in robot_ids:
         s = anees_series(nis_records[rid])
@@ -196,6 +226,20 @@ def format_result(result: dict) -> str:
         lines.append(
             f"{key:<24} {s['steps']:>5} {s['fraction_inside']:>10.3f} "
             f"{s['fraction_not_over']:>9.3f} {s['mean_anees']:>10.3f}"
+        )
+    lines.append("")
+    for key, s in result["summary"].items():
+        if not s["steps"]:
+            continue
+        lo, hi = s["median_bounds"]
+        out = s.get("outside_support", {}).get("max", 0.0)
+        lines.append(
+            f"{key}: {s['verdict'].upper()}: inside the 95 % bounds on "
+            f"{100 * s['fraction_inside']:.1f} % of {s['steps']} steps (needs "
+            f"{100 * REQUIRED_INSIDE:.0f} %), above {100 * s['fraction_above']:.1f} %, below "
+            f"{100 * s['fraction_below']:.1f} %; mean ANEES {s['mean_anees']:.2f}, bounds "
+            f"~[{lo:.2f}, {hi:.2f}]"
+            + (f"; error outside the support up to {out:.2g}" if out > 1e-9 else "")
         )
     c = result["checks"]
     lines.append(
