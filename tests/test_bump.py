@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from maslam_robot import entries
 from maslam_robot.core import RobotConfig, RobotCore
-from maslam_robot.models import MOVE, MotionNoise
+from maslam_robot.models import MOVE, Detection, MotionNoise
 from maslam_robot.safety import first_contact
 from maslam_testbed.runner import run_in_process
 from maslam_testbed.world import world_from_dict
@@ -141,3 +142,17 @@ def test_the_testbed_reports_every_contact_and_the_robot_counts_it():
     assert core.stats.contacts_used >= 1 and core.stats.bumps_stuck >= 1
     true_x = loop.sim.pose(1)[0] - 2.0
     assert abs(core.ekf.x[0] - true_x) < 3 * math.sqrt(core.ekf.P[0, 0]) + 1e-3
+
+
+def test_a_bump_into_a_robot_in_view_travels_to_its_measured_offset():
+    """The other robot was seen 1.5 m ahead (offset z, sensor noise 0.05): the discs touch
+    after D = 1.5 - 2 R, whatever our own pose error; no arena walls to explain it."""
+    core = robot_facing_the_wall(P_PRIOR, arena=False)
+    other = Detection(entries.DETECTED_ROBOT, 2, False, 1.5, 0.0, R_ROBOT, 0.0, 0.0)
+    core.take_turn(0, [other], [])
+    core.end_of_run(previous_bumped=True)
+    assert core.stats.bumps_robot == 1 and core.stats.contacts_unexplained == 0
+    D = 1.5 - 2 * R_ROBOT
+    assert core.ekf.x[0] == pytest.approx(D * math.exp(-0.5 * 0.02**2), rel=1e-6)
+    # along the heading: prior variance plus the offset's noise (dD/dz_x = 1)
+    assert core.ekf.P[0, 0] == pytest.approx(0.05**2 + 0.05**2, rel=0.02)

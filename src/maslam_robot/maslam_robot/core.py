@@ -106,6 +106,7 @@ class Stats:
     contacts_refused: int = 0  # ... whose contact measurement failed its gate
     contacts_unexplained: int = 0  # bumps with nothing known within reach (uniform alone)
     bumps_stuck: int = 0  # bumps while pinned against what it touched already (D = 0)
+    bumps_robot: int = 0  # bumps explained by a robot in view (travel from its offset)
 
 
 class RobotCore:
@@ -395,6 +396,16 @@ class RobotCore:
         f = float(snap[4])
         prior_pose, prior_rows = snap[0].copy(), snap[1]
         hit = self._contact_candidate(prior_pose, prior_rows[:2, :2], f)
+        other = self._robot_contact(prior_pose, prior_rows[:3, :3], f)
+        if other is not None and (hit is None or other[0] <= hit[1][2]):
+            # Another robot we saw this turn was in the way: its measured offset gives
+            # the travel directly, whatever our own pose error.
+            self.stats.bumps_robot += 1
+            self._in_contact = None
+            self.ekf.predict_travel(other[0], other[0] ** 2 + other[1])
+            self.path_in_own[-1] = self.ekf.x[:3].copy()
+            self.invalidate_fused()
+            return
         if hit is not None and self._in_contact == hit[0] and hit[1][2] == 0.0:
             # Pinned against what it already touches: the move got nowhere (D = 0).
             self.stats.bumps_stuck += 1
@@ -418,6 +429,40 @@ class RobotCore:
         self.ekf.predict_travel(0.5 * f, f * f / 3.0)
         self.path_in_own[-1] = self.ekf.x[:3].copy()
         self.invalidate_fused()
+
+    def _robot_contact(self, prior_pose, P_prior_pose, f: float):
+        """The first robot seen in the last turn that a move of ``f`` along the heading
+        would touch: ``(D, var)``, the travel until the two discs touch,
+        ``|z - D u| = 2 R`` with ``z`` the measured offset to it (sensor noise) and ``u``
+        the heading (its uncertainty), or None."""
+        cfg = self.config
+        heading = float(prior_pose[2])
+        sigma2 = cfg.sensor_sigma**2
+        best = None
+        for _, z in self.robots_in_view:
+
+            def travel(zz, h):
+                u = np.array([math.cos(h), math.sin(h)])
+                b = float(zz @ u)
+                disc = b * b - float(zz @ zz) + (2.0 * cfg.robot_radius) ** 2
+                if disc < 0.0:
+                    return None
+                return max(b - math.sqrt(disc), 0.0)
+
+            D = travel(np.asarray(z, dtype=float), heading)
+            if D is None or D > f * (1.0 + 3.0 * cfg.motion.forward):
+                continue
+            eps = 1e-6  # numerical gradient of D in the offset and the heading
+            grads = []
+            for dz in (np.array([eps, 0.0]), np.array([0.0, eps])):
+                Dp = travel(np.asarray(z, dtype=float) + dz, heading)
+                grads.append(0.0 if Dp is None else (Dp - D) / eps)
+            Dh = travel(np.asarray(z, dtype=float), heading + eps)
+            g_h = 0.0 if Dh is None else (Dh - D) / eps
+            var = sigma2 * (grads[0] ** 2 + grads[1] ** 2) + g_h**2 * max(P_prior_pose[2, 2], 0.0)
+            if best is None or D < best[0]:
+                best = (D, var)
+        return best
 
     def _travel_to(self, prior_pose, P_prior_xy, hit, f: float) -> tuple[float, float]:
         """Distance along the heading from ``prior_pose`` to the contact ``hit`` (nominal
@@ -612,6 +657,7 @@ class RobotCore:
             "bumps": s.bumps,
             "bumps_kept": s.bumps_kept,
             "bumps_stuck": s.bumps_stuck,
+            "bumps_robot": s.bumps_robot,
             "contacts": {
                 "used": s.contacts_used,
                 "refused": s.contacts_refused,
