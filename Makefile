@@ -53,3 +53,9 @@ bench: setup
 
 clean:
 	rm -rf build install log
+
+# Mutation testing of the pure core modules with mutmut, on a copy (tools/mutation.py):
+# report in runs/mutation/report.md; equivalent mutants listed in docs/mutation.md.
+.PHONY: mutation
+mutation: $(DEPS_STAMP)
+	$(PY) tools/mutation.py --fail-under 90
