@@ -36,3 +36,17 @@ def ros_domain(monkeypatch):
 @pytest.fixture
 def top():
     return TOP
+
+
+def assert_clean_run(summary):
+    """Invariants of a run without faults: nothing refused, no collision, no exchange
+    timed out, no map sent back to its builder (a requester refuses its own map as
+    "rejected"), and (DDS) no request left pending in the testbed or any robot."""
+    for r in summary["robots"]:
+        assert not r["lost"] and r["turn_failures"] == 0, r
+        assert r["rejected"] == 0 and r["collisions"] == 0, r
+        assert r["exchanges"]["timeouts"] == 0, r["exchanges"]
+    if summary["mode"] == "dds":
+        pending = summary["pending_requests"]
+        assert pending["testbed"] == 0, pending
+        assert pending["robots"] == {str(r["id"]): 0 for r in summary["robots"]}, pending

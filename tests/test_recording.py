@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import WORLDS
+from conftest import assert_clean_run, WORLDS
 from test_graph import expand, readme_table
 
 from maslam_testbed.ros.launcher import run_dds
@@ -45,6 +45,7 @@ def test_run_is_recorded_and_animated(recorded_run):
     world, summary, out = recorded_run
     ids = [spec.id for spec in world.robots]
     assert summary["rounds"] == ROUNDS
+    assert_clean_run(summary)
 
     mcap_summary, messages = _read(out / "run.mcap")
     channels = {ch.topic: ch for ch in mcap_summary.channels.values()}

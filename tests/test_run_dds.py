@@ -10,7 +10,7 @@ import subprocess
 
 import pytest
 
-from conftest import WORLDS
+from conftest import assert_clean_run, WORLDS
 
 from maslam_testbed.cli import run_in_process_cmd
 from maslam_testbed.ros.launcher import executable, run_dds
@@ -44,24 +44,11 @@ def _flatten(summary):
     return out
 
 
-def _assert_clean(summary):
-    """Invariants of a run without faults: nothing refused, no collision, no exchange
-    timed out, and (DDS) no request left pending in the testbed or any robot."""
-    for r in summary["robots"]:
-        assert not r["lost"] and r["turn_failures"] == 0, r
-        assert r["rejected"] == 0 and r["collisions"] == 0, r
-        assert r["exchanges"]["timeouts"] == 0, r["exchanges"]
-    if summary["mode"] == "dds":
-        pending = summary["pending_requests"]
-        assert pending["testbed"] == 0, pending
-        assert pending["robots"] == {str(r["id"]): 0 for r in summary["robots"]}, pending
-
-
 def test_dds_run_matches_ground_truth_and_in_process(tiny, ros_domain, tmp_path):
     dds = run_dds(tiny, 3, ROUNDS, tmp_path / "dds", {"fusion": "exact"}, progress=False)
     assert dds["mode"] == "dds" and dds["rounds"] == ROUNDS and dds["seed"] == 3
     assert (tmp_path / "dds" / "map.png").stat().st_size > 10_000
-    _assert_clean(dds)
+    assert_clean_run(dds)
     for r in dds["robots"]:
         # against ground truth: a few cm after 40 rounds of 5 % odometry noise (2-3 cm
         # now; the in-process run below gives the same figure to 1e-9)
@@ -76,7 +63,7 @@ def test_dds_run_matches_ground_truth_and_in_process(tiny, ros_domain, tmp_path)
     local = run_in_process_cmd(
         tiny, 3, ROUNDS, tmp_path / "local", {"fusion": "exact"}, progress=False
     )
-    _assert_clean(local)
+    assert_clean_run(local)
     a, b = _flatten(dds), _flatten(local)
     assert a.keys() == b.keys()
     for k in a:
@@ -124,8 +111,8 @@ def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
     local = run_in_process_cmd(
         world, 1, 30, tmp_path / "local", {"fusion": "exact"}, progress=False
     )
-    _assert_clean(dds)
-    _assert_clean(local)
+    assert_clean_run(dds)
+    assert_clean_run(local)
     a, b = _flatten(dds), _flatten(local)
     assert a.keys() == b.keys()
     for k in a:
