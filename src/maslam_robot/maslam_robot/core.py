@@ -478,7 +478,7 @@ class RobotCore:
                 first_contact(prior_pose[:2], heading, cfg.robot_radius, [], cfg.arena_in_own)[2]
             )
         else:
-            j = [i for i, k in enumerate(e.kinds.tolist()) if entries.is_landmark_kind(k)][idx]
+            j = self._landmark_entries()[idx]
             sl = entries.entry_slice(j)
             r, hx, hy = (float(v) for v in e.shapes[j])
             nominal = first_contact(
@@ -487,6 +487,12 @@ class RobotCore:
             t = float(nominal[2]) if nominal is not None else float(t_grown)
             var += float(u @ e.P[sl, sl] @ u)
         return min(max(t, 0.0), f), max(var, 0.0)
+
+    def _landmark_entries(self) -> list:
+        """Indices of the own EKF's landmark entries, in state order: the obstacles the
+        contact search numbers (``first_contact``'s obstacle index i is entry
+        ``_landmark_entries()[i]``)."""
+        return [i for i, k in enumerate(self.ekf.kinds.tolist()) if entries.is_landmark_kind(k)]
 
     def _contact_candidate(self, prior_pose, P_prior_xy, f: float):
         """What the own map says stopped a move of ``f`` from ``prior_pose``: the first
@@ -498,13 +504,12 @@ class RobotCore:
         or None (another robot, an obstacle not yet mapped)."""
         e, cfg = self.ekf, self.config
         grown, ids = [], []
-        for i, (eid, k) in enumerate(zip(e.ids.tolist(), e.kinds.tolist())):
-            if entries.is_landmark_kind(k):
-                r, hx, hy = e.shapes[i]
-                sl = entries.entry_slice(i)
-                sigma = float(position_sigma(e.P[sl, sl]))
-                grown.append((e.x[sl].copy(), float(r) + 3.0 * sigma, np.array([hx, hy])))
-                ids.append(eid)
+        for i in self._landmark_entries():
+            r, hx, hy = e.shapes[i]
+            sl = entries.entry_slice(i)
+            sigma = float(position_sigma(e.P[sl, sl]))
+            grown.append((e.x[sl].copy(), float(r) + 3.0 * sigma, np.array([hx, hy])))
+            ids.append(int(e.ids[i]))
         grow = 3.0 * float(position_sigma(P_prior_xy))
         heading = float(prior_pose[2])
         hit = first_contact(
@@ -537,7 +542,7 @@ class RobotCore:
             Hs = np.array([[sign]])
             z = np.array([sign * limit + R_robot])  # sign (x - limit) - R = 0
         else:
-            j = [i for i, k in enumerate(e.kinds.tolist()) if entries.is_landmark_kind(k)][idx]
+            j = self._landmark_entries()[idx]
             p_j = e.x[entries.entry_slice(j)].copy()
             r_j, hx, hy = (float(v) for v in e.shapes[j])
             half = np.array([hx, hy])
