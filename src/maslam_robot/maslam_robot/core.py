@@ -381,11 +381,10 @@ class RobotCore:
         return True
 
     def _replace_blocked_move(self) -> None:
-        """The bump sensor fired: the last MOVE f stopped at contact, somewhere in [0, f]
-        (the testbed never says where). Re-predict it from the prior with the travelled
-        distance D ~ U[0, f]: mean f / 2, second moment f^2 / 3, through the same exact
-        moments as any move (heading error included). Entries added since the prediction
-        (a sighting clone) make that impossible exactly: counted as ``bumps_kept``."""
+        """The bump sensor fired: the last MOVE f stopped at contact somewhere along it
+        (the testbed never says where). Its prediction is redone from the prior
+        (:meth:`_repredict_blocked`). Entries added since the prediction (a sighting
+        clone) make that impossible exactly: counted as ``bumps_kept``."""
         snap = self._before_predict
         self.stats.bumps += 1
         if snap is None or snap[3] != MOVE:
@@ -393,42 +392,51 @@ class RobotCore:
         if not self._restore_pose_rows(snap):
             self.stats.bumps_kept += 1
             return
+        self._repredict_blocked(snap)
+        self.path_in_own[-1] = self.ekf.x[:3].copy()
+        self.invalidate_fused()
+
+    def _repredict_blocked(self, snap) -> None:
+        """Predict a blocked move again, from the restored prior, by what explains the
+        bump, first that applies:
+
+        1. a robot seen in that turn was in the way: the travel follows from its
+           measured offset (:meth:`_robot_contact`);
+        2. pinned against what the last bump already left it touching: no travel;
+        3. the own map explains it (:meth:`_contact_candidate`): the travel to the
+           contact as prior, then the contact measurement (:meth:`_contact_update`);
+        4. nothing known explains it, or the contact did not fit its gate: the travel
+           D ~ U[0, f], mean f / 2, second moment f^2 / 3.
+
+        Every travel goes through the exact moments of a move (heading error included).
+        """
         f = float(snap[4])
         prior_pose, prior_rows = snap[0].copy(), snap[1]
         hit = self._contact_candidate(prior_pose, prior_rows[:2, :2], f)
         other = self._robot_contact(prior_pose, prior_rows[:3, :3], f)
         if other is not None and (hit is None or other[0] <= hit[1][2]):
-            # Another robot we saw this turn was in the way: its measured offset gives
-            # the travel directly, whatever our own pose error.
             self.stats.bumps_robot += 1
             self._in_contact = None
             self.ekf.predict_travel(other[0], other[0] ** 2 + other[1])
-            self.path_in_own[-1] = self.ekf.x[:3].copy()
-            self.invalidate_fused()
             return
         if hit is not None and self._in_contact == hit[0] and hit[1][2] == 0.0:
-            # Pinned against what it already touches: the move got nowhere (D = 0).
             self.stats.bumps_stuck += 1
-            self.path_in_own[-1] = self.ekf.x[:3].copy()
-            self.invalidate_fused()
             return
         self._in_contact = None
         if hit is not None:
-            # Explained: the travel is about the distance to the contact along the
-            # heading, as uncertain as our position along it and the obstacle's.
             t, var = self._travel_to(prior_pose, prior_rows[:2, :2], hit[1], f)
             self.ekf.predict_travel(t, t * t + var)
             if self._contact_update(prior_pose, hit[1]):
                 self._in_contact = hit[0]
-                self.path_in_own[-1] = self.ekf.x[:3].copy()
-                self.invalidate_fused()
                 return
             self._restore_pose_rows(snap)  # the contact did not fit: travel unknown
         else:
             self.stats.contacts_unexplained += 1
         self.ekf.predict_travel(0.5 * f, f * f / 3.0)
-        self.path_in_own[-1] = self.ekf.x[:3].copy()
-        self.invalidate_fused()
+
+    def _move_reach(self, f: float) -> float:
+        """The longest a commanded move of ``f`` travels, at 3 sigma of its noise."""
+        return f * (1.0 + 3.0 * self.config.motion.forward)
 
     def _robot_contact(self, prior_pose, P_prior_pose, f: float):
         """The first robot seen in the last turn that a move of ``f`` along the heading
@@ -437,29 +445,28 @@ class RobotCore:
         the heading (its uncertainty), or None."""
         cfg = self.config
         heading = float(prior_pose[2])
-        sigma2 = cfg.sensor_sigma**2
+        touch2 = (2.0 * cfg.robot_radius) ** 2
+
+        def travel(z, h):
+            u = np.array([math.cos(h), math.sin(h)])
+            b = float(z @ u)
+            disc = b * b - float(z @ z) + touch2
+            return None if disc < 0.0 else max(b - math.sqrt(disc), 0.0)
+
+        def slope(D_moved):  # numerical derivative, 0 where the discs stop meeting
+            return 0.0 if D_moved is None else (D_moved - D) / eps
+
+        eps = 1e-6
         best = None
-        for _, z in self.robots_in_view:
-
-            def travel(zz, h):
-                u = np.array([math.cos(h), math.sin(h)])
-                b = float(zz @ u)
-                disc = b * b - float(zz @ zz) + (2.0 * cfg.robot_radius) ** 2
-                if disc < 0.0:
-                    return None
-                return max(b - math.sqrt(disc), 0.0)
-
-            D = travel(np.asarray(z, dtype=float), heading)
-            if D is None or D > f * (1.0 + 3.0 * cfg.motion.forward):
+        for _, offset in self.robots_in_view:
+            z = np.asarray(offset, dtype=float)
+            D = travel(z, heading)
+            if D is None or D > self._move_reach(f):
                 continue
-            eps = 1e-6  # numerical gradient of D in the offset and the heading
-            grads = []
-            for dz in (np.array([eps, 0.0]), np.array([0.0, eps])):
-                Dp = travel(np.asarray(z, dtype=float) + dz, heading)
-                grads.append(0.0 if Dp is None else (Dp - D) / eps)
-            Dh = travel(np.asarray(z, dtype=float), heading + eps)
-            g_h = 0.0 if Dh is None else (Dh - D) / eps
-            var = sigma2 * (grads[0] ** 2 + grads[1] ** 2) + g_h**2 * max(P_prior_pose[2, 2], 0.0)
+            g_x = slope(travel(z + np.array([eps, 0.0]), heading))
+            g_y = slope(travel(z + np.array([0.0, eps]), heading))
+            g_h = slope(travel(z, heading + eps))
+            var = cfg.sensor_sigma**2 * (g_x**2 + g_y**2) + g_h**2 * max(P_prior_pose[2, 2], 0.0)
             if best is None or D < best[0]:
                 best = (D, var)
         return best
@@ -517,7 +524,7 @@ class RobotCore:
         )
         u = np.array([np.cos(heading), np.sin(heading)])
         along = math.sqrt(max(float(u @ P_prior_xy @ u), 0.0))
-        reach = f * (1.0 + 3.0 * cfg.motion.forward) + 3.0 * along
+        reach = self._move_reach(f) + 3.0 * along
         if hit is None or hit[2] > reach:
             return None
         key = ("wall", hit[1]) if hit[0] == "wall" else ("entry", ids[hit[1]])
