@@ -16,6 +16,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/TakeTurn.srv"
   "srv/GetMap.srv"
   "srv/GetReport.srv"
+  "srv/PostTask.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 
