@@ -276,34 +276,75 @@ def main(argv=None) -> int:
     ap.add_argument("--strategy", action="append", choices=gather.STRATEGIES)
     ap.add_argument("--robots-needed", type=int)
     ap.add_argument("--radius", type=float, default=2.0)
-    ap.add_argument("--radio-range", type=float)
+    ap.add_argument(
+        "--radio-range", type=float, action="append", help="m; repeat for several cases"
+    )
     ap.add_argument("--max-rounds", type=int, default=600)
     ap.add_argument("--out", help="write every run's outputs as JSON here")
+    ap.add_argument("--plot", help="write box plots of done and known per case here (PNG)")
     args = ap.parse_args(argv)
     table, everything = [], []
     for path in args.world:
         world = load_world(path)
-        for strategy in args.strategy or gather.STRATEGIES:
-            config = GatherConfig(
-                strategy=strategy,
-                robots_needed=args.robots_needed,
-                radius=args.radius,
-                radio_range=args.radio_range,
-                max_rounds=args.max_rounds,
-            )
-            runs = [run_gather(world, config, seed) for seed in range(args.seeds)]
-            everything += [dict(run, world=world.name) for run in runs]
-            row = {"world": world.name, "strategy": strategy}
-            for key in ("done", "known", "all_committed_know"):
-                row[key] = summarise(runs, key, args.max_rounds)
-            row["messages"] = float(np.median([r["messages"] for r in runs]))
-            row["collisions"] = sum(r["collisions"] for r in runs)
-            table.append(row)
-            print(_row_text(row), flush=True)
+        for radio in args.radio_range or [world.radio_range]:
+            case = f"{world.name} r{radio:g}"
+            for strategy in args.strategy or gather.STRATEGIES:
+                config = GatherConfig(
+                    strategy=strategy,
+                    robots_needed=args.robots_needed,
+                    radius=args.radius,
+                    radio_range=radio,
+                    max_rounds=args.max_rounds,
+                )
+                runs = [run_gather(world, config, seed) for seed in range(args.seeds)]
+                everything += [dict(run, world=world.name, case=case) for run in runs]
+                row = {"world": world.name, "case": case, "strategy": strategy}
+                for key in ("done", "known", "all_committed_know"):
+                    row[key] = summarise(runs, key, args.max_rounds)
+                row["messages"] = float(np.median([r["messages"] for r in runs]))
+                row["collisions"] = sum(r["collisions"] for r in runs)
+                table.append(row)
+                print(_row_text(row), flush=True)
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"table": table, "runs": everything}, fh, indent=1)
+    if args.plot:
+        plot_cases(everything, args.plot, args.max_rounds)
     return 0
+
+
+def plot_cases(runs: List[dict], path: str, max_rounds: int) -> None:
+    """Box plots (median, quartiles, 1.5 IQR whiskers) of ``done`` and ``known`` per case
+    and strategy; unfinished runs drawn at ``max_rounds``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = list(dict.fromkeys(r["case"] for r in runs))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    colours = {"recruit_first": "tab:blue", "go_straight": "tab:orange", "managed": "tab:green"}
+    for ax, key in zip(axes, ("done", "known")):
+        for k, case in enumerate(cases):
+            for j, strategy in enumerate(gather.STRATEGIES):
+                vals = [
+                    max_rounds if r[key] is None else r[key]
+                    for r in runs
+                    if r["case"] == case and r["strategy"] == strategy
+                ]
+                if not vals:
+                    continue
+                box = ax.boxplot([vals], positions=[4 * k + j], widths=0.8, patch_artist=True)
+                box["boxes"][0].set_facecolor(colours[strategy])
+        ax.set_xticks([4 * k + 1 for k in range(len(cases))], cases)
+        ax.set_title(f"rounds from the post until {key}")
+        ax.set_yscale("symlog", linthresh=10.0)  # 0 rounds (known at the post) stays visible
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colours.values()]
+    axes[0].legend(handles, list(colours), loc="upper left")
+    fig.suptitle("gather_sim (stand-in, not the full system): 20 seeds per box")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def _row_text(row) -> str:
@@ -313,7 +354,7 @@ def _row_text(row) -> str:
         )
 
     return (
-        f"{row['world']:<12} {row['strategy']:<14} done {q(row['done']):<22} "
+        f"{row['case']:<16} {row['strategy']:<14} done {q(row['done']):<22} "
         f"known {q(row['known']):<22} all committed know {q(row['all_committed_know']):<22} "
         f"messages {row['messages']:.0f} collisions {row['collisions']}"
     )
