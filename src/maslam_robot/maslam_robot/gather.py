@@ -53,8 +53,9 @@ Strategies (:func:`decide`, what a robot does this turn for one task)
   at once; one that learns it when enough have committed carries on (EXPLORE) and
   passes it on at its meetings.
 - ``managed``: the manager at a meeting sends the pair's robot nearer the way-point (by
-  the distances its caller gives: path lengths; straight lines in ``gather_sim``) to GO and keeps one RECRUITing while more than the pair can supply
-  are missing; an unassigned robot that alone completes the team GOes, else RECRUITs.
+  the distances its caller gives: path lengths; straight lines in ``gather_sim``) to GO
+  and keeps one RECRUITing while more are missing than the pair can supply; an
+  unassigned robot that alone completes the team GOes, else RECRUITs.
 """
 
 from __future__ import annotations
