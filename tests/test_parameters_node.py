@@ -55,6 +55,7 @@ NEW_VALUES = {
     "drop_seed": 9,
     "turn_delay": 0.01,
     "safety_sigmas": 2.0,
+    "concurrent_exchange": True,
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
 }

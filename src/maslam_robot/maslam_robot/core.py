@@ -77,6 +77,7 @@ class RobotConfig:
     arena_in_own: Optional[tuple] = None  # (xmin, ymin, xmax, ymax) walls in the own frame
     explore_step: float = 1.0  # m
     safety_sigmas: float = 3.0  # collision margins in stds (the paper's tentativeMove: 1)
+    concurrent_exchange: bool = False  # ask all neighbours at once (exchange.talk)
 
     def __post_init__(self):
         if self.fusion not in FUSION_POLICIES:

@@ -145,6 +145,13 @@ ROBOT_PARAMETERS = {
         math.inf,
         rule=_START,
     ),
+    "concurrent_exchange": ParameterSpec(
+        False,
+        "ask every neighbour at once, each request made from what the robot held before "
+        "the exchange, replies taken in in the neighbours' order (false: one after "
+        "another, the paper's); multi-host runs set it",
+        rule=_START,
+    ),
     # The run (maslam_robot.auth): only the adapter reads these, never RobotConfig. The key
     # is in a file, not a parameter: a declared parameter's value is published on
     # /parameter_events and served to any process of the domain.
@@ -233,4 +240,5 @@ def config_from_params(p: dict) -> RobotConfig:
         drop_reply_probability=float(v["drop_reply_probability"]),
         drop_seed=int(v["drop_seed"]),
         safety_sigmas=float(v["safety_sigmas"]),
+        concurrent_exchange=bool(v["concurrent_exchange"]),
     )

@@ -129,6 +129,10 @@ def run_dds_cmd(world, args, out: pathlib.Path, overrides: dict) -> dict:
 def cmd_run(args):
     from .outputs import exit_status, format_table
 
+    from .ros import hosts
+
+    if hosts.wants_role(args):  # robots on separate hosts: this host's part only
+        return hosts.cmd_role(args)
     world = load(args.world)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
@@ -296,6 +300,9 @@ def build_parser():
         "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
     )
     domain_flag(r)
+    from .ros.hosts import add_flags as multihost_flags
+
+    multihost_flags(r)
     r.add_argument(
         "--coverage-stop",
         type=_fraction,

@@ -100,22 +100,42 @@ class RosPeers:
         return sum(len(c._pending_requests) for c in list(self.clients.values()))
 
     def request(self, target: int, request: MapRequest) -> MapReply | None:
-        client = self._client(target)
-        if not client.service_is_ready() and not client.wait_for_service(timeout_sec=self.timeout):
-            return None
-        msg = request_to_msg(request, GetMap)
-        self.node.guard.sign_request("GetMap", msg)
-        future = client.call_async(msg)
-        done = threading.Event()
-        future.add_done_callback(lambda _f: done.set())
-        answered = done.wait(self.timeout)
-        # Withdrawn when late; when answered, rclpy would drop it from the client's table
-        # only in a done callback of its own, later: drop it now, so that the table holds
-        # nothing but leaked requests.
-        client.remove_pending_request(future)
-        if not answered:
-            return None
-        response = future.result()
+        return self.request_all([(target, request)])[0]
+
+    def request_all(self, asked) -> list:
+        """The replies to ``asked`` ``[(target, request), ...]``, in that order, None for
+        each not answered within ``timeout``: every request is sent before any reply is
+        waited for, so an exchange with k neighbours costs one round trip, not k."""
+        deadline = time.monotonic() + self.timeout
+        sent = []
+        for target, request in asked:
+            client = self._client(target)
+            if not client.service_is_ready() and not client.wait_for_service(
+                timeout_sec=max(0.0, deadline - time.monotonic())
+            ):
+                sent.append(None)
+                continue
+            msg = request_to_msg(request, GetMap)
+            self.node.guard.sign_request("GetMap", msg)
+            future = client.call_async(msg)
+            done = threading.Event()
+            future.add_done_callback(lambda _f, done=done: done.set())
+            sent.append((target, client, msg, future, done))
+        replies = []
+        for call in sent:
+            if call is None:
+                replies.append(None)
+                continue
+            target, client, msg, future, done = call
+            answered = done.wait(max(0.0, deadline - time.monotonic()))
+            # Withdrawn when late; when answered, rclpy would drop it from the client's
+            # table only in a done callback of its own, later: drop it now, so that the
+            # table holds nothing but leaked requests.
+            client.remove_pending_request(future)
+            replies.append(self._reply(target, msg, future.result()) if answered else None)
+        return replies
+
+    def _reply(self, target: int, msg, response) -> MapReply:
         refusal = self.node.guard.check_reply("GetMap", f"robot{target}", response, msg.mac)
         if refusal is not None:
             self.node.log_refusal(refusal)
@@ -218,6 +238,9 @@ class SlamRobotNode(Node):
         return self._guarded("TakeTurn", "testbed", request, response, self._take_turn, refuse)
 
     def _take_turn(self, request, response):
+        if request.round < 0:  # the testbed's start-up handshake: answered, nothing done
+            response.ok, response.message = True, "ready"
+            return response
         with self.lock:
             try:
                 kind, amount = self.core.take_turn(
