@@ -56,6 +56,8 @@ NEW_VALUES = {
     "turn_delay": 0.01,
     "safety_sigmas": 2.0,
     "concurrent_exchange": True,
+    "peers": "2,3",
+    "handshake_timeout": 0.5,
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
 }

@@ -12,6 +12,9 @@
     processes on one machine must not bypass the network under test.
   - heartbeatPeriod 100 ms on every reliable writer (default 3 s): a lost fragment is
     asked for again within one period, not three seconds after.
+  - Participant announcements every second (default 3 s) after ten at start, 200 ms
+    apart (default five, 100 ms): announcements are best effort, and a host that
+    missed one under loss is found a second later, not three.
   - The history (keep last, its depth) stays in code, ros/qos.py: depth 1 for states
     (a newer state replaces an unacknowledged one: no backlog to repair), depth 10 for
     the services' requests and replies (rmw's default; one call at a time per client).
@@ -31,6 +34,20 @@
     </transport_descriptors>
     <participant profile_name="maslam_participant" is_default_profile="true">
       <rtps>
+        <builtin>
+          <discovery_config>
+            <initialAnnouncements>
+              <count>10</count>
+              <period>
+                <sec>0</sec>
+                <nanosec>200000000</nanosec>
+              </period>
+            </initialAnnouncements>
+            <leaseAnnouncement>
+              <sec>1</sec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
         <userTransports>
           <transport_id>maslam_udp</transport_id>
         </userTransports>

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 RTPS_OVERHEAD = 20 + 36 + 8  # bytes per datagram: RTPS header, DATA_FRAG header, INFO_TS
 SERVICE_OVERHEAD = 256  # bytes: headers, run id, sequence number, mac of a service message
+HANDSHAKE_EPSILON = 0.1  # a handshake attempt is retried, so it waits for a usual answer
 
 
 @dataclass(frozen=True)
@@ -118,6 +119,7 @@ class RunTimeouts:
     turn: float  # s, testbed: one TakeTurn call (includes the robot's exchanges)
     report: float  # s, testbed: the GetReport call, the largest message
     handshake: float  # s, testbed: one attempt of the start-up handshake
+    peer_handshake: float  # s, robot: one attempt of its handshake with its peers
 
     def as_dict(self) -> dict:
         return {k: round(v, 3) for k, v in self.__dict__.items()}
@@ -156,5 +158,12 @@ def run_timeouts(
         + delivery_bound(SERVICE_OVERHEAD, settings, link)
         + delivery_bound(2 * big_map + 64 * rounds + 4096, settings, link)
     )
-    handshake = turn_network + compute
-    return RunTimeouts(exchange, turn, report, handshake)
+    # A handshake attempt is sent again when it is not answered, which costs nothing: it
+    # waits for a usual answer, not a bound (epsilon 0.1: one attempt in ten may be sent
+    # again needlessly). The robot answers the testbed's once it has heard from every
+    # peer (a GetMap of no payload each way, all at once).
+    usual = LinkBudget(link.rtt, link.loss, HANDSHAKE_EPSILON)
+    ping = 2 * delivery_bound(small, settings, usual)
+    peer_handshake = compute + ping
+    handshake = compute + ping + peer_handshake
+    return RunTimeouts(exchange, turn, report, handshake, peer_handshake)

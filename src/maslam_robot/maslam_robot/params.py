@@ -152,6 +152,20 @@ ROBOT_PARAMETERS = {
         "another, the paper's); multi-host runs set it",
         rule=_START,
     ),
+    "peers": ParameterSpec(
+        "",
+        "ids of the run's other robots, comma-separated: their get_map is asked at the "
+        "start-up handshake until each has answered ('': none, as single-host runs)",
+        rule=_IDENTITY,
+    ),
+    "handshake_timeout": ParameterSpec(
+        2.0,
+        "s, one attempt of the start-up handshake with the peers",
+        0.0,
+        math.inf,
+        READ_ONLY,
+        "read-only: read once, when the run starts",
+    ),
     # The run (maslam_robot.auth): only the adapter reads these, never RobotConfig. The key
     # is in a file, not a parameter: a declared parameter's value is published on
     # /parameter_events and served to any process of the domain.

@@ -121,15 +121,16 @@ def multihost_run(
                 stdout=subprocess.DEVNULL,
             )
         t0 = time.monotonic()
-        tb = lab.popen(
-            "testbed",
-            [maslam, "run", *common, "--role", "testbed"],
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-        )
-        text, _ = tb.communicate(timeout=timeout)
+        with open(out / "testbed.stderr", "w") as err:
+            tb = lab.popen(
+                "testbed",
+                [maslam, "run", *common, "--role", "testbed"],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=err,
+                text=True,
+            )
+            text, _ = tb.communicate(timeout=timeout)
         wall = time.monotonic() - t0
     path = out / "summary.json"
     summary: Optional[dict] = json.loads(path.read_text()) if path.exists() else None

@@ -125,7 +125,7 @@ def forward(spec: dict) -> int:
     sel.register(sys.stdin, selectors.EVENT_READ)
     queue: list = []  # (due, seq, fd, frame)
     seq = 0
-    counts = {"frames": 0, "dropped": 0, "bytes": 0, "largest": 0}
+    counts = {"frames": 0, "dropped": 0, "unwritten": 0, "bytes": 0, "largest": 0}
     try:
         _forward_loop(sel, ends, queue, seq, counts)
     finally:  # what crossed the links, for the lab's owner (NetLab.stats)
@@ -162,7 +162,7 @@ def _forward_loop(sel, ends, queue, seq, counts) -> None:
             try:
                 os.write(fd, frame)
             except OSError:
-                pass  # the interface is down or full: as a lost frame
+                counts["unwritten"] += 1  # the interface is down or full: a lost frame
 
 
 # ------------------------------------------------------------------ the lab

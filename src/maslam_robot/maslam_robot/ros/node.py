@@ -73,7 +73,23 @@ from .conversions import (
 )
 
 CHI2_2DOF_95 = 5.991464547107979
+PING_ROUND = -2  # GetMap.sighting_round of the start-up handshake (a real one is >= -1)
 COVERAGE_RESOLUTION = 0.2  # m: the courtyard's 40 x 30 m in 200 x 150 cells, 30 kB
+
+
+def parse_peers(text: str, own_id: int) -> list:
+    """``"2,3"`` -> ``[2, 3]`` (the robot's own id left out); ValueError for anything
+    but ids."""
+    ids = []
+    for part in text.replace(";", ",").split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if not part.isdigit() or int(part) < 1:
+            raise ValueError(f"peers: expected robot ids separated by commas, got {text!r}")
+        if int(part) != own_id:
+            ids.append(int(part))
+    return sorted(set(ids))
 
 
 class RosPeers:
@@ -101,6 +117,21 @@ class RosPeers:
 
     def request(self, target: int, request: MapRequest) -> MapReply | None:
         return self.request_all([(target, request)])[0]
+
+    def ping_all(self, targets, timeout: float) -> list:
+        """The start-up handshake with ``targets``: a signed GetMap of sighting round
+        :data:`PING_ROUND` to each at once, which a robot answers without its core; the
+        targets that did not answer within ``timeout``. An answer proves the reply path
+        matched too: a service that is only visible may still drop its first replies."""
+        saved, self.timeout = self.timeout, timeout
+        try:
+            asked = [
+                (t, MapRequest(self.node.robot_id, sighting_round=PING_ROUND)) for t in targets
+            ]
+            replies = self.request_all(asked)
+        finally:
+            self.timeout = saved
+        return [t for t, r in zip(targets, replies) if r is None or r.reason != "ready"]
 
     def request_all(self, asked) -> list:
         """The replies to ``asked`` ``[(target, request), ...]``, in that order, None for
@@ -170,6 +201,10 @@ class SlamRobotNode(Node):
         self.client_group = ReentrantCallbackGroup()
         self.peers = RosPeers(self, float(params["exchange_timeout"]))
         self.turn_delay = float(params["turn_delay"])
+        self.peer_ids = parse_peers(str(params["peers"]), self.robot_id)
+        self.handshake_timeout = float(params["handshake_timeout"])
+        for rid in self.peer_ids:  # discovered while the run starts, not at first contact
+            self.peers._client(rid)
 
         topic_qos = qos.ROBOT_TOPIC_QOS
         self.pub_markers = self.create_publisher(
@@ -238,8 +273,10 @@ class SlamRobotNode(Node):
         return self._guarded("TakeTurn", "testbed", request, response, self._take_turn, refuse)
 
     def _take_turn(self, request, response):
-        if request.round < 0:  # the testbed's start-up handshake: answered, nothing done
-            response.ok, response.message = True, "ready"
+        if request.round < 0:  # the testbed's start-up handshake: nothing done but ours
+            silent = self.peers.ping_all(self.peer_ids, self.handshake_timeout)
+            response.ok = not silent
+            response.message = "ready" if not silent else f"peers {silent} not answering"
             return response
         with self.lock:
             try:
@@ -276,6 +313,9 @@ class SlamRobotNode(Node):
         return self._guarded("GetMap", sender, request, response, self._get_map, refuse)
 
     def _get_map(self, request, response):
+        if request.sighting_round == PING_ROUND:  # a peer's start-up handshake
+            response.answered, response.reason = False, "ready"
+            return response
         try:
             req = request_from_msg(request)
         except ValueError as exc:

@@ -147,7 +147,9 @@ def write_host_params(
     run = {"run_id": run_id, "key_file": "params/run.key"}
     robot_overrides = {**run, **multihost_overrides(timeouts), **(overrides or {})}
     for spec in world.robots:
-        params = robot_parameters(world, spec, robot_overrides)
+        others = ",".join(str(r) for r in world.robot_ids if r != spec.id)
+        params = robot_parameters(world, spec, {**robot_overrides, "peers": others})
+        params["handshake_timeout"] = float(timeouts.peer_handshake)
         text = yaml.safe_dump({f"/robot{spec.id}/slam_robot": {"ros__parameters": params}})
         auth.write_private(pdir / f"robot{spec.id}.yaml", text)
     testbed = {
@@ -240,7 +242,10 @@ def cmd_role(args) -> int:
     out = pathlib.Path(args.out)
     if args.in_process:
         raise LaunchError("--role and --params-only are for DDS runs, not --in-process")
-    role = parse_role(args.role) if args.role else None
+    try:
+        role = parse_role(args.role) if args.role else None
+    except ValueError as exc:
+        raise LaunchError(f"--role: {exc}")
     if role is not None and args.domain is None:
         raise LaunchError("a multi-host run needs --domain N, the same on every host")
     fusion = "none" if args.no_share else args.fusion

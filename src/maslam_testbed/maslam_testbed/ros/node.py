@@ -215,6 +215,10 @@ class TestbedNode(Node):
                 resp = self._call(self.turn_clients[rid], req, wait)
                 if self._checked_reply("TakeTurn", rid, req, resp) is not None and resp.ok:
                     missing.remove(rid)
+                    self.get_logger().info(f"robot {rid} answered the handshake")
+                else:
+                    why = "no answer" if resp is None else resp.message
+                    self.get_logger().info(f"robot {rid} handshake: {why}; again")
             self.calls.spin_once(timeout_sec=0.1)
         return missing
 
