@@ -237,3 +237,103 @@ def test_multihost_run_over_lossy_links_equals_the_in_process_run(tmp_path):
     diffs = mb.estimate_differences(summary, reference)
     assert diffs and max(diffs.values()) <= 1e-9, diffs
     assert sum(r["exchanges"]["answered"] for r in summary["robots"]) > 0
+
+
+# ------------------------------------------------------------------ concurrent exchanges
+def test_a_robot_asks_its_neighbours_at_once(graph):
+    """Two peers that answer only once both have been asked (each waits for the other's
+    request before it replies): the node's concurrent exchange gets both answers; asked
+    one after another, the first peer waits in vain."""
+    import threading
+
+    import rclpy
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.parameter import Parameter
+
+    from maslam_msgs_py.srv import GetMap
+    from maslam_robot.exchange import MapRequest
+    from maslam_robot.ros.node import SlamRobotNode
+
+    context, add, thread = graph
+    robot = add(
+        SlamRobotNode(
+            context=context,
+            namespace="/robot1",
+            parameter_overrides=[
+                Parameter("robot_id", value=1),
+                Parameter("exchange_timeout", value=30.0),
+            ],
+        )
+    )
+    arrived = {2: threading.Event(), 3: threading.Event()}
+    patience = {"s": 20.0}
+
+    def serve(rid):
+        def handle(request, response):
+            arrived[rid].set()
+            both = arrived[5 - rid].wait(patience["s"])
+            response.answered, response.reason = False, "both asked" if both else "alone"
+            return response
+
+        node = add(rclpy.create_node("slam_robot", namespace=f"/robot{rid}", context=context))
+        node.create_service(GetMap, "get_map", handle, callback_group=ReentrantCallbackGroup())
+
+    serve(2)
+    serve(3)
+    thread.start()
+    asked = [(2, MapRequest(1)), (3, MapRequest(1))]
+    replies = robot.peers.request_all(asked)
+    assert [r.reason for r in replies] == ["both asked", "both asked"]
+    assert robot.peers.pending() == 0
+    for e in arrived.values():
+        e.clear()
+    patience["s"] = 1.0
+    one_by_one = [robot.peers.request(t, r) for t, r in asked]
+    assert one_by_one[0].reason == "alone"
+
+
+def test_concurrent_exchange_requests_are_made_before_any_reply_is_taken_in():
+    """In-process, with concurrent_exchange every request of a turn says what the robot
+    held before the exchange (the sequential default: after the replies before it), and
+    the replies are taken in in the neighbours' order."""
+    import copy
+
+    from maslam_robot.core import RobotCore
+    from maslam_robot.params import config_from_params
+    from maslam_testbed.runner import TurnLoop, make_cores
+
+    world = load_world(WORLDS / "courtyard_scripted.yaml")
+
+    class Recording:
+        def __init__(self, cores):
+            self.cores, self.log = cores, []
+
+        def request(self, target, request):
+            self.log.append((target, copy.deepcopy(request)))
+            return copy.deepcopy(self.cores[target].handle_request(copy.deepcopy(request)))
+
+    seen_two = {True: 0, False: 0}
+    for concurrent in (True, False):
+        cores = make_cores(world, {"concurrent_exchange": concurrent})
+        assert isinstance(cores[1], RobotCore)
+        assert config_from_params({"concurrent_exchange": concurrent}).concurrent_exchange is (
+            concurrent
+        )
+        loop = TurnLoop(world, 0)
+        peers = Recording(cores)
+
+        def turn(rid, round_, detections, neighbours, bumped):
+            core = cores[rid]
+            peers.log.clear()
+            before = core.exchange.have()
+            cmd = core.take_turn(round_, detections, neighbours, peers, previous_bumped=bumped)
+            if len(peers.log) >= 2:
+                seen_two[concurrent] += 1
+                assert [t for t, _ in peers.log] == sorted(t for t, _ in peers.log)
+                if concurrent:
+                    assert all(r.have == before for _, r in peers.log)
+            return cmd
+
+        for r in range(30):
+            loop.play_round(r, turn)
+    assert seen_two[True] > 0 and seen_two[False] > 0  # robots with two neighbours at once

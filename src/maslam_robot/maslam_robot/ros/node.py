@@ -73,7 +73,11 @@ from .conversions import (
 )
 
 CHI2_2DOF_95 = 5.991464547107979
-PING_ROUND = -2  # GetMap.sighting_round of the start-up handshake (a real one is >= -1)
+# The start-up handshake (README "Robots on separate hosts"): a TakeTurn of round
+# HANDSHAKE_ROUND from the testbed, a GetMap of sighting round PING_ROUND from a peer; the
+# node answers both without its core (any other value goes to the core, which refuses it).
+HANDSHAKE_ROUND = -1
+PING_ROUND = -2
 COVERAGE_RESOLUTION = 0.2  # m: the courtyard's 40 x 30 m in 200 x 150 cells, 30 kB
 
 
@@ -273,7 +277,7 @@ class SlamRobotNode(Node):
         return self._guarded("TakeTurn", "testbed", request, response, self._take_turn, refuse)
 
     def _take_turn(self, request, response):
-        if request.round < 0:  # the testbed's start-up handshake: nothing done but ours
+        if request.round == HANDSHAKE_ROUND:  # the testbed's start-up handshake
             silent = self.peers.ping_all(self.peer_ids, self.handshake_timeout)
             response.ok = not silent
             response.message = "ready" if not silent else f"peers {silent} not answering"

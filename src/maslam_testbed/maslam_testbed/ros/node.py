@@ -55,6 +55,7 @@ from maslam_robot.auth import KeyFileError, MessageGuard, read_key_file
 from maslam_robot.models import MOVE, NONE, TURN
 from maslam_robot.params import LIVE, READ_ONLY, ParameterSpec
 from maslam_robot.ros import qos
+from maslam_robot.ros.node import HANDSHAKE_ROUND
 from maslam_robot.ros.conversions import map_from_msg
 from maslam_robot.ros.parameters import declare_all
 from maslam_robot.ros.tools_msgs import occupancy_grid_msg, tf_message
@@ -208,7 +209,7 @@ class TestbedNode(Node):
                 if not self.turn_clients[rid].service_is_ready():
                     continue
                 req = TakeTurn.Request()
-                req.round = -1
+                req.round = HANDSHAKE_ROUND
                 self.guard.sign_request("TakeTurn", req)
                 left = max(0.0, deadline - time.monotonic())
                 wait = min(float(self.params["handshake_timeout"]), left)
