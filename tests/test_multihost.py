@@ -110,7 +110,7 @@ def test_discovery_options():
     assert pathlib.Path(subnet["FASTRTPS_DEFAULT_PROFILES_FILE"]) == hosts.PROFILE
     assert "FASTDDS_BUILTIN_TRANSPORTS" not in subnet
     static = hosts.discovery_env(base, "static", "10.0.0.2,10.0.0.3")
-    assert static["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "OFF"
+    assert static["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert static["ROS_STATIC_PEERS"] == "10.0.0.2;10.0.0.3"
     with pytest.raises(LaunchError, match="peers"):
         hosts.discovery_env(base, "static")

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Robots on separate hosts over lossy links, measured (README "Robots on separate hosts").
 
-    sudo tools/multihost.py [--world config/worlds/courtyard_scripted.yaml] [--rounds 40]
+    tools/multihost.py [--world config/worlds/courtyard_scripted.yaml] [--rounds 40]
         [--links 20ms/0%,20ms/5%,20ms/20%] [--seed 0] [--out runs/multihost]
 
 Network namespaces on a bridge of their own (maslam_testbed.netlab: no route off the

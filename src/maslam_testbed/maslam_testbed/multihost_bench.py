@@ -91,15 +91,17 @@ def multihost_run(
     out: pathlib.Path,
     lab_seed: int = 0,
     timeout: float = 3600.0,
+    discovery: str = "subnet",
 ) -> dict:
     """One multi-host run in a fresh lab: its summary, exit status, wall time and what
-    crossed the links (the forwarder's counts)."""
+    crossed the links (the forwarder's counts). ``discovery`` ``static``: each host is
+    given the others' addresses (``--peers``)."""
     from .world import load_world
 
     world = load_world(world_path)
     maslam = str(TOP / "maslam")
     common = ["--world", str(world_path), "--out", str(out), "--seed", str(seed)]
-    common += ["--rounds", str(rounds), "--domain", str(LAB_DOMAIN), "--discovery", "subnet"]
+    common += ["--rounds", str(rounds), "--domain", str(LAB_DOMAIN), "--discovery", discovery]
     common += ["--coverage-stop", "1"]
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").unlink(missing_ok=True)
@@ -113,10 +115,17 @@ def multihost_run(
         for rid in world.robot_ids:
             lab.add_host(f"robot{rid}", link if lossy else None)
         lab.start_links()
+
+        def peers(host):
+            if discovery != "static":
+                return []
+            others = [lab.address(h) for h in lab.hosts if h != host]
+            return ["--peers", ";".join(others)]
+
         for rid in world.robot_ids:
             lab.popen(
                 f"robot{rid}",
-                [maslam, "run", *common, "--role", f"robot:{rid}"],
+                [maslam, "run", *common, "--role", f"robot:{rid}", *peers(f"robot{rid}")],
                 env=env,
                 stdout=subprocess.DEVNULL,
             )
@@ -124,7 +133,7 @@ def multihost_run(
         with open(out / "testbed.stderr", "w") as err:
             tb = lab.popen(
                 "testbed",
-                [maslam, "run", *common, "--role", "testbed"],
+                [maslam, "run", *common, "--role", "testbed", *peers("testbed")],
                 env=env,
                 stdout=subprocess.PIPE,
                 stderr=err,
@@ -196,6 +205,8 @@ def format_row(r: dict) -> str:
     if not r.get("completed"):
         return f"{r['link']:>12} {r['status']:>6} did not complete"
     ratio = r.get("ratio_to_first")
+    if r["frames"] is None:  # a clean veth link: nothing forwarded by us, nothing counted
+        r = {**r, "frames": "-", "dropped": "-", "link_bytes": float("nan")}
     return (
         f"{r['link']:>12} {r['status']:>6} {r['lost_robots']:>4} {r['missed_turns']:>6} "
         f"{r['exchange_timeouts']:>8} {r['max_estimate_difference']:>9.1e} "

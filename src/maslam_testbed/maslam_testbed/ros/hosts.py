@@ -15,7 +15,8 @@ copied into ``<out>/params/``, and every path in them (``world_file``, ``key_fil
 
 Discovery (:func:`discovery_env`): ``localhost`` (the default of every other run, DDS
 stays on this machine), ``subnet`` (multicast discovery on the local subnet) or
-``static`` (no multicast: the hosts of ``ROS_STATIC_PEERS`` / ``--peers``). Off this
+``static`` (multicast kept on this machine, unicast to the hosts of ``ROS_STATIC_PEERS``
+/ ``--peers``). Off this
 machine the processes use the project's Fast DDS profile,
 ``config/dds/fastdds_multihost.xml`` (small datagrams, fast heartbeat), and the run's
 timeouts are derived from it and from the link budget (:mod:`maslam_robot.dds_timing`):
@@ -84,7 +85,9 @@ def discovery_env(env: dict, discovery: str, peers: str = "") -> dict:
         peers = peers or env.get("ROS_STATIC_PEERS", "")
         if not peers:
             raise LaunchError("--discovery static needs --peers HOST;HOST or ROS_STATIC_PEERS")
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
+        # LOCALHOST, not OFF: with OFF rmw ignores the static peers too (tried: the
+        # testbed found no robot); LOCALHOST keeps multicast on this machine.
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         env["ROS_STATIC_PEERS"] = peers.replace(",", ";")
     return env
 

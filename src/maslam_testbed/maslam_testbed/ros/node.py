@@ -198,8 +198,9 @@ class TestbedNode(Node):
     def wait_for_robots(self) -> list:
         """The start-up handshake: a signed TakeTurn of round -1 to every robot whose
         service is visible, sent again every ``handshake_timeout`` s until each has
-        answered it (a robot answers it without doing anything), or ``startup_timeout``
-        s have passed; the robots that never answered. A visible service is not enough:
+        answered it (a robot answers it without doing anything) or its answer was
+        refused (logged, counted), or ``startup_timeout`` s have passed; the robots that
+        never answered. A visible service is not enough:
         under loss its reply path may not be matched yet, and a first turn lost that way
         is a missed turn, after which the run is another run."""
         deadline = time.monotonic() + float(self.params["startup_timeout"])
@@ -214,9 +215,14 @@ class TestbedNode(Node):
                 left = max(0.0, deadline - time.monotonic())
                 wait = min(float(self.params["handshake_timeout"]), left)
                 resp = self._call(self.turn_clients[rid], req, wait)
-                if self._checked_reply("TakeTurn", rid, req, resp) is not None and resp.ok:
+                checked = self._checked_reply("TakeTurn", rid, req, resp)
+                if checked is not None and checked.ok:
                     missing.remove(rid)
                     self.get_logger().info(f"robot {rid} answered the handshake")
+                elif resp is not None and checked is None:
+                    # answered, but refused (another run's, or a wrong key): asking again
+                    # would only be refused again; its turns will be, each counted
+                    missing.remove(rid)
                 else:
                     why = "no answer" if resp is None else resp.message
                     self.get_logger().info(f"robot {rid} handshake: {why}; again")
