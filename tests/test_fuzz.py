@@ -1307,7 +1307,7 @@ def test_fuzz_node(ros_domain):
         reply_from_msg,
         request_from_msg,
     )
-    from maslam_robot.ros.node import HANDSHAKE_ROUND, PING_ROUND, SlamRobotNode
+    from maslam_robot.ros.node import SlamRobotNode
 
     counted = COUNTS.copy()
     context = rclpy.Context()
@@ -1440,11 +1440,6 @@ def test_fuzz_node(ros_domain):
             req.neighbours.robot_ids = nbs
             served["response"] = GetMap.Response()  # unanswered: "nothing new"
             t = twin()
-            if req.round == HANDSHAKE_ROUND:  # the start-up handshake: answered, no turn
-                resp = call(turn, req)
-                assert resp.ok and resp.message == "ready"
-                check_same(t)
-                return
             try:
                 t.take_turn(req.round, dets, nbs, Mirror())
                 twin_ok = True
@@ -1499,11 +1494,6 @@ def test_fuzz_node(ros_domain):
             )
             req.coverage_since = since
             t = twin()
-            if sighting == PING_ROUND:  # a peer's start-up handshake: answered, nothing done
-                resp = call(get_map, req)
-                assert not resp.answered and resp.reason == "ready"
-                check_same(t)
-                return
             try:
                 t.handle_request(request_from_msg(req))
             except ValueError as exc:

@@ -337,3 +337,58 @@ def test_concurrent_exchange_requests_are_made_before_any_reply_is_taken_in():
         for r in range(30):
             loop.play_round(r, turn)
     assert seen_two[True] > 0 and seen_two[False] > 0  # robots with two neighbours at once
+
+
+def test_handshakes_are_answered_without_the_core(graph):
+    """A TakeTurn of round -1 and a GetMap of sighting round -2 (the start-up handshakes)
+    are answered "ready" and change nothing in the core; round -3 is the core's to refuse."""
+    import copy
+    import pickle
+    import threading
+
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from maslam_msgs_py.srv import GetMap, TakeTurn
+    from maslam_robot.ros.node import HANDSHAKE_ROUND, PING_ROUND, SlamRobotNode
+
+    context, add, thread = graph
+    robot = add(
+        SlamRobotNode(
+            context=context,
+            namespace="/robot1",
+            parameter_overrides=[Parameter("robot_id", value=1)],
+        )
+    )
+    probe = add(rclpy.create_node("probe", context=context))
+    thread.start()
+
+    def call(cls, name, req):
+        client = probe.create_client(cls, name)
+        assert client.wait_for_service(timeout_sec=20.0)
+        future = client.call_async(req)
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        assert done.wait(20.0)
+        return future.result()
+
+    with robot.lock:
+        before = (
+            pickle.dumps(copy.deepcopy(robot.core.ekf.x)),
+            copy.deepcopy(vars(robot.core.stats)),
+        )
+    turn = TakeTurn.Request()
+    turn.round = HANDSHAKE_ROUND
+    resp = call(TakeTurn, "/robot1/take_turn", turn)
+    assert resp.ok and resp.message == "ready"
+    ask = GetMap.Request()
+    ask.requester_id, ask.sighting_round = 2, PING_ROUND
+    reply = call(GetMap, "/robot1/get_map", ask)
+    assert not reply.answered and reply.reason == "ready"
+    with robot.lock:
+        after = pickle.dumps(robot.core.ekf.x), vars(robot.core.stats)
+        assert robot.core.round < 0
+    assert after == before
+    turn.round = -3
+    resp = call(TakeTurn, "/robot1/take_turn", turn)
+    assert not resp.ok and resp.message.startswith("rejected")
