@@ -32,6 +32,8 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
+from .entries import state_dim
+
 RTPS_OVERHEAD = 20 + 36 + 8  # bytes per datagram: RTPS header, DATA_FRAG header, INFO_TS
 SERVICE_OVERHEAD = 256  # bytes: headers, run id, sequence number, mac of a service message
 HANDSHAKE_EPSILON = 0.1  # a handshake attempt is retried, so it waits for a usual answer
@@ -101,7 +103,7 @@ def delivery_bound(nbytes: int, settings: DdsSettings, link: LinkBudget) -> floa
 def map_bytes(entries: int) -> int:
     """A MapState of ``entries`` landmarks/origins/sightings: the 3-vector pose and 2 per
     entry (``x``), the dense covariance, id, kind and 3 shape numbers per entry."""
-    n = 3 + 2 * entries
+    n = state_dim(entries)
     return 8 * n + 8 * n * n + entries * (8 + 1 + 24) + 64
 
 
