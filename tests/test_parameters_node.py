@@ -55,6 +55,9 @@ NEW_VALUES = {
     "drop_seed": 9,
     "turn_delay": 0.01,
     "safety_sigmas": 2.0,
+    "concurrent_exchange": True,
+    "peers": "2,3",
+    "handshake_timeout": 0.5,
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
 }
