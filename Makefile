@@ -14,7 +14,7 @@ SOURCES := $(shell find src -type f -not -path '*/__pycache__/*' 2>/dev/null) co
 
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: setup demo test test-fast lint bench clean
+.PHONY: setup demo test test-fast lint bench clean browser
 
 setup: $(BUILD_STAMP)
 
@@ -42,8 +42,20 @@ $(BUILD_STAMP): $(DEPS_STAMP) $(SOURCES)
 demo: setup
 	./maslam demo
 
-test: setup
+test: setup browser
 	./maslam test
+
+# The report's browser test (tests/test_report.py) opens report.html in Debian's chromium:
+# installed here when missing (as root); otherwise those tests skip and say why.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    (apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium) || \
+	      echo "make: could not install chromium: the report's browser tests will skip"; \
+	  else \
+	    echo "make: chromium is not installed and this is not root: the report's browser" \
+	      "tests will skip (apt-get install -y chromium)"; \
+	  fi; }
 
 test-fast: setup
 	./maslam test -m "not ros and not scenario"

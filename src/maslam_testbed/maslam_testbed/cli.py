@@ -132,7 +132,7 @@ def cmd_run(args):
     world = load(args.world)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
-    names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif"]
+    names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif", "report.html"]
     for n in names:  # a reused folder must not show an earlier run's files as this one's
         (out / n).unlink(missing_ok=True)
     if args.in_process:
@@ -151,6 +151,8 @@ def cmd_run(args):
         print(f"the robots have seen {100 * summary['world_coverage']:.1f} % of the free area")
     written = [str(out / n) for n in names if (out / n).exists()]
     print("wrote " + ", ".join(written))
+    if (out / "report.html").exists():
+        print(f"report: {(out / 'report.html').resolve()} (open it in a browser)")
     return exit_status(summary)
 
 

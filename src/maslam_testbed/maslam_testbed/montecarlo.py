@@ -210,10 +210,14 @@ def run_montecarlo(
     (out / "consistency.json").write_text(json.dumps(result, indent=1))
     if plot:
         plot_consistency(out / "consistency.png", series_all, result)
+    from .report import write_report
+
+    report = write_report(out, kind="montecarlo")
     result["text"] = (
         format_result(result)
         + f"\nwrote {out / 'consistency.json'}"
-        + (f" and {out / 'consistency.png'}" if plot else "")
+        + (f", {out / 'consistency.png'}" if plot else "")
+        + f" and {report}"
     )
     return result
 

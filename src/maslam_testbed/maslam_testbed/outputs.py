@@ -225,6 +225,9 @@ def write_outputs(out_dir, summary: dict, world, loop, results: dict):
     plot_map(out / "map.png", world, loop, results)
     if summary.get("coverage_series"):
         plot_coverage(out / "coverage.png", summary)
+    from .report import write_report
+
+    write_report(out)  # written again by run_dds once run.gif is there
     return out
 
 

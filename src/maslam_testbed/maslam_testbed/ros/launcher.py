@@ -399,6 +399,9 @@ def run_dds(
             from ..animate import write_run_animation
 
             write_run_animation(mcap_path, world, out / "run.gif")
+            from ..report import write_report
+
+            write_report(out)  # the testbed wrote it before the animation existed
     return json.loads((out / "summary.json").read_text())
 
 
