@@ -67,7 +67,9 @@ class Chromium:
         )
         url = self._devtools_url()
         self._stack = contextlib.ExitStack()
-        self.ws = self._stack.enter_context(connect(url, max_size=None, open_timeout=timeout))
+        self.ws = self._stack.enter_context(
+            connect(url, max_size=None, open_timeout=timeout, proxy=None)
+        )
         self._id = 0
         self.events: list = []
         target = self.call("Target.createTarget", url="about:blank")["targetId"]

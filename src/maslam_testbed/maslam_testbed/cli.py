@@ -49,6 +49,8 @@ def _checked(cast, ok, expected):
 _positive_int = _checked(int, lambda v: v > 0, "a positive integer")
 _nonneg_int = _checked(int, lambda v: v >= 0, "an integer >= 0")
 _fraction = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
+_port = _checked(int, lambda v: 0 <= v <= 65535, "a TCP port in 0-65535")
+_nonneg_float = _checked(float, lambda v: v >= 0.0 and v < float("inf"), "a number >= 0")
 _domain = _checked(int, lambda v: 0 <= v <= 232, "a ROS domain id in 0-232")
 
 
@@ -71,15 +73,29 @@ def run_in_process_cmd(
     overrides: dict,
     progress=True,
     coverage_stop: float = 1.0,
+    live=None,
 ):
+    """An in-process run; with ``live`` (:class:`maslam_testbed.live.LiveOptions`) served
+    over Foxglove's WebSocket protocol while it runs."""
     from .outputs import Progress, add_health, write_outputs
     from .runner import build_summary, core_result, run_in_process
 
     bar = Progress(rounds, enabled=progress)
+    server, on_round = (None, None) if live is None else start_live_in_process(world, live)
     t0 = time.monotonic()
-    loop, cores = run_in_process(
-        world, seed, rounds, overrides, progress=bar, coverage_stop=coverage_stop
-    )
+    try:
+        loop, cores = run_in_process(
+            world,
+            seed,
+            rounds,
+            overrides,
+            progress=bar,
+            coverage_stop=coverage_stop,
+            on_round=on_round,
+        )
+    finally:
+        if server is not None:
+            server.stop()  # the live view ends with the run
     bar.close()
     wall = time.monotonic() - t0
     results = {rid: core_result(c) for rid, c in cores.items()}
@@ -90,6 +106,45 @@ def run_in_process_cmd(
     add_health(summary)
     write_outputs(out, summary, world, loop, results)
     return summary
+
+
+def start_live(live):
+    """The run's Foxglove server, or LaunchError (exit 2) when it cannot listen."""
+    from .live import LiveServer
+
+    try:
+        server = LiveServer(live.port, live.host)
+    except Exception as exc:  # the SDK raises its own error type for a taken port
+        raise LaunchError(f"the live view cannot listen on {live.host}:{live.port}: {exc}")
+    print(f"live view: {server.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+    return server
+
+
+def start_live_in_process(world, live):
+    """Server and ``on_round`` callback of an in-process run's live view."""
+    from .live import InProcessLive, Pacer
+
+    server = start_live(live)
+    view = InProcessLive(world, server)
+    if live.wait > 0:
+        print(f"live view: waiting up to {live.wait:g} s for a client", flush=True)
+        if not server.wait_subscribed([c.id() for c in view.channels()], live.wait):
+            print("live view: no client subscribed to every channel; running", flush=True)
+    pace = Pacer(live.rate)
+
+    def on_round(r, loop, cores):
+        view.publish(loop, cores)
+        pace()
+
+    return server, on_round
+
+
+def live_options(args):
+    from .live import LiveOptions
+
+    if getattr(args, "live", None) is None:
+        return None
+    return LiveOptions(args.live, args.live_host, args.live_wait, args.live_rate)
 
 
 def run_dds_cmd(world, args, out: pathlib.Path, overrides: dict) -> dict:
@@ -123,6 +178,7 @@ def run_dds_cmd(world, args, out: pathlib.Path, overrides: dict) -> dict:
             coverage_stop=args.coverage_stop,
             record=not args.no_record,
             domain=domain.id,
+            live=live_options(args),
         )
 
 
@@ -137,7 +193,13 @@ def cmd_run(args):
         (out / n).unlink(missing_ok=True)
     if args.in_process:
         summary = run_in_process_cmd(
-            world, args.seed, args.rounds, out, overrides, coverage_stop=args.coverage_stop
+            world,
+            args.seed,
+            args.rounds,
+            out,
+            overrides,
+            coverage_stop=args.coverage_stop,
+            live=live_options(args),
         )
     else:
         summary = run_dds_cmd(world, args, out, overrides)
@@ -254,6 +316,7 @@ def cmd_demo(args):
     args.fusion, args.no_share = "exact", False
     args.coverage_stop = 0.95
     args.no_record = False
+    args.live = None
     print(f"MASLAM demo: {args.world}, {args.rounds} rounds, one process per robot over DDS")
     return cmd_run(args)
 
@@ -288,6 +351,39 @@ def build_parser():
             "reserved for the run; ROS_DOMAIN_ID is not used)",
         )
 
+    def live_flags(sp):
+        sp.add_argument(
+            "--live",
+            type=_port,
+            nargs="?",
+            const=8765,
+            default=None,
+            metavar="PORT",
+            help="serve the run live over the Foxglove WebSocket protocol (default port "
+            "8765; 0: any free port)",
+        )
+        sp.add_argument(
+            "--live-host",
+            default="127.0.0.1",
+            help="address the live view listens on (default 127.0.0.1: this machine only)",
+        )
+        sp.add_argument(
+            "--live-wait",
+            type=_nonneg_float,
+            default=0.0,
+            metavar="S",
+            help="wait up to S s before the first round for a client subscribed to every "
+            "channel (default 0: do not wait)",
+        )
+        sp.add_argument(
+            "--live-rate",
+            type=_nonneg_float,
+            default=10.0,
+            metavar="HZ",
+            help="in-process with --live: at most HZ rounds per second (default 10; 0: "
+            "as fast as it runs)",
+        )
+
     r = sub.add_parser("run", help="run a world and write summary.json and map.png")
     r.add_argument("--world", required=True, help="world YAML file")
     r.add_argument("--seed", type=_nonneg_int, default=0)
@@ -298,6 +394,7 @@ def build_parser():
         "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
     )
     domain_flag(r)
+    live_flags(r)
     r.add_argument(
         "--coverage-stop",
         type=_fraction,

@@ -259,9 +259,11 @@ class RecorderProcess:
     """The recorder as a child process, for ``run_dds``: it prints ``ready`` once
     subscribed and ``matched <topic>`` once a publisher of an expected topic is matched."""
 
-    def __init__(self, exe: str, output, robot_ids, params_dir, log_path, env=None):
+    def __init__(self, exe: str, output, robot_ids, params_dir, log_path, env=None, live=None):
         self.log_path = log_path
-        params: dict[str, Any] = {"output": str(pathlib.Path(output).resolve())}
+        params: dict[str, Any] = {"output": str(pathlib.Path(output).resolve()) if output else ""}
+        if live is not None:  # maslam_testbed.live.LiveOptions: it serves the live view
+            params["live_port"], params["live_host"] = int(live.port), str(live.host)
         if robot_ids:
             params["expected_robots"] = [int(r) for r in robot_ids]
         pfile = pathlib.Path(params_dir) / "recorder.yaml"
@@ -300,6 +302,11 @@ class RecorderProcess:
                 self.lines.update(x.decode(errors="replace").strip() for x in done)
         return True
 
+    def live_url(self) -> str | None:
+        """Where it serves the live view (its ``live <url>`` line), once ready."""
+        urls = [x.split(" ", 1)[1] for x in self.lines if x.startswith("live ws")]
+        return urls[0] if urls else None
+
     def wait_matched(self, topics, timeout: float) -> bool:
         return self.wait_for([f"matched {t}" for t in topics], timeout)
 
@@ -312,11 +319,11 @@ class RecorderProcess:
 
 
 def start_recorder(
-    exe: str, output, robot_ids, params_dir, log_path, timeout: float = 30.0, env=None
+    exe: str, output, robot_ids, params_dir, log_path, timeout: float = 30.0, env=None, live=None
 ) -> RecorderProcess:
     """Start the recorder and wait until it is subscribed (``ready``); RuntimeError if it
-    does not get there in time."""
-    rec = RecorderProcess(exe, output, robot_ids, params_dir, log_path, env)
+    does not get there in time. ``output`` None: no file (it serves ``live`` only)."""
+    rec = RecorderProcess(exe, output, robot_ids, params_dir, log_path, env, live)
     if rec.wait_for(["ready"], timeout):
         return rec
     code = rec.stop(timeout=2.0)
@@ -335,12 +342,15 @@ def run_dds(
     coverage_stop: float = 1.0,
     domain: int | None = None,
     per_robot: dict | None = None,
+    live=None,
 ) -> dict:
     """One process for the testbed and one per robot, over DDS, in ROS domain ``domain``
     (None: the caller's ``ROS_DOMAIN_ID``). Returns the summary.
 
     With ``record`` a recorder process, subscribed before the others start, writes every
-    topic of the run to ``<out>/run.mcap``, animated afterwards as ``<out>/run.gif``."""
+    topic of the run to ``<out>/run.mcap``, animated afterwards as ``<out>/run.gif``.
+    With ``live`` (:class:`maslam_testbed.live.LiveOptions`) the recorder (recording or
+    not) also serves every message over the Foxglove WebSocket protocol until it stops."""
     env = child_env(domain)
     out.mkdir(parents=True, exist_ok=True)
     pdir = write_params(
@@ -350,15 +360,22 @@ def run_dds(
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     recorder, mcap_path = None, out / "run.mcap"
-    if record:
+    if record or live is not None:
         recorder = start_recorder(
             executable("maslam_testbed", "recorder"),
-            mcap_path,
+            mcap_path if record else None,
             [spec.id for spec in world.robots],
             pdir,
             logs / "recorder.log",
             env=env,
+            live=live,
         )
+        if live is not None:
+            print(
+                f"live view: {recorder.live_url()} (Foxglove: Open connection, Foxglove "
+                "WebSocket)",
+                flush=True,
+            )
     robots: dict = {}
     try:
         robots = start_robots(world, pdir, logs, robot_extra_args or (), env)
@@ -374,6 +391,10 @@ def run_dds(
                     "may miss their first messages",
                     file=sys.stderr,
                 )
+            if live is not None and live.wait > 0:
+                print(f"live view: waiting up to {live.wait:g} s for a client", flush=True)
+                if not recorder.wait_for(["live subscribed"], live.wait):
+                    print("live view: no client subscribed to every channel; running")
         tb_log = open(logs / "testbed.log", "w")
         testbed = subprocess.Popen(
             [testbed_exe, "--ros-args", "--params-file", str(pdir / "testbed.yaml")],
@@ -388,7 +409,7 @@ def run_dds(
             recorder_code = recorder.stop()
     if code != 0:
         raise LaunchError(f"testbed exited with status {code}; see {logs}/testbed.log")
-    if recorder is not None:
+    if recorder is not None and record:
         if recorder_code != 0:
             print(
                 f"maslam: the recorder exited with status {recorder_code}; see "

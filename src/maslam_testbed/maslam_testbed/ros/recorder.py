@@ -23,7 +23,15 @@ after it find it quickly, its DDS participant announces itself every 0.1 s
 SIGINT or SIGTERM stop it: it handles what is already queued, then finalises the file
 (summary, index) and exits 0.
 
-Parameters: ``output`` (path, default ``run.mcap``), ``expected_robots`` (int array).
+Parameters: ``output`` (path, default ``run.mcap``; empty: no file), ``expected_robots``
+(int array), ``live_port`` (-1: no live view) and ``live_host``.
+
+The live view of a DDS run (``./maslam run --live``): with ``live_port`` >= 0 the
+recorder also serves every message it records over the Foxglove WebSocket protocol
+(:class:`maslam_testbed.live.LiveServer`), on a channel per topic with the same ``ros2msg``
+schema and the CDR bytes as published, so Foxglove decodes them as it decodes run.mcap.
+It prints ``live <url>`` before ``ready``, and ``live subscribed`` once a client has
+subscribed to the channel of every expected topic (``--live-wait``).
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ import os
 import signal
 import sys
 import time
+from typing import Any
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -62,21 +71,50 @@ RECENT = 256  # messages per topic remembered to drop a second delivery (all pub
 # ---------------------------------------------------------------- the node
 
 
+class _NoFile:
+    """The writer of a recorder that serves the live view without recording."""
+
+    def __init__(self):
+        self.ids = 0
+
+    def _next(self, **_):
+        self.ids += 1
+        return self.ids
+
+    register_schema = register_channel = _next
+
+    def add_message(self, **_):
+        pass
+
+
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
         self.declare_parameter("output", "run.mcap")
         self.declare_parameter("expected_robots", Parameter.Type.INTEGER_ARRAY)
-        self.output = pathlib.Path(self.get_parameter("output").value)
+        self.declare_parameter("live_port", -1)
+        self.declare_parameter("live_host", "127.0.0.1")
+        output = self.get_parameter("output").value
         robots = self.get_parameter("expected_robots").value or []
-        self.output.parent.mkdir(parents=True, exist_ok=True)
+        self.output = pathlib.Path(output) if output else None
+        self.live, self.live_channels, self.live_told = None, {}, False
+        if self.get_parameter("live_port").value >= 0:
+            from ..live import LiveServer
 
-        from mcap.well_known import Profile
-        from mcap.writer import Writer
+            self.live = LiveServer(
+                self.get_parameter("live_port").value, self.get_parameter("live_host").value
+            )
+            print(f"live {self.live.url}", flush=True)
+        self._file = None
+        self.writer: Any = _NoFile()
+        if self.output is not None:
+            from mcap.well_known import Profile
+            from mcap.writer import Writer
 
-        self._file = open(self.output, "wb")
-        self.writer = Writer(self._file)
-        self.writer.start(profile=Profile.ROS2, library="maslam recorder (mcap-python)")
+            self.output.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.output, "wb")
+            self.writer = Writer(self._file)
+            self.writer.start(profile=Profile.ROS2, library="maslam recorder (mcap-python)")
         self.schemas = {}  # type -> schema id
         self.channels = {}  # topic -> (channel id, type)
         self.counts = {}  # channel id -> messages written
@@ -137,6 +175,19 @@ class RecorderNode(Node):
         cid = self.writer.register_channel(
             topic=topic, message_encoding="cdr", schema_id=schema_id
         )
+        if self.live is not None:
+            import foxglove
+
+            self.live_channels[cid] = foxglove.Channel(
+                topic,
+                schema=foxglove.Schema(
+                    name=type_name,
+                    encoding="ros2msg",
+                    data=concatenated_definition(type_name).encode(),
+                ),
+                message_encoding="cdr",
+                context=self.live.context,
+            )
         self.channels[topic] = (cid, type_name)
         self.counts[cid] = 0
         self.recent[cid] = collections.deque(maxlen=RECENT)
@@ -165,7 +216,12 @@ class RecorderNode(Node):
             self.unmatched.remove(topic)
             print(f"matched {topic}", flush=True)
             self.get_logger().info(f"matched {topic}")
-        if not self.unmatched:
+        if self.live is not None and not self.live_told:
+            wanted = [self.live_channels[self.channels[t][0]].id() for t in self.subs]
+            if self.live.wait_subscribed(wanted, 0.0):
+                self.live_told = True
+                print("live subscribed", flush=True)
+        if not self.unmatched and (self.live is None or self.live_told):
             self.match_timer.cancel()
 
     def on_message(self, cid: int, data: bytes, info: dict):
@@ -182,6 +238,8 @@ class RecorderNode(Node):
             return
         self.recent[cid].append(key)
         now = time.time_ns()
+        if self.live is not None:
+            self.live_channels[cid].log(bytes(data), log_time=now)
         self.writer.add_message(
             channel_id=cid,
             log_time=now,
@@ -196,6 +254,10 @@ class RecorderNode(Node):
         if self.closed:
             return
         self.closed = True
+        if self.live is not None:
+            self.live.stop()  # the live view ends with the run
+        if self._file is None:
+            return
         self.writer.finish()
         self._file.close()
         recorded = sum(1 for cid, _ in self.channels.values() if cid is not None)
