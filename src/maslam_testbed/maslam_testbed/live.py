@@ -65,13 +65,14 @@ class LiveServer:
 
     def __init__(self, port: int = LIVE_PORT, host: str = LIVE_HOST, name: str = "maslam"):
         import foxglove
+        from foxglove.websocket import ServerListener
 
         self.context = foxglove.Context()
         self._lock = threading.Condition()
         self.subscribed: set = set()
         server = self
 
-        class Listener:  # foxglove.websocket.ServerListener
+        class Listener(ServerListener):
             def on_subscribe(self, client, channel):
                 with server._lock:
                     server.subscribed.add(int(channel.id))
