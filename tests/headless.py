@@ -13,9 +13,10 @@ loads a URL and returns what the page said on the way: console messages, uncaugh
 exceptions, log entries (CSP violations and failed loads are reported there) and every
 request the page made.
 
-    python tests/headless.py screenshot runs/latest/report.html docs/report.png
+    python tests/headless.py screenshot runs/latest/report.html docs/report.png [HEIGHT]
 
-writes a full-page screenshot (the README's picture of the report).
+writes a screenshot of the page from its top (all of it, or HEIGHT CSS pixels): the
+README's picture of the report.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ FLAGS = [
     "--disable-component-update",
     "--disable-sync",
     "--remote-debugging-port=0",
-    "--window-size=1200,900",
+    "--window-size=1300,900",
 ]
 
 
@@ -144,9 +145,11 @@ class Chromium:
             raise RuntimeError(f"evaluate: {r['exceptionDetails']}")
         return r["result"].get("value")
 
-    def screenshot(self, path) -> None:
+    def screenshot(self, path, max_height: float = float("inf")) -> None:
+        """The page from its top, ``max_height`` CSS pixels at most, as a PNG file."""
         metrics = self.call("Page.getLayoutMetrics", session=True)
-        size = metrics.get("cssContentSize") or metrics["contentSize"]
+        size = dict(metrics.get("cssContentSize") or metrics["contentSize"])
+        size["height"] = min(size["height"], max_height)
         shot = self.call(
             "Page.captureScreenshot",
             session=True,
@@ -180,15 +183,18 @@ class Chromium:
 
 
 def main(argv) -> int:
-    if len(argv) != 3 or argv[0] != "screenshot":
-        print("usage: python tests/headless.py screenshot REPORT.html OUT.png", file=sys.stderr)
+    if len(argv) not in (3, 4) or argv[0] != "screenshot":
+        print(
+            "usage: python tests/headless.py screenshot REPORT.html OUT.png [HEIGHT]",
+            file=sys.stderr,
+        )
         return 2
     with Chromium() as browser:
         seen = browser.open(pathlib.Path(argv[1]).resolve().as_uri())
         if seen["errors"]:
             print(f"page errors: {seen['errors']}", file=sys.stderr)
             return 1
-        browser.screenshot(argv[2])
+        browser.screenshot(argv[2], float(argv[3]) if len(argv) == 4 else float("inf"))
     print(f"wrote {argv[2]}")
     return 0
 

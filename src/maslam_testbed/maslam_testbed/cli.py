@@ -316,7 +316,6 @@ def cmd_demo(args):
     args.fusion, args.no_share = "exact", False
     args.coverage_stop = 0.95
     args.no_record = False
-    args.live = None
     print(f"MASLAM demo: {args.world}, {args.rounds} rounds, one process per robot over DDS")
     return cmd_run(args)
 
@@ -442,6 +441,7 @@ def build_parser():
     d.add_argument("--seed", type=_nonneg_int, default=0)
     d.add_argument("--out", default="runs/latest")
     domain_flag(d)
+    live_flags(d)
     d.set_defaults(func=cmd_demo)
 
     t = sub.add_parser("test", help="run the test suite (pytest)")

@@ -61,14 +61,14 @@ MC_IMAGES = (
 MIME = {".png": "image/png", ".gif": "image/gif", ".jpg": "image/jpeg", ".svg": "image/svg+xml"}
 
 STYLE = """
-body{font-family:sans-serif;margin:1.5em auto;max-width:1100px;color:#222}
+body{font-family:sans-serif;margin:1.5em auto;max-width:1250px;color:#222}
 h1{font-size:1.4em}h2{font-size:1.15em;margin-top:1.6em}
 table{border-collapse:collapse;font-size:0.85em;margin:0.5em 0}
 th,td{border:1px solid #bbb;padding:0.2em 0.5em;text-align:left;vertical-align:top}
 th{background:#eee}td.num{text-align:right;font-variant-numeric:tabular-nums}
 .bad{color:#a00;font-weight:bold}.ok{color:#070}
 figure{margin:1em 0}figure img{max-width:100%;border:1px solid #ccc}
-figcaption{font-size:0.85em;color:#555}
+figcaption{font-size:0.85em;color:#555}td.wide{min-width:18em}
 """
 
 
@@ -188,7 +188,7 @@ def robot_rows(summary: dict) -> list:
             num(ex.get("answered")),
             num(r.get("turn_failures")),
             text(", ".join(f"{n} {k}" for k, n in refused.items() if n) or "none"),
-            text(origins or "-"),
+            f'<td class="wide">{esc(origins or "-")}</td>',
         ]
         rows.append((f"robot{r.get('id')}", "".join(cells)))
     return rows
