@@ -24,6 +24,9 @@ import pytest
 
 from conftest import TOP, WORLDS
 
+from maslam_testbed.cli import run_in_process_cmd
+from maslam_testbed.world import load_world
+
 pytestmark = pytest.mark.scenario  # end-to-end runs of a whole world
 
 # The protocol was foxglove.websocket.v1; foxglove-sdk 0.30 serves it as foxglove.sdk.v1
@@ -153,6 +156,12 @@ def test_in_process_live_view(tmp_path):
     for cid, ch in seen["channels"].items():
         assert ch["encoding"] == "protobuf" and ch["schemaName"].startswith("foxglove."), ch
     assert_gone(url)
+    # watching changes nothing the robots compute: the same run without --live
+    quiet = tmp_path / "without_live"
+    world = load_world(WORLDS / "tiny.yaml")
+    run_in_process_cmd(world, 0, 12, quiet, {"fusion": "exact"}, progress=False)
+    with_live, without = (json.loads((d / "summary.json").read_text()) for d in (tmp_path, quiet))
+    assert {**with_live, "wall_s": 0} == {**without, "wall_s": 0}
 
 
 def test_dds_live_view_and_report(tmp_path, ros_domain):
