@@ -2,14 +2,14 @@
 
 A plain websocket client (``websockets``, no Foxglove code) connects to a real run's
 server, subscribes to every channel the server advertises with the protocol's
-``subscribe`` op, and counts the binary message-data
-frames (opcode 1, subscription id, timestamp, payload) per channel until the server
-closes the connection. Every advertised channel must have delivered messages, the
-channels must be the README's topics, and once the run is over nothing listens on the
-port. The run waits for the subscriptions (``--live-wait``) so that no round is played
-before the client listens; a DDS run's CDR payloads are decoded with rclpy and checked
-against the frames they must name. The DDS run's report.html (with run.gif) is then
-opened in headless Chromium."""
+``subscribe`` op, and counts the binary message-data frames (opcode 1, subscription id,
+timestamp, payload) per channel until the server closes the connection. Every advertised
+channel must have delivered messages, the channels must be the README's topics, and once
+the run is over nothing listens on the port. The payloads are decoded as a client would
+(in-process: protobuf from the advertised schemas; DDS: CDR with rclpy) and checked
+against the frames they must name. The run waits for the subscriptions
+(``--live-wait``) so that no round is played before the client listens. The DDS run's
+report.html (with run.gif) is then opened in headless Chromium."""
 
 import json
 import os
@@ -23,6 +23,7 @@ import time
 import pytest
 
 from conftest import TOP, WORLDS
+from foxglove_decode import decode_advertised
 
 from maslam_testbed.cli import run_in_process_cmd
 from maslam_testbed.world import load_world
@@ -156,6 +157,22 @@ def test_in_process_live_view(tmp_path):
     for cid, ch in seen["channels"].items():
         assert ch["encoding"] == "protobuf" and ch["schemaName"].startswith("foxglove."), ch
     assert_gone(url)
+    # what a Foxglove client decodes from the advertised schemas
+    last = {
+        ch["topic"]: decode_advertised(ch, seen["messages"][cid][-1])
+        for cid, ch in seen["channels"].items()
+    }
+    for rid in (1, 2):
+        assert last[f"/robot{rid}/pose"].frame_id == f"robot{rid}/map"
+        assert last[f"/robot{rid}/coverage"].frame_id == f"robot{rid}/map"
+        assert last[f"/robot{rid}/map_markers"].entities[0].frame_id == f"robot{rid}/map"
+    assert last["/testbed/coverage"].frame_id == "world"
+    children = {t.child_frame_id for t in last["/tf"].transforms}
+    assert {"robot1/base_link", "robot2/base_link", "true/robot2/base_link"} <= children
+    assert {t.child_frame_id for t in last["/tf_static"].transforms} == {
+        "true/robot1/map",
+        "true/robot2/map",
+    }
     # watching changes nothing the robots compute: the same run without --live
     quiet = tmp_path / "without_live"
     world = load_world(WORLDS / "tiny.yaml")
