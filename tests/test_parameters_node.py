@@ -55,6 +55,8 @@ NEW_VALUES = {
     "drop_seed": 9,
     "turn_delay": 0.01,
     "safety_sigmas": 2.0,
+    "landmark_ids": "hidden",
+    "size_sigma": 0.1,
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
 }

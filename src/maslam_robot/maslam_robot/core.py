@@ -40,6 +40,7 @@ from typing import Optional
 import numpy as np
 
 from . import entries, validate
+from .association import MATCHED, NEW, Associator
 from .consistency import nees
 from .contact import apply_blocked_move, blocked_move
 from .coverage import Coverage, seen_area
@@ -77,6 +78,8 @@ class RobotConfig:
     arena_in_own: Optional[tuple] = None  # (xmin, ymin, xmax, ymax) walls in the own frame
     explore_step: float = 1.0  # m
     safety_sigmas: float = 3.0  # collision margins in stds (the paper's tentativeMove: 1)
+    landmark_ids: str = "known"  # "hidden": detections carry no id (association.py)
+    size_sigma: float = 0.05  # m, std of a measured landmark size (hidden ids)
 
     def __post_init__(self):
         if self.fusion not in FUSION_POLICIES:
@@ -89,6 +92,10 @@ class RobotConfig:
             )
         if self.drop_seed < 0:
             raise ValueError(f"drop_seed must be >= 0, got {self.drop_seed}")
+        if self.landmark_ids not in ("known", "hidden"):
+            raise ValueError(f"landmark_ids must be known or hidden, got {self.landmark_ids!r}")
+        if not self.size_sigma > 0:
+            raise ValueError(f"size_sigma must be > 0, got {self.size_sigma}")
 
 
 @dataclass
@@ -150,6 +157,11 @@ class RobotCore:
         self._before_predict: Optional[tuple] = None
         self._command_index_before = 0
         self.coverage = Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
+        # hidden landmark ids: data association and tracks (None with the oracle's ids)
+        self.associator: Optional[Associator] = None
+        self.association_log: list = []  # [round, dx, dy, how, entry id] per detection
+        if config.landmark_ids == "hidden":
+            self.associator = Associator(self.id, config.gate_probability, config.size_sigma)
         self.explore_options = ExploreOptions(
             config.sensor_range,
             config.robot_radius,
@@ -250,7 +262,9 @@ class RobotCore:
         try:
             round_ = validate.turn_round(round_, self.round)
             reach = self.config.sensor_range + validate.RANGE_SIGMAS * self.config.sensor_sigma
-            detections, bad = validate.detections(detections, self.id, reach, self._known_kinds())
+            detections, bad = validate.detections(
+                detections, self.id, reach, self._known_kinds(), self.associator is not None
+            )
             neighbours, bad_nb = validate.neighbours(neighbours, self.id)
         except validate.InputError as exc:
             self.reject(f"turn {round_!r}: {exc}")
@@ -278,6 +292,7 @@ class RobotCore:
         self.last_nis = []
         self.last_nis_batch = None
         self.robots_in_view = []  # (robot id, offset): obstacles for this turn's move
+        anonymous = []  # hidden ids: landmark detections without one
         for d in detections:
             z = np.array([float(d.dx), float(d.dy)])
             if int(d.kind) == entries.DETECTED_ROBOT:
@@ -301,11 +316,15 @@ class RobotCore:
                     self.last_sighting[other] = self.round
                     self.seen_robots.add(other)
                 continue
+            if self.associator is not None and int(d.id) == 0:
+                anonymous.append(d)
+                continue
             ids.append(int(d.id))
             kinds.append(entries.UNIQUE_LANDMARK if bool(d.unique) else entries.LANDMARK)
             zs.append(z)
             Rs.append(R)
             shapes.append((float(d.radius), float(d.half_extent_x), float(d.half_extent_y)))
+        decisions = self._associate(anonymous, ids, kinds, zs, Rs, shapes, R)
         if ids:
             before = self.ekf.gated_out
             self.ekf.observe(ids, kinds, np.array(zs), np.array(Rs), np.array(shapes))
@@ -320,7 +339,53 @@ class RobotCore:
             for e, k in zip(ids, kinds):
                 if entries.is_landmark_kind(k):
                     self.landmarks_own.add(e)
+        if self.associator is not None:
+            self._book_tracks(anonymous, decisions)
         return sightings
+
+    def _associate(self, anonymous, ids, kinds, zs, Rs, shapes, R) -> list:
+        """Hidden ids: pair this turn's id-less detections with the own landmarks
+        (:mod:`maslam_robot.association`) and append the paired and new ones to the
+        batch (``ids``, ...); returns the decisions, one per detection."""
+        if self.associator is None or not anonymous:
+            return []
+        z = np.array([[float(d.dx), float(d.dy)] for d in anonymous])
+        shape = np.array(
+            [[float(d.radius), float(d.half_extent_x), float(d.half_extent_y)] for d in anonymous]
+        )
+        decisions = self.associator.associate(self.ekf, z, shape, R, self.round)
+        for d, decision, zi, si in zip(anonymous, decisions, z, shape):
+            self.association_log.append(
+                [self.round, float(d.dx), float(d.dy), decision.how, decision.entry_id]
+            )
+            if decision.how in (MATCHED, NEW):
+                ids.append(decision.entry_id)
+                kinds.append(entries.LANDMARK)
+                zs.append(zi)
+                Rs.append(R)
+                shapes.append(tuple(si))
+            else:
+                self.stats.gated_out += 1  # left unpaired by joint compatibility
+        return decisions
+
+    def _book_tracks(self, anonymous, decisions) -> None:
+        """After the update: count the hits, keep each landmark's mean measured size, and
+        marginalise out the tentative landmarks not detected in this turn."""
+        a = self.associator
+        assert a is not None
+        shapes = [
+            (float(d.radius), float(d.half_extent_x), float(d.half_extent_y)) for d in anonymous
+        ]
+        a.record(decisions, shapes, self.round)
+        for decision, shape in zip(decisions, shapes):
+            i = self.ekf.index(decision.entry_id) if decision.how in (MATCHED, NEW) else None
+            if i is not None:
+                self.ekf.shapes[i] = a.mean_shape(decision.entry_id, shape)
+        due = a.due_to_expire(self.round)
+        if due:
+            self.ekf.drop_entries([self.ekf.index(e) for e in due])
+            a.expire(due, self.round)
+            self.landmarks_own.difference_update(due)
 
     def _obstacles(self, M: GaussianMap):
         """Known obstacles of map M: (point, radius, half_extent) and 2x2 covariances."""
@@ -700,4 +765,21 @@ class RobotCore:
             "coverage_area_m2": float(self.coverage.area()),
             # what it believes it has seen (own frame), for pictures
             "coverage_wkt": self.coverage.union().wkt if self.config.commands is None else "",
+            **self._association_report(),
+        }
+
+    def _association_report(self) -> dict:
+        """Hidden ids: every decision and expiry, for the testbed's metrics (which alone
+        knows the truth); nothing with the oracle's ids."""
+        a = self.associator
+        if a is None:
+            return {}
+        return {
+            "association": {
+                "log": self.association_log,
+                "expired": [list(t) for t in a.expired],
+                "tentative": a.tentative(),
+                "jcbb_nodes": a.nodes,
+                "jcbb_capped": a.capped,
+            }
         }

@@ -587,6 +587,24 @@ class EkfSlam:
         self.ids, self.kinds, self.shapes = self.ids[:i], self.kinds[:i], self.shapes[:i]
         return dropped
 
+    def drop_entries(self, indices) -> None:
+        """Remove the entries at ``indices`` anywhere in the state (marginalise them out:
+        for a Gaussian, the remaining rows and columns). O(n^2)."""
+        drop = {int(i) for i in np.asarray(indices, dtype=np.intp).reshape(-1)}
+        if not drop:
+            return
+        if min(drop) < 1 or max(drop) >= self.m:  # entry 0 is the origin: the frame
+            raise ValueError(
+                f"drop_entries: indices must be in 1..{self.m - 1}, got {sorted(drop)}"
+            )
+        keep = np.array([i for i in range(self.m) if i not in drop], dtype=np.intp)
+        cols = np.concatenate([np.arange(POSE_DIM), entry_cols(keep)])
+        self.x = self.x[cols].copy()
+        self.P = np.ascontiguousarray(self.P[np.ix_(cols, cols)])
+        self.ids, self.kinds = self.ids[keep].copy(), self.kinds[keep].copy()
+        self.shapes = self.shapes[keep].copy()
+        self._index = {int(e): i for i, e in enumerate(self.ids.tolist())}
+
     def copy(self) -> "EkfSlam":
         """Deep copy (own arrays), counters included."""
         other = EkfSlam.__new__(EkfSlam)

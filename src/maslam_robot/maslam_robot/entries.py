@@ -4,7 +4,8 @@ A state is ``x = [x_r, y_r, phi_r, p_1, p_2, ...]``: the robot pose, then 2-D po
 ``p_i`` (entry ``i`` at ``x[3+2i : 5+2i]``), each with an id and a kind:
 
 - landmark: id > 0, from the testbed's oracle; ``unique`` ones every robot can match
-  (paper 2.2.1, third way of learning an origin).
+  (paper 2.2.1, third way of learning an origin). Where the world hides ids, a robot
+  names the landmarks it finds itself, ``track_id(robot, n)`` (above ``TRACK_OFFSET``).
 - origin of robot r: id ``origin_id(r) = -r`` (the robot's own origin is an entry too).
 - sighting: the position of robot r when robot o saw it in round k, id
   ``sighting_id(r, k, o)``: the observer adds it from its measurement, the seen robot
@@ -96,6 +97,27 @@ def sighting_parts(entry_id: int):
 def sighting_robot(entry_id: int) -> int:
     """Which robot's position a sighting id names."""
     return sighting_parts(entry_id)[0]
+
+
+# Landmarks a robot names itself when the world hides landmark ids (association.py):
+# above every id a world may give (world.py refuses larger ones), one block per robot,
+# so two robots' tracks never share an id.
+TRACK_OFFSET = 10**17
+TRACK_BLOCK = 10**13
+
+
+def track_id(robot_id: int, n: int) -> int:
+    """Id of robot ``robot_id``'s ``n``-th own landmark (n >= 1), hidden-id worlds."""
+    r, n = int(robot_id), int(n)
+    if not (1 <= r <= MAX_ROBOT_ID and 1 <= n < TRACK_BLOCK):
+        raise ValueError(
+            f"track_id needs a robot id in 1..{MAX_ROBOT_ID} and n >= 1, got ({r}, {n})"
+        )
+    return TRACK_OFFSET + r * TRACK_BLOCK + n
+
+
+def is_track_id(entry_id: int) -> bool:
+    return int(entry_id) > TRACK_OFFSET
 
 
 def is_landmark_kind(kind: int) -> bool:

@@ -145,6 +145,19 @@ ROBOT_PARAMETERS = {
         math.inf,
         rule=_START,
     ),
+    "landmark_ids": ParameterSpec(
+        "known",
+        "known (the oracle's ids, the paper's) or hidden (detections carry none: the robot "
+        "associates them itself, JCBB)",
+        rule=_START,
+    ),
+    "size_sigma": ParameterSpec(
+        0.05,
+        "m, std of a measured landmark radius or half length (hidden ids)",
+        0.0,
+        math.inf,
+        rule=_START,
+    ),
     # The run (maslam_robot.auth): only the adapter reads these, never RobotConfig. The key
     # is in a file, not a parameter: a declared parameter's value is published on
     # /parameter_events and served to any process of the domain.
@@ -233,4 +246,6 @@ def config_from_params(p: dict) -> RobotConfig:
         drop_reply_probability=float(v["drop_reply_probability"]),
         drop_seed=int(v["drop_seed"]),
         safety_sigmas=float(v["safety_sigmas"]),
+        landmark_ids=str(v["landmark_ids"]),
+        size_sigma=float(v["size_sigma"]),
     )

@@ -23,7 +23,9 @@ What is refused (and how much of the input goes with it):
   ``MAX_SIZE``; a circle (radius > 0) with half extents, a robot with half extents; a
   landmark whose ``unique`` flag contradicts the kind it already has in the own or a
   held map; two or more detections of the same object in one turn (all of them: which
-  one is right is unknowable).
+  one is right is unknowable). Where the world hides landmark ids (``anonymous``), a
+  landmark that is not ``unique`` must come with id 0 (no id; several per turn are
+  normal) and a unique one with its code.
 - **a neighbour** (that entry dropped and counted): not an integer, not in
   ``[1, MAX_ROBOT_ID]``, this robot itself, or a repeat of an earlier entry.
 - **a map request** (refused whole, ``MapReply(False, "rejected: ...")``, before any
@@ -158,7 +160,7 @@ def known_kinds(maps) -> dict:
     return out
 
 
-def detection(d, own_id: int, reach: float, kinds: dict) -> Detection:
+def detection(d, own_id: int, reach: float, kinds: dict, anonymous: bool = False) -> Detection:
     """One detection checked (see the module docstring); :class:`InputError` if bad."""
     try:
         raw = [getattr(d, f) for f in Detection._fields]
@@ -168,6 +170,8 @@ def detection(d, own_id: int, reach: float, kinds: dict) -> Detection:
     what = "robot" if kind == entries.DETECTED_ROBOT else "landmark"
     if kind == entries.DETECTED_ROBOT:
         oid = robot_id(raw[1], "detected robot id", own_id)
+    elif anonymous and raw[2] is False:  # hidden ids: a non-unique landmark has none
+        oid = integer(raw[1], "landmark id (hidden ids: 0)", 0, 0)
     else:
         oid = integer(raw[1], "landmark id", 1, MAX_LANDMARK_ID)
     name = f"{what} {oid}"
@@ -199,7 +203,7 @@ def detection(d, own_id: int, reach: float, kinds: dict) -> Detection:
     return Detection(kind, oid, unique, dx, dy, radius, hx, hy)
 
 
-def detections(raw, own_id: int, reach: float, kinds: dict):
+def detections(raw, own_id: int, reach: float, kinds: dict, anonymous: bool = False):
     """``(good, reasons)``: the good detections in order, a reason per dropped one.
 
     :class:`InputError` when ``raw`` itself is not a list of at most ``MAX_DETECTIONS``.
@@ -208,7 +212,7 @@ def detections(raw, own_id: int, reach: float, kinds: dict):
     checked, reasons = [], []
     for i, d in enumerate(items):
         try:
-            checked.append(detection(d, own_id, reach, kinds))
+            checked.append(detection(d, own_id, reach, kinds, anonymous))
         except InputError as exc:
             reasons.append(f"detection {i}: {exc}")
     count: dict[tuple[int, int], int] = {}
@@ -216,7 +220,7 @@ def detections(raw, own_id: int, reach: float, kinds: dict):
         count[(d.kind, d.id)] = count.get((d.kind, d.id), 0) + 1
     good = []
     for d in checked:
-        if count[(d.kind, d.id)] > 1:
+        if count[(d.kind, d.id)] > 1 and not (d.kind == entries.DETECTED_LANDMARK and d.id == 0):
             reasons.append(
                 f"{'robot' if d.kind else 'landmark'} {d.id} detected "
                 f"{count[(d.kind, d.id)]} times in one turn"

@@ -57,10 +57,11 @@ def fusion_overrides(args) -> dict:
     return {"fusion": fusion}
 
 
-def load(world_path):
-    from .world import load_world
+def load(world_path, oracle_ids: bool = False):
+    from .world import load_world, with_oracle_ids
 
-    return load_world(world_path)
+    world = load_world(world_path)
+    return with_oracle_ids(world) if oracle_ids else world
 
 
 def run_in_process_cmd(
@@ -129,7 +130,10 @@ def run_dds_cmd(world, args, out: pathlib.Path, overrides: dict) -> dict:
 def cmd_run(args):
     from .outputs import exit_status, format_table
 
-    world = load(args.world)
+    if args.oracle_ids and not args.in_process:  # the testbed node reads the file itself
+        print("maslam: error: --oracle-ids needs --in-process", file=sys.stderr)
+        return 2
+    world = load(args.world, args.oracle_ids)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
     names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif"]
@@ -157,7 +161,7 @@ def cmd_run(args):
 def cmd_montecarlo(args):
     from .montecarlo import run_montecarlo
 
-    world = load(args.world)
+    world = load(args.world, args.oracle_ids)
     result = run_montecarlo(
         world, args.runs, args.rounds, args.seed, pathlib.Path(args.out), fusion_overrides(args)
     )
@@ -174,6 +178,14 @@ def cmd_bench(args):
 
         result["filter"] = run_filter_bench(quick=args.quick)
         text.append(format_table(result["filter"]))
+    if args.section in ("association", "all"):
+        from maslam_robot.association_bench import (
+            format_association_table,
+            run_association_bench,
+        )
+
+        result["association"] = run_association_bench(repeats=5 if args.quick else 15)
+        text.append(format_association_table(result["association"]))
     if args.section in ("coverage", "all"):
         from .coverage_bench import format_coverage_table, run_coverage_bench
 
@@ -276,6 +288,12 @@ def build_parser():
             help="map fusion policy (default exact: consistent; naive: the paper's)",
         )
         sp.add_argument("--no-share", action="store_true", help="robots exchange nothing")
+        sp.add_argument(
+            "--oracle-ids",
+            action="store_true",
+            help="a world with hidden ids run with the oracle's instead (same misses and "
+            "bias, no clutter): the reference of its association",
+        )
 
     def domain_flag(sp):
         sp.add_argument(
@@ -319,9 +337,10 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="fewer sizes and seeds")
     b.add_argument(
         "--section",
-        choices=["filter", "coverage", "scale", "all"],
+        choices=["filter", "association", "coverage", "scale", "all"],
         default="all",
-        help="filter: EKF speed and memory; coverage: collaborative exploration; "
+        help="filter: EKF speed and memory; association: JCBB time per turn vs the "
+        "update; coverage: collaborative exploration; "
         "scale: turn time, bytes and memory for 5, 10 and 20 robots",
     )
     b.add_argument(

@@ -33,8 +33,14 @@ def truth_of_entry(entry_id: int, kind: int, world, sighting_truth: dict):
     return None
 
 
-def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) -> dict:
-    """Errors and NEES of map ``M`` (robot ``robot_id``'s frame) against the truth."""
+def evaluate(
+    M, world, robot_id: int, true_pose_in_world, sighting_truth: dict, labels=None
+) -> dict:
+    """Errors and NEES of map ``M`` (robot ``robot_id``'s frame) against the truth.
+
+    ``labels`` (hidden ids): ``{entry id: true landmark id, 0 for none}`` of the
+    landmarks robots named themselves (:mod:`association_metrics`); a landmark labelled
+    0 (started by a false detection) has no truth and is left out."""
     start = np.asarray(world.robot_by_id(robot_id).start, dtype=float)
     true_pose_own = np.array(
         [true_pose_in_world[0] - start[0], true_pose_in_world[1] - start[1], true_pose_in_world[2]]
@@ -49,7 +55,10 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
     for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
         if e == own_origin:
             continue
-        truth = truth_of_entry(e, k, world, sighting_truth)
+        if labels is not None and e in labels:
+            truth = truth_of_entry(labels[e], k, world, sighting_truth) if labels[e] else None
+        else:
+            truth = truth_of_entry(e, k, world, sighting_truth)
         if truth is None:
             continue
         cols = entries.entry_columns(i)

@@ -26,12 +26,14 @@ import json
 import math
 import pathlib
 import time
+from typing import Optional
 
 import numpy as np
 
 from maslam_robot import entries
 from maslam_robot.consistency import anees_series
 
+from .association_metrics import association_metrics
 from .metrics import evaluate
 from .outputs import Progress
 from .runner import run_in_process
@@ -87,14 +89,19 @@ def run_montecarlo(
     nis_records: dict = {rid: [] for rid in robot_ids}
     checks = {"steps": 0, "nonfinite": 0, "asymmetric": 0, "not_psd": 0}
     final_errors: dict[int, list[dict]] = {rid: [] for rid in robot_ids}
+    hidden = world.landmark_ids == "hidden"
+    association: dict[int, dict] = {rid: {} for rid in robot_ids}  # counts summed over runs
     bar = Progress(runs, enabled=progress, label="runs")
     t0 = time.monotonic()
 
     for i in range(runs):
         per_run: dict[str, list] = {}
         nis_run: dict[int, list] = {rid: [] for rid in robot_ids}
+        labels: Optional[dict] = {} if hidden else None  # hidden ids: track -> true landmark
+        seen_log = {rid: 0 for rid in robot_ids}
 
         def on_round(r, loop, cores):
+            _label_new_tracks(labels, seen_log, loop, cores)
             for rid, core in cores.items():
                 if loop.bumped.get(rid, False):
                     # The bump sensor's report of this round reaches the robot with its
@@ -114,7 +121,7 @@ def run_montecarlo(
                 except np.linalg.LinAlgError:
                     checks["not_psd"] += 1
                 M = core.fused_map()
-                ev = evaluate(M, world, rid, loop.sim.pose(rid), loop.sighting_truth)
+                ev = evaluate(M, world, rid, loop.sim.pose(rid), loop.sighting_truth, labels)
                 nees = ev["nees"]
                 per_run.setdefault(f"robot{rid}/pose", []).append(
                     (nees["pose"], nees["pose_dof"], nees["pose_outside_support"])
@@ -145,8 +152,13 @@ def run_montecarlo(
         loop, cores = run_in_process(
             world, seed + i, rounds, overrides, on_round=on_round, track_coverage=False
         )
+        _label_new_tracks(labels, seen_log, loop, cores)
+        if hidden:
+            _add_association_counts(association, loop, cores)
         for rid, core in cores.items():
-            ev = evaluate(core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth)
+            ev = evaluate(
+                core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth, labels
+            )
             final_errors[rid].append(
                 {
                     "landmark_rmse": ev["landmark_rmse"],
@@ -207,6 +219,8 @@ def run_montecarlo(
                 for k in ("rejected", "timeouts", "turn_failures")
             },
         }
+    if hidden:
+        _finish_association(result, association)
     (out / "consistency.json").write_text(json.dumps(result, indent=1))
     if plot:
         plot_consistency(out / "consistency.png", series_all, result)
@@ -216,6 +230,41 @@ def run_montecarlo(
         + (f" and {out / 'consistency.png'}" if plot else "")
     )
     return result
+
+
+def _add_association_counts(association: dict, loop, cores) -> None:
+    """Hidden ids: add one run's association counts of every robot to ``association``."""
+    for rid, core in cores.items():
+        counts, _ = association_metrics(
+            loop.detection_truth.get(rid, {}), core.report()["association"]
+        )
+        for key, v in counts.items():
+            if isinstance(v, int):
+                association[rid][key] = association[rid].get(key, 0) + v
+
+
+def _finish_association(result: dict, association: dict) -> None:
+    """Precision and recall of the counts summed over the runs, into ``result``."""
+    for rid, a in association.items():
+        a["precision"] = a["correct"] / a["pairings"] if a.get("pairings") else None
+        a["recall"] = a["found"] / a["possible"] if a.get("possible") else None
+        result["final"][f"robot{rid}"]["association"] = a
+
+
+def _label_new_tracks(labels: Optional[dict], seen_log: dict, loop, cores) -> None:
+    """Hidden ids: label the landmarks the robots started since the last call with the
+    true source of the detection that started each (:mod:`association_metrics`)."""
+    from maslam_robot.association import NEW
+
+    if labels is None:  # the oracle's ids
+        return
+    for rid, core in cores.items():
+        log = core.association_log
+        truth = loop.detection_truth.get(rid, {})
+        for r, dx, dy, how, e in log[seen_log[rid] :]:
+            if how == NEW:
+                labels[int(e)] = truth.get((int(r), float(dx), float(dy)), 0)
+        seen_log[rid] = len(log)
 
 
 def _jsonable(a):
@@ -236,6 +285,16 @@ def format_result(result: dict) -> str:
             f"{s['fraction_not_over']:>9.3f} {s['mean_anees']:>10.3f}"
         )
     lines.append("")
+    for key, f in result["final"].items():
+        a = f.get("association")
+        if a:
+            lines.append(
+                f"{key}: association precision {_pct(a['precision'])}, recall "
+                f"{_pct(a['recall'])} ({a['pairings']} pairings, {a['possible']} possible), "
+                f"{a['created_from_clutter']} landmarks started from clutter, "
+                f"{a['clutter_confirmed']} of them confirmed; mean landmark RMSE "
+                f"{f['mean_landmark_rmse']:.4f} m"
+            )
     for key, s in result["summary"].items():
         if not s["steps"]:
             continue
@@ -255,6 +314,10 @@ def format_result(result: dict) -> str:
         f"asymmetric {c['asymmetric']}, not PSD {c['not_psd']}"
     )
     return "\n".join(lines)
+
+
+def _pct(v) -> str:
+    return "n/a" if v is None else f"{100 * v:.2f} %"
 
 
 def plot_consistency(path, series_all: dict, result: dict):

@@ -18,6 +18,7 @@ from maslam_robot.core import RobotCore
 from maslam_robot.models import NONE, Detection
 from maslam_robot.params import config_from_params, commands_to_params
 
+from .association_metrics import association_metrics, record_truth
 from .true_coverage import TrueCoverage
 from .metrics import evaluate
 from .sim import Simulator
@@ -57,6 +58,9 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         "repeat": bool(spec.repeat),
         "arena": [xmin - sx, ymin - sy, xmax - sx, ymax - sy],
     }
+    if world.landmark_ids != "known":  # the paper's worlds keep the defaults
+        p["landmark_ids"] = world.landmark_ids
+        p["size_sigma"] = float(world.size_sigma)
     p.update(overrides or {})
     return p
 
@@ -74,6 +78,8 @@ class TurnLoop:
     coverage: Optional[TrueCoverage] = None
     rounds_played: int = 0
     bumped: dict = field(default_factory=dict)  # robot -> its last move was stopped by contact
+    # hidden ids / faults: robot -> {(round, dx, dy): true source} (association_metrics)
+    detection_truth: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.sim is None:
@@ -97,6 +103,9 @@ class TurnLoop:
         for spec in self.world.robots:
             rid = spec.id
             detections = self.sim.detections(rid)
+            if rid in self.sim.detection_sources:  # for the metrics only, never sent
+                truth = self.detection_truth.setdefault(rid, {})
+                record_truth(truth, round_, detections, self.sim.detection_sources[rid])
             neighbours = self.sim.neighbours(rid)
             if self.coverage is not None:  # what the sensor truly saw this turn
                 self.coverage.add_view(rid, self.sim.true_visibility(rid))
@@ -194,10 +203,27 @@ def bandwidth(robots: list, rounds: int) -> dict:
     }
 
 
+def hidden_id_metrics(world, loop: TurnLoop, results: dict) -> tuple[dict, Optional[dict]]:
+    """Hidden ids: ``({robot: association metrics}, labels)``, ``labels`` the true landmark
+    of every landmark any robot started (:mod:`association_metrics`); ``({}, None)`` with
+    the oracle's ids."""
+    if world.landmark_ids != "hidden":
+        return {}, None
+    metrics, labels = {}, {}
+    for rid, res in results.items():
+        report = (res.get("stats") or {}).get("association")
+        if report is None:
+            continue
+        metrics[rid], mine = association_metrics(loop.detection_truth.get(rid, {}), report)
+        labels.update(mine)
+    return metrics, labels
+
+
 def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: dict) -> dict:
     """summary.json content from the truth and each robot's final result."""
     assert loop.sim is not None  # set by TurnLoop.__post_init__
     robots = []
+    association, labels = hidden_id_metrics(world, loop, results)
     for spec in world.robots:
         rid = spec.id
         res = results.get(rid)
@@ -208,7 +234,9 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
             "turn_failures": int(loop.turn_failures.get(rid, 0)),
         }
         if res is not None:
-            ev = evaluate(res["fused"], world, rid, loop.sim.pose(rid), loop.sighting_truth)
+            ev = evaluate(
+                res["fused"], world, rid, loop.sim.pose(rid), loop.sighting_truth, labels
+            )
             stats = res["stats"]
             how = {o["of"]: o["how"] for o in stats.get("origins", [])}
             for o in ev["origins"]:
@@ -229,6 +257,8 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
                     "fusion": stats.get("fusion"),
                 }
             )
+            if rid in association:
+                entry["association"] = association[rid]
             if loop.coverage is not None:
                 sources = stats.get("coverage_sources") or [rid]
                 entry["coverage"] = {

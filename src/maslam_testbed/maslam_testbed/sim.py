@@ -52,6 +52,7 @@ from maslam_robot.models import (
 )
 from maslam_robot.visibility import visibility_polygon
 
+from . import faults
 from .world import World
 
 __all__ = ["Simulator", "MotionOutcome", "Detection", "CONTACT_EPSILON"]
@@ -92,12 +93,19 @@ class Simulator:
         self._motion_rng = {}
         self._sensing_rng = {}
         self.collisions = {}
+        # True landmark id of each detection of the last detections() call of a robot
+        # (0: clutter, None: a robot), kept only when faults or hidden ids are on: for
+        # the metrics (maslam_testbed.faults); it never reaches a robot.
+        self.detection_sources: dict = {}
+        self._fault_rng = {}
         for spec in world.robots:
             self._poses[spec.id] = spec.start_pose
             self._paths[spec.id] = [spec.start_pose]
             self._motion_rng[spec.id] = self._generator(spec.id, _MOTION_STREAM)
             self._sensing_rng[spec.id] = self._generator(spec.id, _SENSING_STREAM)
             self.collisions[spec.id] = 0
+            if spec.faults.active or world.landmark_ids == "hidden":
+                self._fault_rng[spec.id] = self._generator(spec.id, faults.FAULT_STREAM)
 
     def _generator(self, robot_id: int, purpose: int) -> np.random.Generator:
         seq = np.random.SeedSequence(self.seed, spawn_key=(int(robot_id), purpose))
@@ -241,6 +249,20 @@ class Simulator:
                         0.0,
                     )
                 )
+        if robot_id in self._fault_rng:  # faults, hidden ids: maslam_testbed.faults
+            sources = [d.id if d.kind == DETECTED_LANDMARK else None for d in out]
+            out, self.detection_sources[robot_id] = faults.corrupt(
+                out,
+                sources,
+                self.world,
+                spec.faults,
+                self.world.landmark_ids == "hidden",
+                self.world.size_sigma,
+                self._fault_rng[robot_id],
+                here,
+                sensor.range,
+                self._obstacles,
+            )
         return out
 
     def _visible(self, here, point_in_world, sensor_range: float, skip) -> bool:

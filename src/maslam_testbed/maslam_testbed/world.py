@@ -26,6 +26,13 @@ World file schema (every key is checked; unknown keys are errors)::
         sensor: {range: 8.0, sigma: 0.03} # optional; either key may be left out
         commands: [[move, 1.0], [turn, 1.5708]]  # optional scripted controller
         repeat: true                      # optional (needs commands): loop the commands
+        faults: {bias: [0.3, 0.0]}        # optional: overrides the world's faults key by key
+    landmark_ids: known                   # optional: known (the oracle's, default) or hidden
+    size_sigma: 0.05                      # optional (hidden only): m, std of a measured size
+    faults:                               # optional sensor faults (maslam_testbed.faults)
+      detection_probability: 0.9          # in (0, 1], default 1
+      clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
+      bias: [0.0, 0.0]                    # m, constant (dx, dy) offset, default none
 
 Validation failures raise :class:`WorldError` with ``str(err) ==
 "<file>: <field path>: <problem>"``; field paths use 0-based list indices, e.g.
@@ -36,6 +43,7 @@ overlaps a landmark, another robot or leaves the bounds, or ids repeat.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,9 +58,12 @@ from maslam_robot.models import MOVE, TURN, MotionNoise, SensorNoise, wrap_angle
 
 from maslam_robot import geometry
 
+from .faults import LANDMARK_IDS, SensorFaults
+
 __all__ = ["WorldError", "Landmark", "RobotSpec", "World", "load_world", "world_from_dict"]
 
 COMMAND_KINDS = {"move": MOVE, "turn": TURN}
+MAX_CLUTTER = 100.0  # false detections per turn
 
 
 class WorldError(ValueError):
@@ -130,6 +141,7 @@ class RobotSpec:
     sensor: SensorNoise
     commands: Optional[tuple] = None  # ((kind MOVE/TURN, amount m or rad), ...)
     repeat: bool = False
+    faults: SensorFaults = SensorFaults()
 
     @property
     def start_pose(self) -> np.ndarray:
@@ -150,6 +162,8 @@ class World:
     robot_radius: float  # m
     landmarks: tuple
     robots: tuple
+    landmark_ids: str = "known"  # or "hidden" (maslam_testbed.faults)
+    size_sigma: float = 0.05  # m, std of a measured radius / half length (hidden ids)
 
     def landmark_by_id(self, landmark_id: int) -> Landmark:
         for landmark in self.landmarks:
@@ -185,6 +199,19 @@ class World:
     def free_area(self, quad_segs: int = 64) -> float:
         """Area (m^2) of the bounds minus the obstacles' areas."""
         return float(self.bounds_polygon().difference(self.obstacles_geometry(quad_segs)).area)
+
+
+def with_oracle_ids(world: World) -> World:
+    """The same world with the oracle's landmark ids: the same misses and bias, no
+    clutter (an oracle would tell every false detection apart). Unchanged if its ids are
+    known already. The reference an association run is compared with."""
+    if world.landmark_ids == "known":
+        return world
+    robots = tuple(
+        dataclasses.replace(r, faults=dataclasses.replace(r.faults, clutter=0.0))
+        for r in world.robots
+    )
+    return dataclasses.replace(world, landmark_ids="known", robots=robots)
 
 
 # --------------------------------------------------------------------------- loading
@@ -276,6 +303,7 @@ class WorldFileReader:
             data,
             "(root)",
             required=("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots"),
+            optional=("landmark_ids", "size_sigma", "faults"),
         )
         name = top["name"]
         if not isinstance(name, str) or not name.strip():
@@ -287,6 +315,7 @@ class WorldFileReader:
         radio = self.mapping(top["radio"], "radio", required=("range",))
         radio_range = self.number(radio["range"], "radio.range", positive=True)
         robot_radius = self.number(top["robot_radius"], "robot_radius", positive=True)
+        landmark_ids, size_sigma, faults = self.id_options(top)
 
         landmarks = []
         seen: dict[int, int] = {}
@@ -307,7 +336,7 @@ class WorldFileReader:
         seen = {}
         for i, raw in enumerate(robots_raw):
             field = f"robots[{i}]"
-            robot = self.robot(raw, field, sensor)
+            robot = self.robot(raw, field, sensor, faults, landmark_ids)
             if robot.id in seen:
                 self.fail(
                     f"{field}.id", f"duplicate id {robot.id} (also robots[{seen[robot.id]}])"
@@ -326,7 +355,48 @@ class WorldFileReader:
             robot_radius=robot_radius,
             landmarks=tuple(sorted(landmarks, key=lambda lm: lm.id)),
             robots=tuple(sorted(robots, key=lambda r: r.id)),
+            landmark_ids=landmark_ids,
+            size_sigma=size_sigma,
         )
+
+    def id_options(self, top) -> tuple:
+        """``(landmark_ids, size_sigma, faults)`` of the world (defaults: the paper's)."""
+        landmark_ids = top.get("landmark_ids", "known")
+        if landmark_ids not in LANDMARK_IDS:
+            self.fail(
+                "landmark_ids", f"must be one of {', '.join(LANDMARK_IDS)}, got {landmark_ids!r}"
+            )
+        size_sigma = 0.05
+        if "size_sigma" in top:
+            if landmark_ids != "hidden":
+                self.fail("size_sigma", "needs landmark_ids: hidden (known ids give exact sizes)")
+            size_sigma = self.number(top["size_sigma"], "size_sigma", positive=True)
+        faults = SensorFaults()
+        if "faults" in top:
+            faults = self.faults(top["faults"], "faults", faults, landmark_ids)
+        return landmark_ids, size_sigma, faults
+
+    def faults(self, value, field: str, default: SensorFaults, landmark_ids: str) -> SensorFaults:
+        raw = self.mapping(value, field, optional=("detection_probability", "clutter", "bias"))
+        p = default.detection_probability
+        if "detection_probability" in raw:
+            p = self.number(raw["detection_probability"], f"{field}.detection_probability")
+            if not 0.0 < p <= 1.0:
+                self.fail(f"{field}.detection_probability", f"must be in (0, 1], got {p}")
+        clutter = default.clutter
+        if "clutter" in raw:
+            clutter = self.number(raw["clutter"], f"{field}.clutter", nonnegative=True)
+            if clutter > MAX_CLUTTER:
+                self.fail(f"{field}.clutter", f"must be <= {MAX_CLUTTER}, got {clutter}")
+            if clutter > 0.0 and landmark_ids != "hidden":
+                self.fail(
+                    f"{field}.clutter",
+                    "needs landmark_ids: hidden (a false detection has no id to carry)",
+                )
+        bias = default.bias
+        if "bias" in raw:
+            bias = self.point(raw["bias"], f"{field}.bias")
+        return SensorFaults(detection_probability=p, clutter=clutter, bias=bias)
 
     def bounds(self, value) -> tuple:
         if not isinstance(value, list) or len(value) != 4:
@@ -403,12 +473,19 @@ class WorldFileReader:
                 self.fail(f"{sub}.{key}", f"{list(p)} is not inside bounds {list(bounds)}")
         return Landmark(id=landmark_id, shape="segment", start=start, end=end, unique=unique)
 
-    def robot(self, value, field: str, default_sensor: SensorNoise) -> RobotSpec:
+    def robot(
+        self,
+        value,
+        field: str,
+        default_sensor: SensorNoise,
+        default_faults: SensorFaults = SensorFaults(),
+        landmark_ids: str = "known",
+    ) -> RobotSpec:
         raw = self.mapping(
             value,
             field,
             required=("id", "start", "heading"),
-            optional=("sensor", "commands", "repeat"),
+            optional=("sensor", "commands", "repeat", "faults"),
         )
         robot_id = self.identifier(raw["id"], f"{field}.id")
         if robot_id > MAX_ROBOT_ID:  # sighting ids pack robot ids (maslam_robot.entries)
@@ -427,6 +504,14 @@ class WorldFileReader:
         repeat = self.boolean(raw["repeat"], f"{field}.repeat") if "repeat" in raw else False
         if repeat and commands is None:
             self.fail(f"{field}.repeat", "repeat: true needs commands")
+        faults = default_faults
+        if "faults" in raw:
+            faults = self.faults(raw["faults"], f"{field}.faults", default_faults, landmark_ids)
+        if math.hypot(*faults.bias) > sensor.range:
+            where = f"{field}.faults.bias" if "faults" in raw else "faults.bias"
+            self.fail(
+                where, f"offset {list(faults.bias)} is beyond the sensor range {sensor.range}"
+            )
         return RobotSpec(
             id=robot_id,
             start=start,
@@ -434,6 +519,7 @@ class WorldFileReader:
             sensor=sensor,
             commands=commands,
             repeat=repeat,
+            faults=faults,
         )
 
     def commands(self, value, field: str) -> tuple:

@@ -1,0 +1,395 @@
+r"""Data association without landmark ids: gating, JCBB and track management. Pure numpy/scipy.
+
+Used by the robot core only when the world hides landmark ids (``landmark_ids:
+hidden``); with the paper's oracle ids none of it runs.
+
+Model and notation
+------------------
+The robot's EKF state is ``x = [x_r, y_r, phi_r, p_1, ..., p_m]`` with covariance ``P``
+(:mod:`maslam_robot.ekf`). A detection ``i`` gives ``z_i = p_j - r + v_i`` (``r = (x_r,
+y_r)``, ``v_i ~ N(0, R)``, world axes) for the landmark ``j`` it came from, which the
+robot is not told. A *pairing* ``(i, j)`` has the innovation and covariance
+
+    nu_ij = z_i - (p_j - r),     S_ij = G_jj + R,   G_jk = Cov(p_j - r, p_k - r)
+          = P_jk - P_jr - P_rk + P_rr.
+
+- Individual compatibility (IC): ``d^2_ij = nu_ij^T S_ij^-1 nu_ij <= chi2(a, 2)``, the
+  kinds agree (circle or segment) and the measured sizes agree (below).
+- A hypothesis ``H = {(i_1, j_1), ..., (i_h, j_h)}`` (each detection and each landmark
+  at most once) is jointly compatible (JC) when
+  ``D^2_H = nu_H^T S_H^-1 nu_H <= chi2(a, 2h)`` with ``nu_H`` the stacked innovations
+  and ``S_H[a, b] = G_{j_a j_b} + delta_ab R`` (the pairings share the robot's error,
+  so their innovations are correlated: ``D^2_H`` is not the sum of the ``d^2``).
+- JCBB (Neira & Tardos 2001): depth-first over the detections, each paired with one of
+  its IC candidates (in increasing ``d^2``) or left unpaired, keeping only JC partial
+  hypotheses; the answer has the most pairings and, among those, the least ``D^2``
+  (exact: a branch is cut only when it cannot beat the best, using that ``D^2`` never
+  decreases when a pairing is added). ``D^2`` is grown incrementally: adding a pairing
+  ``n`` to ``H`` adds ``r^T M^-1 r`` with ``W = S_H^-1 S_Hn``, ``M = S_nn - S_Hn^T W``
+  (the Schur complement: the new innovation's covariance given those of ``H``) and
+  ``r = nu_n - S_Hn^T S_H^-1 nu_H``, and ``S_H^-1`` grows by the block-inverse
+  formula: O(h^2) per node instead of O(h^3), 2x2 inverses in closed form.
+- Candidate search: only landmarks within a radius ``rho`` of the detection's point
+  ``r + z_i`` can pass the gate. With ``(a - b)(a - b)^T <= 2 a a^T + 2 b b^T``,
+  ``S_ij <= 2 P_jj + 2 P_rr + R`` in the PSD order, so
+  ``|nu_ij|^2 <= lambda_max(S_ij) d^2 <= tr(2 P_jj + 2 P_rr + R) chi2(a, 2)``; with
+  ``rho^2 = chi2(a, 2) (2 max_j tr P_jj + 2 tr P_rr + tr R)`` a scipy cKDTree query
+  never misses a pairing that passes the gate (tested against brute force).
+- Sizes: a circle's radius or a segment's half length is measured with noise
+  ``N(0, sigma_s^2)``; a landmark's size is the mean of its ``n`` measurements, so
+  ``(s_i - s_j)^2 / (sigma_s^2 (1 + 1/n)) <= chi2(a, 1)``; a segment's direction is
+  measured exactly and must agree to ``SEGMENT_ANGLE_TOL``. Sizes do not depend on the
+  state, so they are tested alone, not inside ``D^2``.
+
+Track management
+----------------
+A detection paired with no landmark, and IC with none, starts a *tentative* landmark
+(it is augmented into the EKF at once, :meth:`ekf.EkfSlam.observe`). It is *confirmed*
+once detected in ``confirm_hits`` consecutive turns (its creation included) and
+expires, marginalised out of the EKF (rows and columns dropped: exact for a Gaussian),
+at the first turn it is not detected in before that. Default 3: a true landmark in
+view is confirmed at a start with probability ``p_D^2`` (0.81 at ``p_D = 0.9``; if not,
+it is started again at its next detection), while a false detection's landmark lives
+one turn unless a detection of the right kind and size falls into its gate (area ``pi
+chi2(a, 2) sqrt(det S)``, about 0.2 m^2, against a visible area of tens of m^2: a few
+in a thousand), and needs that twice to be confirmed. What was measured on
+``loop_hidden`` (6 runs x 500 rounds, about 3,000 false detections): 3 hits within 4
+turns, not consecutive, confirmed none of them but paired 13 false detections with
+the landmarks false ones had started (wrong pairings, fused: the landmark ANEES went
+over its bound); consecutive hits, 2. A tentative landmark that expires having been
+detected once was never used in an update, so dropping it gives exactly the state
+without it.
+A detection left unpaired by JCBB although IC with some landmark is used neither way
+(``unused``): it may be a second look at something mapped, or a false detection next
+to it; creating a landmark for it would risk a duplicate.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Any
+import numpy as np
+import scipy.linalg
+from scipy.spatial import cKDTree
+from scipy.stats import chi2
+
+from . import entries
+
+SEGMENT_ANGLE_TOL = 0.05  # rad: a segment's direction is measured exactly
+MAX_NODES = 20000  # JCBB search nodes per turn before it returns the best found
+
+MATCHED = 1  # a detection paired with a known landmark
+NEW = 2  # a detection that started a tentative landmark
+UNUSED = 0  # IC with something, left unpaired by JCBB: not used
+
+
+@functools.lru_cache(maxsize=None)
+def chi2_threshold(probability: float, dof: int) -> float:
+    """``chi2.ppf(probability, dof)``, cached (scipy's ppf costs ~0.1 ms a call)."""
+    return float(chi2.ppf(probability, dof))
+
+
+# ------------------------------------------------------------------ shapes
+def size_of(shape) -> float:
+    """Measured size of a shape ``(radius, hx, hy)``: the radius, or the half length."""
+    r, hx, hy = (float(v) for v in shape)
+    return r if r > 0.0 else math.hypot(hx, hy)
+
+
+def shapes_compatible(
+    shape_det, shape_lm, count: int, size_sigma: float, threshold_1dof: float
+) -> bool:
+    """Kind, size and (segments) direction of a detection agree with a landmark's."""
+    circle_det, circle_lm = float(shape_det[0]) > 0.0, float(shape_lm[0]) > 0.0
+    if circle_det != circle_lm:
+        return False
+    if not circle_det:
+        a = math.atan2(float(shape_det[2]), float(shape_det[1]))
+        b = math.atan2(float(shape_lm[2]), float(shape_lm[1]))
+        diff = (a - b) % math.pi  # a segment's direction is an axis
+        if min(diff, math.pi - diff) > SEGMENT_ANGLE_TOL:
+            return False
+    ds = size_of(shape_det) - size_of(shape_lm)
+    return ds * ds <= threshold_1dof * size_sigma**2 * (1.0 + 1.0 / max(int(count), 1))
+
+
+# ------------------------------------------------------------------ gating
+def relative_covariance(P: np.ndarray, entry_indices) -> np.ndarray:
+    """``G = Cov(p_j - r, p_k - r)`` for the given entries, (2c, 2c)."""
+    idx = np.asarray(entry_indices, dtype=np.intp).reshape(-1)
+    c = idx.shape[0]
+    cols = (entries.POSE_DIM + entries.POINT_DIM * idx[:, None] + np.arange(2)).reshape(-1)
+    Pjk = P[np.ix_(cols, cols)]
+    Pjr = P[np.ix_(cols, np.arange(2))]
+    Prr = P[:2, :2]
+    tile_r = np.tile(Prr, (c, c))
+    G = Pjk - np.tile(Pjr, (1, c)) - np.tile(Pjr.T, (c, 1)) + tile_r
+    return 0.5 * (G + G.T)
+
+
+def candidate_search(
+    robot_xy, points: np.ndarray, point_var_trace: np.ndarray, P_rr, R, zs, threshold: float
+):
+    """For each detection, the landmark rows (into ``points``) within the provable gate
+    radius ``rho`` of its point (module docstring), as a list of int arrays."""
+    k = zs.shape[0]
+    if points.shape[0] == 0 or k == 0:
+        return [np.zeros(0, dtype=np.intp) for _ in range(k)]
+    rho2 = threshold * (
+        2.0 * float(np.max(point_var_trace)) + 2.0 * float(np.trace(P_rr)) + float(np.trace(R))
+    )
+    tree = cKDTree(points)
+    found = tree.query_ball_point(np.asarray(robot_xy)[None, :] + zs, math.sqrt(rho2))
+    return [np.asarray(sorted(f), dtype=np.intp) for f in found]
+
+
+def individual_d2(x, P, entry_index: int, z, R) -> float:
+    """``d^2`` of one pairing, directly from ``x`` and ``P`` (a reference)."""
+    G = relative_covariance(P, [entry_index])
+    s = entries.entry_slice(entry_index)
+    nu = np.asarray(z) - (x[s] - x[:2])
+    return float(nu @ np.linalg.solve(G + R, nu))
+
+
+def joint_d2(x, P, pairs, zs, R) -> float:
+    """``D^2_H`` of a hypothesis ``[(detection i, entry index j), ...]`` with the full
+    Jacobian ``H`` (n columns) and ``S = H P H^T + R_H``: the reference JCBB's
+    incremental form is tested against."""
+    h = len(pairs)
+    if h == 0:
+        return 0.0
+    n = x.shape[0]
+    H = np.zeros((2 * h, n))
+    nu = np.zeros(2 * h)
+    for a, (i, j) in enumerate(pairs):
+        s = entries.entry_slice(j)
+        H[2 * a : 2 * a + 2, 0:2] = -np.eye(2)
+        H[2 * a : 2 * a + 2, s] += np.eye(2)
+        nu[2 * a : 2 * a + 2] = zs[i] - (x[s] - x[:2])
+    S = H @ P @ H.T + scipy.linalg.block_diag(*([R] * h))
+    return float(nu @ np.linalg.solve(S, nu))
+
+
+# ------------------------------------------------------------------ JCBB
+@dataclass
+class JcbbResult:
+    pairs: list  # [(detection i, candidate column c)], c indexes the G passed to jcbb
+    d2: float  # joint Mahalanobis distance of the answer
+    nodes: int  # search nodes visited
+    capped: bool  # the search stopped at max_nodes (best found so far)
+
+
+def jcbb(
+    candidates: list,
+    nu: dict,
+    G: np.ndarray,
+    R: np.ndarray,
+    probability: float,
+    max_nodes: int = MAX_NODES,
+) -> JcbbResult:
+    """Joint compatibility branch and bound.
+
+    ``candidates[i]``: the IC landmark columns of detection ``i`` (indices into ``G``'s
+    2x2 blocks), best first; ``nu[(i, c)]``: the innovation of that pairing; ``G``:
+    :func:`relative_covariance` of those landmarks; ``R``: 2x2 sensor covariance.
+    """
+    k = len(candidates)
+    thresholds = [0.0] + [chi2_threshold(probability, 2 * h) for h in range(1, k + 1)]
+    best: dict[str, Any] = {"pairs": [], "d2": 0.0}
+    state: dict[str, Any] = {"nodes": 0, "capped": False}
+    remaining = [0] * (k + 1)  # detections from i on that have a candidate at all
+    for i in range(k - 1, -1, -1):
+        remaining[i] = remaining[i + 1] + (1 if len(candidates[i]) else 0)
+
+    C = G.shape[0] // 2
+    Gb = G.reshape(C, 2, C, 2).transpose(0, 2, 1, 3)  # Gb[a, c]: the 2x2 block of G
+
+    def search(i, pairs, cs_h, Sinv, y, d2):
+        """``Sinv = S_H^-1``, ``y = S_H^-1 nu_H`` of the partial hypothesis ``pairs``."""
+        state["nodes"] += 1
+        if state["nodes"] > max_nodes:
+            state["capped"] = True
+            return
+        h = len(pairs)
+        nb = len(best["pairs"])
+        if h > nb or (h == nb and h > 0 and d2 < best["d2"]):
+            best["pairs"], best["d2"] = list(pairs), d2
+            nb = h
+        if i == k:
+            return
+        # bound: even pairing every remaining detection cannot beat the best
+        if h + remaining[i] < nb or (h + remaining[i] == nb and d2 >= best["d2"] and nb > 0):
+            return
+        used = set(cs_h)
+        for c in candidates[i]:
+            if c in used:
+                continue
+            v = nu[(i, c)]
+            S_nn = Gb[c, c] + R
+            if h:
+                B = Gb[cs_h, c].reshape(2 * h, 2)  # S_Hn
+                W = Sinv @ B
+                M = S_nn - B.T @ W  # Schur complement: the new pairing given H
+                r = v - B.T @ y
+            else:
+                M, r = S_nn, v
+            det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+            if not (M[0, 0] > 0.0 and det > 0.0):
+                continue  # numerically not positive definite
+            Minv = np.array([[M[1, 1], -M[0, 1]], [-M[1, 0], M[0, 0]]]) / det
+            q = Minv @ r
+            d2_new = d2 + float(r @ q)
+            if d2_new > thresholds[h + 1]:
+                continue
+            n2 = 2 * h + 2
+            Sinv_new = np.empty((n2, n2))
+            y_new = np.empty(n2)
+            if h:  # block inverse of [[S_H, B], [B^T, S_nn]]
+                WM = W @ Minv
+                Sinv_new[: 2 * h, : 2 * h] = Sinv + WM @ W.T
+                Sinv_new[: 2 * h, 2 * h :] = -WM
+                Sinv_new[2 * h :, : 2 * h] = -WM.T
+                y_new[: 2 * h] = y - W @ q
+            Sinv_new[2 * h :, 2 * h :] = Minv
+            y_new[2 * h :] = q
+            search(i + 1, pairs + [(i, c)], cs_h + [c], Sinv_new, y_new, d2_new)
+            if state["capped"]:
+                return
+        search(i + 1, pairs, cs_h, Sinv, y, d2)  # detection i unpaired
+
+    search(0, [], [], np.zeros((0, 0)), np.zeros(0), 0.0)
+    return JcbbResult(best["pairs"], float(best["d2"]), state["nodes"], state["capped"])
+
+
+# ------------------------------------------------------------------ the robot's side
+@dataclass
+class Track:
+    entry_id: int
+    created: int  # round
+    hits: int = 1
+    size_sum: float = 0.0
+    confirmed: bool = False
+    last_hit: int = -1  # round of its last detection (-1: its creation's)
+
+
+@dataclass
+class Decision:
+    """What association made of one detection: ``how`` is MATCHED, NEW or UNUSED."""
+
+    how: int
+    entry_id: int  # the landmark it was paired with or started; 0 when unused
+
+
+@dataclass
+class Associator:
+    """One robot's association and track bookkeeping (module docstring)."""
+
+    robot_id: int
+    gate_probability: float = 0.999
+    size_sigma: float = 0.05
+    confirm_hits: int = 3
+    tracks: dict = field(default_factory=dict)  # entry id -> Track
+    next_track: int = 1
+    expired: list = field(default_factory=list)  # [(entry id, round)]
+    nodes: int = 0
+    capped: int = 0
+
+    def __post_init__(self):
+        self.threshold2 = chi2_threshold(self.gate_probability, 2)
+        self.threshold1 = chi2_threshold(self.gate_probability, 1)
+
+    def new_track_id(self) -> int:
+        e = entries.track_id(self.robot_id, self.next_track)
+        self.next_track += 1
+        return e
+
+    def associate(self, ekf, zs: np.ndarray, shapes: np.ndarray, R: np.ndarray, round_: int):
+        """Decisions for detections ``zs`` (k, 2) with shapes (k, 3), against the EKF's
+        tracks (landmark entries this associator made)."""
+        k = zs.shape[0]
+        lo = entries.track_id(self.robot_id, 1)  # this robot's block of ids
+        idx = np.flatnonzero((ekf.ids >= lo) & (ekf.ids < lo + entries.TRACK_BLOCK - 1))
+        x, P = ekf.x, ekf.P
+        cols = entries.POSE_DIM + entries.POINT_DIM * idx
+        points = np.stack([x[cols], x[cols + 1]], axis=1)
+        var_tr = P[cols, cols] + P[cols + 1, cols + 1]
+        near = candidate_search(x[:2], points, var_tr, P[:2, :2], R, zs, self.threshold2)
+        union = np.unique(np.concatenate(near)) if k else np.zeros(0, dtype=np.intp)
+        G = relative_covariance(P, idx[union]) if union.size else np.zeros((0, 0))
+        C = union.shape[0]
+        G_diag = G.reshape(C, 2, C, 2)[np.arange(C), :, np.arange(C), :] + R  # S of each
+        candidates, nu = [], {}
+        for i in range(k):
+            a = np.searchsorted(union, near[i])  # candidate columns of G
+            v = zs[i] - (points[near[i]] - x[:2])
+            S = G_diag[a]
+            det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+            d2 = (
+                S[:, 1, 1] * v[:, 0] ** 2
+                - (S[:, 0, 1] + S[:, 1, 0]) * v[:, 0] * v[:, 1]
+                + S[:, 0, 0] * v[:, 1] ** 2
+            ) / det
+            scored = []
+            for q in np.flatnonzero(d2 <= self.threshold2).tolist():
+                j = int(idx[near[i][q]])
+                track = self.tracks[int(ekf.ids[j])]
+                if shapes_compatible(
+                    shapes[i], ekf.shapes[j], track.hits, self.size_sigma, self.threshold1
+                ):
+                    scored.append((float(d2[q]), int(a[q])))
+                    nu[(i, int(a[q]))] = v[q]
+            candidates.append([c for _, c in sorted(scored)])
+        result = jcbb(candidates, nu, G, R, self.gate_probability)
+        self.nodes += result.nodes
+        self.capped += int(result.capped)
+        paired = {i: int(ekf.ids[int(idx[union[a]])]) for i, a in result.pairs}
+        out = []
+        for i in range(k):
+            if i in paired:
+                out.append(Decision(MATCHED, paired[i]))
+            elif candidates[i]:
+                out.append(Decision(UNUSED, 0))
+            else:
+                out.append(Decision(NEW, self.new_track_id()))
+        return out
+
+    def record(self, decisions, shapes, round_: int) -> None:
+        """Book the decisions of one turn (after the EKF update)."""
+        for d, shape in zip(decisions, shapes):
+            if d.how == NEW:
+                self.tracks[d.entry_id] = Track(d.entry_id, round_, 1, size_of(shape))
+            elif d.how == MATCHED:
+                t = self.tracks[d.entry_id]
+                t.hits += 1
+                t.size_sum += size_of(shape)
+                t.last_hit = round_
+                if t.hits >= self.confirm_hits:
+                    t.confirmed = True
+
+    def mean_shape(self, entry_id: int, shape) -> tuple:
+        """The shape with its size replaced by the track's mean measured size."""
+        t = self.tracks[entry_id]
+        mean = t.size_sum / t.hits
+        r, hx, hy = (float(v) for v in shape)
+        if r > 0.0:
+            return (mean, 0.0, 0.0)
+        s = mean / max(math.hypot(hx, hy), 1e-12)
+        return (0.0, hx * s, hy * s)
+
+    def due_to_expire(self, round_: int) -> list:
+        """Tentative tracks not detected in this turn (ids), to drop from the EKF now."""
+        return [
+            e
+            for e, t in self.tracks.items()
+            if not t.confirmed and max(t.last_hit, t.created) < round_
+        ]
+
+    def expire(self, entry_ids, round_: int) -> None:
+        for e in entry_ids:
+            del self.tracks[e]
+            self.expired.append((int(e), int(round_)))
+
+    def tentative(self) -> list:
+        return sorted(e for e, t in self.tracks.items() if not t.confirmed)

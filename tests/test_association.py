@@ -1,0 +1,212 @@
+"""Data association without ids (maslam_robot.association), against brute force.
+
+- JCBB's answer equals an exhaustive search over every hypothesis (each detection
+  unpaired or paired with one of its individually compatible landmarks, no landmark
+  twice): most pairings, then least joint Mahalanobis distance, jointly compatible;
+- its incremental D^2 equals nu^T S^-1 nu with the full Jacobian H (n columns);
+- the cKDTree candidate search never misses a pairing that passes the gate;
+- G = Cov(p_j - r, p_k - r) equals H P H^T;
+- dropping a tentative landmark that no update used gives exactly the state without it.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from maslam_robot import entries
+from maslam_robot.association import (
+    Associator,
+    MATCHED,
+    NEW,
+    UNUSED,
+    candidate_search,
+    individual_d2,
+    jcbb,
+    joint_d2,
+    relative_covariance,
+    shapes_compatible,
+)
+from maslam_robot.ekf import EkfSlam
+from maslam_robot.models import MotionNoise
+
+PROB = 0.999
+R = 0.05**2 * np.eye(2)
+
+
+def random_state(rng, m, spread=8.0, scale=0.05, rank=None):
+    """x, P of a pose and m entries (entry 0 the origin, zero variance), P a random
+    correlated PSD matrix, about ``scale`` m std per coordinate."""
+    n = entries.state_dim(m + 1)
+    x = np.zeros(n)
+    x[:2] = rng.uniform(-1, 1, 2)
+    x[3 + 2 :] = rng.uniform(-spread, spread, 2 * m)
+    rank = n if rank is None else rank
+    A = rng.standard_normal((n, rank)) * scale * (np.sqrt(n / rank) if rank < n else 1.0)
+    P = A @ A.T
+    P[3:5, :] = 0.0
+    P[:, 3:5] = 0.0
+    return x, P
+
+
+def problem(rng, m, k, crowd=0.4):
+    """A small association problem: k detections of some of m landmarks crowded
+    together (several candidates each), plus a false one."""
+    x, P = random_state(rng, m, spread=crowd * 3)
+    truth = rng.choice(m, size=min(k, m), replace=False)
+    L = np.linalg.cholesky(P + 1e-12 * np.eye(P.shape[0]))
+    x_true = x + L @ rng.standard_normal(P.shape[0])
+    zs = []
+    for j in truth:
+        s = entries.entry_slice(j + 1)
+        zs.append(x_true[s] - x_true[:2] + 0.05 * rng.standard_normal(2))
+    zs.append(rng.uniform(-crowd * 3, crowd * 3, 2) - x[:2])  # clutter
+    return x, P, np.array(zs)
+
+
+def ic_candidates(x, P, zs, m):
+    """Individually compatible entries (indices 1..m) of each detection, best first."""
+    t = chi2.ppf(PROB, 2)
+    G = relative_covariance(P, np.arange(1, m + 1))
+    cands, nu = [], {}
+    for i, z in enumerate(zs):
+        scored = []
+        for a in range(m):
+            s = entries.entry_slice(a + 1)
+            v = z - (x[s] - x[:2])
+            d2 = float(v @ np.linalg.solve(G[2 * a : 2 * a + 2, 2 * a : 2 * a + 2] + R, v))
+            if d2 <= t:
+                scored.append((d2, a))
+                nu[(i, a)] = v
+        cands.append([a for _, a in sorted(scored)])
+    return cands, nu, G
+
+
+def exhaustive(x, P, zs, cands):
+    """Every hypothesis, scored directly with the full H: (pairings, -D^2) best."""
+    best, best_key = [], (0, 0.0)
+    options = [[None] + c for c in cands]
+    for choice in itertools.product(*options):
+        used = [c for c in choice if c is not None]
+        if len(used) != len(set(used)):
+            continue
+        pairs = [(i, c) for i, c in enumerate(choice) if c is not None]
+        if not pairs:
+            continue
+        d2 = joint_d2(x, P, [(i, c + 1) for i, c in pairs], zs, R)
+        if d2 > chi2.ppf(PROB, 2 * len(pairs)):
+            continue
+        key = (len(pairs), -d2)
+        if key > best_key:
+            best, best_key = pairs, key
+    return best, -best_key[1]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_jcbb_equals_exhaustive_search(seed):
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(2, 7))
+    k = int(rng.integers(1, 5))
+    x, P, zs = problem(rng, m, k)
+    cands, nu, G = ic_candidates(x, P, zs, m)
+    got = jcbb(cands, nu, G, R, PROB)
+    want, want_d2 = exhaustive(x, P, zs, cands)
+    assert not got.capped
+    assert sorted(got.pairs) == sorted(want)
+    if want:
+        assert got.d2 == pytest.approx(want_d2, rel=1e-9, abs=1e-12)
+        direct = joint_d2(x, P, [(i, c + 1) for i, c in got.pairs], zs, R)
+        assert got.d2 == pytest.approx(direct, rel=1e-9, abs=1e-12)
+
+
+def test_problems_are_not_trivial():
+    """The random problems above do have ambiguity: several candidates per detection,
+    and hypotheses that the joint test refuses although each pairing passes alone."""
+    multi = refused = 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        m, k = int(rng.integers(2, 7)), int(rng.integers(1, 5))
+        x, P, zs = problem(rng, m, k)
+        cands, _, _ = ic_candidates(x, P, zs, m)
+        multi += sum(len(c) > 1 for c in cands)
+        for choice in itertools.product(*cands):
+            if len(set(choice)) == len(choice) and choice:
+                pairs = [(i, c + 1) for i, c in enumerate(choice)]
+                refused += joint_d2(x, P, pairs, zs, R) > chi2.ppf(PROB, 2 * len(pairs))
+    assert multi >= 20 and refused >= 10
+
+
+def test_relative_covariance_is_H_P_Ht():
+    rng = np.random.default_rng(3)
+    x, P = random_state(rng, 5)
+    idx = [4, 1, 3]
+    H = np.zeros((6, P.shape[0]))
+    for a, j in enumerate(idx):
+        H[2 * a : 2 * a + 2, :2] = -np.eye(2)
+        H[2 * a : 2 * a + 2, entries.entry_slice(j)] += np.eye(2)
+    np.testing.assert_allclose(relative_covariance(P, idx), H @ P @ H.T, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_candidate_search_misses_no_compatible_pairing(seed):
+    rng = np.random.default_rng(100 + seed)
+    m = 200
+    x, P = random_state(rng, m, spread=10.0, scale=0.05 + 0.1 * rng.random(), rank=20)
+    P *= 1.0 / P.shape[0]  # about scale m std per coordinate
+    idx = np.arange(1, m + 1)
+    cols = 3 + 2 * idx
+    points = np.stack([x[cols], x[cols + 1]], axis=1)
+    var_tr = P[cols, cols] + P[cols + 1, cols + 1]
+    zs = points[rng.choice(m, 15)] - x[:2] + 0.3 * rng.standard_normal((15, 2))
+    t = chi2.ppf(PROB, 2)
+    found = candidate_search(x[:2], points, var_tr, P[:2, :2], R, zs, t)
+    for i, z in enumerate(zs):
+        brute = {a for a in range(m) if individual_d2(x, P, a + 1, z, R) <= t}
+        assert brute <= set(found[i].tolist())
+    assert sum(len(f) for f in found) < 15 * m / 4  # and it does cut the search
+
+
+def test_shapes_compatible():
+    t1 = chi2.ppf(PROB, 1)
+    assert shapes_compatible((0.4, 0, 0), (0.41, 0, 0), 3, 0.05, t1)
+    assert not shapes_compatible((0.4, 0, 0), (0.8, 0, 0), 3, 0.05, t1)
+    assert not shapes_compatible((0.4, 0, 0), (0.0, 0.4, 0.0), 3, 0.05, t1)  # kinds
+    assert shapes_compatible((0.0, 3.0, 0.0), (0.0, -3.02, 0.0), 2, 0.05, t1)  # an axis
+    assert not shapes_compatible((0.0, 3.0, 0.0), (0.0, 0.0, 3.0), 2, 0.05, t1)
+
+
+def test_drop_untouched_tentative_is_the_state_without_it():
+    ekf = EkfSlam(1, MotionNoise(0.05, 0.02))
+    ekf.predict_move(2.0)
+    ekf.observe([7, 8], [0, 0], np.array([[1.0, 2.0], [3.0, -1.0]]), R)
+    before = ekf.copy()
+    ekf.observe([99], [0], np.array([[0.5, 0.5]]), R)  # tentative, never used again
+    ekf.predict_move(1.0)
+    before.predict_move(1.0)
+    ekf.drop_entries([ekf.index(99)])
+    np.testing.assert_array_equal(ekf.ids, before.ids)
+    np.testing.assert_allclose(ekf.x, before.x, atol=1e-15)
+    np.testing.assert_allclose(ekf.P, before.P, atol=1e-15)
+    with pytest.raises(ValueError):
+        ekf.drop_entries([0])  # the origin is the frame
+
+
+def test_associator_pairs_new_and_unused():
+    """A map of three posts: their detections are paired, a far one is new, and a
+    second detection next to a mapped post (which JCBB pairs once) is not used."""
+    a = Associator(1, PROB, 0.05)
+    ekf = EkfSlam(1, MotionNoise(0.05, 0.02))
+    shape = np.array([[0.4, 0.0, 0.0]] * 3)
+    d = a.associate(ekf, np.array([[2.0, 0.0], [0.0, 2.0], [-2.0, 0.0]]), shape, R, 0)
+    assert [x.how for x in d] == [NEW] * 3
+    ekf.observe([x.entry_id for x in d], [0] * 3, [[2.0, 0], [0, 2.0], [-2.0, 0]], R, shape)
+    a.record(d, shape, 0)
+    zs = np.array([[2.01, 0.0], [0.0, 1.99], [4.0, 4.0], [2.02, 0.01]])
+    d2 = a.associate(ekf, zs, np.array([[0.4, 0, 0]] * 4), R, 1)
+    assert [x.how for x in d2[:3]] == [MATCHED, MATCHED, NEW]
+    assert d2[0].entry_id == d[0].entry_id and d2[1].entry_id == d[1].entry_id
+    assert d2[3].how == UNUSED
+    assert all(entries.is_track_id(x.entry_id) for x in d2 if x.how != UNUSED)
