@@ -231,3 +231,24 @@ def test_loop_with_hidden_ids_misses_and_clutter():
             dof = r["nees"][f"{part}_dof"]
             assert chi2.ppf(5e-4, dof) < r["nees"][part] * 1.0 < chi2.ppf(1 - 5e-4, dof), part
         assert r["landmark_rmse"] <= 1.2 * oracle["landmark_rmse"], (r, oracle)
+
+
+@pytest.mark.scenario
+def test_dds_run_gives_the_in_process_association(ros_domain, tmp_path):
+    """Over DDS (the testbed and the robot in processes of their own, detections as
+    maslam_msgs_py/Detection with id 0): the same decisions and the same estimates as
+    in-process, so nothing but the message's fields reached the robot."""
+    from conftest import assert_clean_run
+
+    from maslam_testbed.cli import run_in_process_cmd
+    from maslam_testbed.ros.launcher import run_dds
+
+    w = load_world(WORLDS / "loop_hidden.yaml")
+    dds = run_dds(w, 4, 40, tmp_path / "dds", {"fusion": "exact"}, progress=False, record=False)
+    local = run_in_process_cmd(w, 4, 40, tmp_path / "local", {"fusion": "exact"}, progress=False)
+    assert_clean_run(dds)
+    a, b = dds["robots"][0], local["robots"][0]
+    assert a["association"] == b["association"] and a["association"]["pairings"] > 50
+    assert a["landmarks_known"] == b["landmarks_known"]
+    assert a["landmark_rmse"] == pytest.approx(b["landmark_rmse"], rel=1e-9)
+    assert a["nees"]["landmarks"] == pytest.approx(b["nees"]["landmarks"], rel=1e-9)
