@@ -210,3 +210,22 @@ def test_associator_pairs_new_and_unused():
     assert d2[0].entry_id == d[0].entry_id and d2[1].entry_id == d[1].entry_id
     assert d2[3].how == UNUSED
     assert all(entries.is_track_id(x.entry_id) for x in d2 if x.how != UNUSED)
+
+
+def test_no_duplicate_next_to_a_confirmed_landmark():
+    """A detection outside the 0.999 gate of a confirmed landmark but inside the
+    exclusion distance starts nothing (it would be a duplicate); farther, it is new."""
+    a = Associator(1, PROB, 0.05)
+    ekf = EkfSlam(1, MotionNoise(0.05, 0.02))
+    shape = np.array([[0.4, 0.0, 0.0]])
+    d = a.associate(ekf, np.array([[2.0, 0.0]]), shape, R, 0)
+    ekf.observe([d[0].entry_id], [0], [[2.0, 0.0]], R, shape)
+    a.record(d, shape, 0)
+    a.tracks[d[0].entry_id].confirmed = True
+    S = relative_covariance(ekf.P, [1]) + R  # the pairing's covariance, isotropic here
+    sigma = float(np.sqrt(S[0, 0]))
+    t_gate, t_excl = chi2.ppf(PROB, 2), chi2.ppf(1 - 1e-6, 2)
+    between = 2.0 + sigma * np.sqrt(0.5 * (t_gate + t_excl))
+    beyond = 2.0 + sigma * np.sqrt(t_excl) * 1.01
+    got = a.associate(ekf, np.array([[between, 0.0], [beyond, 0.0]]), np.repeat(shape, 2, 0), R, 1)
+    assert [x.how for x in got] == [UNUSED, NEW]

@@ -15,6 +15,10 @@ Model
   (circles and segments block sight, the target landmark does not hide its own point,
   robots block nothing) is reported as ``(dx, dy) = point - robot position`` in world
   axes plus ``N(0, sigma^2 I)``.
+- Hidden ids and sensor faults (world keys ``landmark_ids``, ``faults``): the
+  detections above, then :func:`maslam_testbed.faults.corrupt` (misses, noisy sizes,
+  id 0, clutter, bias) from a third generator per robot; the true source of each
+  detection stays in ``detection_sources`` for the metrics.
 - Radio: the neighbours of a robot are the other robots within ``radio_range``
   (true distance).
 
