@@ -58,6 +58,8 @@ NEW_VALUES = {
     "concurrent_exchange": True,
     "peers": "2,3",
     "handshake_timeout": 0.5,
+    "landmark_ids": "hidden",
+    "size_sigma": 0.1,
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
 }

@@ -166,6 +166,19 @@ ROBOT_PARAMETERS = {
         READ_ONLY,
         "read-only: read once, when the run starts",
     ),
+    "landmark_ids": ParameterSpec(
+        "known",
+        "known (the oracle's ids, the paper's) or hidden (detections carry none: the robot "
+        "associates them itself, JCBB)",
+        rule=_START,
+    ),
+    "size_sigma": ParameterSpec(
+        0.05,
+        "m, std of a measured landmark radius or half length (hidden ids)",
+        0.0,
+        math.inf,
+        rule=_START,
+    ),
     # The run (maslam_robot.auth): only the adapter reads these, never RobotConfig. The key
     # is in a file, not a parameter: a declared parameter's value is published on
     # /parameter_events and served to any process of the domain.
@@ -255,4 +268,6 @@ def config_from_params(p: dict) -> RobotConfig:
         drop_seed=int(v["drop_seed"]),
         safety_sigmas=float(v["safety_sigmas"]),
         concurrent_exchange=bool(v["concurrent_exchange"]),
+        landmark_ids=str(v["landmark_ids"]),
+        size_sigma=float(v["size_sigma"]),
     )
