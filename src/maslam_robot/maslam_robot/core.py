@@ -47,7 +47,18 @@ from .ekf import EkfSlam
 from .exchange import MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
-from .models import MOVE, NONE, TURN, MotionNoise, wrap_angle
+from .models import (
+    DXDY_WORLD,
+    MOVE,
+    NONE,
+    TURN,
+    MotionNoise,
+    SensorNoise,
+    inverse_measurements,
+    measurement_covariance,
+    measurement_from_wire,
+    wrap_angle,
+)
 from .geometry import point_segment_distance
 from .safety import first_contact, position_sigma
 
@@ -77,6 +88,13 @@ class RobotConfig:
     arena_in_own: Optional[tuple] = None  # (xmin, ymin, xmax, ymax) walls in the own frame
     explore_step: float = 1.0  # m
     safety_sigmas: float = 3.0  # collision margins in stds (the paper's tentativeMove: 1)
+    # Without a compass the frame is the start pose (heading 0) and the sensor measures in
+    # the robot's frame (models.SENSOR_MODELS); sensor_sigma is then the range's std for
+    # range_bearing, sensor_sigma_bearing its bearing's (rad).
+    compass: bool = True
+    sensor_model: str = DXDY_WORLD
+    sensor_sigma_bearing: float = 0.0
+    first_estimates: bool = False  # FEJ in the filter (nonlinear sensor models only)
 
     def __post_init__(self):
         if self.fusion not in FUSION_POLICIES:
@@ -89,6 +107,17 @@ class RobotConfig:
             )
         if self.drop_seed < 0:
             raise ValueError(f"drop_seed must be >= 0, got {self.drop_seed}")
+        SensorNoise(
+            self.sensor_range, self.sensor_sigma, self.sensor_model, self.sensor_sigma_bearing
+        )  # ValueError: a bad model or its noise
+        if not self.compass and self.sensor_model == DXDY_WORLD:
+            raise ValueError("sensor_model dxdy_world needs compass: true (world axes)")
+        if not self.compass and self.fusion != "none":
+            raise ValueError(
+                f"fusion {self.fusion!r} without a compass is not built yet: maps of robots "
+                "whose frames differ by a rotation need relative poses (x, y, theta) and the "
+                "nonlinear change of frame in the fusion (issue 11); use fusion none"
+            )
 
 
 @dataclass
@@ -125,6 +154,8 @@ class RobotCore:
             config.motion,
             heading=config.heading,
             gate_probability=config.gate_probability,
+            sensor_model=config.sensor_model,
+            first_estimates=config.first_estimates,
         )
         self.round = -1
         self.neighbours: tuple = ()
@@ -143,7 +174,8 @@ class RobotCore:
         self.nis: list = []
         self.last_nis: list = []
         self.last_nis_batch: Optional[tuple] = None  # (NIS, dof) of the last fused batch
-        self.robots_in_view: list = []
+        self.robots_in_view: list = []  # (robot id, offset in our frame's axes) this turn
+        self._robot_offset_covs: dict = {}  # robot id -> that offset's covariance
         # pose block before the last prediction (to undo it)
         # (x3, pose rows, command index, kind, amount) of the last prediction, to settle it
         self._in_contact: Optional[tuple] = None  # what a bump left us touching
@@ -272,17 +304,21 @@ class RobotCore:
     def _sense(self, detections):
         """EKF update with this turn's (checked) detections; returns
         {robot_id: (sighting round, first sight)}."""
-        R = self.config.sensor_sigma**2 * np.eye(2)
+        cfg = self.config
+        R = measurement_covariance(cfg.sensor_model, cfg.sensor_sigma, cfg.sensor_sigma_bearing)
         ids, kinds, zs, Rs, shapes = [], [], [], [], []
         sightings = {}
         self.last_nis = []
         self.last_nis_batch = None
         self.robots_in_view = []  # (robot id, offset): obstacles for this turn's move
+        self._robot_offset_covs = {}
         for d in detections:
             z = np.array([float(d.dx), float(d.dy)])
+            if cfg.sensor_model != DXDY_WORLD:
+                z = measurement_from_wire(cfg.sensor_model, z)[0]
             if int(d.kind) == entries.DETECTED_ROBOT:
                 other = int(d.id)
-                self.robots_in_view.append((other, z))
+                self.robots_in_view.append((other, self._offset_in_own(other, z, R)))
                 if self.config.fusion == "none":
                     continue
                 first = other not in self.seen_robots
@@ -321,6 +357,25 @@ class RobotCore:
                 if entries.is_landmark_kind(k):
                     self.landmarks_own.add(e)
         return sightings
+
+    def _offset_in_own(self, other: int, z, R) -> np.ndarray:
+        """A robot seen at ``z`` (the sensor model's space): its offset from us in our
+        frame's axes, and (kept for :meth:`_robot_offset_cov`) that offset's covariance,
+        the sensor's and our heading's, linearised."""
+        if self.config.sensor_model == DXDY_WORLD:
+            return z
+        e = self.ekf
+        pose = np.array([0.0, 0.0, e.x[2]])
+        p, G_pose, G_z = inverse_measurements(self.config.sensor_model, pose, z)
+        g_phi = G_pose[0, :, 2]
+        self._robot_offset_covs[other] = G_z[0] @ R @ G_z[0].T + e.P[2, 2] * np.outer(g_phi, g_phi)
+        return p[0]
+
+    def _robot_offset_cov(self, other: int) -> np.ndarray:
+        """Covariance of the offset :meth:`_offset_in_own` gave for robot ``other``."""
+        if self.config.sensor_model == DXDY_WORLD:
+            return self.config.sensor_sigma**2 * np.eye(2)
+        return self._robot_offset_covs[other]
 
     def _obstacles(self, M: GaussianMap):
         """Known obstacles of map M: (point, radius, half_extent) and 2x2 covariances."""
@@ -416,6 +471,7 @@ class RobotCore:
         ):
             return None
         clones = self.ekf.drop_entries_from(m_before)
+        self.ekf.forget_last_prediction()
         self.ekf.x[:3] = x3
         self.ekf.P[:3, :] = rows
         self.ekf.P[:, :3] = rows.T
@@ -511,7 +567,7 @@ class RobotCore:
         for other, z in self.robots_in_view:
             i = e.index(entries.sighting_id(other, round_, self.id))
             if i is None:
-                robots_apart.append((z, cfg.sensor_sigma**2 * np.eye(2)))
+                robots_apart.append((z, self._robot_offset_cov(other)))
             else:
                 idx.append(i)
         cols = np.concatenate(
@@ -622,10 +678,9 @@ class RobotCore:
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
         # Robots seen this turn are obstacles too, uncertain by our position and the sensor.
-        R = self.config.sensor_sigma**2 * np.eye(2)
-        for _, z in self.robots_in_view:
+        for other, z in self.robots_in_view:
             obstacles.append((M.x[:2] + z, self.config.robot_radius, np.zeros(2)))
-            covs = np.concatenate([covs, (M.P[:2, :2] + R)[None]])
+            covs = np.concatenate([covs, (M.P[:2, :2] + self._robot_offset_cov(other))[None]])
         # Heading uncertainty becomes lateral position uncertainty over one step.
         P_pose = M.P[:3, :3].copy()
         P_pose[:2, :2] += self.config.explore_step**2 * max(P_pose[2, 2], 0.0) * np.eye(2)

@@ -202,9 +202,15 @@ class EkfSlam:
     motion_noise : models.MotionNoise
         Fractional move/turn noise used by the predictions.
     heading : float
-        Initial heading phi_r in the map frame (known from the compass), rad.
+        Initial heading phi_r in the map frame (known from the compass; 0 without one:
+        the frame is the start pose), rad.
     gate_probability : float
         Probability of the chi-square gate of each measurement; 1.0 disables gating.
+    sensor_model : str
+        One of models.SENSOR_MODELS: what update/observe's ``zs`` are (see the docstring).
+    first_estimates : bool
+        First-estimates Jacobians (FEJ) for the nonlinear sensor models (ignored for
+        dxdy_world, where no Jacobian depends on the estimate but the motion's).
     """
 
     def __init__(
@@ -213,10 +219,20 @@ class EkfSlam:
         motion_noise: models.MotionNoise,
         heading: float = 0.0,
         gate_probability: float = 0.999,
+        sensor_model: str = models.DXDY_WORLD,
+        first_estimates: bool = False,
     ):
         if not (0.0 < gate_probability <= 1.0):
             raise ValueError(f"gate_probability must be in (0, 1], got {gate_probability}")
+        if sensor_model not in models.SENSOR_MODELS:
+            raise ValueError(f"sensor_model must be one of {models.SENSOR_MODELS}")
         self.robot_id = int(robot_id)
+        self.sensor_model = sensor_model
+        # First-estimates Jacobians (Huang, Mourikis, Roumeliotis): see the docstring.
+        self.first_estimates = bool(first_estimates) and sensor_model != models.DXDY_WORLD
+        self._first_points: dict[int, np.ndarray] = {}  # entry id -> its first estimate
+        self._pose_prior_xy = np.zeros(2)  # position right after the last prediction
+        self._pose_prior_prev = np.zeros(2)  # ... and after the one before
         self.motion_noise = motion_noise
         self.gate_probability = float(gate_probability)
         self._gate_cache: dict[int, float] = {}
@@ -299,7 +315,14 @@ class EkfSlam:
             phi_prior, distance_mean, distance_second_moment, float(self.P[2, 2])
         )
         A = models.move_jacobian(phi_prior, g)
-        self.x[:POSE_DIM] = models.move_pose(self.x[:POSE_DIM], g)
+        new_pose = models.move_pose(self.x[:POSE_DIM], g)
+        if self.first_estimates:
+            # FEJ: the heading column maps the rotation of the previous prior to the new
+            # prior, J (p_{k+1|k} - p_{k|k-1}), not J (p_{k+1|k} - p_{k|k}).
+            A[0, 2] = -(new_pose[1] - self._pose_prior_xy[1])
+            A[1, 2] = new_pose[0] - self._pose_prior_xy[0]
+            self._pose_prior_prev, self._pose_prior_xy = self._pose_prior_xy, new_pose[:2].copy()
+        self.x[:POSE_DIM] = new_pose
         P = self.P
         # Only the pose rows/cols change: P[:3,:] <- A P[:3,:]; the pose block gets A P_rr A^T + Q.
         rows = A @ P[:POSE_DIM, :]
@@ -310,6 +333,18 @@ class EkfSlam:
     def predict_turn(self, angle: float) -> None:
         """Turn in place by ``angle``: the Jacobian is I, so only the pose block gains Q, O(1)."""
         self.x[:POSE_DIM] = models.turn_pose(self.x[:POSE_DIM], angle)
+        if self.first_estimates:
+            # FEJ: the turn's Jacobian is I but for J (p_{k+1|k} - p_{k|k-1}) (see
+            # predict_travel), O(n)
+            A = np.eye(POSE_DIM)
+            A[0, 2] = -(self.x[1] - self._pose_prior_xy[1])
+            A[1, 2] = self.x[0] - self._pose_prior_xy[0]
+            self._pose_prior_prev, self._pose_prior_xy = self._pose_prior_xy, self.x[:2].copy()
+            P = self.P
+            rows = A @ P[:POSE_DIM, :]
+            P[:POSE_DIM, :] = rows
+            P[POSE_DIM:, :POSE_DIM] = rows[:, POSE_DIM:].T
+            P[:POSE_DIM, :POSE_DIM] = rows[:, :POSE_DIM] @ A.T
         self.P[:POSE_DIM, :POSE_DIM] += self.motion_noise.Q_turn(angle)
 
     # ---------------------------------------------------------------- update
@@ -333,6 +368,8 @@ class EkfSlam:
             raise KeyError(
                 f"update of an unknown entry {err.args[0]}; use observe() or augment_points()"
             ) from None
+        if self.sensor_model != models.DXDY_WORLD:
+            return self._update_nonlinear(ids, idx, zs, Rs)
 
         # Gate each measurement alone (vectorised 2x2 blocks):
         # S_i = P_jj - P_jr - P_rj + P_rr + R_i, nu_i = z_i - (p_j - p_r).
@@ -376,6 +413,49 @@ class EkfSlam:
         nu_acc = nu[accepted].reshape(-1)
         S, _ = self._fuse(state_cols, Hs, nu_acc, R)
         self.last_nis: list = [float(v) for v in d2[accepted]]
+        self.last_innovation = nu_acc
+        self.last_S = S
+        return accepted
+
+    def _update_nonlinear(self, ids, idx, zs, Rs) -> np.ndarray:
+        """:meth:`update` for a nonlinear sensor model: z_i = h(pose, p_i) + v_i, each
+        gated alone (S_i on the 5 columns pose + p_i), the accepted ones fused in one
+        batched update on the pose and their entries' columns, O(n^2 k)."""
+        P, x, model = self.P, self.x, self.sensor_model
+        k = idx.shape[0]
+        cols = entry_cols(idx).reshape(k, POINT_DIM)
+        h, H_pose, H_point = models.predict_measurements(model, x[:POSE_DIM], x[cols])
+        if self.first_estimates:  # Jacobians at each point's first estimate
+            first = np.array([self._first_points.get(int(e), x[c]) for e, c in zip(ids, cols)])
+            _, H_pose, H_point = models.predict_measurements(model, x[:POSE_DIM], first)
+        nu = models.measurement_residual(model, zs, h)
+        sub = np.concatenate([np.broadcast_to(np.arange(POSE_DIM), (k, POSE_DIM)), cols], axis=1)
+        H5 = np.concatenate([H_pose, H_point], axis=2)  # (k, 2, 5)
+        S_i = H5 @ P[sub[:, :, None], sub[:, None, :]] @ H5.transpose(0, 2, 1) + Rs
+        s00, s01, s11 = S_i[:, 0, 0], 0.5 * (S_i[:, 0, 1] + S_i[:, 1, 0]), S_i[:, 1, 1]
+        d2 = (s11 * nu[:, 0] ** 2 - 2.0 * s01 * nu[:, 0] * nu[:, 1] + s00 * nu[:, 1] ** 2) / (
+            s00 * s11 - s01 * s01
+        )
+        accepted = d2 <= self.gate_threshold(POINT_DIM)
+        self.gated_out += int(k - np.count_nonzero(accepted))
+        if not accepted.any():
+            return accepted
+        acc_idx = idx[accepted]
+        k_acc = acc_idx.shape[0]
+        unique_idx, where = np.unique(acc_idx, return_inverse=True)
+        state_cols = np.concatenate([np.arange(POSE_DIM), entry_cols(unique_idx)])
+        Hs = np.zeros((k_acc, POINT_DIM, state_cols.shape[0]))
+        a = np.arange(k_acc)
+        Hs[:, :, :POSE_DIM] = H_pose[accepted]
+        for j in range(POINT_DIM):  # the point's 2x2 block after the pose's 3 columns
+            Hs[a, :, POSE_DIM + POINT_DIM * where + j] = H_point[accepted][:, :, j]
+        Hs = Hs.reshape(POINT_DIM * k_acc, -1)
+        R = np.zeros((k_acc, POINT_DIM, k_acc, POINT_DIM))
+        R[a, :, a, :] = Rs[accepted]
+        R = R.reshape(POINT_DIM * k_acc, POINT_DIM * k_acc)
+        nu_acc = nu[accepted].reshape(-1)
+        S, _ = self._fuse(state_cols, Hs, nu_acc, R)
+        self.last_nis = [float(v) for v in d2[accepted]]
         self.last_innovation = nu_acc
         self.last_S = S
         return accepted
@@ -458,7 +538,7 @@ class EkfSlam:
         a = ids.shape[0]
         zs = _as_offsets(zs, a)
         Rs = _as_covariances(Rs, a)
-        self._augment(ids, _as_kinds(kinds, a), zs, Rs, _as_shapes(shapes, a))
+        self._augment(ids, _as_kinds(kinds, a), zs, Rs, _as_shapes(shapes, a), self.sensor_model)
 
     def clone_position(self, entry_id: int, kind: int = entries.SIGHTING, shape=None) -> int:
         """Stochastic cloning: new entry = the robot's (x_r, y_r), full cross-covariance.
@@ -474,7 +554,7 @@ class EkfSlam:
         )
         return self.m - 1
 
-    def _augment(self, ids, kinds, zs, Rs, shapes) -> None:
+    def _augment(self, ids, kinds, zs, Rs, shapes, model: str = models.DXDY_WORLD) -> None:
         a = ids.shape[0]
         if a == 0:
             return
@@ -483,6 +563,9 @@ class EkfSlam:
         known = [int(e) for e in ids if int(e) in self._index]
         if known:
             raise ValueError(f"augment: entries already in the state: {known}")
+        if model != models.DXDY_WORLD:
+            self._augment_inverse(ids, kinds, zs, Rs, shapes, model)
+            return
         n, n2 = self.n, self.n + POINT_DIM * a
         P_old, x_old = self.P, self.x
         P = np.empty((n2, n2))
@@ -505,6 +588,37 @@ class EkfSlam:
         for i, e in enumerate(ids.tolist()):
             self._index[e] = m0 + i
 
+    def _augment_inverse(self, ids, kinds, zs, Rs, shapes, model: str) -> None:
+        """New entries through the inverse model p_i = g(pose, z_i), linearised at the
+        estimate: with G_i = dg/dpose (2x3) and Z_i = dg/dz (2x2),
+        P_pi,* = G_i P[0:3, :], P_pi,pj = G_i P_rr G_j^T (+ Z_i R_i Z_i^T when i = j).
+        One reallocation of P, O(n a)."""
+        a = ids.shape[0]
+        n, n2 = self.n, self.n + POINT_DIM * a
+        P_old, x_old = self.P, self.x
+        pts, G_pose, G_z = models.inverse_measurements(model, x_old[:POSE_DIM], zs)
+        G = G_pose.reshape(POINT_DIM * a, POSE_DIM)
+        P = np.empty((n2, n2))
+        P[:n, :n] = P_old
+        cross = G @ P_old[:POSE_DIM, :]
+        P[n:, :n] = cross
+        P[:n, n:] = cross.T
+        noise = G_z @ Rs @ G_z.transpose(0, 2, 1)
+        P[n:, n:] = cross[:, :POSE_DIM] @ G.T + scipy.linalg.block_diag(*noise)
+        P[n:, n:] = 0.5 * (P[n:, n:] + P[n:, n:].T)
+        x = np.empty(n2)
+        x[:n] = x_old
+        x[n:] = pts.reshape(-1)
+        self.x, self.P = x, P
+        m0 = self.m
+        self.ids = np.concatenate([self.ids, ids])
+        self.kinds = np.concatenate([self.kinds, kinds])
+        self.shapes = np.concatenate([self.shapes, shapes])
+        for i, e in enumerate(ids.tolist()):
+            self._index[e] = m0 + i
+            if self.first_estimates:
+                self._first_points[e] = pts[i].copy()
+
     # -------------------------------------------------------------- observe
     def observe(self, ids, kinds, zs, Rs, shapes=None) -> ObserveResult:
         """Detections of known and new entries: update the known ones (batched, gated),
@@ -526,7 +640,7 @@ class EkfSlam:
         known = np.array([int(e) in self._index for e in ids], dtype=bool)
         accepted = self.update(ids[known], zs[known], Rs[known])
         new = ~known
-        self._augment(ids[new], kinds[new], zs[new], Rs[new], shapes[new])
+        self._augment(ids[new], kinds[new], zs[new], Rs[new], shapes[new], self.sensor_model)
         known_ids = ids[known]
         return ObserveResult(
             accepted=known_ids[accepted].tolist(),
@@ -572,6 +686,11 @@ class EkfSlam:
         self._index = {int(e): i for i, e in enumerate(ids.tolist())}
         self._reset_diagnostics()
 
+    def forget_last_prediction(self) -> None:
+        """The caller restored the pose from before the last prediction (undone or
+        redone): FEJ's prior position goes back with it."""
+        self._pose_prior_xy = self._pose_prior_prev.copy()
+
     def drop_entries_from(self, i: int):
         """Remove entries ``i, i+1, ...`` (marginalise them out: for a Gaussian, the
         remaining rows and columns). Returns their ``(ids, kinds, shapes)``."""
@@ -582,6 +701,7 @@ class EkfSlam:
         dropped = (self.ids[i:].copy(), self.kinds[i:].copy(), self.shapes[i:].copy())
         for e in dropped[0].tolist():
             del self._index[int(e)]
+            self._first_points.pop(int(e), None)
         self.x = self.x[:n].copy()
         self.P = self.P[:n, :n].copy()  # C order, its own array
         self.ids, self.kinds, self.shapes = self.ids[:i], self.kinds[:i], self.shapes[:i]
@@ -596,6 +716,8 @@ class EkfSlam:
         other.last_nis = list(self.last_nis)
         other._index = dict(self._index)
         other._gate_cache = dict(self._gate_cache)
+        other._first_points = dict(self._first_points)
+        other._pose_prior_xy = self._pose_prior_xy.copy()
         return other
 
     def _reset_diagnostics(self) -> None:

@@ -5,7 +5,8 @@ never disagree about what "5 % forward noise" means.
 
 Notation (paper sections 3.1, 3.2, errata in shared/notes/paper-notes.md):
 
-- Pose ``(x, y, phi)`` in m, m, rad; world-aligned axes (compass assumption).
+- Pose ``(x, y, phi)`` in m, m, rad, in the robot's map frame: world-aligned axes with
+  a compass (the paper's assumption), its start pose without one.
 - Commands: ``MOVE f`` (drive straight f >= 0 along the heading, never sideways)
   or ``TURN theta`` (turn in place, counter-clockwise positive). Never both.
 - Motion noise is proportional to the commanded amount:
@@ -34,8 +35,23 @@ Notation (paper sections 3.1, 3.2, errata in shared/notes/paper-notes.md):
   (the part of the displacement uncorrelated with the state). For small ``s`` the
   lateral variance is ``(f^2 + (s_f f)^2) s^2``: the linearised ``f^2 s^2`` plus the
   product term ``(s_f f)^2 s^2``. With ``s = 0`` it is exactly ``Q_move``.
-- Sensor: an object at ``p_o`` seen from a robot at ``p_r`` gives
-  ``z = p_o - p_r + v``, ``v ~ N(0, sigma^2 I_2)``, in world-aligned axes.
+- Sensor (:class:`SensorNoise`, ``model``): an object at ``p_o`` seen from a robot at
+  pose ``(p_r, phi)``, ``d = p_o - p_r`` (frame axes), ``R(phi)`` the rotation by phi:
+
+  - ``dxdy_world`` (the paper's, needs a compass): ``z = d + v``, ``v ~ N(0, sigma^2 I_2)``;
+  - ``dxdy_robot``: ``z = R(phi)^T d + v``, ``v ~ N(0, sigma^2 I_2)``, in the robot's axes;
+  - ``range_bearing``: ``z = (|d|, atan2(d_y, d_x) - phi) + v``,
+    ``v ~ N(0, diag(sigma_range^2, sigma_bearing^2))``, bearing wrapped to (-pi, pi].
+
+  On the wire (``Detection.dx, dy``) a detection is ``z`` itself for the two (dx, dy)
+  models, and ``r (cos b, sin b)`` of the noisy ``(r, b)`` for range-bearing: the same
+  message, and the robot recovers ``(r, b)`` exactly (:func:`measurement_from_wire`) but
+  for a noisy range below 0 (``r`` turns into ``-r`` and ``b + pi``: the same point; with
+  ``sigma_range`` well below the closest possible distance, 2 robot radii, never met).
+  The filter's side, shared by every model (:func:`predict_measurements`,
+  :func:`inverse_measurements`): ``h(pose, p)`` with its Jacobians w.r.t. the pose (2x3)
+  and the point (2x2), and the inverse ``p = g(pose, z)`` with its Jacobians w.r.t. the
+  pose (2x3) and ``z`` (2x2), vectorised over k detections.
 """
 
 from __future__ import annotations
@@ -143,25 +159,157 @@ def move_jacobian(heading: float, distance: float) -> np.ndarray:
     return A
 
 
+DXDY_WORLD = "dxdy_world"
+DXDY_ROBOT = "dxdy_robot"
+RANGE_BEARING = "range_bearing"
+SENSOR_MODELS = (DXDY_WORLD, DXDY_ROBOT, RANGE_BEARING)
+
+
 @dataclass(frozen=True)
 class SensorNoise:
-    """Range-limited (dx, dy) sensor with isotropic Gaussian noise."""
+    """Range-limited sensor of one of :data:`SENSOR_MODELS` (see the module docstring).
+
+    ``sigma``: m, the std of each (dx, dy) axis, or for ``range_bearing`` the std of the
+    range (``sigma_range``); ``sigma_bearing``: rad, ``range_bearing`` only (0 otherwise).
+    """
 
     range: float  # m
-    sigma: float  # m, std per axis
+    sigma: float  # m, std per axis (dx, dy models) or of the range (range_bearing)
+    model: str = DXDY_WORLD
+    sigma_bearing: float = 0.0  # rad, range_bearing only
 
     def __post_init__(self):
         if not (self.range > 0.0 and self.sigma > 0.0):
             raise ValueError(f"sensor range and sigma must be > 0, got {self}")
+        if self.model not in SENSOR_MODELS:
+            raise ValueError(f"sensor model must be one of {SENSOR_MODELS}, got {self.model!r}")
+        if self.model == RANGE_BEARING and not self.sigma_bearing > 0.0:
+            raise ValueError(f"range_bearing needs sigma_bearing > 0, got {self}")
+        if self.model != RANGE_BEARING and self.sigma_bearing != 0.0:
+            raise ValueError(f"sigma_bearing is for range_bearing only, got {self}")
+
+    @property
+    def sigma_range(self) -> float:
+        return self.sigma
 
     @property
     def R(self) -> np.ndarray:
-        """2x2 measurement covariance sigma^2 I."""
-        return self.sigma**2 * np.eye(2)
+        """2x2 measurement covariance: sigma^2 I, or diag(sigma_range^2, sigma_bearing^2)."""
+        return measurement_covariance(self.model, self.sigma, self.sigma_bearing)
 
     def sample(self, rng: np.random.Generator, offset) -> np.ndarray:
-        """Noisy measurement of a true offset (testbed side)."""
+        """Noisy ``dxdy_world`` measurement of a true offset (testbed side)."""
         return np.asarray(offset, dtype=float) + self.sigma * rng.standard_normal(2)
+
+    def wire(self, offsets_in_world, heading: float, normals) -> np.ndarray:
+        """The testbed's sensor: what a robot heading ``heading`` (world frame) receives
+        as (dx, dy) for true offsets ``(k, 2)`` (world axes) with standard normals
+        ``(k, 2)`` (one pair per object, range then bearing for ``range_bearing``)."""
+        offsets = np.asarray(offsets_in_world, dtype=float)
+        if self.model == DXDY_WORLD:
+            return offsets + self.sigma * normals
+        c, s = math.cos(heading), math.sin(heading)
+        local = np.stack(
+            [c * offsets[:, 0] + s * offsets[:, 1], -s * offsets[:, 0] + c * offsets[:, 1]], axis=1
+        )
+        if self.model == DXDY_ROBOT:
+            return local + self.sigma * normals
+        r = np.hypot(local[:, 0], local[:, 1]) + self.sigma * normals[:, 0]
+        b = np.arctan2(local[:, 1], local[:, 0]) + self.sigma_bearing * normals[:, 1]
+        return np.stack([r * np.cos(b), r * np.sin(b)], axis=1)
+
+
+def measurement_covariance(model: str, sigma: float, sigma_bearing: float = 0.0) -> np.ndarray:
+    """2x2 R of a sensor model (``sigma``: m per axis, or the range's std)."""
+    if model == RANGE_BEARING:
+        return np.diag([sigma**2, sigma_bearing**2])
+    return sigma**2 * np.eye(2)
+
+
+def measurement_from_wire(model: str, wire) -> np.ndarray:
+    """``z`` (k, 2) in the model's own space from the wire's (dx, dy) (k, 2): the same for
+    the (dx, dy) models, ``(hypot, atan2)`` for range-bearing."""
+    w = np.asarray(wire, dtype=float).reshape(-1, 2)
+    if model != RANGE_BEARING:
+        return w
+    return np.stack([np.hypot(w[:, 0], w[:, 1]), np.arctan2(w[:, 1], w[:, 0])], axis=1)
+
+
+def wrap_angles(a) -> np.ndarray:
+    """Vectorised :func:`wrap_angle`: to (-pi, pi]."""
+    a = np.asarray(a, dtype=float)
+    w = np.mod(a + math.pi, 2.0 * math.pi)
+    w = np.where(w <= 0.0, w + 2.0 * math.pi, w)
+    return w - math.pi
+
+
+def measurement_residual(model: str, z, h) -> np.ndarray:
+    """``z - h`` (k, 2), the bearing wrapped for range-bearing."""
+    nu = np.asarray(z, dtype=float) - np.asarray(h, dtype=float)
+    if model == RANGE_BEARING:
+        nu[..., 1] = wrap_angles(nu[..., 1])
+    return nu
+
+
+def predict_measurements(model: str, pose, points):
+    """``h(pose, p_i)`` for points (k, 2) in the map frame: returns ``h`` (k, 2),
+    ``H_pose`` (k, 2, 3) and ``H_point`` (k, 2, 2), the Jacobians at (pose, p_i)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    k = pts.shape[0]
+    d = pts - np.asarray(pose[:2], dtype=float)
+    H_pose = np.zeros((k, 2, 3))
+    if model == DXDY_WORLD:
+        H_pose[:, 0, 0] = H_pose[:, 1, 1] = -1.0
+        return d, H_pose, np.broadcast_to(np.eye(2), (k, 2, 2)).copy()
+    phi = float(pose[2])
+    c, s = math.cos(phi), math.sin(phi)
+    if model == DXDY_ROBOT:
+        Rt = np.array([[c, s], [-s, c]])  # R(phi)^T
+        dRt = np.array([[-s, c], [-c, -s]])  # d R(phi)^T / d phi
+        h = d @ Rt.T
+        H_pose[:, :, :2] = -Rt
+        H_pose[:, :, 2] = d @ dRt.T
+        return h, H_pose, np.broadcast_to(Rt, (k, 2, 2)).copy()
+    if model != RANGE_BEARING:
+        raise ValueError(f"unknown sensor model {model!r}")
+    q = d[:, 0] ** 2 + d[:, 1] ** 2
+    r = np.sqrt(q)
+    h = np.stack([r, wrap_angles(np.arctan2(d[:, 1], d[:, 0]) - phi)], axis=1)
+    H_point = np.empty((k, 2, 2))
+    H_point[:, 0, 0], H_point[:, 0, 1] = d[:, 0] / r, d[:, 1] / r
+    H_point[:, 1, 0], H_point[:, 1, 1] = -d[:, 1] / q, d[:, 0] / q
+    H_pose[:, :, :2] = -H_point
+    H_pose[:, 1, 2] = -1.0
+    return h, H_pose, H_point
+
+
+def inverse_measurements(model: str, pose, zs):
+    """``p_i = g(pose, z_i)`` (k, 2) for measurements (k, 2) in the model's space, with
+    ``G_pose`` (k, 2, 3) and ``G_z`` (k, 2, 2), the Jacobians at (pose, z_i)."""
+    z = np.asarray(zs, dtype=float).reshape(-1, 2)
+    k = z.shape[0]
+    xy = np.asarray(pose[:2], dtype=float)
+    G_pose = np.zeros((k, 2, 3))
+    G_pose[:, 0, 0] = G_pose[:, 1, 1] = 1.0
+    if model == DXDY_WORLD:
+        return xy + z, G_pose, np.broadcast_to(np.eye(2), (k, 2, 2)).copy()
+    phi = float(pose[2])
+    if model == DXDY_ROBOT:
+        c, s = math.cos(phi), math.sin(phi)
+        Rm = np.array([[c, -s], [s, c]])
+        dR = np.array([[-s, -c], [c, -s]])
+        G_pose[:, :, 2] = z @ dR.T
+        return xy + z @ Rm.T, G_pose, np.broadcast_to(Rm, (k, 2, 2)).copy()
+    if model != RANGE_BEARING:
+        raise ValueError(f"unknown sensor model {model!r}")
+    r, a = z[:, 0], phi + z[:, 1]
+    ca, sa = np.cos(a), np.sin(a)
+    p = xy + np.stack([r * ca, r * sa], axis=1)
+    G_pose[:, 0, 2], G_pose[:, 1, 2] = -r * sa, r * ca
+    G_z = np.empty((k, 2, 2))
+    G_z[:, 0, 0], G_z[:, 0, 1] = ca, -r * sa
+    G_z[:, 1, 0], G_z[:, 1, 1] = sa, r * ca
+    return p, G_pose, G_z
 
 
 class Detection(NamedTuple):
@@ -169,10 +317,12 @@ class Detection(NamedTuple):
     testbed's sensor model, and what the robot's input checks return.
 
     ``kind``: 0 landmark, 1 robot; ``id``: landmark id (> 0) or the seen robot's id;
-    ``unique``: a landmark every robot can recognise; ``dx, dy``: noisy offset from the
-    robot to the object's point, world axes, m. Shape (exact): circle ``radius > 0``,
-    half extents 0; segment ``radius == 0`` and the segment is ``point +- half_extent``;
-    robot: ``radius = robot_radius``.
+    ``unique``: a landmark every robot can recognise; ``dx, dy``: the noisy detection
+    on the wire, m: the offset from the robot to the object's point in world axes
+    (``dxdy_world``), in the robot's axes (``dxdy_robot``), or ``r (cos b, sin b)`` of the
+    noisy range and bearing (``range_bearing``; see the module docstring). Shape (exact):
+    circle ``radius > 0``, half extents 0; segment ``radius == 0`` and the segment is
+    ``point +- half_extent``; robot: ``radius = robot_radius``.
     """
 
     kind: int

@@ -65,13 +65,32 @@ ROBOT_PARAMETERS = {
     ),
     "sensor_sigma": ParameterSpec(
         0.05,
-        "m, std of the (dx, dy) detection noise per axis (> 0)",
+        "m, std of the detection noise per (dx, dy) axis, or of the range (range_bearing)",
         0.0,
         math.inf,
         LIVE,
         _NEXT_TURN,
     ),
     "sensor_range": ParameterSpec(6.0, "m, sensor range", 0.0, math.inf, rule=_START),
+    "sensor_model": ParameterSpec(
+        "dxdy_world",
+        "dxdy_world ((dx, dy) in world axes: needs the compass), dxdy_robot ((dx, dy) in "
+        "the robot's axes) or range_bearing",
+        rule=_START,
+    ),
+    "sensor_sigma_bearing": ParameterSpec(
+        0.0, "rad, std of the bearing noise (range_bearing only)", 0.0, math.inf, rule=_START
+    ),
+    "compass": ParameterSpec(
+        True,
+        "the robot knows the world's axes (the paper's); false: its frame is its start pose",
+        rule="read-only: it fixes the frame's axes and what may be shared",
+    ),
+    "first_estimates": ParameterSpec(
+        False,
+        "first-estimates Jacobians in the filter (nonlinear sensor models only)",
+        rule=_START,
+    ),
     "robot_radius": ParameterSpec(0.2, "m, the robot's radius", 0.0, math.inf, rule=_START),
     "command_kinds": ParameterSpec(
         ["none"], "scripted commands, move or turn each; ['none'] = explore", rule=_SCRIPT
@@ -233,4 +252,8 @@ def config_from_params(p: dict) -> RobotConfig:
         drop_reply_probability=float(v["drop_reply_probability"]),
         drop_seed=int(v["drop_seed"]),
         safety_sigmas=float(v["safety_sigmas"]),
+        compass=bool(v["compass"]),
+        sensor_model=str(v["sensor_model"]),
+        sensor_sigma_bearing=float(v["sensor_sigma_bearing"]),
+        first_estimates=bool(v["first_estimates"]),
     )

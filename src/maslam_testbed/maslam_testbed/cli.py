@@ -63,6 +63,20 @@ def load(world_path):
     return load_world(world_path)
 
 
+def check_sharing(world, overrides: dict) -> None:
+    """Refuse (exit 2) what is not built: robots without a compass sharing maps."""
+    from .world import WorldError
+
+    if not world.compass and overrides.get("fusion", "exact") != "none":
+        raise WorldError(
+            world.path,
+            "compass",
+            f"false with fusion {overrides.get('fusion', 'exact')}: sharing maps between "
+            "frames that differ by a rotation (relative poses, the nonlinear change of frame "
+            "in the fusion) is not built yet (issue 11); run with --no-share",
+        )
+
+
 def run_in_process_cmd(
     world,
     seed,
@@ -132,6 +146,7 @@ def cmd_run(args):
     world = load(args.world)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
+    check_sharing(world, overrides)
     names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif"]
     for n in names:  # a reused folder must not show an earlier run's files as this one's
         (out / n).unlink(missing_ok=True)
@@ -158,8 +173,12 @@ def cmd_montecarlo(args):
     from .montecarlo import run_montecarlo
 
     world = load(args.world)
+    overrides = fusion_overrides(args)
+    check_sharing(world, overrides)
+    if getattr(args, "first_estimates", False):
+        overrides["first_estimates"] = True
     result = run_montecarlo(
-        world, args.runs, args.rounds, args.seed, pathlib.Path(args.out), fusion_overrides(args)
+        world, args.runs, args.rounds, args.seed, pathlib.Path(args.out), overrides
     )
     print(result["text"])
     return 0
@@ -313,6 +332,11 @@ def build_parser():
     m.add_argument("--seed", type=_nonneg_int, default=0)
     m.add_argument("--out", default="runs/montecarlo")
     fusion_flags(m)
+    m.add_argument(
+        "--first-estimates",
+        action="store_true",
+        help="first-estimates Jacobians in every robot's filter (nonlinear sensor models)",
+    )
     m.set_defaults(func=cmd_montecarlo)
 
     b = sub.add_parser("bench", help="filter speed vs dense references; exploration speed-up")

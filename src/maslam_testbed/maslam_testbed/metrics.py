@@ -1,9 +1,11 @@
 """Errors and consistency of a robot's estimate against the testbed's truth. Pure numpy.
 
-Every robot estimates in its own frame: origin at its TRUE start, world-aligned axes.
-So the truth of a point ``p_in_world`` in robot ``a``'s frame is ``p_in_world - start_a``;
-of robot ``b``'s origin, ``start_b - start_a``; of a sighting of robot ``r`` at round
-``k``, ``r``'s true position then minus ``start_a`` (the turn loop records it).
+Every robot estimates in its own frame: origin at its TRUE start, world-aligned axes
+(with a compass) or x along its TRUE start heading ``theta_a`` (without). So the truth of
+a point ``p_in_world`` in robot ``a``'s frame is ``R(theta_a)^T (p_in_world - start_a)``
+(``theta_a = 0`` with a compass: ``World.to_own_frame``), of its heading
+``phi - theta_a``; of robot ``b``'s origin, ``start_b`` so transformed; of a sighting of
+robot ``r`` at round ``k``, ``r``'s true position then (the turn loop records it).
 """
 
 from __future__ import annotations
@@ -39,6 +41,11 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
     true_pose_own = np.array(
         [true_pose_in_world[0] - start[0], true_pose_in_world[1] - start[1], true_pose_in_world[2]]
     )
+    compass = getattr(world, "compass", True)
+    if not compass:
+        _, theta = world.frame_of(robot_id)
+        true_pose_own[:2] = world.to_own_frame(robot_id, true_pose_in_world[:2])[0]
+        true_pose_own[2] = wrap_angle(float(true_pose_in_world[2]) - theta)
     err_pose = M.x[:3] - true_pose_own
     err_pose[2] = wrap_angle(err_pose[2])
     pose_nees, pose_dof, pose_out = nees_parts(err_pose, M.P[:3, :3])
@@ -53,7 +60,7 @@ def evaluate(M, world, robot_id: int, true_pose_in_world, sighting_truth: dict) 
         if truth is None:
             continue
         cols = entries.entry_columns(i)
-        err = M.x[cols] - (truth - start)
+        err = M.x[cols] - ((truth - start) if compass else world.to_own_frame(robot_id, truth)[0])
         if entries.is_landmark_kind(k):
             lm_cols += cols
             lm_err += err.tolist()

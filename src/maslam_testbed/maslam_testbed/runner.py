@@ -10,6 +10,7 @@ come from per-robot streams, so the two modes give the same run for a seed.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 from typing import Optional, Protocol, Sequence
 
@@ -44,9 +45,17 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
     kinds, amounts = commands_to_params(spec.commands)
     xmin, ymin, xmax, ymax = world.bounds
     sx, sy = float(spec.start[0]), float(spec.start[1])
+    if not world.compass:
+        # The walls in the start frame: a rectangle when the start heading is a multiple
+        # of pi/2 (the loader asks it of explorers); else not one, and left unknown.
+        corners = world.to_own_frame(spec.id, [[xmin, ymin], [xmax, ymax]])
+        (xmin, ymin), (xmax, ymax) = corners.min(axis=0), corners.max(axis=0)
+        if abs(math.sin(2.0 * spec.heading)) > 1e-9:
+            xmin, ymin, xmax, ymax = -1e3, -1e3, 1e3, 1e3
+        sx = sy = 0.0
     p = {
         "robot_id": int(spec.id),
-        "heading": float(spec.heading),
+        "heading": float(spec.heading) if world.compass else 0.0,
         "motion_forward": float(world.motion.forward),
         "motion_turn": float(world.motion.turn),
         "sensor_sigma": float(spec.sensor.sigma),
@@ -55,8 +64,12 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         "command_kinds": kinds,
         "command_amounts": amounts,
         "repeat": bool(spec.repeat),
-        "arena": [xmin - sx, ymin - sy, xmax - sx, ymax - sy],
+        "arena": [float(v) for v in (xmin - sx, ymin - sy, xmax - sx, ymax - sy)],
     }
+    if not world.compass or spec.sensor.model != "dxdy_world":
+        p["compass"] = bool(world.compass)
+        p["sensor_model"] = spec.sensor.model
+        p["sensor_sigma_bearing"] = float(spec.sensor.sigma_bearing)
     p.update(overrides or {})
     return p
 

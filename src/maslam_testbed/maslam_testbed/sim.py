@@ -10,11 +10,13 @@ Model
   (:meth:`MotionNoise.sample_actual`). A move whose swept disc (``robot_radius``) would
   touch a landmark, a wall or another robot's disc stops ``CONTACT_EPSILON`` short of
   contact and counts as a collision. Turns never collide (the disc turns in place).
-- Sensing (:meth:`SensorNoise.sample`): every landmark point and every other robot's
+- Sensing (:meth:`SensorNoise.wire`): every landmark point and every other robot's
   position within the robot's sensor range (true distance) and in clear line of sight
   (circles and segments block sight, the target landmark does not hide its own point,
-  robots block nothing) is reported as ``(dx, dy) = point - robot position`` in world
-  axes plus ``N(0, sigma^2 I)``.
+  robots block nothing) is reported by the robot's sensor model: ``(dx, dy) = point -
+  robot position`` in world axes plus ``N(0, sigma^2 I)`` (``dxdy_world``), the same in
+  the robot's axes (``dxdy_robot``), or a noisy range and bearing (``range_bearing``),
+  sent as ``r (cos b, sin b)``.
 - Radio: the neighbours of a robot are the other robots within ``radio_range``
   (true distance).
 
@@ -205,7 +207,10 @@ class Simulator:
         offsets = points - here
         # Every object's noise in one draw: the same numbers, in the same fixed order
         # (landmarks by id, then robots by id, two each), as one sample per object.
-        measured = offsets + sensor.sigma * rng.standard_normal(offsets.shape)
+        # The wire's (dx, dy) of the robot's sensor model (maslam_robot.models).
+        measured = sensor.wire(
+            offsets, self._poses[robot_id][2], rng.standard_normal(offsets.shape)
+        )
         # Only objects about in range can be seen; _visible decides (exactly as before).
         near = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= sensor.range + 1e-6)
         n_landmarks = len(self.world.landmarks)

@@ -11,8 +11,11 @@ World file schema (every key is checked; unknown keys are errors)::
 
     name: courtyard
     bounds: [0.0, 0.0, 40.0, 30.0]        # xmin, ymin, xmax, ymax
+    compass: true                         # optional (default true): see below
     noise:
       sensor: {range: 6.0, sigma: 0.05}   # default sensor: range m, (dx, dy) std m per axis
+      # or {range: 6.0, model: dxdy_robot, sigma: 0.05}, or
+      # {range: 6.0, model: range_bearing, sigma_range: 0.05, sigma_bearing: 0.01} (m, rad)
       motion: {forward: 0.05, turn: 0.02} # std as a fraction of the commanded amount
     radio: {range: 15.0}
     robot_radius: 0.2
@@ -26,6 +29,15 @@ World file schema (every key is checked; unknown keys are errors)::
         sensor: {range: 8.0, sigma: 0.03} # optional; either key may be left out
         commands: [[move, 1.0], [turn, 1.5708]]  # optional scripted controller
         repeat: true                      # optional (needs commands): loop the commands
+
+``compass``: with ``true`` (the paper's) every robot's frame has the world's axes and
+``noise.sensor.model`` may be ``dxdy_world`` (the default: (dx, dy) in world axes),
+``dxdy_robot`` or ``range_bearing`` (both in the robot's frame; see
+``maslam_robot.models``). With ``false`` a robot's frame is its start pose (origin at its
+start, x along its start heading) and it never learns its absolute heading, so every
+sensor (the default and each robot's) must be ``dxdy_robot`` or ``range_bearing``. A
+robot's ``sensor`` may override any key, the model too (then with that model's noise
+keys). Robots see each other with their own sensor model.
 
 Validation failures raise :class:`WorldError` with ``str(err) ==
 "<file>: <field path>: <problem>"``; field paths use 0-based list indices, e.g.
@@ -46,7 +58,16 @@ import shapely
 import yaml
 
 from maslam_robot.entries import MAX_ROBOT_ID
-from maslam_robot.models import MOVE, TURN, MotionNoise, SensorNoise, wrap_angle
+from maslam_robot.models import (
+    DXDY_WORLD,
+    MOVE,
+    RANGE_BEARING,
+    SENSOR_MODELS,
+    TURN,
+    MotionNoise,
+    SensorNoise,
+    wrap_angle,
+)
 
 from maslam_robot import geometry
 
@@ -150,6 +171,27 @@ class World:
     robot_radius: float  # m
     landmarks: tuple
     robots: tuple
+    compass: bool = True  # False: each robot's frame is its start pose
+
+    def frame_of(self, robot_id: int) -> tuple:
+        """Robot ``robot_id``'s own frame in the world: ``(start_xy, rotation angle)``;
+        the angle is its start heading without a compass, else 0 (world axes)."""
+        spec = self.robot_by_id(robot_id)
+        return np.asarray(spec.start, dtype=float), (0.0 if self.compass else spec.heading)
+
+    def to_own_frame(self, robot_id: int, points_in_world) -> np.ndarray:
+        """World points (k, 2) in robot ``robot_id``'s own frame."""
+        start, angle = self.frame_of(robot_id)
+        d = np.asarray(points_in_world, dtype=float).reshape(-1, 2) - start
+        c, s = math.cos(angle), math.sin(angle)
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+
+    def to_world_frame(self, robot_id: int, points_in_own) -> np.ndarray:
+        """Points (k, 2) of robot ``robot_id``'s own frame in the world."""
+        start, angle = self.frame_of(robot_id)
+        p = np.asarray(points_in_own, dtype=float).reshape(-1, 2)
+        c, s = math.cos(angle), math.sin(angle)
+        return np.stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]], axis=1) + start
 
     def landmark_by_id(self, landmark_id: int) -> Landmark:
         for landmark in self.landmarks:
@@ -276,13 +318,16 @@ class WorldFileReader:
             data,
             "(root)",
             required=("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots"),
+            optional=("compass",),
         )
+        compass = self.boolean(top["compass"], "compass") if "compass" in top else True
         name = top["name"]
         if not isinstance(name, str) or not name.strip():
             self.fail("name", f"must be a non-empty string, got {name!r}")
         bounds = self.bounds(top["bounds"])
         noise = self.mapping(top["noise"], "noise", required=("sensor", "motion"))
         sensor = self.sensor(noise["sensor"], "noise.sensor", None)
+        self.check_sensor_model(sensor, "noise.sensor", noise["sensor"], compass)
         motion = self.motion(noise["motion"])
         radio = self.mapping(top["radio"], "radio", required=("range",))
         radio_range = self.number(radio["range"], "radio.range", positive=True)
@@ -308,12 +353,26 @@ class WorldFileReader:
         for i, raw in enumerate(robots_raw):
             field = f"robots[{i}]"
             robot = self.robot(raw, field, sensor)
+            if robot.sensor is not sensor:
+                self.check_sensor_model(robot.sensor, f"{field}.sensor", raw["sensor"], compass)
             if robot.id in seen:
                 self.fail(
                     f"{field}.id", f"duplicate id {robot.id} (also robots[{seen[robot.id]}])"
                 )
             seen[robot.id] = i
             self.check_start(robot, f"{field}.start", bounds, robot_radius, landmarks, robots)
+            if (
+                not compass
+                and robot.commands is None
+                and abs(math.sin(2.0 * robot.heading)) > 1e-9
+            ):
+                # An explorer is told its walls as a rectangle in its own frame.
+                self.fail(
+                    f"{field}.heading",
+                    f"{robot.heading} is not a multiple of pi/2: without a compass an "
+                    "exploring robot's walls in its own frame are a rectangle only then "
+                    "(arbitrary headings need scripted commands)",
+                )
             robots.append(robot)
 
         return World(
@@ -326,6 +385,7 @@ class WorldFileReader:
             robot_radius=robot_radius,
             landmarks=tuple(sorted(landmarks, key=lambda lm: lm.id)),
             robots=tuple(sorted(robots, key=lambda r: r.id)),
+            compass=compass,
         )
 
     def bounds(self, value) -> tuple:
@@ -339,23 +399,56 @@ class WorldFileReader:
         return (xmin, ymin, xmax, ymax)
 
     def sensor(self, value, field: str, default: Optional[SensorNoise]) -> SensorNoise:
+        keys = ("range", "model", "sigma", "sigma_range", "sigma_bearing")
         if default is None:
-            raw = self.mapping(value, field, required=("range", "sigma"))
+            raw = self.mapping(value, field, required=("range",), optional=keys[1:])
         else:
-            raw = self.mapping(value, field, optional=("range", "sigma"))
+            raw = self.mapping(value, field, optional=keys)
             if not raw:
                 self.fail(field, "must set range and/or sigma (or be left out)")
+        model = default.model if default is not None else DXDY_WORLD
+        if "model" in raw:
+            model = raw["model"]
+            if model not in SENSOR_MODELS:
+                self.fail(
+                    f"{field}.model", f"must be one of {', '.join(SENSOR_MODELS)}, got {model!r}"
+                )
+        same = default is not None and default.model == model
         rng = (
             self.number(raw["range"], f"{field}.range", positive=True)
             if "range" in raw
             else cast(SensorNoise, default).range  # "range" is required when no default
         )
-        sigma = (
-            self.number(raw["sigma"], f"{field}.sigma", positive=True)
-            if "sigma" in raw
-            else cast(SensorNoise, default).sigma  # "sigma" is required when no default
-        )
-        return SensorNoise(range=rng, sigma=sigma)
+        noise_keys = ("sigma_range", "sigma_bearing") if model == RANGE_BEARING else ("sigma",)
+        for key in ("sigma", "sigma_range", "sigma_bearing"):
+            if key in raw and key not in noise_keys:
+                self.fail(
+                    f"{field}.{key}",
+                    f"not a parameter of sensor model {model} "
+                    f"(its noise: {', '.join(noise_keys)})",
+                )
+        values = []
+        for key in noise_keys:
+            if key in raw:
+                values.append(self.number(raw[key], f"{field}.{key}", positive=True))
+            elif same:
+                known = cast(SensorNoise, default)  # same model: there is a default
+                values.append(known.sigma if key != "sigma_bearing" else known.sigma_bearing)
+            else:
+                self.fail(f"{field}.{key}", f"missing (sensor model {model})")
+        bearing = values[1] if model == RANGE_BEARING else 0.0
+        return SensorNoise(range=rng, sigma=values[0], model=model, sigma_bearing=bearing)
+
+    def check_sensor_model(self, sensor: SensorNoise, field: str, raw, compass: bool) -> None:
+        """dxdy_world measures in world axes: only a robot with a compass knows them."""
+        if not compass and sensor.model == DXDY_WORLD:
+            where = f"{field}.model"
+            said = "is dxdy_world" if "model" in raw else "is missing (default dxdy_world)"
+            self.fail(
+                where,
+                f"{said}, which needs compass: true (world axes); without a "
+                f"compass use dxdy_robot or range_bearing",
+            )
 
     def motion(self, value) -> MotionNoise:
         raw = self.mapping(value, "noise.motion", required=("forward", "turn"))
