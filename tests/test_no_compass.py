@@ -139,3 +139,20 @@ def test_shipped_no_compass_world_loads():
     assert not world.compass and world.robots[0].sensor.model == "range_bearing"
     assert world.robots[0].heading == pytest.approx(0.6)
     copy.deepcopy(world)
+
+
+@pytest.mark.scenario
+def test_single_robot_range_bearing_without_a_compass_is_consistent(tmp_path):
+    """CI-sized Monte Carlo of loop_no_compass.yaml (10 runs x 150 rounds; the README's
+    figures are 50 x 300): pose, landmark and NIS ANEES inside the two-sided 95 % bounds
+    on >= 90 % of the steps, judged against the truth in the robot's start frame."""
+    from maslam_testbed.montecarlo import run_montecarlo
+
+    world = load_world(WORLDS / "loop_no_compass.yaml")
+    result = run_montecarlo(
+        world, 10, 150, 0, tmp_path, {"fusion": "none"}, progress=False, plot=False
+    )
+    for key in ("robot1/pose", "robot1/landmarks", "robot1/nis"):
+        s = result["summary"][key]
+        assert s["verdict"] == "consistent", (key, s)
+    assert result["checks"]["not_psd"] == result["checks"]["nonfinite"] == 0

@@ -7,7 +7,9 @@ heading, so maps of different robots differ by a translation only), keeps one
 joint Gaussian over its own pose and the 2-D points it knows of.
 
 All positions are in the robot's *map frame*: origin where the robot started,
-axes aligned with the world's (compass).  The state and its covariance are
+axes aligned with the world's (compass), or without a compass (issue 11) x along the
+robot's start heading: the frame *is* its start pose (see "Gauge" below).  The state
+and its covariance are
 
     x = [x_r, y_r, phi_r, p_1x, p_1y, ..., p_mx, p_my]   // n = 3 + 2 m
     P = cov(x)                                           // n x n, C-contiguous
@@ -41,6 +43,44 @@ Measurement of entry j from the robot (world-aligned axes)
 and, generally (map fusion, paper erratum 6), any linear measurement
 
     z = Hs x[cols] + v,   v ~ N(0, R)                  // R m x m, possibly correlated
+
+Nonlinear sensor models (``sensor_model`` dxdy_robot, range_bearing; models.py)
+
+    z_j = h(x_r, p_j) + v_j,   H_j = [dh/dx_r (2x3), dh/dp_j (2x2)] at the prior,
+    nu_j = z_j - h(x_hat_r, p_hat_j)  (bearing wrapped)
+
+gated one by one (S_j on the five columns pose + p_j) and fused in the same batched
+in-place update below, with Hs on the pose's 3 columns and the entries' 2 each
+(O(n^2 k)).  A new entry comes from the inverse model ``p = g(x_r, z)`` linearised at
+the posterior (G = dg/dx_r 2x3, Z = dg/dz 2x2): P_pp = G P_rr G^T + Z R Z^T,
+P_p* = G P[0:3, :], P_pipj = G_i P_rr G_j^T; O(n a).  dxdy_world takes the linear
+path of the paper's mode unchanged (bit for bit).
+
+Gauge (no compass)
+------------------
+Range-bearing measurements are relative: rotating and translating the robot and all
+its points together changes none of them, so measurements alone leave three
+directions of the state unobservable (in the world frame: global translation and
+rotation).  A filter must fix them from outside: that is the gauge.  Here the gauge is
+the start pose itself: the frame is defined as the pose the robot started in, so the
+pose starts exactly (0, 0, 0) with P = 0, and the origin entry stays (0, 0) with zero
+variance.  Nothing is unobservable in this frame; what the robot knows of its heading
+*relative to the start* comes from the zero prior carried by odometry and from
+re-observing points whose place was measured from near the start (a loop closure
+corrects the heading).  What no measurement can give is information along the
+rotation of (pose, points) about the start with the origin held, the direction
+N = [(-y_r, x_r, 1), (-y_i, x_i) per point, (0, 0) for the origin]: every h is invariant
+along it.  The plain EKF evaluates its Jacobians at estimates that change from step to
+step, so its linearised model no longer has N in its null space and it gains
+*spurious* information along it (Huang, Mourikis & Roumeliotis 2008, 2010; Bailey et
+al. 2006): heading over-confidence over long runs.  ``first_estimates=True`` keeps the
+null space (first-estimates Jacobians, FEJ): each point's measurement Jacobian at its
+first estimate (its position at initialisation), and the heading column of the motion
+Jacobian ``J (p_{k+1|k} - p_{k|k-1})`` (the difference of the two propagated positions,
+not of the propagated and the updated one; a turn too, then O(n)).  Measured on
+``loop_no_compass.yaml`` (see the README): at 300 rounds the plain EKF is consistent,
+FEJ too.  The truth the testbed compares with is in the same gauge: the true start
+pose's frame (metrics.py), so an estimate is judged only on what the robot can know.
 
 Update (Cholesky form, Bailey's KF_cholesky_update)
 ---------------------------------------------------

@@ -168,12 +168,16 @@ def plot_map(path, world, loop, results: dict):
         res = results.get(spec.id)
         if res is None:
             continue
-        start = np.asarray(spec.start, dtype=float)
+        # The robot's frame in the world: its true start (and start heading without a
+        # compass), so its own-frame estimates are drawn where it believes they are.
+        start, angle = world.frame_of(spec.id)
+        turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
         est_path = np.array(res["stats"].get("path_in_own", []))
         if len(est_path):
+            est_xy = world.to_world_frame(spec.id, est_path[:, :2])
             ax.plot(
-                est_path[:, 0] + start[0],
-                est_path[:, 1] + start[1],
+                est_xy[:, 0],
+                est_xy[:, 1],
                 "--",
                 color=c,
                 lw=1.0,
@@ -184,7 +188,10 @@ def plot_map(path, world, loop, results: dict):
             import shapely
             from shapely import affinity
 
-            believed = affinity.translate(shapely.from_wkt(wkt), float(start[0]), float(start[1]))
+            believed = shapely.from_wkt(wkt)
+            if angle != 0.0:
+                believed = affinity.rotate(believed, angle, origin=(0.0, 0.0), use_radians=True)
+            believed = affinity.translate(believed, float(start[0]), float(start[1]))
             for poly in shapely.get_parts(believed):
                 if poly.geom_type == "Polygon":
                     xs, ys = poly.exterior.xy
@@ -195,15 +202,15 @@ def plot_map(path, world, loop, results: dict):
             if k == entries.SIGHTING:
                 continue
             s = entries.entry_slice(i)
-            center = M.x[s] + start
-            pts = _ellipse_points(center, M.P[s, s])
+            center = world.to_world_frame(spec.id, M.x[s])[0]
+            pts = _ellipse_points(center, turn @ M.P[s, s] @ turn.T)
             style = "-" if k != entries.ORIGIN else ":"
             ax.plot(pts[:, 0], pts[:, 1], style, color=c, lw=0.8)
             marker = "x" if k != entries.ORIGIN else "s"
             ax.plot(*center, marker, color=c, ms=4)
             if k == entries.ORIGIN and e != entries.origin_id(spec.id):
                 ax.annotate(f"O{-e} by {spec.id}", center, fontsize=7, color=c)
-        ax.plot(*(M.x[:2] + start), "o", color=c, ms=7, mfc="none")
+        ax.plot(*world.to_world_frame(spec.id, M.x[:2])[0], "o", color=c, ms=7, mfc="none")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m] (world)")
     ax.set_ylabel("y [m] (world)")
