@@ -55,6 +55,10 @@ NEW_VALUES = {
     "drop_seed": 9,
     "turn_delay": 0.01,
     "safety_sigmas": 2.0,
+    "compass": False,
+    "sensor_model": "range_bearing",
+    "sensor_sigma_bearing": 0.02,
+    "first_estimates": True,
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
 }
