@@ -37,9 +37,9 @@ MUTANTS = [
     ),
     (
         "R = sigma",
-        "maslam_robot/core.py",
-        "R = self.config.sensor_sigma**2 * np.eye(2)",
-        "R = self.config.sensor_sigma * np.eye(2)",
+        "maslam_robot/models.py",  # the robot's R of every sensor model comes from here
+        "    return sigma**2 * np.eye(2)",
+        "    return sigma * np.eye(2)",
     ),
     (
         "own map sent back",
