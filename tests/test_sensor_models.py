@@ -221,3 +221,42 @@ def test_observe_is_the_same_gaussian_whatever_the_order(model):
     np.testing.assert_allclose(a.x[9:], [1.0, 3.0], atol=1e-12)
     models_ok = np.linalg.eigvalsh(a.P).min() > -1e-12
     assert models_ok
+
+
+@pytest.mark.parametrize("model", [DXDY_ROBOT, RANGE_BEARING])
+def test_relative_measurements_see_nothing_along_the_gauge_directions(model):
+    """h is invariant under translating, and rotating about the origin, pose and point
+    together: the Jacobians (at one linearisation point) annihilate those directions,
+    the null space first-estimates Jacobians keep (ekf.py docstring, "Gauge")."""
+    rng = np.random.default_rng(6)
+    for _ in range(10):
+        pose = np.array([*rng.uniform(-3, 3, 2), rng.uniform(-3, 3)])
+        point = rng.uniform(-5, 5, 2)
+        _, H_pose, H_point = predict_measurements(model, pose, point[None])
+        H = np.concatenate([H_pose[0], H_point[0]], axis=1)  # on (x, y, phi, p_x, p_y)
+        N_rot = np.array([-pose[1], pose[0], 1.0, -point[1], point[0]])
+        N_x, N_y = np.array([1.0, 0, 0, 1, 0]), np.array([0, 1.0, 0, 0, 1])
+        for N in (N_rot, N_x, N_y):
+            np.testing.assert_allclose(H @ N, 0.0, atol=1e-12)
+
+
+def test_first_estimates_change_nothing_until_an_update():
+    """FEJ's motion Jacobian differs from the plain one only by the last update's
+    correction: with predictions alone the two filters are the same."""
+    a = EkfSlam(1, MotionNoise(0.05, 0.02), sensor_model=RANGE_BEARING)
+    b = EkfSlam(1, MotionNoise(0.05, 0.02), sensor_model=RANGE_BEARING, first_estimates=True)
+    for kind, amount in [(models.MOVE, 1.0), (models.TURN, 0.7), (models.MOVE, 2.0)] * 3:
+        a.predict(kind, amount)
+        b.predict(kind, amount)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-15)
+    np.testing.assert_allclose(a.P, b.P, atol=1e-15)
+    z = predict_measurements(RANGE_BEARING, a.x[:3], np.array([[4.0, 1.0]]))[0]
+    R = models.measurement_covariance(RANGE_BEARING, 0.05, 0.01)
+    for f in (a, b):
+        f.observe([9], [0], z, R)
+        f.predict(models.MOVE, 1.0)
+        z2 = predict_measurements(RANGE_BEARING, f.x[:3], np.array([[4.0, 1.0]]))[0]
+        f.update([9], z2 + [0.02, 0.005], R)  # seen again from elsewhere: moves the pose
+        f.predict(models.MOVE, 1.0)
+    assert np.abs(a.P - b.P).max() > 1e-9  # after an update, FEJ's Jacobian differs
+    assert np.linalg.eigvalsh(b.P).min() > -1e-12

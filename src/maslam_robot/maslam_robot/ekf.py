@@ -64,16 +64,18 @@ directions of the state unobservable (in the world frame: global translation and
 rotation).  A filter must fix them from outside: that is the gauge.  Here the gauge is
 the start pose itself: the frame is defined as the pose the robot started in, so the
 pose starts exactly (0, 0, 0) with P = 0, and the origin entry stays (0, 0) with zero
-variance.  Nothing is unobservable in this frame; what the robot knows of its heading
-*relative to the start* comes from the zero prior carried by odometry and from
-re-observing points whose place was measured from near the start (a loop closure
-corrects the heading).  What no measurement can give is information along the
-rotation of (pose, points) about the start with the origin held, the direction
-N = [(-y_r, x_r, 1), (-y_i, x_i) per point, (0, 0) for the origin]: every h is invariant
-along it.  The plain EKF evaluates its Jacobians at estimates that change from step to
-step, so its linearised model no longer has N in its null space and it gains
-*spurious* information along it (Huang, Mourikis & Roumeliotis 2008, 2010; Bailey et
-al. 2006): heading over-confidence over long runs.  ``first_estimates=True`` keeps the
+variance.  So every direction of the state is determined in this frame, but three of
+them only by that prior: the translations and the rotation of (pose, points) about
+the start with the origin held, rotation N = [(-y_r, x_r, 1), (-y_i, x_i) per point,
+(0, 0) for the origin]; every h is invariant along them.  What the robot knows of its
+heading relative to the start is the zero prior carried by odometry and by points
+measured from near the start (re-observing them, a loop closure, brings it back); no
+measurement may add information along N.  The translations stay in the null space of
+the linearised model (h depends on differences only), but the plain EKF evaluates its
+Jacobians at estimates that change from step to step, so N leaves the null space and
+the filter gains *spurious* information along it (Huang, Mourikis & Roumeliotis 2008,
+2010; Bailey et al. 2006): heading over-confidence over long runs
+(``tools/rotation_nees.py`` measures the NEES along N).  ``first_estimates=True`` keeps the
 null space (first-estimates Jacobians, FEJ): each point's measurement Jacobian at its
 first estimate (its position at initialisation), and the heading column of the motion
 Jacobian ``J (p_{k+1|k} - p_{k|k-1})`` (the difference of the two propagated positions,
