@@ -15,6 +15,7 @@ Runs in-process with sharing off; in the built environment.
 """
 
 import argparse
+import warnings
 
 import numpy as np
 from scipy.stats import chi2
@@ -66,7 +67,9 @@ def main():
             values[run, r] = rotation_nees(cores[rid].own_map(), world, rid, loop.sim.pose(rid))
 
         run_in_process(world, run, a.rounds, overrides, on_round=on_round, track_coverage=False)
-    mean = np.nanmean(values, axis=0)
+    with warnings.catch_warnings():  # rounds with no variance yet in any run: nan
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(values, axis=0)
     lo, hi = chi2.ppf([0.025, 0.975], a.runs) / a.runs
     print(f"{world.name}, {a.runs} runs, first_estimates {a.first_estimates}: mean NEES (1 dof)")
     for r in range(49, a.rounds, 50):
