@@ -176,3 +176,24 @@ def test_relative_pose_from_common_landmarks_matches_a_monte_carlo():
         check_against_samples(errors, Ps, exact.P)
     with pytest.raises(ValueError, match="k >= 2"):
         from_landmarks(pts_a[:1], P_a[:2, :2], pts_b[:1], P_b[:2, :2])
+
+
+def test_coverage_pieces_move_by_rotation_and_translation():
+    import shapely
+
+    from maslam_robot.coverage import transform_se2, translate
+
+    piece = shapely.Polygon([(0, 0), (2, 0), (2, 1), (0.5, 1.5)]).union(
+        shapely.Point(5, 5).buffer(1)
+    )
+    T = np.array([3.0, -2.0, 2.1])
+    moved = transform_se2(piece, T)
+    for ring_a, ring_b in zip(shapely.get_parts(piece), shapely.get_parts(moved)):
+        a = np.array(ring_a.exterior.coords)
+        b = np.array(ring_b.exterior.coords)
+        np.testing.assert_allclose(b, [se2.transform_point(T, p)[0] for p in a], atol=1e-12)
+    assert moved.area == pytest.approx(piece.area, rel=1e-12)  # rigid
+    # no rotation: the compass mode's translation
+    assert transform_se2(piece, [3.0, -2.0, 0.0]).equals_exact(
+        translate(piece, [3.0, -2.0]), 1e-12
+    )

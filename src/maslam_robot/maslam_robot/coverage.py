@@ -43,6 +43,7 @@ __all__ = [
     "serialise_pieces",
     "deserialise_pieces",
     "translate",
+    "transform_se2",
     "seen_area",
     "seen_areas",
     "coverage_fraction",
@@ -77,6 +78,17 @@ def translate(piece_in_sender: BaseGeometry, sender_origin_in_own) -> BaseGeomet
     """
     offset = np.asarray(sender_origin_in_own, dtype=float).reshape(2)
     return shapely.transform(piece_in_sender, lambda xy: xy + offset)
+
+
+def transform_se2(piece_in_sender: BaseGeometry, sender_frame_in_own) -> BaseGeometry:
+    """Move a geometry from a sender's frame into the own frame when the frames differ by
+    a rotation too (no compass, issue 11): ``p_own = R(theta) p + t`` for the own
+    estimate ``(t_x, t_y, theta)`` of the sender's frame (:mod:`maslam_robot.se2`).
+    Not yet used by the exchange (sharing without a compass is not built)."""
+    tx, ty, theta = (float(v) for v in np.asarray(sender_frame_in_own, dtype=float).reshape(3))
+    c, s = math.cos(theta), math.sin(theta)
+    M = np.array([[c, s], [-s, c]])  # row vectors: p R^T
+    return shapely.transform(piece_in_sender, lambda xy: xy @ M + np.array([tx, ty]))
 
 
 class Coverage:
