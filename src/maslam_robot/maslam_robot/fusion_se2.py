@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import models, se2
+from . import entries, models, se2
 from .rendezvous import from_landmarks
 
 
@@ -57,8 +57,8 @@ def fuse_two(x_a, P_a, ids_a, x_b, P_b, ids_b, common, iterations=100, tol=1e-12
     if len(common) < 2 or any(c not in ia or c not in ib for c in common):
         raise ValueError("fuse_two needs at least 2 common point ids held by both maps")
     na, nb = x_a.size, x_b.size
-    cols_a = [3 + 2 * ia[c] + j for c in common for j in (0, 1)]  # in x_a
-    cols_bc = [3 + 2 * ib[c] + j for c in common for j in (0, 1)]  # in x_b
+    cols_a = [j for c in common for j in entries.entry_columns(ia[c])]  # in x_a
+    cols_bc = [j for c in common for j in entries.entry_columns(ib[c])]  # in x_b
     keep_b = [i for i in range(nb) if i not in set(cols_bc)]  # u_b': pose + other points
     L_a = np.linalg.cholesky(P_a)
     L_b = np.linalg.cholesky(P_b)
@@ -118,7 +118,7 @@ def fuse_two(x_a, P_a, ids_a, x_b, P_b, ids_b, common, iterations=100, tol=1e-12
     # the fused map in A and its Jacobian G w.r.t. z
     u_a, T, u_b = unpack(z)
     others = [i for i in range(len(ids_b)) if int(ids_b[i]) not in set(common)]
-    n_out = na + 3 + 2 * len(others)
+    n_out = na + entries.state_dim(len(others))  # b's pose and its other points
     out = np.empty(n_out)
     G = np.zeros((n_out, nz))
     out[:na] = u_a
@@ -129,9 +129,10 @@ def fuse_two(x_a, P_a, ids_a, x_b, P_b, ids_b, common, iterations=100, tol=1e-12
     G[na : na + 3, sl_T] = J1
     G[na : na + 3, [kb[0], kb[1], kb[2]]] = J2
     for j, i in enumerate(others):
-        cb = [3 + 2 * i, 4 + 2 * i]
+        cb = entries.entry_columns(i)
         p, dT, dp = se2.transform_point(T, u_b[cb])
-        rows = slice(na + 3 + 2 * j, na + 5 + 2 * j)
+        start = na + entries.entry_start(j)
+        rows = slice(start, start + 2)
         out[rows] = p
         G[rows, sl_T] = dT
         G[rows, [kb[cb[0]], kb[cb[1]]]] = dp
