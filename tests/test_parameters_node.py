@@ -60,6 +60,10 @@ NEW_VALUES = {
     "handshake_timeout": 0.5,
     "landmark_ids": "hidden",
     "size_sigma": 0.1,
+    "compass": False,
+    "sensor_model": "range_bearing",
+    "sensor_sigma_bearing": 0.02,
+    "first_estimates": True,
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
 }
