@@ -73,6 +73,29 @@ def test_loader_refuses_bad_options_naming_the_field(top, field):
     assert err.value.field == field and err.value.file == "test.yaml"
 
 
+def test_hidden_ids_need_world_axes_offsets_until_association_takes_other_models():
+    """Association gates (dx, dy) in world axes; with another sensor model it would pair
+    wrongly, so the loader and the robot's config refuse the combination by name."""
+    from maslam_robot.core import RobotConfig
+    from maslam_robot.models import MotionNoise
+
+    sensor = {"range": 6.0, "sigma_range": 0.05, "sigma_bearing": 0.01, "model": "range_bearing"}
+    with pytest.raises(WorldError) as err:
+        world(landmark_ids="hidden", compass=False, noise={**BASE["noise"], "sensor": sensor})
+    assert err.value.field == "noise.sensor.model" and err.value.file == "test.yaml"
+    world(compass=False, noise={**BASE["noise"], "sensor": sensor})  # known ids: fine
+    config = dict(robot_id=1, heading=0.0, motion=MotionNoise(0.05, 0.02), fusion="none")
+    with pytest.raises(ValueError, match="landmark_ids hidden with sensor_model dxdy_robot"):
+        RobotConfig(
+            **config,
+            sensor_sigma=0.05,
+            compass=False,
+            sensor_model="dxdy_robot",
+            landmark_ids="hidden",
+        )
+    RobotConfig(**config, sensor_sigma=0.05, landmark_ids="hidden")  # the paper's sensor
+
+
 def test_robot_faults_override_the_worlds_key_by_key():
     data = copy.deepcopy(BASE)
     data.update(landmark_ids="hidden", faults={"detection_probability": 0.8, "clutter": 2.0})

@@ -428,6 +428,7 @@ class RobotCore:
             self.ekf.drop_entries([self.ekf.index(e) for e in due])
             a.expire(due, self.round)
             self.landmarks_own.difference_update(due)
+
     def _offset_in_own(self, other: int, z, R) -> np.ndarray:
         """A robot seen at ``z`` (the sensor model's space): its offset from us in our
         frame's axes, and (kept for :meth:`_robot_offset_cov`) that offset's covariance,

@@ -403,7 +403,9 @@ class WorldFileReader:
                 )
             if landmark_ids == "hidden" and robot.sensor.model != "dxdy_world":
                 self.fail(
-                    f"{field}.sensor.model",
+                    f"{field}.sensor.model"
+                    if robot.sensor is not sensor
+                    else "noise.sensor.model",
                     f"{robot.sensor.model} with landmark_ids: hidden is not built yet "
                     "(association gates offsets in world axes: dxdy_world only)",
                 )
