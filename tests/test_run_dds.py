@@ -4,13 +4,14 @@ Checks summary.json against ground truth, the in-process mode against the DDS mo
 (same world and seed: same final estimates to 1e-9), and that every executable is found
 the way `ros2 run <pkg> <exe>` finds it."""
 
+import json
 import os
 import pathlib
 import subprocess
 
 import pytest
 
-from conftest import assert_clean_run, WORLDS
+from conftest import TOP, assert_clean_run, WORLDS
 
 from maslam_testbed.cli import run_in_process_cmd
 from maslam_testbed.ros.launcher import executable, run_dds
@@ -120,3 +121,20 @@ def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
     for ra, rb in zip(dds["robots"], local["robots"]):
         assert ra["coverage"] == rb["coverage"]
     assert (tmp_path / "dds" / "coverage.png").exists()
+
+
+def test_the_demo_command_runs_and_says_where_the_report_is(ros_domain, tmp_path):
+    """`./maslam demo` (what `make demo` runs), cut to 3 rounds: the whole path through
+    cmd_demo and cmd_run over DDS, in a domain the command reserves itself."""
+    out = subprocess.run(
+        [str(TOP / "maslam"), "demo", "--rounds", "3", "--out", str(tmp_path / "demo")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    report = tmp_path / "demo" / "report.html"
+    assert f"report: {report.resolve()}" in out.stdout
+    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert summary["rounds"] == 3 and len(summary["robots"]) == 3
+    assert summary["health"]["status"] == "clean"

@@ -347,6 +347,7 @@ def cmd_demo(args):
     args.fusion, args.no_share = "exact", False
     args.coverage_stop = 0.95
     args.no_record = False
+    args.oracle_ids = False
     print(f"MASLAM demo: {args.world}, {args.rounds} rounds, one process per robot over DDS")
     return cmd_run(args)
 
