@@ -156,6 +156,15 @@ class ObserveResult(NamedTuple):
     added: list  # new entries, augmented
 
 
+def _mahalanobis_2x2(S, nu) -> np.ndarray:
+    """d^2 = nu_i^T S_i^-1 nu_i for stacks (k, 2, 2) and (k, 2), with the closed-form 2x2
+    inverse (each S_i symmetric positive definite: it holds its R_i)."""
+    s00, s01, s11 = S[:, 0, 0], 0.5 * (S[:, 0, 1] + S[:, 1, 0]), S[:, 1, 1]
+    return (s11 * nu[:, 0] ** 2 - 2.0 * s01 * nu[:, 0] * nu[:, 1] + s00 * nu[:, 1] ** 2) / (
+        s00 * s11 - s01 * s01
+    )
+
+
 def entry_cols(indices) -> np.ndarray:
     """State columns [3+2i, 4+2i, ...] of entry indices i (int array)."""
     idx = np.asarray(indices, dtype=np.intp).reshape(-1)
@@ -422,11 +431,7 @@ class EkfSlam:
         P_jr = P[cols[:, :, None], r[None, None, :]]
         S_i = P_jj - P_jr - P_jr.transpose(0, 2, 1) + P[:2, :2] + Rs
         nu = zs - (x[cols] - x[:2])
-        # d^2 = nu^T S^-1 nu with the closed-form 2x2 inverse (S_i symmetric PD since R_i is)
-        s00, s01, s11 = S_i[:, 0, 0], 0.5 * (S_i[:, 0, 1] + S_i[:, 1, 0]), S_i[:, 1, 1]
-        d2 = (s11 * nu[:, 0] ** 2 - 2.0 * s01 * nu[:, 0] * nu[:, 1] + s00 * nu[:, 1] ** 2) / (
-            s00 * s11 - s01 * s01
-        )
+        d2 = _mahalanobis_2x2(S_i, nu)
         accepted = d2 <= self.gate_threshold(POINT_DIM)
         self.gated_out += int(k - np.count_nonzero(accepted))
         if not accepted.any():
@@ -440,14 +445,14 @@ class EkfSlam:
         else:  # an entry seen twice in one batch: one column pair, two row pairs
             unique_idx, where = np.unique(acc_idx, return_inverse=True)
         state_cols = np.concatenate([np.arange(2), entry_cols(unique_idx)])
-        Hs = np.zeros((k_acc, POINT_DIM, state_cols.shape[0]))
+        Hs: np.ndarray = np.zeros((k_acc, POINT_DIM, state_cols.shape[0]))
         a = np.arange(k_acc)
         Hs[:, [0, 1], [0, 1]] = -1.0  # -I on (x_r, y_r)
         # +I on the entry's columns: after the 2 robot columns, POINT_DIM per entry
         Hs[a, 0, 2 + POINT_DIM * where] = 1.0
         Hs[a, 1, 3 + POINT_DIM * where] = 1.0
         Hs = Hs.reshape(POINT_DIM * k_acc, -1)
-        R = np.zeros(
+        R: np.ndarray = np.zeros(
             (k_acc, POINT_DIM, k_acc, POINT_DIM)
         )  # block diagonal: independent detections
         R[a, :, a, :] = Rs[accepted]
@@ -474,10 +479,7 @@ class EkfSlam:
         sub = np.concatenate([np.broadcast_to(np.arange(POSE_DIM), (k, POSE_DIM)), cols], axis=1)
         H5 = np.concatenate([H_pose, H_point], axis=2)  # (k, 2, 5)
         S_i = H5 @ P[sub[:, :, None], sub[:, None, :]] @ H5.transpose(0, 2, 1) + Rs
-        s00, s01, s11 = S_i[:, 0, 0], 0.5 * (S_i[:, 0, 1] + S_i[:, 1, 0]), S_i[:, 1, 1]
-        d2 = (s11 * nu[:, 0] ** 2 - 2.0 * s01 * nu[:, 0] * nu[:, 1] + s00 * nu[:, 1] ** 2) / (
-            s00 * s11 - s01 * s01
-        )
+        d2 = _mahalanobis_2x2(S_i, nu)
         accepted = d2 <= self.gate_threshold(POINT_DIM)
         self.gated_out += int(k - np.count_nonzero(accepted))
         if not accepted.any():
