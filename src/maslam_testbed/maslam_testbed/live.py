@@ -104,7 +104,13 @@ class LiveServer:
                 self._lock.wait(min(left, 0.2))
         return True
 
-    def stop(self) -> None:
+    def stop(self, drain: float = 0.5) -> None:
+        """Close the server; while a client is subscribed, first give its send queue
+        ``drain`` s (the SDK has no flush, and closing at once dropped the last round)."""
+        with self._lock:
+            watched = bool(self.subscribed)
+        if watched and drain > 0:
+            time.sleep(drain)
         self.server.stop()
 
 
