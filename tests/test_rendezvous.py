@@ -8,19 +8,11 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from numeric import numeric_jacobian
+
 from maslam_robot import models, se2
 from maslam_robot.consistency import nees
 from maslam_robot.rendezvous import from_landmarks, mutual_sighting
-
-
-def numeric_jacobian(f, x, eps=1e-6):
-    x = np.asarray(x, dtype=float)
-    cols = []
-    for j in range(x.size):
-        d = np.zeros_like(x)
-        d[j] = eps
-        cols.append((f(x + d) - f(x - d)) / (2 * eps))
-    return np.stack(cols, axis=-1)
 
 
 def test_se2_jacobians_match_finite_differences():

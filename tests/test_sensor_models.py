@@ -8,6 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from numeric import numeric_jacobian
+
 from maslam_robot import entries, models
 from maslam_robot.ekf import EkfSlam
 from maslam_robot.models import (
@@ -24,16 +26,6 @@ from maslam_robot.models import (
 )
 
 NOISE = {DXDY_WORLD: (0.05, 0.0), DXDY_ROBOT: (0.05, 0.0), RANGE_BEARING: (0.05, 0.01)}
-
-
-def numeric_jacobian(f, x, eps=1e-6):
-    x = np.asarray(x, dtype=float)
-    cols = []
-    for j in range(x.size):
-        d = np.zeros_like(x)
-        d[j] = eps
-        cols.append((f(x + d) - f(x - d)) / (2 * eps))
-    return np.stack(cols, axis=-1)
 
 
 @pytest.mark.parametrize("model", SENSOR_MODELS)
