@@ -50,3 +50,27 @@ def test_no_origin_without_sight_relay_or_unique_landmark():
     clean_in_process_summary(plain, 0, 80, loop, cores)
     for core in cores.values():
         assert core.report()["origins"] == []
+
+
+def test_first_contact_waits_for_radio_range_when_the_sensor_reaches_farther():
+    """A sensor range (25 m) beyond the radio range (15 m): the robots of shuttle_pair
+    see each other from 20 m at round 0, out of radio range. A sighting then could tie
+    nothing (the other robot cannot be asked to clone its position), so first contact
+    (a hard request with a sighting) waits until they are in range, and both learn the
+    other's origin by sight. Before, the first sight was spent out of range and the
+    next ones fell in the same phase of the shuttle: no origin in 60 rounds."""
+    import yaml
+
+    from maslam_testbed.world import world_from_dict
+
+    path = WORLDS / "shuttle_pair.yaml"
+    data = yaml.safe_load(path.read_text())
+    data["noise"]["sensor"]["range"] = 25.0
+    world = world_from_dict(data, str(path))
+    loop, cores = run_in_process(world, 0, 40)
+    s = clean_in_process_summary(world, 0, 40, loop, cores)
+    for r in s["robots"]:
+        assert r["exchanges"]["hard"] == 1, r["exchanges"]
+        (o,) = r["origins"]
+        assert o["how"] == "sight" and o["error"] < 0.3, o
+        assert o["nees"] / o["nees_dof"] < 6.0, o

@@ -339,7 +339,10 @@ class RobotCore:
             if int(d.kind) == entries.DETECTED_ROBOT:
                 other = int(d.id)
                 self.robots_in_view.append((other, self._offset_in_own(other, z, R)))
-                if self.config.fusion == "none":
+                if self.config.fusion == "none" or other not in self.neighbours:
+                    # out of radio range (a sensor that reaches farther than the radio) it
+                    # cannot be asked to clone its position this round: such a sighting
+                    # would tie nothing, and first contact waits until it is in range
                     continue
                 first = other not in self.seen_robots
                 due = (
