@@ -24,6 +24,10 @@ $(PY):
 $(DEPS_STAMP): requirements.txt tools/fix_wheel_cmake.py | $(PY)
 	$(PY) -m pip install --disable-pip-version-check -q -r requirements.txt
 	$(PY) tools/fix_wheel_cmake.py $(VENV)
+	@# iproute2 (ip netns, veth, bridge): the multi-host tests' test hosts
+	@command -v ip >/dev/null 2>&1 || [ -x /usr/sbin/ip ] || \
+	  { apt-get update -q && apt-get install -y -q iproute2; } || \
+	  echo "maslam: iproute2 not installed; the multi-host tests will skip" >&2
 	touch $@
 
 # CMake must see the venv as a prefix (typesupport lookup reads its ament index).

@@ -219,7 +219,8 @@ def test_a_robot_with_the_wrong_key_is_lost_and_nobody_takes_its_word(tmp_path, 
     assert exit_status(s) == EXIT_ROBOT_LOST
     # robot 2 refused every turn; its refusals, signed with its key, were refused too
     assert robots[2]["turn_failures"] == ROUNDS and "pose_error" not in robots[2]
-    assert h["refused_testbed"] == {**NO_REFUSALS, "unauthenticated": ROUNDS + 1}  # + report
+    # every turn, the start-up handshake and the report
+    assert h["refused_testbed"] == {**NO_REFUSALS, "unauthenticated": ROUNDS + 2}
     # robot 1 asked robot 2 for maps; every reply was refused, nothing received
     r1 = robots[1]
     asked = r1["exchanges"]["hard"] + r1["exchanges"]["conditional"]

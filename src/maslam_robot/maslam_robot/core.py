@@ -89,6 +89,7 @@ class RobotConfig:
     arena_in_own: Optional[tuple] = None  # (xmin, ymin, xmax, ymax) walls in the own frame
     explore_step: float = 1.0  # m
     safety_sigmas: float = 3.0  # collision margins in stds (the paper's tentativeMove: 1)
+    concurrent_exchange: bool = False  # ask all neighbours at once (exchange.talk)
     landmark_ids: str = "known"  # "hidden": detections carry no id (association.py)
     size_sigma: float = 0.05  # m, std of a measured landmark size (hidden ids)
     # Without a compass the frame is the start pose (heading 0) and the sensor measures in

@@ -80,6 +80,17 @@ class Peers(Protocol):
         ...
 
 
+def request_all(peers: Peers, asked: List[Tuple[int, MapRequest]]) -> List[Optional[MapReply]]:
+    """The replies to ``asked`` ``[(target, request), ...]``, in that order: the peers'
+    own ``request_all`` when they have one (sent at once, as the node's are), else one
+    :meth:`Peers.request` after another (direct calls in-process: the responders' states
+    do not depend on the order, nothing of the asker changes before all have replied)."""
+    many = getattr(peers, "request_all", None)
+    if many is not None:
+        return list(many(asked))
+    return [peers.request(target, request) for target, request in asked]
+
+
 @dataclass
 class HeldMap:
     map: GaussianMap
@@ -115,39 +126,56 @@ class MapExchange:
     def talk(self, peers: Peers, sightings: dict) -> None:
         """Ask every neighbour (hard on first sight, else conditional); take replies in.
 
-        ``sightings``: ``{robot: (round, first sight)}`` of this turn's sightings."""
+        ``sightings``: ``{robot: (round, first sight)}`` of this turn's sightings.
+
+        One after another (the default, the paper's): each request says what we hold
+        after the replies before it. With ``concurrent_exchange`` every request is made
+        from what we held at the start of the exchange and all are sent at once
+        (:func:`request_all`: the node's peers send them concurrently); the replies are
+        then taken in in the neighbours' order, so the result does not depend on which
+        reply arrived first, and the in-process and DDS modes still agree."""
+        robot = self.robot
+        others = [other for other in robot.neighbours if other != robot.id]
+        if robot.config.concurrent_exchange:
+            asked = [(other, self._request(other, sightings)) for other in others]
+            for (other, _), reply in zip(asked, request_all(peers, asked)):
+                self._take(other, reply)
+            return
+        for other in others:
+            self._take(other, peers.request(other, self._request(other, sightings)))
+
+    def _request(self, other: int, sightings: dict) -> MapRequest:
         robot, stats = self.robot, self.robot.stats
-        for other in robot.neighbours:
-            if other == robot.id:
-                continue
-            sight = sightings.get(other)
-            hard = bool(sight and sight[1])
-            request = MapRequest(
-                robot.id,
-                hard=hard,
-                sighting_round=sight[0] if sight else -1,
-                have=self.have(),
-                coverage_since=robot.coverage.received_version(other),
-            )
-            if hard:
-                stats.hard += 1
-            else:
-                stats.conditional += 1
-            reply = peers.request(other, request)
-            if reply is None:
-                stats.timeouts += 1
-                self.lost_peers.add(other)
-                continue
-            p_drop = robot.config.drop_reply_probability
-            if p_drop > 0.0 and self._drop_rng.random() < p_drop:
-                stats.dropped += 1  # lost on the way: as a timeout, counted apart
-                self.lost_peers.add(other)
-                continue
-            self.lost_peers.discard(other)
-            stats.bytes_received += reply.payload_bytes()
-            if reply.answered:
-                stats.answered += 1
-                self.receive(other, reply)
+        sight = sightings.get(other)
+        hard = bool(sight and sight[1])
+        if hard:
+            stats.hard += 1
+        else:
+            stats.conditional += 1
+        return MapRequest(
+            robot.id,
+            hard=hard,
+            sighting_round=sight[0] if sight else -1,
+            have=self.have(),
+            coverage_since=robot.coverage.received_version(other),
+        )
+
+    def _take(self, other: int, reply: Optional[MapReply]) -> None:
+        robot, stats = self.robot, self.robot.stats
+        if reply is None:
+            stats.timeouts += 1
+            self.lost_peers.add(other)
+            return
+        p_drop = robot.config.drop_reply_probability
+        if p_drop > 0.0 and self._drop_rng.random() < p_drop:
+            stats.dropped += 1  # lost on the way: as a timeout, counted apart
+            self.lost_peers.add(other)
+            return
+        self.lost_peers.discard(other)
+        stats.bytes_received += reply.payload_bytes()
+        if reply.answered:
+            stats.answered += 1
+            self.receive(other, reply)
 
     def receive(self, sender: int, reply: MapReply) -> None:
         """Take a reply in, checked first (:mod:`maslam_robot.validate`): a bad sender or

@@ -164,6 +164,27 @@ ROBOT_PARAMETERS = {
         math.inf,
         rule=_START,
     ),
+    "concurrent_exchange": ParameterSpec(
+        False,
+        "ask every neighbour at once, each request made from what the robot held before "
+        "the exchange, replies taken in in the neighbours' order (false: one after "
+        "another, the paper's); multi-host runs set it",
+        rule=_START,
+    ),
+    "peers": ParameterSpec(
+        "",
+        "ids of the run's other robots, comma-separated: their get_map is asked at the "
+        "start-up handshake until each has answered ('': none, as single-host runs)",
+        rule=_IDENTITY,
+    ),
+    "handshake_timeout": ParameterSpec(
+        2.0,
+        "s, one attempt of the start-up handshake with the peers",
+        0.0,
+        math.inf,
+        READ_ONLY,
+        "read-only: read once, when the run starts",
+    ),
     "landmark_ids": ParameterSpec(
         "known",
         "known (the oracle's ids, the paper's) or hidden (detections carry none: the robot "
@@ -265,6 +286,7 @@ def config_from_params(p: dict) -> RobotConfig:
         drop_reply_probability=float(v["drop_reply_probability"]),
         drop_seed=int(v["drop_seed"]),
         safety_sigmas=float(v["safety_sigmas"]),
+        concurrent_exchange=bool(v["concurrent_exchange"]),
         landmark_ids=str(v["landmark_ids"]),
         size_sigma=float(v["size_sigma"]),
         compass=bool(v["compass"]),

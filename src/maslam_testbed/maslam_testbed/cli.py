@@ -200,6 +200,10 @@ def run_dds_cmd(world, args, out: pathlib.Path, overrides: dict) -> dict:
 def cmd_run(args):
     from .outputs import exit_status, format_table
 
+    from .ros import hosts
+
+    if hosts.wants_role(args):  # robots on separate hosts: this host's part only
+        return hosts.cmd_role(args)
     if args.oracle_ids and not args.in_process:  # the testbed node reads the file itself
         print("maslam: error: --oracle-ids needs --in-process", file=sys.stderr)
         return 2
@@ -431,6 +435,9 @@ def build_parser():
         "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
     )
     domain_flag(r)
+    from .ros.hosts import add_flags as multihost_flags
+
+    multihost_flags(r)
     live_flags(r)
     r.add_argument(
         "--coverage-stop",

@@ -73,7 +73,27 @@ from .conversions import (
 )
 
 CHI2_2DOF_95 = 5.991464547107979
+# The start-up handshake (README "Robots on separate hosts"): a TakeTurn of round
+# HANDSHAKE_ROUND from the testbed, a GetMap of sighting round PING_ROUND from a peer; the
+# node answers both without its core (any other value goes to the core, which refuses it).
+HANDSHAKE_ROUND = -1
+PING_ROUND = -2
 COVERAGE_RESOLUTION = 0.2  # m: the courtyard's 40 x 30 m in 200 x 150 cells, 30 kB
+
+
+def parse_peers(text: str, own_id: int) -> list:
+    """``"2,3"`` -> ``[2, 3]`` (the robot's own id left out); ValueError for anything
+    but ids."""
+    ids = []
+    for part in text.replace(";", ",").split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if not part.isdigit() or int(part) < 1:
+            raise ValueError(f"peers: expected robot ids separated by commas, got {text!r}")
+        if int(part) != own_id:
+            ids.append(int(part))
+    return sorted(set(ids))
 
 
 class RosPeers:
@@ -100,22 +120,57 @@ class RosPeers:
         return sum(len(c._pending_requests) for c in list(self.clients.values()))
 
     def request(self, target: int, request: MapRequest) -> MapReply | None:
-        client = self._client(target)
-        if not client.service_is_ready() and not client.wait_for_service(timeout_sec=self.timeout):
-            return None
-        msg = request_to_msg(request, GetMap)
-        self.node.guard.sign_request("GetMap", msg)
-        future = client.call_async(msg)
-        done = threading.Event()
-        future.add_done_callback(lambda _f: done.set())
-        answered = done.wait(self.timeout)
-        # Withdrawn when late; when answered, rclpy would drop it from the client's table
-        # only in a done callback of its own, later: drop it now, so that the table holds
-        # nothing but leaked requests.
-        client.remove_pending_request(future)
-        if not answered:
-            return None
-        response = future.result()
+        return self.request_all([(target, request)])[0]
+
+    def ping_all(self, targets, timeout: float) -> list:
+        """The start-up handshake with ``targets``: a signed GetMap of sighting round
+        :data:`PING_ROUND` to each at once, which a robot answers without its core; the
+        targets that did not answer within ``timeout``. An answer proves the reply path
+        matched too: a service that is only visible may still drop its first replies."""
+        saved, self.timeout = self.timeout, timeout
+        try:
+            asked = [
+                (t, MapRequest(self.node.robot_id, sighting_round=PING_ROUND)) for t in targets
+            ]
+            replies = self.request_all(asked)
+        finally:
+            self.timeout = saved
+        return [t for t, r in zip(targets, replies) if r is None or r.reason != "ready"]
+
+    def request_all(self, asked) -> list:
+        """The replies to ``asked`` ``[(target, request), ...]``, in that order, None for
+        each not answered within ``timeout``: every request is sent before any reply is
+        waited for, so an exchange with k neighbours costs one round trip, not k."""
+        deadline = time.monotonic() + self.timeout
+        sent = []
+        for target, request in asked:
+            client = self._client(target)
+            if not client.service_is_ready() and not client.wait_for_service(
+                timeout_sec=max(0.0, deadline - time.monotonic())
+            ):
+                sent.append(None)
+                continue
+            msg = request_to_msg(request, GetMap)
+            self.node.guard.sign_request("GetMap", msg)
+            future = client.call_async(msg)
+            done = threading.Event()
+            future.add_done_callback(lambda _f, done=done: done.set())
+            sent.append((target, client, msg, future, done))
+        replies = []
+        for call in sent:
+            if call is None:
+                replies.append(None)
+                continue
+            target, client, msg, future, done = call
+            answered = done.wait(max(0.0, deadline - time.monotonic()))
+            # Withdrawn when late; when answered, rclpy would drop it from the client's
+            # table only in a done callback of its own, later: drop it now, so that the
+            # table holds nothing but leaked requests.
+            client.remove_pending_request(future)
+            replies.append(self._reply(target, msg, future.result()) if answered else None)
+        return replies
+
+    def _reply(self, target: int, msg, response) -> MapReply:
         refusal = self.node.guard.check_reply("GetMap", f"robot{target}", response, msg.mac)
         if refusal is not None:
             self.node.log_refusal(refusal)
@@ -150,6 +205,10 @@ class SlamRobotNode(Node):
         self.client_group = ReentrantCallbackGroup()
         self.peers = RosPeers(self, float(params["exchange_timeout"]))
         self.turn_delay = float(params["turn_delay"])
+        self.peer_ids = parse_peers(str(params["peers"]), self.robot_id)
+        self.handshake_timeout = float(params["handshake_timeout"])
+        for rid in self.peer_ids:  # discovered while the run starts, not at first contact
+            self.peers._client(rid)
 
         topic_qos = qos.ROBOT_TOPIC_QOS
         self.pub_markers = self.create_publisher(
@@ -218,6 +277,11 @@ class SlamRobotNode(Node):
         return self._guarded("TakeTurn", "testbed", request, response, self._take_turn, refuse)
 
     def _take_turn(self, request, response):
+        if request.round == HANDSHAKE_ROUND:  # the testbed's start-up handshake
+            silent = self.peers.ping_all(self.peer_ids, self.handshake_timeout)
+            response.ok = not silent
+            response.message = "ready" if not silent else f"peers {silent} not answering"
+            return response
         with self.lock:
             try:
                 kind, amount = self.core.take_turn(
@@ -253,6 +317,9 @@ class SlamRobotNode(Node):
         return self._guarded("GetMap", sender, request, response, self._get_map, refuse)
 
     def _get_map(self, request, response):
+        if request.sighting_round == PING_ROUND:  # a peer's start-up handshake
+            response.answered, response.reason = False, "ready"
+            return response
         try:
             req = request_from_msg(request)
         except ValueError as exc:

@@ -55,6 +55,7 @@ from maslam_robot.auth import KeyFileError, MessageGuard, read_key_file
 from maslam_robot.models import MOVE, NONE, TURN
 from maslam_robot.params import LIVE, READ_ONLY, ParameterSpec
 from maslam_robot.ros import qos
+from maslam_robot.ros.node import HANDSHAKE_ROUND
 from maslam_robot.ros.conversions import map_from_msg
 from maslam_robot.ros.parameters import declare_all
 from maslam_robot.ros.tools_msgs import occupancy_grid_msg, tf_message
@@ -80,14 +81,34 @@ TESTBED_PARAMETERS = {
     ),
     "turn_timeout": ParameterSpec(
         10.0,
-        "s, a robot that has not answered its turn (or report) by then is skipped",
+        "s, a robot that has not answered its turn by then is skipped",
         0.0,
         math.inf,
         LIVE,
         "live: the next call uses the new value",
     ),
+    "report_timeout": ParameterSpec(
+        10.0,
+        "s, a robot that has not answered GetReport (the largest message) by then is lost",
+        0.0,
+        math.inf,
+        READ_ONLY,
+        _AT_START,
+    ),
     "startup_timeout": ParameterSpec(
-        60.0, "s, wait this long for every robot's services", 0.0, math.inf, rule=_AT_START
+        60.0,
+        "s, wait this long for every robot to answer the start-up handshake",
+        0.0,
+        math.inf,
+        rule=_AT_START,
+    ),
+    "handshake_timeout": ParameterSpec(
+        2.0,
+        "s, one attempt of the start-up handshake (a TakeTurn of round -1) waits this long "
+        "before it is sent again",
+        0.0,
+        math.inf,
+        rule=_AT_START,
     ),
     "progress": ParameterSpec(True, "draw a progress bar on stderr", rule=_AT_START),
     "coverage_stop": ParameterSpec(
@@ -175,10 +196,36 @@ class TestbedNode(Node):
         return sum(len(c._pending_requests) for c in clients)
 
     def wait_for_robots(self) -> list:
+        """The start-up handshake: a signed TakeTurn of round -1 to every robot whose
+        service is visible, sent again every ``handshake_timeout`` s until each has
+        answered it (a robot answers it without doing anything) or its answer was
+        refused (logged, counted), or ``startup_timeout`` s have passed; the robots that
+        never answered. A visible service is not enough:
+        under loss its reply path may not be matched yet, and a first turn lost that way
+        is a missed turn, after which the run is another run."""
         deadline = time.monotonic() + float(self.params["startup_timeout"])
         missing = list(self.turn_clients)
         while missing and time.monotonic() < deadline:
-            missing = [r for r in missing if not self.turn_clients[r].service_is_ready()]
+            for rid in list(missing):
+                if not self.turn_clients[rid].service_is_ready():
+                    continue
+                req = TakeTurn.Request()
+                req.round = HANDSHAKE_ROUND
+                self.guard.sign_request("TakeTurn", req)
+                left = max(0.0, deadline - time.monotonic())
+                wait = min(float(self.params["handshake_timeout"]), left)
+                resp = self._call(self.turn_clients[rid], req, wait)
+                checked = self._checked_reply("TakeTurn", rid, req, resp)
+                if checked is not None and checked.ok:
+                    missing.remove(rid)
+                    self.get_logger().info(f"robot {rid} answered the handshake")
+                elif resp is not None and checked is None:
+                    # answered, but refused (another run's, or a wrong key): asking again
+                    # would only be refused again; its turns will be, each counted
+                    missing.remove(rid)
+                else:
+                    why = "no answer" if resp is None else resp.message
+                    self.get_logger().info(f"robot {rid} handshake: {why}; again")
             self.calls.spin_once(timeout_sec=0.1)
         return missing
 
@@ -308,7 +355,7 @@ class TestbedNode(Node):
             request.previous_missed = not self.applied.get(rid, True)
             request.previous_bumped = bool(self.loop.bumped.get(rid, False))
             self.guard.sign_request("GetReport", request)
-            resp = self._call(client, request, float(self.params["turn_timeout"]))
+            resp = self._call(client, request, float(self.params["report_timeout"]))
             resp = self._checked_reply("GetReport", rid, request, resp)
             if resp is None:
                 continue
