@@ -216,7 +216,8 @@ def test_a_lab_is_removed_when_its_process_is_terminated(tmp_path):
 def test_multihost_run_over_lossy_links_equals_the_in_process_run(tmp_path):
     """relay (3 robots), 4 rounds, 20 ms and 20 % loss each way on every robot's link:
     the run completes clean (no robot lost, no missed turn, no exchange timed out) with
-    the final estimates of the in-process run with the same parameters."""
+    the final estimates of the in-process run with the same parameters, and every
+    robot's process then ends by itself."""
     _lab_or_skip()
     from maslam_testbed import multihost_bench as mb
     from maslam_testbed.netlab import LinkSpec
@@ -237,6 +238,30 @@ def test_multihost_run_over_lossy_links_equals_the_in_process_run(tmp_path):
     diffs = mb.estimate_differences(summary, reference)
     assert diffs and max(diffs.values()) <= 1e-9, diffs
     assert sum(r["exchanges"]["answered"] for r in summary["robots"]) > 0
+    # every robot's host ended by itself after the run (exit_after_report), status 0
+    assert run["robot_status"] == {rid: 0 for rid in world.robot_ids}, run["robot_status"]
+
+
+def test_static_discovery_finds_every_host_without_multicast_between_them(tmp_path):
+    """--discovery static: multicast stays inside each host (range LOCALHOST), the
+    hosts find each other only through --peers; tiny, 3 rounds, clean links: the run
+    completes clean with the in-process run's final estimates."""
+    _lab_or_skip()
+    from maslam_testbed import multihost_bench as mb
+    from maslam_testbed.netlab import LinkSpec
+
+    world_path = WORLDS / "tiny.yaml"
+    world = load_world(world_path)
+    run = mb.multihost_run(
+        world_path, 0, 3, LinkSpec(0.0, 0.0), tmp_path / "mh", discovery="static"
+    )
+    summary = run["summary"]
+    assert run["status"] == 0 and summary is not None, run["output"]
+    assert_clean_run(summary)
+    reference = mb.reference_summary(world, 0, 3, tmp_path / "local")
+    diffs = mb.estimate_differences(summary, reference)
+    assert diffs and max(diffs.values()) <= 1e-9, diffs
+    assert run["robot_status"] == {rid: 0 for rid in world.robot_ids}, run["robot_status"]
 
 
 # ------------------------------------------------------------------ concurrent exchanges

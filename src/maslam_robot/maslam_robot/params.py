@@ -185,6 +185,16 @@ ROBOT_PARAMETERS = {
         READ_ONLY,
         "read-only: read once, when the run starts",
     ),
+    "exit_after_report": ParameterSpec(
+        0.0,
+        "s after answering the testbed's end-of-run report to exit (0: run until stopped, "
+        "as single-host runs; multi-host robots: the report timeout, while a lost reply "
+        "may still be repaired)",
+        0.0,
+        math.inf,
+        READ_ONLY,
+        "read-only: read once, when the run starts",
+    ),
     "landmark_ids": ParameterSpec(
         "known",
         "known (the oracle's ids, the paper's) or hidden (detections carry none: the robot "

@@ -96,6 +96,7 @@ def multihost_run(
     """One multi-host run in a fresh lab: its summary, exit status, wall time and what
     crossed the links (the forwarder's counts). ``discovery`` ``static``: each host is
     given the others' addresses (``--peers``)."""
+    from .ros.hosts import derived_timeouts
     from .world import load_world
 
     world = load_world(world_path)
@@ -122,8 +123,9 @@ def multihost_run(
             others = [lab.address(h) for h in lab.hosts if h != host]
             return ["--peers", ";".join(others)]
 
+        robots = {}
         for rid in world.robot_ids:
-            lab.popen(
+            robots[rid] = lab.popen(
                 f"robot{rid}",
                 [maslam, "run", *common, "--role", f"robot:{rid}", *peers(f"robot{rid}")],
                 env=env,
@@ -141,6 +143,15 @@ def multihost_run(
             )
             text, _ = tb.communicate(timeout=timeout)
         wall = time.monotonic() - t0
+        # each robot's host ends by itself, exit_after_report after its report
+        grace = derived_timeouts(world, rounds).report + 30.0
+        robot_status = {}
+        for rid, proc in robots.items():
+            try:
+                left = t0 + wall + grace - time.monotonic()
+                robot_status[rid] = proc.wait(timeout=max(0.0, left))
+            except subprocess.TimeoutExpired:
+                robot_status[rid] = None  # still running: the lab stops it
     path = out / "summary.json"
     summary: Optional[dict] = json.loads(path.read_text()) if path.exists() else None
     return {
@@ -148,6 +159,7 @@ def multihost_run(
         "status": tb.returncode,
         "output": text,
         "wall_s": wall,
+        "robot_status": robot_status,
         "link": lab.stats,
     }
 

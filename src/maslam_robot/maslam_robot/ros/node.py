@@ -38,6 +38,7 @@ import signal
 import sys
 import threading
 import time
+from typing import Optional
 
 import numpy as np
 import rclpy
@@ -207,6 +208,8 @@ class SlamRobotNode(Node):
         self.turn_delay = float(params["turn_delay"])
         self.peer_ids = parse_peers(str(params["peers"]), self.robot_id)
         self.handshake_timeout = float(params["handshake_timeout"])
+        self.exit_after_report = float(params["exit_after_report"])
+        self.reported_at: Optional[float] = None  # monotonic s of the last report answered
         for rid in self.peer_ids:  # discovered while the run starts, not at first contact
             self.peers._client(rid)
 
@@ -361,9 +364,20 @@ class SlamRobotNode(Node):
             # messages this node refused up to this report, by reason (auth.REASONS)
             report["refused"] = self.guard.refused_counts()
             response.stats_json = json.dumps(report)
+            self.reported_at = time.monotonic()
         return response
 
     # -------------------------------------------------------------- outputs
+    def run_is_over(self) -> bool:
+        """With ``exit_after_report`` > 0: whether that long has passed since the
+        testbed's end-of-run report was answered (a multi-host robot then exits)."""
+        at = self.reported_at
+        return (
+            self.exit_after_report > 0
+            and at is not None
+            and (time.monotonic() - at >= self.exit_after_report)
+        )
+
     def publish_outputs(self):
         with self.lock:
             own = self.core.own_map()
@@ -506,7 +520,7 @@ def main(args=None):
         node = SlamRobotNode()
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not node.run_is_over():
             executor.spin_once(timeout_sec=1.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

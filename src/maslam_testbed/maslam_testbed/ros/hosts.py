@@ -153,6 +153,8 @@ def write_host_params(
         others = ",".join(str(r) for r in world.robot_ids if r != spec.id)
         params = robot_parameters(world, spec, {**robot_overrides, "peers": others})
         params["handshake_timeout"] = float(timeouts.peer_handshake)
+        # the robot's host ends with the run, once a lost report could no longer be repaired
+        params["exit_after_report"] = float(timeouts.report)
         text = yaml.safe_dump({f"/robot{spec.id}/slam_robot": {"ros__parameters": params}})
         auth.write_private(pdir / f"robot{spec.id}.yaml", text)
     testbed = {
@@ -194,7 +196,8 @@ def role_command(role: Role, world) -> list:
 def run_role(
     role: Role, world, out: pathlib.Path, domain: int, discovery: str, peers: str = ""
 ) -> int:
-    """Start ``role``'s process here, in ``out``, and wait for it (a robot: until it is
+    """Start ``role``'s process here, in ``out``, and wait for it (a robot: until the
+    report timeout after it answered the testbed's end-of-run report, or until it is
     stopped, SIGINT or SIGTERM); its exit status."""
     env = discovery_env(child_env(domain), discovery, peers)
     out.mkdir(parents=True, exist_ok=True)
