@@ -4,8 +4,9 @@
   domain of their own and give the summary.json of one run alone, but for ``wall_s``
   and what is per run by design (``run_id``, ``domain``).
 - Forced onto one domain (``--domain``), they hear each other but take nothing from
-  each other: every message of the other run is refused (no robot's core sees one),
-  and neither summary nor exit status looks like a normal run's.
+  each other: every message of the other run is refused (no robot's core sees one;
+  their own run's messages may arrive out of step and be rejected by the core), and
+  neither summary nor exit status looks like a normal run's.
 - A process without the key, talking to a run's robots before its first turn, changes
   nothing: the summary equals the lone run's but for the counts of its refused requests.
 - A robot started with the wrong key can neither take a turn nor feed or answer anyone:
@@ -114,7 +115,12 @@ def test_two_runs_forced_onto_one_domain_take_nothing_from_each_other(tmp_path, 
         assert h["refused"]["foreign_run"] > 0 and h["refused"]["unauthenticated"] == 0
         assert "NOT A CLEAN RUN" in text
         for r in s["robots"]:
-            assert r.get("rejected", 0) == 0, r  # no robot's core saw the other run's turns
+            # no robot's core saw the other run's turns (a turn the core refuses is named
+            # "turn <round>: ..."); its own run's maps may arrive out of step (the other
+            # run's refusal answered first, its testbed moved on) and be rejected
+            turns = [why for why in r.get("rejected_reasons", []) if why.startswith("turn ")]
+            assert turns == [], r
+            assert len(r.get("rejected_reasons", [])) == r.get("rejected", 0), r
 
 
 def run_id_of(out):

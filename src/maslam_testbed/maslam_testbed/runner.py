@@ -270,6 +270,8 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
                     "fusion": stats.get("fusion"),
                 }
             )
+            if stats.get("rejected_reasons"):  # why (the first 100), only when any
+                entry["rejected_reasons"] = list(stats["rejected_reasons"])
             if rid in association:
                 entry["association"] = association[rid]
             if loop.coverage is not None:
