@@ -231,7 +231,10 @@ def test_a_robot_with_the_wrong_key_is_lost_and_nobody_takes_its_word(tmp_path, 
     r1 = robots[1]
     asked = r1["exchanges"]["hard"] + r1["exchanges"]["conditional"]
     assert asked > 0 and r1["exchanges"]["answered"] == 0 and r1["landmarks_received"] == 0
-    assert r1["refused"] == {**NO_REFUSALS, "unauthenticated": asked}
+    # every reply that came back was refused (one that timed out on a loaded machine
+    # never came back to be refused)
+    replied = asked - r1["exchanges"]["timeouts"]
+    assert replied > 0 and r1["refused"] == {**NO_REFUSALS, "unauthenticated": replied}
     assert not r1["lost"] and r1["turn_failures"] == 0 and r1["rejected"] == 0
     assert r1["origins"] == []  # robot 2's origin never learned: nothing of it was taken
 

@@ -58,6 +58,7 @@ NEW_VALUES = {
     "concurrent_exchange": True,
     "peers": "2,3",
     "handshake_timeout": 0.5,
+    "exit_after_report": 30.0,
     "landmark_ids": "hidden",
     "size_sigma": 0.1,
     "compass": False,
