@@ -312,9 +312,14 @@ class RobotCore:
         self.neighbours = neighbours
         self._settle_previous(previous_applied, previous_bumped)
         sightings = self._sense(detections)
+        # The own map changed: a fused map cached since (e.g. published after our last
+        # turn) is stale; replies that change nothing keep the one built in this turn.
+        self.invalidate_fused()
         if self.config.fusion != "none" and peers is not None:
             self.exchange.talk(peers, sightings)
-        self.invalidate_fused()
+        # No invalidation here: every change in the exchange (a held map replaced, a
+        # clone for a requester, a naive fusion) invalidated the fused map already, so
+        # one the last reply's coverage built is this turn's (the same inputs, bit for bit).
         self._add_own_view()
         kind, amount = self._decide()
         self._predict(kind, amount)

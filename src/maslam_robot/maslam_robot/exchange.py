@@ -171,6 +171,7 @@ class MapExchange:
             except validate.InputError as exc:
                 robot.reject(f"reply from robot {sender}, map {i}: {exc}")
         per_robot = [int(M.robot_id) for M in checked]
+        changed = False  # a held map replaced or the EKF set: the fused map is stale
         for M in checked:
             if per_robot.count(int(M.robot_id)) > 1:
                 robot.reject(
@@ -193,12 +194,17 @@ class MapExchange:
                     # Once heard first hand, a robot's map stays "direct" (for `how`).
                     direct = sender == M.robot_id or (held is not None and held.via == M.robot_id)
                     self.held[M.robot_id] = HeldMap(M.copy(), M.robot_id if direct else sender)
+                    changed = True
             elif robot.config.fusion == "naive":
                 result = fuse(robot.own_map(), M)
                 if result is not None:
                     F = result[0]
                     robot.ekf.set_state(F.x, F.P, F.ids.tolist(), F.kinds.tolist(), F.shapes)
-        robot.invalidate_fused()
+                    changed = True
+        if changed:
+            # Only then: a reply of maps we hold already (or none) leaves the fused map
+            # as it was, and the coverage below reuses it instead of fusing it again.
+            robot.invalidate_fused()
         if reply.coverage is not None:
             try:
                 validate.coverage(reply.coverage, reply.coverage_version)
