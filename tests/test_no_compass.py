@@ -12,7 +12,6 @@ import yaml
 
 from maslam_robot.core import RobotConfig
 from maslam_robot.models import MotionNoise
-from maslam_testbed.cli import main
 from maslam_testbed.runner import core_result, build_summary, run_in_process
 from maslam_testbed.world import WorldError, load_world, world_from_dict
 
@@ -88,22 +87,7 @@ def test_loader_takes_the_modes_and_per_robot_overrides():
     assert world_from_dict(loop_world(0.0, True, {"range": 6, "sigma": 0.05})).compass
 
 
-def test_sharing_without_a_compass_is_refused_clearly(tmp_path, capsys):
-    path = tmp_path / "nc.yaml"
-    path.write_text(yaml.safe_dump(loop_world(0.6, False)))
-    assert main(["run", "--world", str(path), "--in-process", "--rounds", "1"]) == 2
-    err = capsys.readouterr().err
-    assert f"{path}: compass: false with fusion exact" in err and "--no-share" in err
-    with pytest.raises(ValueError, match="not built yet"):
-        RobotConfig(
-            1,
-            0.0,
-            MotionNoise(0.05, 0.02),
-            0.05,
-            compass=False,
-            sensor_model="range_bearing",
-            sensor_sigma_bearing=0.01,
-        )
+def test_a_robot_config_without_a_compass_needs_a_robot_frame_sensor():
     with pytest.raises(ValueError, match="needs compass"):
         RobotConfig(1, 0.0, MotionNoise(0.05, 0.02), 0.05, compass=False, fusion="none")
 

@@ -48,6 +48,7 @@ from .ekf import EkfSlam
 from .exchange import MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
+from .fusion_nocompass import Se2Fusion, origin_report, origins_learned_se2
 from .models import (
     DXDY_WORLD,
     MOVE,
@@ -119,12 +120,6 @@ class RobotConfig:
         )  # ValueError: a bad model or its noise
         if not self.compass and self.sensor_model == DXDY_WORLD:
             raise ValueError("sensor_model dxdy_world needs compass: true (world axes)")
-        if not self.compass and self.fusion != "none":
-            raise ValueError(
-                f"fusion {self.fusion!r} without a compass is not built yet: maps of robots "
-                "whose frames differ by a rotation need relative poses (x, y, theta) and the "
-                "nonlinear change of frame in the fusion (issue 11); use fusion none"
-            )
         if self.landmark_ids == "hidden" and self.sensor_model != DXDY_WORLD:
             raise ValueError(
                 f"landmark_ids hidden with sensor_model {self.sensor_model} is not built yet: "
@@ -172,6 +167,10 @@ class RobotCore:
         self.round = -1
         self.neighbours: tuple = ()
         self.seen_robots: set = set()
+        # Without a compass a sighting ties frames only with the seen robot's clone: one
+        # whose request went unanswered (it had not taken a turn yet, say) is taken again
+        # at the next sight instead of after sighting_interval (exchange.talk fills it).
+        self.unanswered_sightings: set = set()
         self.last_sighting: dict = {}
         self.stats = Stats()
         self.on_reject = None  # callable(reason): the node logs every rejected input
@@ -180,7 +179,8 @@ class RobotCore:
         # cache of fused_map(); invalidate_fused() clears it
         self._fused: Optional[GaussianMap] = None
         # the held maps fused so far, kept between rebuilds: only what changed is redone
-        self.fusion = IncrementalFusion()
+        # without a compass frames differ by a rotation too: fusion_nocompass (issue 11)
+        self.fusion = IncrementalFusion() if config.compass else Se2Fusion()
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
         self.nis: list = []
@@ -256,6 +256,8 @@ class RobotCore:
         batch is run here, once per report). Without exact fusion every origin in the
         own map came from a sighting."""
         own = self.own_map()
+        if not self.config.compass:
+            return origins_learned_se2(self, own)
         if self.config.fusion != "exact":
             return {
                 -e: "sight"
@@ -345,7 +347,7 @@ class RobotCore:
                 due = (
                     self.round - self.last_sighting.get(other, -(10**9))
                     >= self.config.sighting_interval
-                )
+                ) or other in self.unanswered_sightings
                 if first or due:
                     sid = entries.sighting_id(other, self.round, self.id)
                     ids.append(sid)
@@ -785,6 +787,8 @@ class RobotCore:
         for e, k in zip(fused.ids.tolist(), fused.kinds.tolist()):
             if k == entries.ORIGIN and e != entries.origin_id(self.id):
                 origins.append({"of": -e, "how": learned.get(-e, "sight")})
+        if not self.config.compass:
+            origins = origin_report(self, origins)
         s = self.stats
         landmark_ids = {
             e

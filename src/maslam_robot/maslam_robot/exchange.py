@@ -31,8 +31,15 @@ from typing import TYPE_CHECKING, Dict, List, Optional, Protocol, Set, Tuple
 import numpy as np
 
 from . import entries, validate
-from .coverage import PackedPieces, deserialise_pieces, serialise_pieces, translate
+from .coverage import (
+    PackedPieces,
+    deserialise_pieces,
+    serialise_pieces,
+    transform_se2,
+    translate,
+)
 from .fusion import GaussianMap, fuse
+from .fusion_nocompass import fuse_pair_se2
 
 if TYPE_CHECKING:  # the core owns the exchange; imported for types only
     from .core import RobotCore
@@ -134,6 +141,11 @@ class MapExchange:
             else:
                 stats.conditional += 1
             reply = peers.request(other, request)
+            if sight and not robot.config.compass:  # cloned only if answered (core._sense)
+                if reply is not None and reply.answered:
+                    robot.unanswered_sightings.discard(other)
+                else:
+                    robot.unanswered_sightings.add(other)
             if reply is None:
                 stats.timeouts += 1
                 self.lost_peers.add(other)
@@ -194,9 +206,12 @@ class MapExchange:
                     direct = sender == M.robot_id or (held is not None and held.via == M.robot_id)
                     self.held[M.robot_id] = HeldMap(M.copy(), M.robot_id if direct else sender)
             elif robot.config.fusion == "naive":
-                result = fuse(robot.own_map(), M)
+                own = robot.own_map()
+                result = fuse(own, M) if robot.config.compass else fuse_pair_se2(own, M)
                 if result is not None:
                     F = result[0]
+                    if not robot.config.compass:  # its heading: the EKF holds points only
+                        getattr(robot.fusion, "frames")[int(M.robot_id)] = result[1]
                     robot.ekf.set_state(F.x, F.P, F.ids.tolist(), F.kinds.tolist(), F.shapes)
         robot.invalidate_fused()
         if reply.coverage is not None:
@@ -222,10 +237,14 @@ class MapExchange:
             robot.reject(f"coverage from robot {sender}: {exc}")
             return
         origin_in_own = M.x[entries.entry_slice(i)]
+        frame = None
+        if not robot.config.compass:  # frames differ by a rotation too (issue 11)
+            frame = getattr(robot.fusion, "frames", {}).get(sender)
+            if frame is None:
+                return
         for source, g in pieces:
-            robot.coverage.merge_received(
-                source, translate(g, origin_in_own), reply.coverage_version, sender_id=sender
-            )
+            moved = translate(g, origin_in_own) if frame is None else transform_se2(g, frame[0])
+            robot.coverage.merge_received(source, moved, reply.coverage_version, sender_id=sender)
 
     # ------------------------------------------------------------ answering
     def answer(self, request: MapRequest) -> MapReply:

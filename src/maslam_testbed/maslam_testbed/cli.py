@@ -66,20 +66,6 @@ def load(world_path, oracle_ids: bool = False):
     return with_oracle_ids(world) if oracle_ids else world
 
 
-def check_sharing(world, overrides: dict) -> None:
-    """Refuse (exit 2) what is not built: robots without a compass sharing maps."""
-    from .world import WorldError
-
-    if not world.compass and overrides.get("fusion", "exact") != "none":
-        raise WorldError(
-            world.path,
-            "compass",
-            f"false with fusion {overrides.get('fusion', 'exact')}: sharing maps between "
-            "frames that differ by a rotation (relative poses, the nonlinear change of frame "
-            "in the fusion) is not built yet (issue 11); run with --no-share",
-        )
-
-
 def run_in_process_cmd(
     world,
     seed,
@@ -206,7 +192,6 @@ def cmd_run(args):
     world = load(args.world, args.oracle_ids)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
-    check_sharing(world, overrides)
     names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif", "report.html"]
     for n in names:  # a reused folder must not show an earlier run's files as this one's
         (out / n).unlink(missing_ok=True)
@@ -242,7 +227,6 @@ def cmd_montecarlo(args):
 
     world = load(args.world, args.oracle_ids)
     overrides = fusion_overrides(args)
-    check_sharing(world, overrides)
     if getattr(args, "first_estimates", False):
         overrides["first_estimates"] = True
     result = run_montecarlo(

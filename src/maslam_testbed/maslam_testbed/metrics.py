@@ -35,14 +35,43 @@ def truth_of_entry(entry_id: int, kind: int, world, sighting_truth: dict):
     return None
 
 
+def origin_pose_error(world, robot_id: int, other: int, T, P_T) -> dict:
+    """Without a compass: robot ``other``'s frame as robot ``robot_id`` estimates it,
+    ``T = (x, y, theta)`` with 3x3 covariance ``P_T``, against the truth (its start pose
+    in our frame): ``heading_error`` (rad) and the NEES with dof 3."""
+    start_b, theta_b = world.frame_of(other)
+    _, theta_a = world.frame_of(robot_id)
+    truth = np.array(
+        [*world.to_own_frame(robot_id, [start_b])[0], wrap_angle(float(theta_b - theta_a))]
+    )
+    err = np.asarray(T, dtype=float) - truth
+    err[2] = wrap_angle(float(err[2]))
+    v, dof, out = nees_parts(err, np.asarray(P_T, dtype=float))
+    return {
+        "error": float(math.hypot(err[0], err[1])),
+        "heading_error": float(abs(err[2])),
+        "nees": v,
+        "nees_dof": dof,
+        "outside_support": out,
+    }
+
+
 def evaluate(
-    M, world, robot_id: int, true_pose_in_world, sighting_truth: dict, labels=None
+    M,
+    world,
+    robot_id: int,
+    true_pose_in_world,
+    sighting_truth: dict,
+    labels=None,
+    origin_poses=None,
 ) -> dict:
     """Errors and NEES of map ``M`` (robot ``robot_id``'s frame) against the truth.
 
     ``labels`` (hidden ids): ``{entry id: true landmark id, 0 for none}`` of the
     landmarks robots named themselves (:mod:`association_metrics`); a landmark labelled
-    0 (started by a false detection) has no truth and is left out."""
+    0 (started by a false detection) has no truth and is left out. ``origin_poses``
+    (no compass): ``{robot: (T, P_T)}``, the estimated frames; their origins are then
+    judged as poses (:func:`origin_pose_error`, dof 3)."""
     start = np.asarray(world.robot_by_id(robot_id).start, dtype=float)
     true_pose_own = np.array(
         [true_pose_in_world[0] - start[0], true_pose_in_world[1] - start[1], true_pose_in_world[2]]
@@ -88,6 +117,8 @@ def evaluate(
                     "outside_support": o_out,
                 }
             )
+            if origin_poses is not None and -e in origin_poses:
+                origins[-1].update(origin_pose_error(world, robot_id, -e, *origin_poses[-e]))
     out: dict[str, Any] = {
         "pose_error": {
             "xy": float(math.hypot(err_pose[0], err_pose[1])),

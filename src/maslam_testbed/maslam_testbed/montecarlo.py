@@ -121,7 +121,15 @@ def run_montecarlo(
                 except np.linalg.LinAlgError:
                     checks["not_psd"] += 1
                 M = core.fused_map()
-                ev = evaluate(M, world, rid, loop.sim.pose(rid), loop.sighting_truth, labels)
+                ev = evaluate(
+                    M,
+                    world,
+                    rid,
+                    loop.sim.pose(rid),
+                    loop.sighting_truth,
+                    labels,
+                    None if world.compass else core.fusion.frames,
+                )
                 nees = ev["nees"]
                 per_run.setdefault(f"robot{rid}/pose", []).append(
                     (nees["pose"], nees["pose_dof"], nees["pose_outside_support"])
@@ -157,7 +165,13 @@ def run_montecarlo(
             _add_association_counts(association, loop, cores)
         for rid, core in cores.items():
             ev = evaluate(
-                core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth, labels
+                core.fused_map(),
+                world,
+                rid,
+                loop.sim.pose(rid),
+                loop.sighting_truth,
+                labels,
+                None if world.compass else core.fusion.frames,
             )
             final_errors[rid].append(
                 {

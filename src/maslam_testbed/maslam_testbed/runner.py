@@ -232,6 +232,13 @@ def hidden_id_metrics(world, loop: TurnLoop, results: dict) -> tuple[dict, Optio
     return metrics, labels
 
 
+def reported_origin_poses(stats: dict) -> dict:
+    """``{robot: (T, P_T)}`` of the frames a robot's report gives (no compass)."""
+    return {
+        int(o["of"]): (o["pose"], o["pose_cov"]) for o in stats.get("origins", []) if "pose" in o
+    }
+
+
 def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: dict) -> dict:
     """summary.json content from the truth and each robot's final result."""
     assert loop.sim is not None  # set by TurnLoop.__post_init__
@@ -247,10 +254,16 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
             "turn_failures": int(loop.turn_failures.get(rid, 0)),
         }
         if res is not None:
-            ev = evaluate(
-                res["fused"], world, rid, loop.sim.pose(rid), loop.sighting_truth, labels
-            )
             stats = res["stats"]
+            ev = evaluate(
+                res["fused"],
+                world,
+                rid,
+                loop.sim.pose(rid),
+                loop.sighting_truth,
+                labels,
+                reported_origin_poses(stats) if not world.compass else None,
+            )
             how = {o["of"]: o["how"] for o in stats.get("origins", [])}
             for o in ev["origins"]:
                 o["how"] = how.get(o["of"], "sight")

@@ -231,6 +231,11 @@ class Simulator:
             landmark = self.world.landmarks[index]
             if self._visible(here, landmark.point, sensor.range, skip=(index,)):
                 half = landmark.half_extent
+                if not self.world.compass:  # a segment's extent in the robot's frame axes
+                    half = (
+                        self.world.to_own_frame(robot_id, [half])[0]
+                        - self.world.to_own_frame(robot_id, [(0.0, 0.0)])[0]
+                    )
                 out.append(
                     Detection(
                         DETECTED_LANDMARK,

@@ -1,0 +1,380 @@
+r"""Exact fusion of many robots' maps without a compass (issue 11). Pure numpy.
+
+Without a compass robot ``b``'s frame B is its start pose, seen from our frame A as an
+unknown pose ``T_b = (t_b, theta_b)`` (:mod:`maslam_robot.se2`): ``e^A = R(theta_b) e^B +
+t_b``. The two layers of :mod:`maslam_robot.fusion` stay: our own map and the held maps
+(each built from one robot's sensors) are independent Gaussians,
+
+    y_a ~ N(x_a, P_a)         our whole state (pose, points) in A
+    y_b ~ N(h_b(z), P_b)      b's points in B (its pose dropped: marginalised, it moves)
+
+and the fused map is the maximum a posteriori estimate of the unknowns (flat prior)
+
+    z = (pose_a, p_e for every entry e not an origin, T_b for every map tied in)
+    z* = argmin  sum_M |y_M - h_M(z)|^2_{P_M^-1},
+    h_a(z) = [pose_a; p_e],   h_b(z) = [R(theta_b)^T (p_e - t_b)]   (e in b's map)
+
+Gauss-Newton, iterated to convergence (max step below ``tol``); covariance the inverse
+of the information at the optimum, ``Cov(z) = (J^T J)^-1`` (J: the whitened residuals'
+Jacobian). Every entry is one unknown however many maps hold it, so common points
+coincide exactly (the compass mode's constraints), and a map's own origin, exact at 0 in
+its frame, *is* ``t_b`` (not a residual): ``origin b`` of the fused map is ``t_b`` and
+``theta_b`` goes with it (``frames``). With every ``theta_b`` fixed this is the compass
+mode's generalised least squares, and for two maps it is :func:`fusion_se2.fuse_two` (b's
+pose marginalised); ``tests/test_fusion_nocompass.py`` checks both, and the covariance
+against Monte Carlo.
+
+Which maps are tied in, and the first guess: as :func:`fusion.fuse_all`, in passes over
+the held maps in robot-id order; a map joins when it shares at least **two** anchor
+entries (origins, sightings, unique landmarks: paper 2.2.1's kinds) with what is joined
+so far, two points fixing rotation and translation (a mutual sighting gives two: each
+robot's sighting of the other and the other's clone of its position; a sighting and a
+unique landmark, two unique landmarks, or a third robot's map, relay, do as well). Its
+first guess is the Procrustes fit of those points, or the previous solution (warm
+start, :class:`Se2Fusion`).
+
+Exact entries (a pose at the start, a clone of a pose that has not moved since) make a
+map's covariance singular; then (only then) the whitening adds ``JITTER`` (m^2, rad^2)
+to its diagonal,
+a standard deviation of 1e-5, three orders below any sensor's, so the exact entries stay
+exact to that. The cost per iteration is O(rows * n^2) dense: fine for the worlds here
+(a few hundred state rows); the compass mode keeps its structured O(n^2 r) fusion.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Optional
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from . import entries, se2
+from .fusion import ANCHOR_KINDS, GaussianMap
+from .models import wrap_angle
+
+JITTER = 1e-10
+
+
+def _whitening(P_full: np.ndarray, cols: list) -> np.ndarray:
+    """Cholesky factor L of a map's covariance on ``cols`` (residuals whitened by L^-1);
+    with ``JITTER`` on the diagonal when the covariance is (numerically) singular."""
+    P = P_full[np.ix_(cols, cols)]
+    P = 0.5 * (P + P.T)
+    try:
+        L = np.linalg.cholesky(P)
+        if float(np.min(np.diag(L))) ** 2 >= JITTER:
+            return L
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.cholesky(P + JITTER * np.eye(len(cols)))
+
+
+class FusedFrames(NamedTuple):
+    map: GaussianMap  # fused map in A: own entries first, then each joined map's new ones
+    frames: dict  # robot b -> (T_b (3,), its 3x3 covariance), b's frame in A
+    joined: dict  # robot b -> anchor ids its map shared with what was joined before it
+    iterations: int
+
+
+def _procrustes(points_a: np.ndarray, points_b: np.ndarray) -> np.ndarray:
+    """``T`` with ``points_a ~ R(theta) points_b + t`` (least squares, k >= 2 points)."""
+    ca, cb = points_a.mean(axis=0), points_b.mean(axis=0)
+    da, db = points_a - ca, points_b - cb
+    cross = float(np.sum(db[:, 0] * da[:, 1] - db[:, 1] * da[:, 0]))
+    dot = float(np.sum(db * da))
+    theta = math.atan2(cross, dot)
+    return np.array([*(ca - se2.rotation(theta) @ cb), theta])
+
+
+def _anchor_points(M: GaussianMap, anchor_kinds) -> dict:
+    """``{entry id: index}`` of M's entries that may tie frames (not its own origin)."""
+    own = entries.origin_id(M.robot_id)
+    return {
+        e: i
+        for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist()))
+        if k in anchor_kinds and e != own
+    }
+
+
+def _join(own: GaussianMap, others: list, guesses: dict, anchor_kinds):
+    """Which held maps join, in fuse_all's order: ``(order, T0, joined, known)`` with
+    each joined map's first guess ``T0[b]``, the anchors it joined by, and the first guess
+    of every entry in A (``known[e] = (point, kind)``)."""
+    known = {}
+    for i, (e, k) in enumerate(zip(own.ids.tolist(), own.kinds.tolist())):
+        known[e] = (own.x[entries.entry_slice(i)].copy(), k)
+    pending = sorted(others, key=lambda M: M.robot_id)
+    order: list = []
+    T0: dict = {}
+    joined: dict = {}
+    progress = True
+    while pending and progress:
+        progress = False
+        rest = []
+        for M in pending:
+            anchors = _anchor_points(M, anchor_kinds)
+            common = [e for e in anchors if e in known and known[e][1] == M.kinds[anchors[e]]]
+            if len(common) < 2:
+                rest.append(M)
+                continue
+            b = int(M.robot_id)
+            if b in guesses:
+                T = np.asarray(guesses[b], dtype=float).copy()
+            else:
+                pa = np.array([known[e][0] for e in common])
+                pb = np.array([M.x[entries.entry_slice(anchors[e])] for e in common])
+                T = _procrustes(pa, pb)
+            T0[b], joined[b] = T, common
+            order.append(M)
+            for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+                if e not in known:
+                    known[e] = (se2.transform_point(T, M.x[entries.entry_slice(i)])[0], k)
+            progress = True
+        pending = rest
+    return order, T0, joined, known
+
+
+class _Stacked:
+    """The stacked problem: layout of z (own pose, T of each joined map, one point per
+    entry), each map's rows with their whitening, residuals and Jacobian."""
+
+    def __init__(self, own: GaussianMap, order: list, T0: dict, known: dict):
+        self.a = a = int(own.robot_id)
+        self.frame_col = {b: 3 + 3 * j for j, b in enumerate(T0)}
+        self.point_col: dict = {}
+        self.out: list = []  # (id, kind, shape, source robot) in the fused map's order
+        col = 3 + 3 * len(T0)
+        for M in [own] + order:
+            assert M.shapes is not None  # __post_init__ made it an array
+            for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+                if e in self.point_col:
+                    continue
+                self.out.append((e, k, M.shapes[i], int(M.robot_id)))
+                if k == entries.ORIGIN and (-e == a or -e in self.frame_col):
+                    self.point_col[e] = None  # 0 (ours) or t_b: not a point of its own
+                else:
+                    self.point_col[e] = col
+                    col += 2
+        self.nz = col
+        self.z0 = np.zeros(col)
+        self.z0[:3] = own.x[:3]
+        for b, c in self.frame_col.items():
+            self.z0[c : c + 3] = T0[b]
+        for e, c in self.point_col.items():
+            if c is not None:
+                self.z0[c : c + 2] = known[e][0]
+        self.blocks = []
+        for M in [own] + order:
+            b = int(M.robot_id)
+            rows = [i for i, e in enumerate(M.ids.tolist()) if e != entries.origin_id(b)]
+            cols = ([0, 1, 2] if b == a else []) + [
+                c for i in rows for c in entries.entry_columns(i)
+            ]
+            ids = [int(M.ids[i]) for i in rows]
+            self.blocks.append((b, ids, M.x[cols], _whitening(M.P, cols)))
+        self.nr = sum(len(blk[2]) for blk in self.blocks)
+
+    def where(self, e: int, z: np.ndarray):
+        """An entry's point in A and the columns of z it is (None: the constant 0)."""
+        c = self.point_col[e]
+        if c is not None:
+            return z[c : c + 2], c
+        if -e == self.a:
+            return np.zeros(2), None
+        c = self.frame_col[-e]
+        return z[c : c + 2], c
+
+    def _model(self, b: int, ids: list, z: np.ndarray):
+        """``h_b(z)`` and its Jacobian (module docstring)."""
+        n = len(ids) * 2 + (3 if b == self.a else 0)
+        h = np.empty(n)
+        D = np.zeros((n, self.nz))
+        if b == self.a:
+            h[:3] = z[:3]
+            D[:3, :3] = np.eye(3)
+            for j, e in enumerate(ids):  # our state's layout: pose, then the points
+                p, c = self.where(e, z)
+                s = entries.entry_slice(j)
+                h[s] = p
+                if c is not None:
+                    D[s, c : c + 2] = np.eye(2)
+            return h, D
+        cT = self.frame_col[b]
+        T = z[cT : cT + 3]
+        Rt = se2.rotation(T[2]).T
+        dRt = se2.rotation_derivative(T[2]).T
+        for j, e in enumerate(ids):
+            p, c = self.where(e, z)
+            d = p - T[:2]
+            rows = slice(2 * j, 2 * j + 2)
+            h[rows] = Rt @ d
+            D[rows, cT : cT + 2] = -Rt
+            D[rows, cT + 2] = dRt @ d
+            if c is not None:
+                D[rows, c : c + 2] += Rt
+        return h, D
+
+    def residual_and_jacobian(self, z: np.ndarray):
+        r = np.empty(self.nr)
+        J = np.empty((self.nr, self.nz))
+        row = 0
+        for b, ids, y, L in self.blocks:
+            h, D = self._model(b, ids, z)
+            res = h - y
+            if b == self.a:
+                res[2] = wrap_angle(float(res[2]))
+            n = len(y)
+            r[row : row + n] = solve_triangular(L, res, lower=True)
+            J[row : row + n] = solve_triangular(L, D, lower=True)
+            row += n
+        return r, J
+
+    def solve(self, iterations: int, tol: float):
+        """Gauss-Newton to convergence: ``(z*, Cov(z*), iterations)``."""
+        z = self.z0.copy()
+        it = 0
+        for it in range(1, iterations + 1):
+            r, J = self.residual_and_jacobian(z)
+            step = np.linalg.lstsq(J, -r, rcond=None)[0]
+            z += step
+            for c in [0] + list(self.frame_col.values()):
+                z[c + 2] = wrap_angle(float(z[c + 2]))
+            if float(np.max(np.abs(step))) < tol:
+                break
+        _, J = self.residual_and_jacobian(z)
+        cov_z = np.linalg.inv(J.T @ J)
+        return z, 0.5 * (cov_z + cov_z.T), it
+
+    def fused_map(self, own: GaussianMap, z: np.ndarray, cov_z: np.ndarray) -> GaussianMap:
+        """Pose, then every entry's point: a selection of z's columns (our origin 0)."""
+        sel = [0, 1, 2]
+        zero_rows = []
+        for j, (e, _, _, _) in enumerate(self.out):
+            _, c = self.where(e, z)
+            if c is None:
+                zero_rows.append(j)
+                c = 0  # a placeholder, zeroed below
+            sel += [c, c + 1]
+        sel_a = np.asarray(sel, dtype=np.intp)
+        x = z[sel_a].copy()
+        P = cov_z[np.ix_(sel_a, sel_a)].copy()
+        for j in zero_rows:
+            s = entries.entry_slice(j)
+            x[s] = 0.0
+            P[s, :] = 0.0
+            P[:, s] = 0.0
+        # A segment's half extent (hx, hy) is a vector in its map's axes: turned into ours.
+        shapes = np.array([o[2] for o in self.out], dtype=float).reshape(-1, 3)
+        for j, (_, _, _, b) in enumerate(self.out):
+            if b != self.a:
+                shapes[j, 1:] = se2.rotation(z[self.frame_col[b] + 2]) @ shapes[j, 1:]
+        return GaussianMap(
+            self.a,
+            own.version,
+            x,
+            P,
+            np.array([o[0] for o in self.out], dtype=np.int64),
+            np.array([o[1] for o in self.out], dtype=np.uint8),
+            shapes,
+        )
+
+
+def fuse_all_se2(
+    own: GaussianMap,
+    others: list,
+    guesses: Optional[dict] = None,
+    anchor_kinds=ANCHOR_KINDS,
+    iterations: int = 50,
+    tol: float = 1e-10,
+) -> FusedFrames:
+    """The MAP fusion of the module docstring of ``own`` and the held maps ``others``
+    (one per robot, none of ours). ``guesses``: ``{robot: T_b}`` to start from."""
+    order, T0, joined, known = _join(own, others, guesses or {}, anchor_kinds)
+    if not order:  # no other map tied in: the solution is our own map, as it is
+        return FusedFrames(own.copy(), {}, {}, 0)
+    problem = _Stacked(own, order, T0, known)
+    z, cov_z, it = problem.solve(iterations, tol)
+    frames = {
+        b: (z[c : c + 3].copy(), cov_z[c : c + 3, c : c + 3].copy())
+        for b, c in problem.frame_col.items()
+    }
+    return FusedFrames(problem.fused_map(own, z, cov_z), frames, joined, it)
+
+
+class Se2Fusion:
+    """:func:`fuse_all_se2` behind :class:`fusion.IncrementalFusion`'s interface, warm
+    started from the last solution's relative poses (the optimum is the same: only the
+    number of iterations changes). ``frames`` and ``joined`` of the last call."""
+
+    def __init__(self, anchor_kinds=ANCHOR_KINDS):
+        self.anchor_kinds = anchor_kinds
+        self.frames: dict = {}
+        self.joined: dict = {}
+        self.fuse_calls = 0
+
+    def __getstate__(self):
+        return {"anchor_kinds": self.anchor_kinds}
+
+    def __setstate__(self, state):
+        Se2Fusion.__init__(self, state["anchor_kinds"])
+
+    def fused(self, own: GaussianMap, others: list) -> GaussianMap:
+        guesses = {b: T for b, (T, _) in self.frames.items()}
+        result = fuse_all_se2(own, others, guesses, self.anchor_kinds)
+        self.fuse_calls += 1
+        self.frames, self.joined = result.frames, result.joined
+        return result.map
+
+
+def fuse_pair_se2(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
+    """The naive policy's step without a compass: ``M`` fused into ``F`` as if the two
+    were independent (they are not: that is the point of the negative control).
+    ``(fused, frame of M)`` or None when fewer than two anchors tie them."""
+    result = fuse_all_se2(F, [M], None, anchor_kinds)
+    if not result.frames:
+        return None
+    return result.map, result.frames[int(M.robot_id)]
+
+
+def origins_learned_se2(robot, own: GaussianMap) -> dict:
+    """:meth:`RobotCore.origins_learned` without a compass: ``sight`` when our own map's
+    sightings (ours of the other, or our clones its sightings of us made) tied the map
+    in, ``landmark`` when our own unique landmarks did, else ``relay``; a map that only
+    ever came through a third robot is ``relay`` whatever tied it."""
+    if robot.config.fusion != "exact":
+        return {
+            -e: "sight"
+            for e, k in zip(own.ids.tolist(), own.kinds.tolist())
+            if k == entries.ORIGIN and e != entries.origin_id(own.robot_id)
+        }
+    robot.fused_map()  # the fusion's ``joined`` is the current map's
+    own_kinds = dict(zip(own.ids.tolist(), own.kinds.tolist()))
+    learned = {}
+    for rid, anchors in robot.fusion.joined.items():
+        mine = {own_kinds[e] for e in anchors if e in own_kinds}
+        if entries.SIGHTING in mine:
+            how = "sight"
+        elif entries.UNIQUE_LANDMARK in mine:
+            how = "landmark"
+        else:
+            how = "relay"
+        held = robot.held.get(rid)
+        direct = held is not None and held.via == rid
+        learned[rid] = how if direct else "relay"
+    return learned
+
+
+def origin_report(robot, origins: list) -> list:
+    """The report's origins with each one's estimated frame: ``pose`` (x, y, theta) in
+    our frame and its 3x3 ``pose_cov`` (the testbed's heading error and 3-dof NEES)."""
+    frames = getattr(robot.fusion, "frames", {})
+    out = []
+    for o in origins:
+        o = dict(o)
+        frame = frames.get(int(o["of"]))
+        if frame is not None:
+            o["pose"] = [float(v) for v in frame[0]]
+            o["pose_cov"] = [[float(v) for v in row] for row in frame[1]]
+        out.append(o)
+    return out

@@ -1,0 +1,107 @@
+"""Sharing without a compass (issue 11, slice 4): the shipped relay world with robot
+frames turned against each other; every robot learns every other's frame as a pose
+(x, y, theta), robots 1 and 3 through robot 2, the summary judges them with dof 3, the
+coverage another robot sent lands where it truly is, the same reply twice changes
+nothing, and a bad reply is refused without loss."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from shapely import affinity
+
+from maslam_robot import entries
+from maslam_robot.exchange import MapReply
+from maslam_testbed.runner import build_summary, core_result, run_in_process
+from maslam_testbed.world import load_world
+
+WORLDS = Path(__file__).resolve().parents[1] / "config" / "worlds"
+
+
+@pytest.fixture(scope="module")
+def relay_run():
+    world = load_world(WORLDS / "relay_no_compass.yaml")
+    loop, cores = run_in_process(world, 3, 70, track_coverage=False)
+    return world, loop, cores
+
+
+def test_every_frame_is_learned_as_a_pose(relay_run):
+    world, loop, cores = relay_run
+    summary = build_summary(
+        world, 3, 70, "in-process", 0.0, loop, {r: core_result(c) for r, c in cores.items()}
+    )
+    how = {}
+    for robot in summary["robots"]:
+        origins = {o["of"]: o for o in robot["origins"]}
+        assert set(origins) == {1, 2, 3} - {robot["id"]}
+        for o in origins.values():
+            assert o["nees_dof"] == 3
+            assert o["error"] < 0.5 and o["heading_error"] < 0.05, o
+            how[robot["id"], o["of"]] = o["how"]
+    assert how[1, 3] == "relay" and how[3, 1] == "relay"
+    assert how[1, 2] == "sight" and how[2, 3] == "sight"
+    # the frames differ by 0 and pi: a translation-only fusion would be metres off
+    _, theta_1 = world.frame_of(1)
+    _, theta_3 = world.frame_of(3)
+    T13 = cores[1].fusion.frames[3][0]
+    assert abs(math.remainder(T13[2] - (theta_3 - theta_1), 2 * math.pi)) < 0.05
+
+
+def test_received_coverage_lands_where_it_truly_is():
+    """Explorers (courtyard_no_compass, frames a quarter and a half turn apart): another
+    robot's own views as this robot holds them (moved by its estimate of that frame) and
+    as that robot holds them, both taken to the world by the true frames, coincide."""
+    world = load_world(WORLDS / "courtyard_no_compass.yaml")
+    _, cores = run_in_process(world, 0, 45, track_coverage=False)
+
+    def to_world(rid, g):
+        start, theta = world.frame_of(rid)
+        g = affinity.rotate(g, theta, origin=(0, 0), use_radians=True)
+        return affinity.translate(g, *start)
+
+    checked = 0
+    for a, core in cores.items():
+        for b in core.coverage.sources():
+            if b == a:
+                continue
+            held = to_world(a, core.coverage.from_source(b))
+            own = to_world(b, cores[b].coverage.from_source(b))
+            # pieces sent so far (newer ones may not have arrived): inside the sender's
+            # views but for a sliver of the frame's error
+            assert held.difference(own.buffer(0.3)).area < 0.01 * held.area, (a, b)
+            assert held.area > 0.3 * own.area, (a, b)
+            checked += 1
+    assert checked >= 4
+
+
+def test_the_same_reply_twice_changes_nothing_and_bad_maps_are_refused(relay_run):
+    world, _, cores = relay_run
+    robot = cores[1]
+    # robot 2's own map and the copy of robot 3's it relays, as a reply carries them
+    reply = MapReply(True, "", [robot.held[2].map.copy(), robot.held[3].map.copy()])
+    robot.neighbours = (2,)
+    robot.receive(2, reply)
+    before = robot.fused_map()
+    frames = {b: T.copy() for b, (T, _) in robot.fusion.frames.items()}
+    robot.receive(2, reply)
+    robot.invalidate_fused()
+    after = robot.fused_map()
+    assert after.ids.tolist() == before.ids.tolist()
+    np.testing.assert_allclose(after.x, before.x, atol=1e-9)
+    scale = np.sqrt(np.outer(np.diag(before.P), np.diag(before.P))) + 1e-300
+    assert np.max(np.abs(after.P - before.P) / scale) < 1e-6  # the optimum, re-found
+    for b, T in frames.items():
+        np.testing.assert_allclose(robot.fusion.frames[b][0], T, atol=1e-9)
+    # a map with a non-finite entry is refused, counted, and nothing else changes
+    bad = reply.maps[0].copy()
+    bad.version += 1
+    bad.x[3] = np.nan
+    rejected = robot.stats.rejected
+    robot.receive(2, MapReply(True, "", [bad]))
+    assert robot.stats.rejected == rejected + 1
+    robot.invalidate_fused()
+    np.testing.assert_allclose(robot.fused_map().x, before.x, atol=1e-9)
+    assert entries.origin_id(2) in robot.fused_map().index()
+    assert shapely.is_valid(robot.coverage.union())
