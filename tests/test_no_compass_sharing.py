@@ -12,7 +12,7 @@ import pytest
 import shapely
 from shapely import affinity
 
-from maslam_robot import entries
+from maslam_robot import entries, frames, se2
 from maslam_robot.exchange import MapReply
 from maslam_testbed.runner import build_summary, core_result, run_in_process
 from maslam_testbed.world import load_world
@@ -105,3 +105,26 @@ def test_the_same_reply_twice_changes_nothing_and_bad_maps_are_refused(relay_run
     np.testing.assert_allclose(robot.fused_map().x, before.x, atol=1e-9)
     assert entries.origin_id(2) in robot.fused_map().index()
     assert shapely.is_valid(robot.coverage.union())
+
+
+def test_published_frames_carry_the_rotation(relay_run):
+    """tf without a compass: robot 1's estimate of robot 3's map frame is the true
+    relative pose, and robot 3's map frame under robot 1's is its inverse."""
+    world, _, cores = relay_run
+    (_, th1), (s3, th3) = world.frame_of(1), world.frame_of(3)
+    true_13 = np.array([*world.to_own_frame(1, [s3])[0], th3 - th1])
+    out = frames.robot_transforms(cores[1].fused_map(), frames.estimated_headings(cores[1]))
+    est = {t.child: t for t in out}["robot1/robot3/map"]
+    assert math.hypot(est.x - true_13[0], est.y - true_13[1]) < 0.5
+    assert abs(math.remainder(est.yaw - true_13[2], 2 * math.pi)) < 0.05
+    parent = [
+        t
+        for t in frames.robot_transforms(cores[3].fused_map(), frames.estimated_headings(cores[3]))
+        if t.child == "robot3/map"
+    ][0]
+    assert parent.parent == "robot1/map"
+    T13 = np.array([parent.x, parent.y, parent.yaw])  # 3's frame in 1's, from 3's estimate
+    T31 = cores[3].fusion.frames[1][0]  # ... which is 1's frame in 3's, inverted
+    np.testing.assert_allclose(se2.compose(T13, T31)[0], 0.0, atol=1e-9)
+    assert math.hypot(*(T13[:2] - true_13[:2])) < 0.5
+    assert abs(math.remainder(T13[2] - true_13[2], 2 * math.pi)) < 0.05

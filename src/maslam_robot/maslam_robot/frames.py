@@ -1,8 +1,10 @@
 """Frame names (REP-105) and the transforms of the estimated and the true frame trees.
 
 Pure (no ROS); the nodes turn :class:`Transform2D` into geometry_msgs/TransformStamped.
-The world is a compass world: every robot knows its heading, so every map frame has the
-world's axes and a transform between two map frames is a translation.
+In a compass world every robot knows its heading, so every map frame has the world's
+axes and a transform between two map frames is a translation. Without a compass (issue
+11) a map frame is its robot's start pose: the transforms between map frames carry the
+estimated rotation too (``headings``), and the true start frames their start headings.
 
 Estimated frames, published by the robots on ``/tf``:
 
@@ -79,30 +81,52 @@ def located_origins(M) -> dict:
     return out
 
 
-def robot_transforms(M) -> list:
+def robot_transforms(M, headings=None) -> list:
     """What robot ``M.robot_id`` publishes from its fused map ``M``: its pose, its
     estimates of the located robots' frames, and its own frame's parent (see the module
-    docstring), in that order."""
+    docstring), in that order. ``headings`` (no compass): ``{robot j: theta_j}``, the
+    estimated rotation of j's frame in ours; with a compass every frame has yaw 0."""
     rid = int(M.robot_id)
     own = map_frame(rid)
     out = [Transform2D(own, base_frame(rid), float(M.x[0]), float(M.x[1]), float(M.x[2]))]
     origins = located_origins(M)
+    yaw = {j: float((headings or {}).get(j, 0.0)) for j in origins}
     for j in sorted(origins):
-        out.append(Transform2D(own, estimate_frame(rid, j), *origins[j]))
+        out.append(Transform2D(own, estimate_frame(rid, j), *origins[j], yaw[j]))
     lower = [j for j in origins if j < rid]
     if lower:
         k = min(lower)
         ox, oy = origins[k]
-        out.append(Transform2D(map_frame(k), own, -ox, -oy))
+        if headings is None:
+            out.append(Transform2D(map_frame(k), own, -ox, -oy))
+        else:  # the inverse of (t, theta): (-R(theta)^T t, -theta)
+            c, s = math.cos(yaw[k]), math.sin(yaw[k])
+            out.append(
+                Transform2D(map_frame(k), own, -(c * ox + s * oy), s * ox - c * oy, -yaw[k])
+            )
     return out
 
 
-def true_start_transforms(starts: dict) -> list:
-    """``world -> true/robot<i>/map`` for ``starts`` ``{robot: (x, y)}`` in the world."""
+def true_start_transforms(starts: dict, headings=None) -> list:
+    """``world -> true/robot<i>/map`` for ``starts`` ``{robot: (x, y)}`` in the world;
+    ``headings`` ``{robot: theta}`` (no compass: each frame is its start pose)."""
     return [
-        Transform2D(WORLD, true_frame(map_frame(rid)), float(p[0]), float(p[1]))
+        Transform2D(
+            WORLD,
+            true_frame(map_frame(rid)),
+            float(p[0]),
+            float(p[1]),
+            *([] if headings is None else [float(headings[rid])]),
+        )
         for rid, p in sorted(starts.items())
     ]
+
+
+def estimated_headings(core):
+    """``{robot j: theta_j}`` of a robot core without a compass, else None."""
+    if core.config.compass:
+        return None
+    return {j: float(T[2]) for j, (T, _) in getattr(core.fusion, "frames", {}).items()}
 
 
 def true_pose_transforms(poses: dict) -> list:

@@ -342,7 +342,8 @@ class InProcessLive:
         world = self.world
         poses = {spec.id: loop.sim.pose(spec.id) for spec in world.robots}
         starts = {spec.id: spec.start for spec in world.robots}
-        self.tf_static.log(frame_transforms(frames.true_start_transforms(starts), stamp))
+        headings = None if world.compass else {r.id: r.heading for r in world.robots}
+        self.tf_static.log(frame_transforms(frames.true_start_transforms(starts, headings), stamp))
         self.truth.log(truth_scene(world, poses, stamp))
         if loop.coverage is not None:
             spec, cells = true_coverage_grid(world, loop.coverage)
@@ -362,7 +363,7 @@ class InProcessLive:
                 M, cores[spec.id].coverage.union(), ROBOT_GRID_RESOLUTION
             )
             coverage.log(grid_message(gspec, cells, stamp, frames.map_frame(spec.id)))
-            transforms += frames.robot_transforms(M)
+            transforms += frames.robot_transforms(M, frames.estimated_headings(cores[spec.id]))
         self.tf.log(frame_transforms(transforms, stamp))
 
 

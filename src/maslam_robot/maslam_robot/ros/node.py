@@ -302,13 +302,14 @@ class SlamRobotNode(Node):
             own = self.core.own_map()
             fused = self.core.fused_map()
             seen = self.core.coverage.union()
+            headings = frames.estimated_headings(self.core)
         stamp = self.get_clock().now().to_msg()
         self.pub_state.publish(map_to_msg(own, MapState, stamp, self.frame_id))
         self.pub_fused.publish(map_to_msg(fused, MapState, stamp, self.frame_id))
         self.pub_cov.publish(covariance_msg(own))
         self.pub_pose.publish(pose_msg(fused, stamp, self.frame_id))
         self.pub_markers.publish(markers_msg(fused, stamp, self.frame_id))
-        self.pub_tf.publish(tf_message(frames.robot_transforms(fused), stamp))
+        self.pub_tf.publish(tf_message(frames.robot_transforms(fused, headings), stamp))
         try:
             self.pub_coverage.publish(coverage_msg(fused, seen, stamp, self.frame_id))
         except Exception as exc:  # a view for tools must never fail a turn

@@ -144,8 +144,11 @@ class TestbedNode(Node):
             TFMessage, "/tf_static", topic_qos["/tf_static"]
         )
         starts = {spec.id: spec.start for spec in self.world.robots}
+        headings = None if self.world.compass else {r.id: r.heading for r in self.world.robots}
         self.pub_tf_static.publish(
-            tf_message(frames.true_start_transforms(starts), self.get_clock().now().to_msg())
+            tf_message(
+                frames.true_start_transforms(starts, headings), self.get_clock().now().to_msg()
+            )
         )
         key_file = str(p["key_file"])
         self.guard = MessageGuard(str(p["run_id"]), read_key_file(key_file) if key_file else None)
