@@ -92,7 +92,8 @@ def robot_transforms(M, headings=None) -> list:
     origins = located_origins(M)
     yaw = {j: float((headings or {}).get(j, 0.0)) for j in origins}
     for j in sorted(origins):
-        out.append(Transform2D(own, estimate_frame(rid, j), *origins[j], yaw[j]))
+        x, y = origins[j]
+        out.append(Transform2D(own, estimate_frame(rid, j), x, y, yaw[j]))
     lower = [j for j in origins if j < rid]
     if lower:
         k = min(lower)
