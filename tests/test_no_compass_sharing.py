@@ -128,3 +128,31 @@ def test_published_frames_carry_the_rotation(relay_run):
     np.testing.assert_allclose(se2.compose(T13, T31)[0], 0.0, atol=1e-9)
     assert math.hypot(*(T13[:2] - true_13[:2])) < 0.5
     assert abs(math.remainder(T13[2] - true_13[2], 2 * math.pi)) < 0.05
+
+
+@pytest.mark.scenario
+def test_no_compass_sharing_same_over_dds_and_in_process(ros_domain, tmp_path):
+    """The relay without a compass over DDS (one process per robot): the same frames,
+    heading errors and NEES as in-process, to 1e-9."""
+    from conftest import assert_clean_run
+
+    from maslam_testbed.cli import run_in_process_cmd
+    from maslam_testbed.ros.launcher import run_dds
+
+    world = load_world(WORLDS / "relay_no_compass.yaml")
+    dds = run_dds(world, 3, 30, tmp_path / "dds", {"fusion": "exact"}, progress=False)
+    local = run_in_process_cmd(
+        world, 3, 30, tmp_path / "local", {"fusion": "exact"}, progress=False
+    )
+    assert_clean_run(dds)
+    assert_clean_run(local)
+    n = 0
+    for ra, rb in zip(dds["robots"], local["robots"]):
+        assert ra["landmark_rmse"] == pytest.approx(rb["landmark_rmse"], rel=1e-9, abs=1e-9)
+        assert [o["of"] for o in ra["origins"]] == [o["of"] for o in rb["origins"]]
+        for oa, ob in zip(ra["origins"], rb["origins"]):
+            for key in ("error", "heading_error", "nees"):
+                assert oa[key] == pytest.approx(ob[key], rel=1e-9, abs=1e-9), (ra["id"], key)
+            assert oa["nees_dof"] == 3 and oa["how"] == ob["how"]
+            n += 1
+    assert n >= 4

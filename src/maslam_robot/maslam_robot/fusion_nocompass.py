@@ -30,8 +30,7 @@ entries (origins, sightings, unique landmarks: paper 2.2.1's kinds) with what is
 so far, two points fixing rotation and translation (a mutual sighting gives two: each
 robot's sighting of the other and the other's clone of its position; a sighting and a
 unique landmark, two unique landmarks, or a third robot's map, relay, do as well). Its
-first guess is the Procrustes fit of those points, or the previous solution (warm
-start, :class:`Se2Fusion`).
+first guess is the Procrustes fit of those points.
 
 Exact entries (a pose at the start, a clone of a pose that has not moved since) make a
 map's covariance singular; then (only then) the whitening adds ``JITTER`` (m^2, rad^2)
@@ -303,9 +302,10 @@ def fuse_all_se2(
 
 
 class Se2Fusion:
-    """:func:`fuse_all_se2` behind :class:`fusion.IncrementalFusion`'s interface, warm
-    started from the last solution's relative poses (the optimum is the same: only the
-    number of iterations changes). ``frames`` and ``joined`` of the last call."""
+    """:func:`fuse_all_se2` behind :class:`fusion.IncrementalFusion`'s interface. Every
+    call starts from the Procrustes guesses (never from the last solution: the result is
+    then a function of the maps alone, to the bit, whichever turns asked for it, so the
+    DDS and in-process runs agree). ``frames`` and ``joined`` of the last call."""
 
     def __init__(self, anchor_kinds=ANCHOR_KINDS):
         self.anchor_kinds = anchor_kinds
@@ -313,15 +313,8 @@ class Se2Fusion:
         self.joined: dict = {}
         self.fuse_calls = 0
 
-    def __getstate__(self):
-        return {"anchor_kinds": self.anchor_kinds}
-
-    def __setstate__(self, state):
-        Se2Fusion.__init__(self, state["anchor_kinds"])
-
     def fused(self, own: GaussianMap, others: list) -> GaussianMap:
-        guesses = {b: T for b, (T, _) in self.frames.items()}
-        result = fuse_all_se2(own, others, guesses, self.anchor_kinds)
+        result = fuse_all_se2(own, others, None, self.anchor_kinds)
         self.fuse_calls += 1
         self.frames, self.joined = result.frames, result.joined
         return result.map
