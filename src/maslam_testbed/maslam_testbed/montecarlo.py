@@ -42,6 +42,21 @@ from .runner import run_in_process
 REQUIRED_INSIDE = 0.9  # a series is consistent when inside the 95 % bounds this often
 
 
+def _mean_origin_errors(finals: list) -> dict:
+    """``{robot b: {"m", "rad", "runs"}}``: mean final error of b's estimated origin over
+    the runs that learned it (``rad``: its frame's rotation, without a compass)."""
+    out = {}
+    for b in sorted({b for f in finals for b in f["origins"]}, key=int):
+        errs = [f["origins"][b] for f in finals if b in f["origins"]]
+        rad = [e[1] for e in errs if e[1] is not None]
+        out[b] = {
+            "m": float(np.mean([e[0] for e in errs])),
+            "rad": float(np.mean(rad)) if rad else None,
+            "runs": len(errs),
+        }
+    return out
+
+
 def _series_stats(series: dict) -> dict:
     valid = series["dof"] > 0
     below_hi = valid & (series["anees"] <= series["hi"])
@@ -177,6 +192,10 @@ def run_montecarlo(
                 {
                     "landmark_rmse": ev["landmark_rmse"],
                     "pose_xy": ev["pose_error"]["xy"],
+                    # m, and rad without a compass (the estimated frame's rotation)
+                    "origins": {
+                        str(o["of"]): [o["error"], o.get("heading_error")] for o in ev["origins"]
+                    },
                     "collisions": int(loop.sim.collisions.get(rid, 0)),
                     "rejected": int(core.stats.rejected),
                     "timeouts": int(core.stats.timeouts),
@@ -232,6 +251,7 @@ def run_montecarlo(
                 k: int(sum(e[k] for e in final_errors[rid]))
                 for k in ("rejected", "timeouts", "turn_failures")
             },
+            "mean_origin_error": _mean_origin_errors(final_errors[rid]),
         }
     if hidden:
         _finish_association(result, association)
