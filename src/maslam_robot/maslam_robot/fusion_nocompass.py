@@ -46,7 +46,7 @@ import math
 from typing import NamedTuple, Optional
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg import lstsq, solve_triangular
 
 from . import entries, se2
 from .fusion import ANCHOR_KINDS, GaussianMap
@@ -171,55 +171,59 @@ class _Stacked:
                 c for i in rows for c in entries.entry_columns(i)
             ]
             ids = [int(M.ids[i]) for i in rows]
-            self.blocks.append((b, ids, M.x[cols], _whitening(M.P, cols)))
+            self.blocks.append((b, self._columns(ids), M.x[cols], _whitening(M.P, cols)))
         self.nr = sum(len(blk[2]) for blk in self.blocks)
 
-    def where(self, e: int, z: np.ndarray):
-        """An entry's point in A and the columns of z it is (None: the constant 0)."""
+    def where(self, e: int):
+        """``(kind of place, first column of z)`` of an entry's point in A: its own
+        point, its robot's frame's ``t`` (an origin), or our origin (None: the constant 0)."""
         c = self.point_col[e]
         if c is not None:
-            return z[c : c + 2], c
+            return "point", c
         if -e == self.a:
-            return np.zeros(2), None
-        c = self.frame_col[-e]
-        return z[c : c + 2], c
+            return "ours", None
+        return "origin", self.frame_col[-e]
 
-    def _model(self, b: int, ids: list, z: np.ndarray):
-        """``h_b(z)`` and its Jacobian (module docstring)."""
-        n = len(ids) * 2 + (3 if b == self.a else 0)
-        h = np.empty(n)
-        D = np.zeros((n, self.nz))
-        if b == self.a:
-            h[:3] = z[:3]
+    def _columns(self, ids: list) -> np.ndarray:
+        """The first column of z of each entry's point (-1: our origin, the constant 0)."""
+        return np.array(
+            [-1 if c is None else c for c in (self.where(e)[1] for e in ids)], dtype=np.intp
+        )
+
+    def _model(self, b: int, cols: np.ndarray, z: np.ndarray):
+        """``h_b(z)`` and its Jacobian (module docstring); ``cols``: :meth:`_columns`."""
+        k = len(cols)
+        known = cols >= 0
+        kc = cols[known]
+        p = np.zeros((k, 2))
+        p[known, 0], p[known, 1] = z[kc], z[kc + 1]
+        rows = 2 * np.flatnonzero(known)
+        if b == self.a:  # our state's layout: pose, then the points
+            h = np.concatenate([z[:3], p.ravel()])
+            D = np.zeros((entries.POSE_DIM + 2 * k, self.nz))
             D[:3, :3] = np.eye(3)
-            for j, e in enumerate(ids):  # our state's layout: pose, then the points
-                p, c = self.where(e, z)
-                s = entries.entry_slice(j)
-                h[s] = p
-                if c is not None:
-                    D[s, c : c + 2] = np.eye(2)
+            D[3 + rows, kc] = 1.0
+            D[4 + rows, kc + 1] = 1.0
             return h, D
         cT = self.frame_col[b]
         T = z[cT : cT + 3]
-        Rt = se2.rotation(T[2]).T
-        dRt = se2.rotation_derivative(T[2]).T
-        for j, e in enumerate(ids):
-            p, c = self.where(e, z)
-            d = p - T[:2]
-            rows = slice(2 * j, 2 * j + 2)
-            h[rows] = Rt @ d
-            D[rows, cT : cT + 2] = -Rt
-            D[rows, cT + 2] = dRt @ d
-            if c is not None:
-                D[rows, c : c + 2] += Rt
+        R, dR = se2.rotation(T[2]), se2.rotation_derivative(T[2])
+        d = p - T[:2]
+        h = (d @ R).ravel()  # row j: R^T d_j
+        D = np.zeros((2 * k, self.nz))
+        D[:, cT : cT + 2] = np.tile(-R.T, (k, 1))
+        D[:, cT + 2] = (d @ dR).ravel()  # dR^T d_j
+        for i in range(2):
+            for j in range(2):
+                D[rows + i, kc + j] += R.T[i, j]
         return h, D
 
     def residual_and_jacobian(self, z: np.ndarray):
         r = np.empty(self.nr)
         J = np.empty((self.nr, self.nz))
         row = 0
-        for b, ids, y, L in self.blocks:
-            h, D = self._model(b, ids, z)
+        for b, cols, y, L in self.blocks:
+            h, D = self._model(b, cols, z)
             res = h - y
             if b == self.a:
                 res[2] = wrap_angle(float(res[2]))
@@ -235,7 +239,9 @@ class _Stacked:
         it = 0
         for it in range(1, iterations + 1):
             r, J = self.residual_and_jacobian(z)
-            step = np.linalg.lstsq(J, -r, rcond=None)[0]
+            # least squares by complete orthogonal factorisation (gelsy): as stable as
+            # the SVD (gelsd, numpy's) and a few times faster here
+            step = lstsq(J, -r, lapack_driver="gelsy", check_finite=False)[0]
             z += step
             for c in [0] + list(self.frame_col.values()):
                 z[c + 2] = wrap_angle(float(z[c + 2]))
@@ -250,7 +256,7 @@ class _Stacked:
         sel = [0, 1, 2]
         zero_rows = []
         for j, (e, _, _, _) in enumerate(self.out):
-            _, c = self.where(e, z)
+            _, c = self.where(e)
             if c is None:
                 zero_rows.append(j)
                 c = 0  # a placeholder, zeroed below
