@@ -156,3 +156,37 @@ def test_no_compass_sharing_same_over_dds_and_in_process(ros_domain, tmp_path):
             assert oa["nees_dof"] == 3 and oa["how"] == ob["how"]
             n += 1
     assert n >= 4
+
+
+@pytest.mark.scenario
+def test_relay_without_a_compass_is_consistent_and_naive_is_not(tmp_path):
+    """CI-sized Monte Carlo of relay_no_compass.yaml (6 runs x 100 rounds; the README's
+    figures are larger): landmark, fused-map and NIS ANEES inside the two-sided 95 %
+    bounds on >= 90 % of the steps for every robot, the pose never over-confident on
+    >= 90 %; the frames learned by relay (dof 3) consistent, the directly sighted ones
+    within 2.5 of their dof (the compass mode's sighted pairs show the same excess, see
+    the README); the naive policy's map over-confident by orders of magnitude."""
+    from maslam_testbed.montecarlo import run_montecarlo
+
+    world = load_world(WORLDS / "relay_no_compass.yaml")
+    result = run_montecarlo(
+        world, 6, 100, 0, tmp_path / "exact", {"fusion": "exact"}, progress=False, plot=False
+    )
+    summary = result["summary"]
+    for rid in (1, 2, 3):
+        for part in ("landmarks", "map", "nis"):
+            s = summary[f"robot{rid}/{part}"]
+            assert s["verdict"] == "consistent", (rid, part, s)
+        assert summary[f"robot{rid}/pose"]["fraction_not_over"] >= 0.9
+    origins = sorted(k for k in summary if "/origin" in k)
+    assert len(origins) == 6  # every robot learned both other frames
+    for key in origins:
+        assert summary[key]["mean_anees"] < 2.5, (key, summary[key])
+    for key in ("robot1/origin3", "robot3/origin1"):  # by relay
+        assert summary[key]["verdict"] == "consistent", (key, summary[key])
+    assert result["checks"]["not_psd"] == result["checks"]["nonfinite"] == 0
+    naive = run_montecarlo(
+        world, 3, 100, 0, tmp_path / "naive", {"fusion": "naive"}, progress=False, plot=False
+    )
+    for rid in (1, 2, 3):
+        assert naive["summary"][f"robot{rid}/map"]["mean_anees"] > 100.0, naive["summary"]
