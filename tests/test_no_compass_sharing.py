@@ -19,6 +19,8 @@ from maslam_testbed.world import load_world
 
 WORLDS = Path(__file__).resolve().parents[1] / "config" / "worlds"
 
+pytestmark = pytest.mark.scenario  # runs of whole worlds (the pure parts: test_fusion_nocompass)
+
 
 @pytest.fixture(scope="module")
 def relay_run():
