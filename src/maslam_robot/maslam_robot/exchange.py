@@ -31,8 +31,15 @@ from typing import TYPE_CHECKING, Dict, List, Optional, Protocol, Set, Tuple
 import numpy as np
 
 from . import entries, validate
-from .coverage import PackedPieces, deserialise_pieces, serialise_pieces, translate
+from .coverage import (
+    PackedPieces,
+    deserialise_pieces,
+    serialise_pieces,
+    transform_se2,
+    translate,
+)
 from .fusion import GaussianMap, fuse
+from .fusion_nocompass import fuse_pair_se2
 
 if TYPE_CHECKING:  # the core owns the exchange; imported for types only
     from .core import RobotCore
@@ -139,10 +146,10 @@ class MapExchange:
         if robot.config.concurrent_exchange:
             asked = [(other, self._request(other, sightings)) for other in others]
             for (other, _), reply in zip(asked, request_all(peers, asked)):
-                self._take(other, reply)
+                self._take(other, reply, sightings)
             return
         for other in others:
-            self._take(other, peers.request(other, self._request(other, sightings)))
+            self._take(other, peers.request(other, self._request(other, sightings)), sightings)
 
     def _request(self, other: int, sightings: dict) -> MapRequest:
         robot, stats = self.robot, self.robot.stats
@@ -160,8 +167,13 @@ class MapExchange:
             coverage_since=robot.coverage.received_version(other),
         )
 
-    def _take(self, other: int, reply: Optional[MapReply]) -> None:
+    def _take(self, other: int, reply: Optional[MapReply], sightings: dict) -> None:
         robot, stats = self.robot, self.robot.stats
+        if sightings.get(other) and not robot.config.compass:  # cloned only if answered
+            if reply is not None and reply.answered:  # (core._sense)
+                robot.unanswered_sightings.discard(other)
+            else:
+                robot.unanswered_sightings.add(other)
         if reply is None:
             stats.timeouts += 1
             self.lost_peers.add(other)
@@ -224,9 +236,12 @@ class MapExchange:
                     self.held[M.robot_id] = HeldMap(M.copy(), M.robot_id if direct else sender)
                     changed = True
             elif robot.config.fusion == "naive":
-                result = fuse(robot.own_map(), M)
+                own = robot.own_map()
+                result = fuse(own, M) if robot.config.compass else fuse_pair_se2(own, M)
                 if result is not None:
                     F = result[0]
+                    if not robot.config.compass:  # its heading: the EKF holds points only
+                        getattr(robot.fusion, "frames")[int(M.robot_id)] = result[1]
                     robot.ekf.set_state(F.x, F.P, F.ids.tolist(), F.kinds.tolist(), F.shapes)
                     changed = True
         if changed:
@@ -256,10 +271,14 @@ class MapExchange:
             robot.reject(f"coverage from robot {sender}: {exc}")
             return
         origin_in_own = M.x[entries.entry_slice(i)]
+        frame = None
+        if not robot.config.compass:  # frames differ by a rotation too (issue 11)
+            frame = getattr(robot.fusion, "frames", {}).get(sender)
+            if frame is None:
+                return
         for source, g in pieces:
-            robot.coverage.merge_received(
-                source, translate(g, origin_in_own), reply.coverage_version, sender_id=sender
-            )
+            moved = translate(g, origin_in_own) if frame is None else transform_se2(g, frame[0])
+            robot.coverage.merge_received(source, moved, reply.coverage_version, sender_id=sender)
 
     # ------------------------------------------------------------ answering
     def answer(self, request: MapRequest) -> MapReply:

@@ -42,6 +42,21 @@ from .runner import run_in_process
 REQUIRED_INSIDE = 0.9  # a series is consistent when inside the 95 % bounds this often
 
 
+def _mean_origin_errors(finals: list) -> dict:
+    """``{robot b: {"m", "rad", "runs"}}``: mean final error of b's estimated origin over
+    the runs that learned it (``rad``: its frame's rotation, without a compass)."""
+    out = {}
+    for b in sorted({b for f in finals for b in f["origins"]}, key=int):
+        errs = [f["origins"][b] for f in finals if b in f["origins"]]
+        rad = [e[1] for e in errs if e[1] is not None]
+        out[b] = {
+            "m": float(np.mean([e[0] for e in errs])),
+            "rad": float(np.mean(rad)) if rad else None,
+            "runs": len(errs),
+        }
+    return out
+
+
 def _series_stats(series: dict) -> dict:
     valid = series["dof"] > 0
     below_hi = valid & (series["anees"] <= series["hi"])
@@ -121,7 +136,15 @@ def run_montecarlo(
                 except np.linalg.LinAlgError:
                     checks["not_psd"] += 1
                 M = core.fused_map()
-                ev = evaluate(M, world, rid, loop.sim.pose(rid), loop.sighting_truth, labels)
+                ev = evaluate(
+                    M,
+                    world,
+                    rid,
+                    loop.sim.pose(rid),
+                    loop.sighting_truth,
+                    labels,
+                    None if world.compass else core.fusion.frames,
+                )
                 nees = ev["nees"]
                 per_run.setdefault(f"robot{rid}/pose", []).append(
                     (nees["pose"], nees["pose_dof"], nees["pose_outside_support"])
@@ -157,12 +180,22 @@ def run_montecarlo(
             _add_association_counts(association, loop, cores)
         for rid, core in cores.items():
             ev = evaluate(
-                core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth, labels
+                core.fused_map(),
+                world,
+                rid,
+                loop.sim.pose(rid),
+                loop.sighting_truth,
+                labels,
+                None if world.compass else core.fusion.frames,
             )
             final_errors[rid].append(
                 {
                     "landmark_rmse": ev["landmark_rmse"],
                     "pose_xy": ev["pose_error"]["xy"],
+                    # m, and rad without a compass (the estimated frame's rotation)
+                    "origins": {
+                        str(o["of"]): [o["error"], o.get("heading_error")] for o in ev["origins"]
+                    },
                     "collisions": int(loop.sim.collisions.get(rid, 0)),
                     "rejected": int(core.stats.rejected),
                     "timeouts": int(core.stats.timeouts),
@@ -218,6 +251,7 @@ def run_montecarlo(
                 k: int(sum(e[k] for e in final_errors[rid]))
                 for k in ("rejected", "timeouts", "turn_failures")
             },
+            "mean_origin_error": _mean_origin_errors(final_errors[rid]),
         }
     if hidden:
         _finish_association(result, association)
