@@ -48,6 +48,7 @@ from .ekf import EkfSlam
 from .exchange import MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
+from .gather_robot import GatherAgent
 from .models import (
     DXDY_WORLD,
     MOVE,
@@ -98,6 +99,9 @@ class RobotConfig:
     sensor_model: str = DXDY_WORLD
     sensor_sigma_bearing: float = 0.0
     first_estimates: bool = False  # FEJ in the filter (nonlinear sensor models only)
+    # gathering (gather_robot.py): inert until a task is posted
+    gather_strategy: str = "go_straight"
+    team: tuple = ()  # robot ids of the team (0: not told)
 
     def __post_init__(self):
         if self.fusion not in FUSION_POLICIES:
@@ -207,6 +211,7 @@ class RobotCore:
             step=config.explore_step,
             safety_sigmas=config.safety_sigmas,
         )
+        self.gather = GatherAgent(self, config.gather_strategy, config.team)
 
     @property
     def held(self) -> dict:
@@ -730,6 +735,9 @@ class RobotCore:
 
     def _decide(self):
         self._command_index_before = self._command_index
+        command = self.gather.command()  # None unless a task is known
+        if command is not None:
+            return command
         cmds = self.config.commands
         if cmds is not None:
             if not cmds:
@@ -826,6 +834,7 @@ class RobotCore:
             # what it believes it has seen (own frame), for pictures
             "coverage_wkt": self.coverage.union().wkt if self.config.commands is None else "",
             **self._association_report(),
+            **({"gather": self.gather.report()} if self.gather.active else {}),
         }
 
     def _association_report(self) -> dict:

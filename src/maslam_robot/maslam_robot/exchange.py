@@ -45,6 +45,7 @@ class MapRequest:
     sighting_round: int = -1
     have: Dict[int, Tuple[int, int]] = field(default_factory=dict)  # robot -> (version, entries)
     coverage_since: int = -1  # responder's coverage version the requester holds
+    gather: str = ""  # the requester's gathering state (gather_robot.py); "" without a task
 
 
 @dataclass
@@ -54,6 +55,7 @@ class MapReply:
     maps: List[GaussianMap] = field(default_factory=list)  # responder's own first
     coverage: Optional[PackedPieces] = None  # wire format, responder's frame
     coverage_version: int = -1
+    gather: str = ""  # the responder's gathering state (gather_robot.py); "" without a task
 
     def payload_bytes(self) -> int:
         cov = 0
@@ -128,6 +130,7 @@ class MapExchange:
                 sighting_round=sight[0] if sight else -1,
                 have=self.have(),
                 coverage_since=robot.coverage.received_version(other),
+                gather=robot.gather.outgoing(),
             )
             if hard:
                 stats.hard += 1
@@ -148,6 +151,8 @@ class MapExchange:
             if reply.answered:
                 stats.answered += 1
                 self.receive(other, reply)
+            if reply.gather:  # after the maps: the origins that place a task are fresh
+                robot.gather.incoming(other, reply.gather)
 
     def receive(self, sender: int, reply: MapReply) -> None:
         """Take a reply in, checked first (:mod:`maslam_robot.validate`): a bad sender or
@@ -243,6 +248,14 @@ class MapExchange:
         rid = request.requester_id
         if robot.config.fusion == "none":
             return MapReply(False, "sharing disabled")
+        robot.gather.incoming(rid, request.gather)
+        reply = self._answer_maps(request)
+        reply.gather = robot.gather.outgoing()
+        return reply
+
+    def _answer_maps(self, request: MapRequest) -> MapReply:
+        robot = self.robot
+        rid = request.requester_id
         if request.sighting_round >= 0:
             sid = entries.sighting_id(robot.id, int(request.sighting_round), rid)
             if robot.ekf.index(sid) is None:

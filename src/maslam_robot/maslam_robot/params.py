@@ -177,6 +177,17 @@ ROBOT_PARAMETERS = {
         math.inf,
         rule=_START,
     ),
+    "gather_strategy": ParameterSpec(
+        "go_straight",
+        "gathering tasks (gather_robot.py): recruit_first, go_straight or managed; unused "
+        "until a task is posted",
+        rule=_START,
+    ),
+    "team": ParameterSpec(
+        [0],
+        "robot ids of the team, for checking posted tasks; [0]: not told (only this robot)",
+        rule=_IDENTITY,
+    ),
     # The run (maslam_robot.auth): only the adapter reads these, never RobotConfig. The key
     # is in a file, not a parameter: a declared parameter's value is published on
     # /parameter_events and served to any process of the domain.
@@ -271,4 +282,6 @@ def config_from_params(p: dict) -> RobotConfig:
         sensor_model=str(v["sensor_model"]),
         sensor_sigma_bearing=float(v["sensor_sigma_bearing"]),
         first_estimates=bool(v["first_estimates"]),
+        gather_strategy=str(v["gather_strategy"]),
+        team=tuple(int(r) for r in v["team"] if int(r) > 0),
     )

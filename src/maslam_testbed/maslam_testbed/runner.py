@@ -20,6 +20,7 @@ from maslam_robot.models import NONE, Detection
 from maslam_robot.params import config_from_params, commands_to_params
 
 from .association_metrics import association_metrics, record_truth
+from .gather_track import GatherTracker
 from .true_coverage import TrueCoverage
 from .metrics import evaluate
 from .sim import Simulator
@@ -66,6 +67,7 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         "command_amounts": amounts,
         "repeat": bool(spec.repeat),
         "arena": [float(v) for v in (xmin - sx, ymin - sy, xmax - sx, ymax - sy)],
+        "team": [int(s.id) for s in world.robots],
     }
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
         p["landmark_ids"] = world.landmark_ids
@@ -93,16 +95,23 @@ class TurnLoop:
     bumped: dict = field(default_factory=dict)  # robot -> its last move was stopped by contact
     # hidden ids / faults: robot -> {(round, dx, dy): true source} (association_metrics)
     detection_truth: dict = field(default_factory=dict)
+    gather: Optional[GatherTracker] = None  # gathering tasks: posting, truth, record
 
     def __post_init__(self):
         if self.sim is None:
             self.sim = Simulator(self.world, self.seed)
+        if self.gather is None:
+            self.gather = GatherTracker(self.world)
         if self.track_coverage and self.coverage is None:
             self.coverage = TrueCoverage(self.world, [s.id for s in self.world.robots])
 
     def done(self) -> bool:
         """True once exploring robots (any without scripted commands) have, all robots
-        together, seen ``coverage_stop`` of the free area. Scripted runs go to the end."""
+        together, seen ``coverage_stop`` of the free area. Scripted runs go to the end. A
+        world with gathering tasks stops once they are done instead
+        (:meth:`GatherTracker.finished`)."""
+        if self.gather is not None and self.gather.has_tasks:
+            return self.gather.finished()
         explorers = any(spec.commands is None for spec in self.world.robots)
         return (
             explorers
@@ -113,6 +122,8 @@ class TurnLoop:
 
     def play_round(self, round_: int, turn_fn: TurnFunction) -> None:
         assert self.sim is not None  # set by __post_init__
+        if self.gather is not None:
+            self.gather.start_round(round_)
         for spec in self.world.robots:
             rid = spec.id
             detections = self.sim.detections(rid)
@@ -139,6 +150,8 @@ class TurnLoop:
                 # the bump sensor: told in the robot's next turn (never how far it got)
                 self.bumped[rid] = self.sim.apply(rid, kind, amount).collided
         self.rounds_played = round_ + 1
+        if self.gather is not None:
+            self.gather.end_round(round_, self.sim)
         if self.coverage is not None:
             self.coverage.end_round(round_)
 
@@ -178,6 +191,9 @@ def run_in_process(
     cores = make_cores(world, overrides)
     peers = InProcessPeers(cores)
     loop = TurnLoop(world, seed, track_coverage=track_coverage, coverage_stop=coverage_stop)
+    assert loop.gather is not None
+    loop.gather.post_fn = lambda rid, *task: cores[rid].gather.post(*task)
+    loop.gather.known_fn = lambda tid: any(tid in c.gather.knew_enough for c in cores.values())
 
     def turn_fn(rid, round_, detections, neighbours, bumped):
         return cores[rid].take_turn(round_, detections, neighbours, peers, previous_bumped=bumped)
@@ -290,6 +306,11 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
         "robots": robots,
         "bandwidth": bandwidth(robots, int(loop.rounds_played or rounds)),
     }
+    gathering = loop.gather.summary(
+        {rid: res.get("stats") for rid, res in results.items() if res is not None}
+    ) if loop.gather is not None else None  # fmt: skip
+    if gathering is not None:
+        out["gather"] = gathering
     if loop.coverage is not None:
         out["world_coverage"] = loop.coverage.world_fraction()
         out["coverage_overlap"] = loop.coverage.overlap()

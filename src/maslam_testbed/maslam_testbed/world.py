@@ -81,7 +81,15 @@ from maslam_robot import geometry
 
 from .faults import LANDMARK_IDS, SensorFaults
 
-__all__ = ["WorldError", "Landmark", "RobotSpec", "World", "load_world", "world_from_dict"]
+__all__ = [
+    "WorldError",
+    "Landmark",
+    "RobotSpec",
+    "TaskSpec",
+    "World",
+    "load_world",
+    "world_from_dict",
+]
 
 COMMAND_KINDS = {"move": MOVE, "turn": TURN}
 MAX_CLUTTER = 100.0  # false detections per turn
@@ -170,6 +178,20 @@ class RobotSpec:
         return np.array([self.start[0], self.start[1], self.heading], dtype=float)
 
 
+@dataclass(frozen=True)
+class TaskSpec:
+    """A gathering task the testbed posts to robot ``robot`` at the start of round
+    ``round`` (issue 16): ``waypoint`` in the world frame (m; the testbed moves it into
+    the robot's own frame), ``robots_needed`` robots within ``radius`` m."""
+
+    id: int
+    robot: int
+    round: int
+    waypoint: tuple
+    robots_needed: int
+    radius: float
+
+
 @dataclass(frozen=True, eq=False)
 class World:
     """The whole true world. ``robots`` and ``landmarks`` are sorted by id."""
@@ -186,6 +208,7 @@ class World:
     landmark_ids: str = "known"  # or "hidden" (maslam_testbed.faults)
     size_sigma: float = 0.05  # m, std of a measured radius / half length (hidden ids)
     compass: bool = True  # False: each robot's frame is its start pose
+    tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
 
     def frame_of(self, robot_id: int) -> tuple:
         """Robot ``robot_id``'s own frame in the world: ``(start_xy, rotation angle)``;
@@ -345,7 +368,7 @@ class WorldFileReader:
             data,
             "(root)",
             required=("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots"),
-            optional=("landmark_ids", "size_sigma", "faults", "compass"),
+            optional=("landmark_ids", "size_sigma", "faults", "compass", "tasks"),
         )
         compass = self.boolean(top["compass"], "compass") if "compass" in top else True
         name = top["name"]
@@ -410,6 +433,7 @@ class WorldFileReader:
                     "(association gates offsets in world axes: dxdy_world only)",
                 )
             robots.append(robot)
+        tasks = self.tasks(top.get("tasks", []), bounds, robot_radius, landmarks, robots, compass)
 
         return World(
             name=name,
@@ -424,7 +448,46 @@ class WorldFileReader:
             landmark_ids=landmark_ids,
             size_sigma=size_sigma,
             compass=compass,
+            tasks=tasks,
         )
+
+    def tasks(self, value, bounds, robot_radius, landmarks, robots, compass) -> tuple:
+        """Gathering tasks: the way-point inside the arena and clear of every true
+        obstacle by the robot radius (no robot could stand there otherwise), a known
+        robot, at most the team, ids unique."""
+        out: list = []
+        ids = {r.id for r in robots}
+        for i, raw in enumerate(self.sequence(value, "tasks")):
+            field = f"tasks[{i}]"
+            keys = ("id", "robot", "round", "waypoint", "robots_needed", "radius")
+            t = self.mapping(raw, field, required=keys)
+            tid = self.identifier(t["id"], f"{field}.id")
+            if any(o.id == tid for o in out):
+                self.fail(f"{field}.id", f"duplicate task id {tid}")
+            robot = self.identifier(t["robot"], f"{field}.robot")
+            if robot not in ids:
+                self.fail(f"{field}.robot", f"unknown robot {robot}")
+            rnd = t["round"]
+            if isinstance(rnd, bool) or not isinstance(rnd, int) or rnd < 0:
+                self.fail(f"{field}.round", f"must be an integer >= 0, got {rnd!r}")
+            w = self.point(t["waypoint"], f"{field}.waypoint")
+            xmin, ymin, xmax, ymax = bounds
+            if not (xmin < w[0] < xmax and ymin < w[1] < ymax):
+                self.fail(f"{field}.waypoint", f"{list(w)} is outside bounds {list(bounds)}")
+            for landmark in landmarks:
+                if landmark.distance_to(np.array(w)) <= robot_radius:
+                    self.fail(
+                        f"{field}.waypoint",
+                        f"{list(w)} is inside landmark {landmark.id} grown by the robot radius",
+                    )
+            needed = self.identifier(t["robots_needed"], f"{field}.robots_needed")
+            if needed > len(ids):
+                self.fail(f"{field}.robots_needed", f"{needed} exceeds the team ({len(ids)})")
+            radius = self.number(t["radius"], f"{field}.radius", positive=True)
+            if not compass:
+                self.fail(field, "gathering tasks need compass: true")
+            out.append(TaskSpec(tid, robot, int(rnd), w, needed, radius))
+        return tuple(out)
 
     def id_options(self, top) -> tuple:
         """``(landmark_ids, size_sigma, faults)`` of the world (defaults: the paper's)."""
