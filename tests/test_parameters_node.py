@@ -61,6 +61,8 @@ NEW_VALUES = {
     "sensor_model": "range_bearing",
     "sensor_sigma_bearing": 0.02,
     "first_estimates": True,
+    "gather_strategy": "managed",
+    "team": [1, 2, 3],
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
 }
@@ -142,6 +144,7 @@ def _value(v):
         ParameterType.PARAMETER_STRING: lambda: v.string_value,
         ParameterType.PARAMETER_STRING_ARRAY: lambda: list(v.string_array_value),
         ParameterType.PARAMETER_DOUBLE_ARRAY: lambda: list(v.double_array_value),
+        ParameterType.PARAMETER_INTEGER_ARRAY: lambda: list(v.integer_array_value),
     }[v.type]()
 
 
