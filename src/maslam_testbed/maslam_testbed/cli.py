@@ -288,6 +288,19 @@ def cmd_bench(args):
         print(f"scale: {', '.join(SCALE_WORLDS)}, {rounds} rounds each", flush=True)
         result["scale"] = run_scale_bench(worlds, rounds=rounds, progress=done)
         text.append(format_scale_table(result["scale"]))
+    if args.section == "gather":  # not in "all": 120 whole runs (see README)
+        from .gather_bench import format_gather_table, plot_gather, run_gather_bench
+
+        seeds = range(3 if args.quick else 20)
+
+        def row_done(row):
+            print(f"  {row['case']} {row['strategy']}: done {row['done']}", flush=True)
+
+        result["gather"] = run_gather_bench(
+            lambda name: load(TOP / "config" / "worlds" / f"{name}.yaml"), seeds, progress=row_done
+        )
+        plot_gather(result["gather"], out / "gather.png")
+        text.append(format_gather_table(result["gather"]))
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     print("\n\n".join(text))
     print(f"wrote {out / 'bench.json'}")
@@ -460,11 +473,12 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="fewer sizes and seeds")
     b.add_argument(
         "--section",
-        choices=["filter", "association", "coverage", "scale", "all"],
+        choices=["filter", "association", "coverage", "scale", "gather", "all"],
         default="all",
         help="filter: EKF speed and memory; association: JCBB time per turn vs the "
         "update; coverage: collaborative exploration; "
-        "scale: turn time, bytes and memory for 5, 10 and 20 robots",
+        "scale: turn time, bytes and memory for 5, 10 and 20 robots; gather: the "
+        "gathering strategies over 20 seeds (not in all)",
     )
     b.add_argument(
         "--rounds", type=_positive_int, default=0, help="scale: rounds per world (default 40)"

@@ -313,7 +313,12 @@ def main(argv=None) -> int:
     return 0
 
 
-def plot_cases(runs: List[dict], path: str, max_rounds: int) -> None:
+def plot_cases(
+    runs: List[dict],
+    path: str,
+    max_rounds: int,
+    title: str = "gather_sim (stand-in, not the full system)",
+) -> None:
     """Box plots (median, quartiles, 1.5 IQR whiskers) of ``done`` and ``known`` per case
     and strategy; unfinished runs drawn at ``max_rounds``."""
     import matplotlib
@@ -341,7 +346,8 @@ def plot_cases(runs: List[dict], path: str, max_rounds: int) -> None:
         ax.set_yscale("symlog", linthresh=10.0)  # 0 rounds (known at the post) stays visible
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colours.values()]
     axes[0].legend(handles, list(colours), loc="upper left")
-    fig.suptitle("gather_sim (stand-in, not the full system): 20 seeds per box")
+    n = len({r["seed"] for r in runs})
+    fig.suptitle(f"{title}: {n} seeds per box")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
