@@ -206,6 +206,8 @@ def cmd_run(args):
     world = load(args.world, args.oracle_ids)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
+    if args.gather_strategy:
+        overrides["gather_strategy"] = args.gather_strategy
     check_sharing(world, overrides)
     names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif", "report.html"]
     for n in names:  # a reused folder must not show an earlier run's files as this one's
@@ -223,7 +225,17 @@ def cmd_run(args):
     else:
         summary = run_dds_cmd(world, args, out, overrides)
     print(format_table(summary))
-    if summary["rounds"] < summary.get("rounds_requested", summary["rounds"]):
+    if summary.get("gather") and world.tasks:
+        for t in summary["gather"]:
+            print(
+                f"task {t['id']}: "
+                + (
+                    f"refused: {t['refused']}"
+                    if "refused" in t
+                    else f"posted round {t['posted']}, known {t['known']}, done {t['done']}"
+                )
+            )
+    elif summary["rounds"] < summary.get("rounds_requested", summary["rounds"]):
         print(
             f"stopped after {summary['rounds']} rounds: the robots have seen "
             f"{100 * summary['world_coverage']:.1f} % of the free area"
@@ -440,6 +452,11 @@ def build_parser():
     r.add_argument("--rounds", type=_positive_int, default=100)
     r.add_argument("--out", default="runs/latest")
     r.add_argument("--in-process", action="store_true", help="run without ROS, same numbers")
+    r.add_argument(
+        "--gather-strategy",
+        choices=["recruit_first", "go_straight", "managed"],
+        help="how robots gather for a posted task (world file tasks; default go_straight)",
+    )
     r.add_argument(
         "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
     )

@@ -93,6 +93,7 @@ def request_to_msg(req: MapRequest, srv_cls):
     msg.have_versions = to_int64_array([req.have[r][0] for r in rids])
     msg.have_entry_counts = to_int64_array([req.have[r][1] for r in rids])
     msg.coverage_since = int(req.coverage_since)
+    msg.gather = str(req.gather)
     return msg
 
 
@@ -111,6 +112,7 @@ def request_from_msg(msg) -> MapRequest:
         int(msg.sighting_round),
         have,
         int(msg.coverage_since),
+        str(msg.gather),
     )
 
 
@@ -126,6 +128,7 @@ def reply_to_msg(reply: MapReply, srv_cls, map_cls, stamp=None):
         msg.coverage.polygon_offsets = to_int64_array(c.polygon_offsets)
         msg.coverage.ring_offsets = to_int64_array(c.ring_offsets)
         msg.coverage.coords = to_float64_array(c.coords)
+    msg.gather = str(reply.gather)
     return msg
 
 
@@ -145,4 +148,5 @@ def reply_from_msg(msg) -> MapReply:
         [map_from_msg(m) for m in msg.maps],
         packed,
         int(c.version),
+        str(msg.gather),
     )

@@ -5,6 +5,9 @@ One process per robot, namespace ``/robot<id>``, all names relative:
 - service ``take_turn`` (maslam_msgs_py/srv/TakeTurn): the testbed's "your turn".
 - service ``get_map`` (maslam_msgs_py/srv/GetMap): other robots' hard/conditional requests.
 - service ``get_report`` (maslam_msgs_py/srv/GetReport): end-of-run report.
+- service ``post_task`` (maslam_msgs_py/srv/PostTask): a gathering task, way-point in
+  this robot's frame; accepted, or refused with the reason
+  (:meth:`maslam_robot.gather_robot.GatherAgent.post`).
 - clients ``/robot<j>/get_map`` for the robots in radio range.
 - topics out, each turn, transient local (:mod:`.qos`: a subscriber that joins between
   turns gets the latest at once): ``map_markers`` (visualization_msgs/MarkerArray, frame
@@ -52,7 +55,7 @@ from tf2_msgs.msg import TFMessage
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 from maslam_msgs_py.msg import MapState
-from maslam_msgs_py.srv import GetMap, GetReport, TakeTurn
+from maslam_msgs_py.srv import GetMap, GetReport, PostTask, TakeTurn
 
 from .. import entries, frames, grid
 from ..auth import KeyFileError, MessageGuard, read_key_file
@@ -170,6 +173,9 @@ class SlamRobotNode(Node):
         self.create_service(
             GetReport, "get_report", self.on_get_report, callback_group=self.serve_group
         )
+        self.create_service(
+            PostTask, "post_task", self.on_post_task, callback_group=self.serve_group
+        )
         # after declaring: rclpy calls it for every later change, never for the declared values
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.get_logger().info(f"robot {self.robot_id} ready, fusion={self.core.config.fusion}")
@@ -271,6 +277,27 @@ class SlamRobotNode(Node):
         finally:
             self.lock.release()
         return reply_to_msg(reply, GetMap, MapState, self.get_clock().now().to_msg())
+
+    def on_post_task(self, request, response):
+        def refuse(r, reason):
+            r.accepted, r.reason = False, reason
+
+        return self._guarded("PostTask", "testbed", request, response, self._post_task, refuse)
+
+    def _post_task(self, request, response):
+        with self.lock:  # between turns: the task is learned for the next one
+            reason = self.core.gather.post(
+                request.task_id,
+                request.waypoint_x,
+                request.waypoint_y,
+                request.robots_needed,
+                request.radius,
+            )
+        response.accepted = not reason
+        response.reason = reason
+        if reason:
+            self.get_logger().warning(f"task {request.task_id} refused: {reason}")
+        return response
 
     def on_get_report(self, request, response):
         def refuse(r, reason):  # before end_of_run settles the last command

@@ -2,8 +2,9 @@
 
 Names (the testbed node is ``/testbed``; robots live under ``/robot<id>``):
 
-- clients ``/robot<id>/take_turn`` (maslam_msgs_py/srv/TakeTurn) and
-  ``/robot<id>/get_report`` (maslam_msgs_py/srv/GetReport);
+- clients ``/robot<id>/take_turn`` (maslam_msgs_py/srv/TakeTurn),
+  ``/robot<id>/get_report`` (maslam_msgs_py/srv/GetReport) and, for a world file's
+  gathering tasks, ``/robot<id>/post_task`` (maslam_msgs_py/srv/PostTask);
 - topics out ``/robot<id>/detections`` (maslam_msgs_py/Detections),
   ``/robot<id>/neighbours`` (maslam_msgs_py/Neighbours): what it hands each robot in its
   turn, for ROS tools; after every round, transient local (a late subscriber gets the
@@ -44,7 +45,7 @@ from rclpy.node import Node
 
 from maslam_msgs_py.msg import Detection as DetectionMsg
 from maslam_msgs_py.msg import Detections, Neighbours
-from maslam_msgs_py.srv import GetReport, TakeTurn
+from maslam_msgs_py.srv import GetReport, PostTask, TakeTurn
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import SetParametersResult
 from tf2_msgs.msg import TFMessage
@@ -120,12 +121,15 @@ class TestbedNode(Node):
         self.turn_clients = {}
         self.applied = {}  # robot id -> its last answered command was carried out
         self.report_clients = {}
+        self.post_clients = {}
         self.pub_detections = {}
         self.pub_neighbours = {}
         for spec in self.world.robots:
             ns = f"/robot{spec.id}"
             self.turn_clients[spec.id] = self.create_client(TakeTurn, f"{ns}/take_turn")
             self.report_clients[spec.id] = self.create_client(GetReport, f"{ns}/get_report")
+            if self.world.tasks:
+                self.post_clients[spec.id] = self.create_client(PostTask, f"{ns}/post_task")
             self.pub_detections[spec.id] = self.create_publisher(
                 Detections, f"{ns}/detections", qos.ROBOT_TOPIC_QOS["detections"]
             )
@@ -154,6 +158,8 @@ class TestbedNode(Node):
         # (not ``self.executor``: rclpy's Node property of that name keeps a weak reference)
         self.calls = SingleThreadedExecutor(context=self.context)
         self.calls.add_node(self)
+        assert self.loop.gather is not None
+        self.loop.gather.post_fn = self.post_task
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
     def on_set_parameters(self, parameters) -> SetParametersResult:
@@ -178,7 +184,12 @@ class TestbedNode(Node):
         deadline = time.monotonic() + float(self.params["startup_timeout"])
         missing = list(self.turn_clients)
         while missing and time.monotonic() < deadline:
-            missing = [r for r in missing if not self.turn_clients[r].service_is_ready()]
+            missing = [
+                r
+                for r in missing
+                if not self.turn_clients[r].service_is_ready()
+                or (r in self.post_clients and not self.post_clients[r].service_is_ready())
+            ]
             self.calls.spin_once(timeout_sec=0.1)
         return missing
 
@@ -212,6 +223,19 @@ class TestbedNode(Node):
             self.get_logger().warning(f"robot {rid}: {refusal}")
             return None
         return response
+
+    def post_task(self, rid, task_id, x, y, robots_needed, radius, round_) -> str:
+        """Post a world file's task to robot ``rid`` (way-point in its frame): "" when
+        accepted, else its reason (or why it did not answer)."""
+        req = PostTask.Request()
+        req.task_id, req.robots_needed = int(task_id), int(robots_needed)
+        req.waypoint_x, req.waypoint_y, req.radius = float(x), float(y), float(radius)
+        self.guard.sign_request("PostTask", req)
+        resp = self._call(self.post_clients[rid], req, float(self.params["turn_timeout"]))
+        resp = self._checked_reply("PostTask", rid, req, resp)
+        if resp is None:
+            return f"robot {rid} did not answer post_task"
+        return "" if resp.accepted else str(resp.reason)
 
     def turn_fn(self, rid, round_, detections, neighbours, bumped):
         stamp = self.get_clock().now().to_msg()
