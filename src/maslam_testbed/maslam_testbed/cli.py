@@ -209,7 +209,15 @@ def cmd_run(args):
     if args.gather_strategy:
         overrides["gather_strategy"] = args.gather_strategy
     check_sharing(world, overrides)
-    names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif", "report.html"]
+    names = [
+        "summary.json",
+        "map.png",
+        "coverage.png",
+        "run.mcap",
+        "run.gif",
+        "report.html",
+        "gather.png",
+    ]
     for n in names:  # a reused folder must not show an earlier run's files as this one's
         (out / n).unlink(missing_ok=True)
     if args.in_process:

@@ -145,3 +145,65 @@ class GatherTracker:
                 }
             )
         return out
+
+
+def plot_gather_run(path, summary: dict, world, positions) -> None:
+    """``gather.png``: per task, left the spread over the rounds (robots that know it,
+    have committed, are truly within its radius; the post, known and done marked), right
+    the true paths (``positions``: per round, robots x 2, world frame), dotted before the
+    robot learned the task and solid after, with the way-point and its radius."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [t for t in summary.get("gather", []) if "spread" in t]
+    if not tasks:
+        return
+    pos = np.asarray(positions, dtype=float)
+    ids = [spec.id for spec in world.robots]
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(12, 4.5 * len(tasks)), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for (ax, mp), t in zip(axes, tasks):
+        s = t["spread"]
+        ax.step(s["rounds"], s["knowing"], where="post", label="know the task")
+        ax.step(s["rounds"], s["committed"], where="post", label="committed")
+        ax.step(s["rounds"], s["within_radius"], where="post", label="truly within radius")
+        ax.axhline(t["robots_needed"], color="k", lw=0.8, ls=":", label="robots needed")
+        for key, style in (("posted", "--"), ("known", "-."), ("done", "-")):
+            if t.get(key) is not None:
+                ax.axvline(t[key], color="0.4", ls=style, lw=0.8)
+                ax.annotate(key, (t[key], len(ids) + 0.1), fontsize=7, color="0.3")
+        ax.set_xlabel("round")
+        ax.set_ylabel("robots")
+        ax.set_ylim(0, len(ids) + 0.5)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="center right")
+        ax.set_title(f"task {t['id']} ({t['strategy']}): spread over the rounds", fontsize=9)
+        xmin, ymin, xmax, ymax = world.bounds
+        mp.plot([xmin, xmax, xmax, xmin, xmin], [ymin, ymin, ymax, ymax, ymin], "k-", lw=1.5)
+        for lm in world.landmarks:
+            if lm.shape == "circle":
+                mp.add_patch(plt.Circle(lm.point, lm.radius, color="0.6"))
+            else:
+                mp.plot([lm.start[0], lm.end[0]], [lm.start[1], lm.end[1]], "-", color="0.45")
+        w = t["waypoint_world"]
+        mp.add_patch(plt.Circle(w, t["radius"], fill=False, color="k", ls="--"))
+        mp.plot(*w, "k*", ms=10)
+        for n, rid in enumerate(ids):
+            if len(pos) == 0:
+                break
+            c = colors[n % len(colors)]
+            k = t["learned"].get(str(rid))
+            cut = len(pos) if k is None else min(int(k) + 1, len(pos))
+            mp.plot(pos[:cut, n, 0], pos[:cut, n, 1], ":", color=c, lw=1)
+            if k is not None:
+                mp.plot(pos[cut - 1 :, n, 0], pos[cut - 1 :, n, 1], "-", color=c, lw=1.5,
+                        label=f"robot {rid} (learned round {k})")  # fmt: skip
+            mp.plot(*pos[-1, n], "o", color=c, mfc="none")
+        mp.set_aspect("equal")
+        mp.legend(fontsize=7, loc="upper right")
+        mp.set_title("true paths: dotted before learning the task, solid after", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -232,6 +232,10 @@ def write_outputs(out_dir, summary: dict, world, loop, results: dict):
     plot_map(out / "map.png", world, loop, results)
     if summary.get("coverage_series"):
         plot_coverage(out / "coverage.png", summary)
+    if summary.get("gather") and loop.gather is not None:
+        from .gather_track import plot_gather_run
+
+        plot_gather_run(out / "gather.png", summary, world, loop.gather.positions)
     from .report import write_report
 
     write_report(out)  # written again by run_dds once run.gif is there

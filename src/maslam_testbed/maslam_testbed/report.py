@@ -48,6 +48,12 @@ RUN_IMAGES = (
         "Coverage",
         "Fraction of the free area the testbed saw each robot cover, and all together.",
     ),
+    (
+        "gather.png",
+        "Gathering",
+        "Per task: robots that know it, have committed and are truly within its radius "
+        "over the rounds; the true paths, dotted before each robot learned it.",
+    ),
     ("run.gif", "The run", "One frame per round, from run.mcap (DDS runs with a recording)."),
 )
 MC_IMAGES = (
