@@ -1,10 +1,10 @@
 """Cooperation on a common goal: the paper's way-point gathering task (2.3, issue 16).
 
-Pure Python/numpy, no ROS. First slice: the task, its validation, moving it between
-frames, the shared state that travels with a map exchange and its merge, managers'
-goodness and the roles they hand out, and the three strategies as decision functions.
-Nothing here is wired into the robot core or the exchange yet (see README, "Cooperation
-(first slice)"); :mod:`maslam_testbed.gather_sim` exercises it in a stand-in simulation.
+Pure Python/numpy, no ROS: the task, its validation, moving it between frames, the
+shared state that travels with a map exchange and its merge, managers' goodness and the
+roles they hand out, and the three strategies as decision functions. Each robot core
+uses it through :mod:`maslam_robot.gather_robot` (posting, the exchange, driving);
+:mod:`maslam_testbed.gather_sim` exercises it in a stand-in simulation.
 
 Task
 ----
