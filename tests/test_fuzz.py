@@ -173,10 +173,13 @@ def state(core) -> bytes:
     d = {
         k: (sorted(v) if isinstance(v, set) else v)
         for k, v in vars(core).items()
-        if k not in _CACHES and k != "exchange"
+        if k not in _CACHES and k not in ("exchange", "gather")
     }
     ex = core.exchange  # holds a reference back to the core: its own state only
     d["exchange"] = (ex.held, sorted(ex.lost_peers), ex._drop_rng.bit_generator.state)
+    g = core.gather  # likewise
+    d["gather"] = {k: v for k, v in vars(g).items() if k not in ("core", "_rng")}
+    d["gather"]["_rng"] = g._rng.bit_generator.state
     stats = {
         k: v
         for k, v in vars(core.stats).items()
