@@ -38,7 +38,9 @@ believes free (fused map, robots in view as obstacles, the arena walls; margins 
 included, as exploration) to the disc of ``GOAL_FRACTION * radius`` around the
 way-point, takes the plan's first command, and clips a MOVE to the longest that
 exploration's own test accepts (:func:`maslam_robot.safety.max_safe_distance`, with the
-overshoot margin); a MOVE that clipping makes shorter than a tenth of a step, a plan
+overshoot margin); a way-point within the margins itself (a robot parked on it, an
+obstacle its map places less well than the poster's) is replaced by the free cell of the
+goal disc nearest to it; a MOVE that clipping makes shorter than a tenth of a step, a plan
 that fails, or a start the planner cannot join, falls back to exploration's command
 (safe by construction). Inside the goal disc it stops (``NONE``) for good. A robot that
 does not GO explores; once exploration has nothing left (it would only turn on the
@@ -57,7 +59,7 @@ import numpy as np
 from . import entries, gather
 from .exploration import choose_command
 from .models import MOVE, NONE, TURN, wrap_angle
-from .planner import REACHED, PlanOptions, free_grid, plan_path
+from .planner import REACHED, REFUSED, PlanOptions, free_grid, plan_path
 from .safety import max_safe_distance, position_sigma
 
 if TYPE_CHECKING:
@@ -373,10 +375,22 @@ class GatherAgent:
             k_sigma=k,
             turn_tolerance=TURN_TOLERANCE,
         )
-        plan = plan_path(
-            pose, goal, goal_r, cfg.arena_in_own, obstacles, sigmas, cfg.robot_radius,
-            pose_sigma, options,
-        )  # fmt: skip
+        args = (cfg.arena_in_own, obstacles, sigmas, cfg.robot_radius, pose_sigma, options)
+        plan = plan_path(pose, goal, goal_r, *args)
+        if plan.status == REFUSED:
+            # The way-point itself may lie within the margins (of a robot parked there, or
+            # of an obstacle our map places less well than the poster's): the goal is the
+            # disc, so aim for its free cell nearest the way-point instead.
+            grid = free_grid(
+                cfg.arena_in_own, obstacles, sigmas, cfg.robot_radius, pose_sigma, options
+            )
+            X, Y = np.meshgrid(grid.xs, grid.ys)
+            d = np.where(grid.free, np.hypot(X - goal[0], Y - goal[1]), np.inf)
+            if not np.isfinite(d.min()) or d.min() > goal_r:
+                return None
+            r, c = np.unravel_index(int(np.argmin(d)), d.shape)
+            target = grid.centre((int(r), int(c)))
+            plan = plan_path(pose, target, PLAN_RESOLUTION, *args, grid=grid)
         if plan.status != REACHED or len(plan.waypoints) < 2:
             return None
         # Head for the first vertex of the path more than LOOK_AHEAD away (the start's
