@@ -131,3 +131,40 @@ def test_gathering_completes_without_collisions_over_20_seeds():
         assert task["posted"] == spec.round and task["strategy"] == strategy
         assert set(task["learned"]) == {"1", "2"} and task["known"] is not None
         assert task["messages"] > 0 and task["bytes"] > 0
+
+
+def test_a_way_point_someone_stands_on_is_still_driven_to():
+    """A robot parked on the way-point makes the planner refuse the point itself; the
+    driver then aims for the goal disc's free cell nearest to it, and gets there."""
+    from maslam_robot.gather_robot import PLAN_RESOLUTION
+    from maslam_robot.models import TURN
+    from maslam_robot.planner import REFUSED, PlanOptions, plan_path
+    from maslam_robot.safety import position_sigma
+
+    world = dataclasses.replace(load_world(GATHER / "test_gather.yaml"), tasks=())
+    _, cores = run_in_process(world, 0, 3)
+    agent = cores[1].gather
+    pose, P_pose, obstacles, covs = agent._margins()
+    goal = pose[:2] + np.array([3.0, 0.5])
+    parked = obstacles + [(goal.copy(), 0.2, np.zeros(2))]
+    covs = np.concatenate([covs, 0.0025 * np.eye(2)[None]])
+    cfg = cores[1].config
+    sig = np.array([float(position_sigma(c)) for c in covs])
+    opts = PlanOptions(resolution=PLAN_RESOLUTION, k_sigma=cfg.safety_sigmas)
+    alone = plan_path(
+        pose, goal, 1.5, cfg.arena_in_own, parked, sig, cfg.robot_radius,
+        float(position_sigma(P_pose[:2, :2])), opts,
+    )  # fmt: skip
+    assert alone.status == REFUSED
+    x = pose.copy()
+    for _ in range(20):  # drive the commands without noise until inside the disc
+        if math.hypot(*(x[:2] - goal)) <= 1.5:
+            break
+        cmd = agent._follow(x, P_pose, parked, covs, goal, 1.5)
+        assert cmd is not None
+        kind, amount = cmd
+        if kind == TURN:
+            x[2] += amount
+        else:
+            x[:2] += amount * np.array([math.cos(x[2]), math.sin(x[2])])
+    assert math.hypot(*(x[:2] - goal)) <= 1.5

@@ -40,7 +40,7 @@ way-point, takes the plan's first command, and clips a MOVE to the longest that
 exploration's own test accepts (:func:`maslam_robot.safety.max_safe_distance`, with the
 overshoot margin); a way-point within the margins itself (a robot parked on it, an
 obstacle its map places less well than the poster's) is replaced by the free cell of the
-goal disc nearest to it; a MOVE that clipping makes shorter than a tenth of a step, a plan
+goal disc nearest to the robot; a MOVE that clipping makes shorter than a tenth of a step, a plan
 that fails, or a start the planner cannot join, falls back to exploration's command
 (safe by construction). Inside the goal disc it stops (``NONE``) for good. A robot that
 does not GO explores; once exploration has nothing left (it would only turn on the
@@ -380,17 +380,20 @@ class GatherAgent:
         if plan.status == REFUSED:
             # The way-point itself may lie within the margins (of a robot parked there, or
             # of an obstacle our map places less well than the poster's): the goal is the
-            # disc, so aim for its free cell nearest the way-point instead.
+            # disc, so aim for its free cell nearest to us, and any free cell of the disc
+            # around that cell which stays inside the goal disc.
             grid = free_grid(
                 cfg.arena_in_own, obstacles, sigmas, cfg.robot_radius, pose_sigma, options
             )
             X, Y = np.meshgrid(grid.xs, grid.ys)
-            d = np.where(grid.free, np.hypot(X - goal[0], Y - goal[1]), np.inf)
-            if not np.isfinite(d.min()) or d.min() > goal_r:
+            inside = grid.free & (np.hypot(X - goal[0], Y - goal[1]) <= goal_r)
+            if not inside.any():
                 return None
+            d = np.where(inside, np.hypot(X - pose[0], Y - pose[1]), np.inf)
             r, c = np.unravel_index(int(np.argmin(d)), d.shape)
             target = grid.centre((int(r), int(c)))
-            plan = plan_path(pose, target, PLAN_RESOLUTION, *args, grid=grid)
+            slack = goal_r - float(np.hypot(*(target - goal)))
+            plan = plan_path(pose, target, max(slack, 1e-6), *args, grid=grid)
         if plan.status != REACHED or len(plan.waypoints) < 2:
             return None
         # Head for the first vertex of the path more than LOOK_AHEAD away (the start's
