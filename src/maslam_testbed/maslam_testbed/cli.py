@@ -196,7 +196,17 @@ def cmd_run(args):
     world = load(args.world, args.oracle_ids)
     out = pathlib.Path(args.out)
     overrides = fusion_overrides(args)
-    names = ["summary.json", "map.png", "coverage.png", "run.mcap", "run.gif", "report.html"]
+    if args.gather_strategy:
+        overrides["gather_strategy"] = args.gather_strategy
+    names = [
+        "summary.json",
+        "map.png",
+        "coverage.png",
+        "run.mcap",
+        "run.gif",
+        "report.html",
+        "gather.png",
+    ]
     for n in names:  # a reused folder must not show an earlier run's files as this one's
         (out / n).unlink(missing_ok=True)
     if args.in_process:
@@ -212,7 +222,17 @@ def cmd_run(args):
     else:
         summary = run_dds_cmd(world, args, out, overrides)
     print(format_table(summary))
-    if summary["rounds"] < summary.get("rounds_requested", summary["rounds"]):
+    if summary.get("gather") and world.tasks:
+        for t in summary["gather"]:
+            print(
+                f"task {t['id']}: "
+                + (
+                    f"refused: {t['refused']}"
+                    if "refused" in t
+                    else f"posted round {t['posted']}, known {t['known']}, done {t['done']}"
+                )
+            )
+    elif summary["rounds"] < summary.get("rounds_requested", summary["rounds"]):
         print(
             f"stopped after {summary['rounds']} rounds: the robots have seen "
             f"{100 * summary['world_coverage']:.1f} % of the free area"
@@ -276,6 +296,19 @@ def cmd_bench(args):
         print(f"scale: {', '.join(SCALE_WORLDS)}, {rounds} rounds each", flush=True)
         result["scale"] = run_scale_bench(worlds, rounds=rounds, progress=done)
         text.append(format_scale_table(result["scale"]))
+    if args.section == "gather":  # not in "all": 120 whole runs (see README)
+        from .gather_bench import format_gather_table, plot_gather, run_gather_bench
+
+        seeds = range(3 if args.quick else 20)
+
+        def row_done(row):
+            print(f"  {row['case']} {row['strategy']}: done {row['done']}", flush=True)
+
+        result["gather"] = run_gather_bench(
+            lambda name: load(TOP / "config" / "worlds" / f"{name}.yaml"), seeds, progress=row_done
+        )
+        plot_gather(result["gather"], out / "gather.png")
+        text.append(format_gather_table(result["gather"]))
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     print("\n\n".join(text))
     print(f"wrote {out / 'bench.json'}")
@@ -416,6 +449,11 @@ def build_parser():
     r.add_argument("--out", default="runs/latest")
     r.add_argument("--in-process", action="store_true", help="run without ROS, same numbers")
     r.add_argument(
+        "--gather-strategy",
+        choices=["recruit_first", "go_straight", "managed"],
+        help="how robots gather for a posted task (world file tasks; default go_straight)",
+    )
+    r.add_argument(
         "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
     )
     domain_flag(r)
@@ -451,11 +489,12 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="fewer sizes and seeds")
     b.add_argument(
         "--section",
-        choices=["filter", "association", "coverage", "scale", "all"],
+        choices=["filter", "association", "coverage", "scale", "gather", "all"],
         default="all",
         help="filter: EKF speed and memory; association: JCBB time per turn vs the "
         "update; coverage: collaborative exploration; "
-        "scale: turn time, bytes and memory for 5, 10 and 20 robots",
+        "scale: turn time, bytes and memory for 5, 10 and 20 robots; gather: the "
+        "gathering strategies over 20 seeds (not in all)",
     )
     b.add_argument(
         "--rounds", type=_positive_int, default=0, help="scale: rounds per world (default 40)"
