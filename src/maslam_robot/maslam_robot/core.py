@@ -48,6 +48,7 @@ from .ekf import EkfSlam
 from .exchange import MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
+from .map_matching import MAX_PASSES, MapMatcher, renamed_maps
 from .models import (
     DXDY_WORLD,
     MOVE,
@@ -197,8 +198,12 @@ class RobotCore:
         # hidden landmark ids: data association and tracks (None with the oracle's ids)
         self.associator: Optional[Associator] = None
         self.association_log: list = []  # [round, dx, dy, how, entry id] per detection
+        # hidden ids, exact fusion: other robots' landmarks matched to ours (map_matching)
+        self.map_matcher: Optional[MapMatcher] = None
         if config.landmark_ids == "hidden":
             self.associator = Associator(self.id, config.gate_probability, config.size_sigma)
+            if config.fusion == "exact":
+                self.map_matcher = MapMatcher(self.id, config.gate_probability, config.size_sigma)
         self.explore_options = ExploreOptions(
             config.sensor_range,
             config.robot_radius,
@@ -244,7 +249,8 @@ class RobotCore:
     def _rebuild_fused(self):
         own = self.own_map()
         if self.config.fusion == "exact":
-            self._fused = self.fusion.fused(own, [h.map for h in self.held.values()])
+            held = renamed_maps(self.map_matcher, [h.map for h in self.held.values()])
+            self._fused = self.fusion.fused(own, held)
         else:
             self._fused = own
 
@@ -262,7 +268,9 @@ class RobotCore:
                 for e, k in zip(own.ids.tolist(), own.kinds.tolist())
                 if k == entries.ORIGIN and e != entries.origin_id(self.id)
             }
-        _, anchors = fuse_all(own, [h.map for h in self.held.values()])
+        _, anchors = fuse_all(
+            own, renamed_maps(self.map_matcher, [h.map for h in self.held.values()])
+        )
         learned = {}
         for rid, anchor in anchors.items():
             direct = self.held[rid].via == rid
@@ -315,6 +323,7 @@ class RobotCore:
         if self.config.fusion != "none" and peers is not None:
             self.exchange.talk(peers, sightings)
         self.invalidate_fused()
+        self._match_between_robots()
         self._add_own_view()
         kind, amount = self._decide()
         self._predict(kind, amount)
@@ -383,6 +392,24 @@ class RobotCore:
         if self.associator is not None:
             self._book_tracks(anonymous, decisions)
         return sightings
+
+    def _match_between_robots(self) -> None:
+        """Hidden ids: match the held maps' landmarks to ours in the fused map, once a
+        turn at this point (so every run mode matches at the same moments), fusing
+        again after each pass that matched (:mod:`maslam_robot.map_matching`)."""
+        matcher, a = self.map_matcher, self.associator
+        if matcher is None or a is None or not self.held:
+            return
+        held = [h.map for h in self.held.values()]
+
+        def confirmed(e):
+            t = a.tracks.get(int(e))
+            return t is not None and t.confirmed
+
+        for _ in range(MAX_PASSES):
+            if not matcher.match(self.fused_map(), self.own_map(), held, confirmed, self.round):
+                return
+            self.invalidate_fused()
 
     def _associate(self, anonymous, ids, kinds, zs, Rs, shapes, R) -> list:
         """Hidden ids: pair this turn's id-less detections with the own landmarks
@@ -841,5 +868,6 @@ class RobotCore:
                 "tentative": a.tentative(),
                 "jcbb_nodes": a.nodes,
                 "jcbb_capped": a.capped,
+                **({"between": self.map_matcher.report()} if self.map_matcher is not None else {}),
             }
         }

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from maslam_robot import entries
 from maslam_robot.association import MATCHED, NEW, UNUSED
 
 
@@ -100,3 +101,56 @@ def association_metrics(truth: dict, report: dict) -> tuple[dict, dict]:
     n["jcbb_nodes"] = int(report.get("jcbb_nodes", 0))
     n["jcbb_capped"] = int(report.get("jcbb_capped", 0))
     return n, labels
+
+
+def between_robot_metrics(between: dict, labels: dict, fused_ids, fused_kinds) -> dict:
+    """Matches between robots (:mod:`maslam_robot.map_matching`), judged by ``labels``
+    (``{track id: true landmark id, 0 for clutter}`` of every robot's tracks).
+
+    - ``precision`` = correct matches / matches over the run: a match of the fused
+      map's entries named ``a`` and ``b`` is correct when both were started by the
+      same true landmark (not clutter);
+    - ``recall``, over the final fused map: every landmark entry holds its name's
+      source entry and those aliased to it (``between.alias``); of the pairs of source
+      entries of two different robots started by one true landmark, the fraction that
+      are in one fused entry (a landmark two robots mapped and the fusion kept twice is a
+      pair missed)."""
+    log = between.get("log", [])
+    correct = sum(
+        1
+        for _, a, b, _ in log
+        if labels.get(int(a), 0) > 0 and labels.get(int(a)) == labels.get(int(b))
+    )
+    members: dict[int, list] = {}
+    for e, k in zip(list(fused_ids), list(fused_kinds)):
+        if int(k) == entries.LANDMARK and entries.is_track_id(int(e)):
+            members[int(e)] = [int(e)]
+    for s, name in between.get("alias", []):
+        if int(name) in members:
+            members[int(name)].append(int(s))
+    by_label: dict[int, list] = {}
+    for name, group in members.items():
+        for s in group:
+            lab = labels.get(s, 0)
+            if lab > 0:
+                by_label.setdefault(lab, []).append((name, track_robot(s)))
+    possible = joined = 0
+    for group in by_label.values():
+        for u in range(len(group)):
+            for v in range(u + 1, len(group)):
+                if group[u][1] != group[v][1]:
+                    possible += 1
+                    joined += int(group[u][0] == group[v][0])
+    return {
+        "matches": len(log),
+        "matches_correct": correct,
+        "pairs_possible": possible,
+        "pairs_joined": joined,
+        "precision": correct / len(log) if log else None,
+        "recall": joined / possible if possible else None,
+    }
+
+
+def track_robot(entry_id: int) -> int:
+    """Which robot named a track id (:func:`maslam_robot.entries.track_id`)."""
+    return (int(entry_id) - entries.TRACK_OFFSET) // entries.TRACK_BLOCK

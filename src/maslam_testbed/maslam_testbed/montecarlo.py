@@ -33,7 +33,7 @@ import numpy as np
 from maslam_robot import entries
 from maslam_robot.consistency import anees_series
 
-from .association_metrics import association_metrics
+from .association_metrics import association_metrics, between_robot_metrics
 from .metrics import evaluate
 from .outputs import Progress
 from .runner import run_in_process
@@ -154,7 +154,7 @@ def run_montecarlo(
         )
         _label_new_tracks(labels, seen_log, loop, cores)
         if hidden:
-            _add_association_counts(association, loop, cores)
+            _add_association_counts(association, loop, cores, labels)
         for rid, core in cores.items():
             ev = evaluate(
                 core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth, labels
@@ -236,12 +236,16 @@ def run_montecarlo(
     return result
 
 
-def _add_association_counts(association: dict, loop, cores) -> None:
-    """Hidden ids: add one run's association counts of every robot to ``association``."""
+def _add_association_counts(association: dict, loop, cores, labels) -> None:
+    """Hidden ids: add one run's association counts of every robot to ``association``
+    (those between robots as ``between_<count>``)."""
     for rid, core in cores.items():
-        counts, _ = association_metrics(
-            loop.detection_truth.get(rid, {}), core.report()["association"]
-        )
+        report = core.report()["association"]
+        counts, _ = association_metrics(loop.detection_truth.get(rid, {}), report)
+        if "between" in report:
+            F = core.fused_map()
+            between = between_robot_metrics(report["between"], labels or {}, F.ids, F.kinds)
+            counts.update({f"between_{k}": v for k, v in between.items()})
         for key, v in counts.items():
             if isinstance(v, int):
                 association[rid][key] = association[rid].get(key, 0) + v
@@ -252,6 +256,10 @@ def _finish_association(result: dict, association: dict) -> None:
     for rid, a in association.items():
         a["precision"] = a["correct"] / a["pairings"] if a.get("pairings") else None
         a["recall"] = a["found"] / a["possible"] if a.get("possible") else None
+        if "between_matches" in a:
+            m, p = a["between_matches"], a["between_pairs_possible"]
+            a["between_precision"] = a["between_matches_correct"] / m if m else None
+            a["between_recall"] = a["between_pairs_joined"] / p if p else None
         result["final"][f"robot{rid}"]["association"] = a
 
 
@@ -299,6 +307,13 @@ def format_result(result: dict) -> str:
                 f"{a['clutter_confirmed']} of them confirmed; mean landmark RMSE "
                 f"{f['mean_landmark_rmse']:.4f} m"
             )
+            if "between_matches" in a:
+                lines.append(
+                    f"{key}: between robots precision {_pct(a['between_precision'])} "
+                    f"({a['between_matches']} matches), recall {_pct(a['between_recall'])} "
+                    f"({a['between_pairs_joined']} of {a['between_pairs_possible']} pairs "
+                    "of two robots' entries of one landmark joined in the final maps)"
+                )
     for key, s in result["summary"].items():
         if not s["steps"]:
             continue

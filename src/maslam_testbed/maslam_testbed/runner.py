@@ -19,7 +19,7 @@ from maslam_robot.core import RobotCore
 from maslam_robot.models import NONE, Detection
 from maslam_robot.params import config_from_params, commands_to_params
 
-from .association_metrics import association_metrics, record_truth
+from .association_metrics import association_metrics, between_robot_metrics, record_truth
 from .true_coverage import TrueCoverage
 from .metrics import evaluate
 from .sim import Simulator
@@ -229,6 +229,11 @@ def hidden_id_metrics(world, loop: TurnLoop, results: dict) -> tuple[dict, Optio
             continue
         metrics[rid], mine = association_metrics(loop.detection_truth.get(rid, {}), report)
         labels.update(mine)
+    for rid, res in results.items():  # between robots: every robot's labels needed
+        between = ((res.get("stats") or {}).get("association") or {}).get("between")
+        if between is not None and rid in metrics:
+            F = res["fused"]
+            metrics[rid]["between"] = between_robot_metrics(between, labels, F.ids, F.kinds)
     return metrics, labels
 
 
