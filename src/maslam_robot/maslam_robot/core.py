@@ -48,6 +48,7 @@ from .ekf import EkfSlam
 from .exchange import MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
+from .fusion_check import FusionCheck
 from .map_matching import MAX_PASSES, MapMatcher, renamed_maps
 from .models import (
     DXDY_WORLD,
@@ -181,7 +182,9 @@ class RobotCore:
         # cache of fused_map(); invalidate_fused() clears it
         self._fused: Optional[GaussianMap] = None
         # the held maps fused so far, kept between rebuilds: only what changed is redone
-        self.fusion = IncrementalFusion()
+        # every fusion checked before it is applied (fusion_check): what fails is left out
+        self.fusion_check = FusionCheck(on_refuse=self._log_refused)
+        self.fusion = IncrementalFusion(check=self.fusion_check)
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
         self.nis: list = []
@@ -499,6 +502,11 @@ class RobotCore:
             M.x[:2], self.config.sensor_range, obstacles, sigmas, bounds=self.config.arena_in_own
         )
         self.coverage.add_view(self.id, area)
+
+    def _log_refused(self, reason: str) -> None:
+        """A fusion the check refused (counted there, as ``fusion_refused``): logged only."""
+        if self.on_reject is not None:
+            self.on_reject(reason)
 
     def reject(self, reason: str) -> None:
         """Count and log an input refused (it changes nothing else)."""
@@ -838,6 +846,8 @@ class RobotCore:
             },
             "rejected": s.rejected,
             "rejected_reasons": list(s.rejected_reasons),
+            "fusion_refused": self.fusion_check.count(),
+            "fusion_refused_reasons": self.fusion_check.reasons(),
             "gated_out": s.gated_out,
             "bumps": s.bumps,
             "bumps_kept": s.bumps_kept,

@@ -198,7 +198,7 @@ def _block_diag(blocks: list) -> np.ndarray:
     return out
 
 
-def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
+def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
     """Fuse independent map ``M`` (``b``'s frame) into ``F`` (``a``'s frame).
 
     Returns ``(fused, anchor_id)`` or ``None`` when no anchor ties the frames yet.
@@ -220,6 +220,10 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
 
     Cost O(n_U^2 r) for ``r`` constraint rows, not the O(n_U (n_F + n_y)^2) of the dense
     products.
+
+    ``check(F, M, c0, d, factor)`` (:class:`maslam_robot.fusion_check.FusionCheck`), when
+    given, sees the residual ``d`` and the factor of ``P_dd^+`` before anything is applied,
+    and may raise to refuse the fusion.
     """
     f_index = F.index()
     anchor = choose_anchor(F, M, anchor_kinds, f_index)
@@ -294,6 +298,8 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
         w, V = np.linalg.eigh(0.5 * (P_dd + P_dd.T))
         keep = w > 1e-12 * max(float(w[-1]), 1e-300)
         factor = V[:, keep] / np.sqrt(w[keep])  # P_dd^+ = factor factor^T
+        if check is not None:
+            check(F, M, c0, d, factor)
         W = P_Ud @ factor
         U -= W @ (factor.T @ d)
         Z.append(W)
@@ -389,8 +395,10 @@ class IncrementalFusion:
     fusion per component. ``fuse_calls`` counts :func:`fuse` calls (benchmarks).
     """
 
-    def __init__(self, anchor_kinds=ANCHOR_KINDS):
+    def __init__(self, anchor_kinds=ANCHOR_KINDS, check=None):
         self.anchor_kinds = anchor_kinds
+        # fusion_check.FusionCheck or None: a step it refuses leaves that map out, whole
+        self.check = check
         # frame robot -> [(held map fused at this step, fusion after it)], step 0 the frame's
         self._chains: dict[int, list[tuple[GaussianMap, GaussianMap]]] = {}
         self._anchor_sets: dict[int, tuple[GaussianMap, set]] = {}  # id(map) -> (map, set)
@@ -400,14 +408,22 @@ class IncrementalFusion:
     # everything on first use, the same fuse calls on the same maps, so bit for bit the
     # same result (and a robot's state compares equal whatever its cache holds).
     def __getstate__(self):
-        return {"anchor_kinds": self.anchor_kinds}
+        return {"anchor_kinds": self.anchor_kinds, "check": self.check}
 
     def __setstate__(self, state):
-        IncrementalFusion.__init__(self, state["anchor_kinds"])
+        IncrementalFusion.__init__(self, state["anchor_kinds"], state.get("check"))
 
     def _fuse(self, F: GaussianMap, M: GaussianMap):
+        """:func:`fuse`, or None also when the check refused it (it changed nothing)."""
         self.fuse_calls += 1
-        return fuse(F, M, self.anchor_kinds)
+        if self.check is None:
+            return fuse(F, M, self.anchor_kinds)
+        try:
+            return fuse(F, M, self.anchor_kinds, self.check)
+        except ValueError as exc:
+            if type(exc).__name__ != "FusionRefused":
+                raise
+            return None
 
     def _anchors_of(self, M: GaussianMap) -> set:
         """:func:`_anchor_entries` of a held map, kept while the map is held."""
@@ -428,8 +444,9 @@ class IncrementalFusion:
             chains.append([base] + joined)
         return chains
 
-    def _refresh(self, chain: list) -> GaussianMap:
-        """The fusion of one chain, reusing the kept steps up to its first changed map."""
+    def _refresh(self, chain: list) -> tuple[GaussianMap, list]:
+        """The fusion of one chain, reusing the kept steps up to its first changed map,
+        and the maps in it (all of the chain's but those the check left out)."""
         old = self._chains.get(chain[0].robot_id, [])
         keep = 0
         while keep < min(len(old), len(chain)) and old[keep][0] is chain[keep]:
@@ -437,22 +454,28 @@ class IncrementalFusion:
         steps = old[:keep] or [(chain[0], chain[0])]
         for M in chain[len(steps) :]:
             result = self._fuse(steps[-1][1], M)
-            assert result is not None  # _join_order found an anchor for it
-            steps.append((M, result[0]))
+            # None: the check refused it (or refused the map whose anchors tied it in):
+            # the step keeps the fusion before it, so the map is left out whole.
+            assert result is not None or self.check is not None  # _join_order: an anchor
+            steps.append((M, steps[-1][1] if result is None else result[0]))
         self._chains[chain[0].robot_id] = steps
-        return steps[-1][1]
+        inside = [chain[0]] + [M for q, (M, G) in enumerate(steps[1:]) if G is not steps[q][1]]
+        return steps[-1][1], inside
 
     def fused(self, own: GaussianMap, others: list) -> GaussianMap:
         """The map :func:`fuse_all` ``(own, others)`` fuses, up to rounding (its anchors
         aside: they come from tie-breaks in partial fusions that are never built here)."""
         chains = self._components(others)
-        components = [self._refresh(chain) for chain in chains]
+        refreshed = [self._refresh(chain) for chain in chains]
+        components = [G for G, _ in refreshed]
+        inside = {id(G): maps for G, maps in refreshed}
         for rid in set(self._chains) - {chain[0].robot_id for chain in chains}:
             del self._chains[rid]  # a frame map that is no longer first of a chain
         held = {id(M) for M in others}
         self._anchor_sets = {k: v for k, v in self._anchor_sets.items() if k in held}
         F = own
         pending = components
+        used = []  # the held maps in F
         progress = True
         while pending and progress:  # components share no anchor: one pass joins them
             progress = False
@@ -463,11 +486,12 @@ class IncrementalFusion:
                     rest.append(G)
                 else:
                     F, progress = result[0], True
+                    used += inside[id(G)]
             pending = rest
         if F is own:
             return own.copy()
         known = _anchor_entries(own, self.anchor_kinds)
-        joined, _ = _join_order(known, others, self._anchors_of)
+        joined, _ = _join_order(known, used, self._anchors_of)
         # fuse_all appends each map's new entries in its order, shapes from that map.
         order = own.ids.tolist()
         assert own.shapes is not None  # __post_init__ made it an array

@@ -165,6 +165,7 @@ def run_montecarlo(
                     "pose_xy": ev["pose_error"]["xy"],
                     "collisions": int(loop.sim.collisions.get(rid, 0)),
                     "rejected": int(core.stats.rejected),
+                    "fusion_refused": int(core.fusion_check.count()),
                     "timeouts": int(core.stats.timeouts),
                     "turn_failures": int(loop.turn_failures.get(rid, 0)),
                 }
@@ -216,7 +217,7 @@ def run_montecarlo(
             # clean-run counters, summed over the runs (0 in a run without faults)
             **{
                 k: int(sum(e[k] for e in final_errors[rid]))
-                for k in ("rejected", "timeouts", "turn_failures")
+                for k in ("rejected", "fusion_refused", "timeouts", "turn_failures")
             },
         }
     if hidden:

@@ -277,6 +277,9 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
             )
             if rid in association:
                 entry["association"] = association[rid]
+            if stats.get("fusion_refused"):  # absent: every fusion passed its check
+                entry["fusion_refused"] = stats["fusion_refused"]
+                entry["fusion_refused_reasons"] = stats.get("fusion_refused_reasons", [])
             if loop.coverage is not None:
                 sources = stats.get("coverage_sources") or [rid]
                 entry["coverage"] = {

@@ -1,0 +1,199 @@
+r"""Every fusion checked before it is applied: the constraint residual and the anchors.
+
+Pure numpy/scipy. :func:`maslam_robot.fusion.fuse` conditions the stacked maps ``Z = [F;
+y]`` on the constraints ``d = J_D Z = 0`` (common entries coincide once ``b``'s points are
+moved by the translation an anchor ``c0`` gives). It computes ``d`` and its exact
+covariance ``P_dd`` (the maps are independent), and factors ``P_dd = V w V^T`` on its
+support. Before it applies anything it hands them to a :class:`FusionCheck`; a fusion the
+check fails raises :class:`FusionRefused` and changes nothing (the caller leaves that map
+out, whole).
+
+Two tests, both exact for independent Gaussian maps whose common entries truly coincide:
+
+1. **Residual** (chi-square): ``NIS = d^T P_dd^+ d ~ chi2(r)``, ``r = rank(P_dd)`` (the
+   support ``fuse`` keeps), computed from ``fuse``'s own factor ``P_dd^+ = f f^T``:
+   ``NIS = |f^T d|^2``. Refused when ``NIS > chi2.ppf(probability, r)``.
+2. **Anchors** (pairwise consistency, PCM: Mangelson et al. 2018): each common anchor
+   ``c`` (origin, sighting, unique landmark) alone gives the translation
+   ``t_c = F_c - y_c``, ``Cov(t_c, t_e) = P_F[c, e] + P_y[c, e]``. Two anchors are
+   consistent when ``(t_c - t_e)^T Cov(t_c - t_e)^+ (t_c - t_e) <= chi2.ppf(probability,
+   rank)``. PCM keeps the largest set of pairwise consistent anchors (a maximum clique
+   of the consistency graph); here a fusion is refused whole when that set is not all
+   of them, and the reason names the anchors outside it. Why refuse rather than fuse the
+   clique: the residual test (1) conditions on every common entry, anchors included, so
+   a fusion without the outliers would need another map (one without those entries),
+   and an outlier anchor says that one of the two robots is wrong about something it
+   claims exactly (a code, a sighting): which one, two maps cannot tell.
+
+Why two tests: (1) sees every common entry jointly but, with many honest constraints, a
+few gross ones are diluted over many degrees of freedom; (2) looks at each pair of
+anchors alone (2 dof), so one wrong anchor among many stands out, and it says which.
+
+False alarms: in the paper's default mode (oracle ids, honest robots) nothing may be
+refused, and every summary stays bit for bit what it was. A turn of a run fuses a few
+maps, a run a few thousand, so the tests use ``probability = 1 - 1e-9``
+(:data:`CHECK_PROBABILITY`): a false refusal in about one of 10^5 runs if the maps are
+exactly Gaussian. A fault that matters is gross by comparison: a fiducial code on two
+posts metres apart, a sensor biased by several sigma, a sighting of the wrong robot
+(each far beyond 6 sigma once it is seen more than once).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+from scipy.stats import chi2
+
+from . import entries
+
+CHECK_PROBABILITY = 1.0 - 1e-9
+PCM_PROBABILITY = 1.0 - 1e-9
+
+
+class FusionRefused(ValueError):
+    """A fusion its check failed: nothing was changed; ``reason`` says why."""
+
+
+@functools.lru_cache(maxsize=None)
+def chi2_quantile(probability: float, dof: int) -> float:
+    return float(chi2.ppf(probability, dof))
+
+
+def residual_nis(d: np.ndarray, factor: np.ndarray) -> tuple[float, int]:
+    """``(d^T P_dd^+ d, rank)`` from a factor ``P_dd^+ = factor factor^T``."""
+    q = factor.T @ d
+    return float(q @ q), int(factor.shape[1])
+
+
+def pairwise_consistency(t: np.ndarray, C: np.ndarray, probability: float) -> np.ndarray:
+    """Consistency graph of anchors: ``t`` (s, 2) their translations, ``C`` (2s, 2s) the
+    covariance of the stacked ``t``. Returns a boolean (s, s) matrix, True on the
+    diagonal."""
+    s = t.shape[0]
+    Cb = C.reshape(s, 2, s, 2).transpose(0, 2, 1, 3)  # Cb[i, j]: Cov(t_i, t_j)
+    diag = Cb[np.arange(s), np.arange(s)]
+    S = diag[:, None] + diag[None, :] - Cb - Cb.transpose(1, 0, 3, 2)  # Cov(t_i - t_j)
+    e = t[:, None, :] - t[None, :, :]
+    a, b, c = S[..., 0, 0], 0.5 * (S[..., 0, 1] + S[..., 1, 0]), S[..., 1, 1]
+    det = a * c - b * b
+    tr = a + c
+    regular = det > 1e-12 * tr * tr  # both eigenvalues well above rounding: 2 dof
+    safe = np.where(regular, det, 1.0)
+    d2 = (c * e[..., 0] ** 2 - 2.0 * b * e[..., 0] * e[..., 1] + a * e[..., 1] ** 2) / safe
+    ok = np.where(regular, d2 <= chi2_quantile(probability, 2), True)
+    for i, j in zip(*np.nonzero(~regular)):  # rank-deficient pairs (rare): on the support
+        if i < j:
+            d2_ij, r = _pinv_d2(e[i, j], S[i, j])
+            ok[i, j] = ok[j, i] = r == 0 or d2_ij <= chi2_quantile(probability, r)
+    np.fill_diagonal(ok, True)
+    return ok
+
+
+def _pinv_d2(e: np.ndarray, S: np.ndarray) -> tuple[float, int]:
+    """``e^T S^+ e`` and the rank of ``S`` (2x2, PSD), on its support; a direction of no
+    variance must then hold exactly (to rounding)."""
+    w, V = np.linalg.eigh(0.5 * (S + S.T))
+    keep = w > 1e-12 * max(float(w[-1]), 1e-300)
+    q = V[:, keep].T @ e
+    d2 = float(np.sum(q * q / w[keep]))
+    off = V[:, ~keep].T @ e
+    if off.size and float(np.max(np.abs(off))) > 1e-6:
+        return float("inf"), max(int(keep.sum()), 1)
+    return d2, int(keep.sum())
+
+
+def maximum_clique(ok: np.ndarray) -> list:
+    """A largest set of vertices pairwise joined in ``ok`` (Bron-Kerbosch with pivoting;
+    the lowest-numbered one among the largest, so deterministic)."""
+    n = ok.shape[0]
+    nbr = [set(np.flatnonzero(ok[i]).tolist()) - {i} for i in range(n)]
+    best: list = []
+
+    def expand(R, P, X):
+        nonlocal best
+        if not P and not X:
+            if len(R) > len(best) or (len(R) == len(best) and sorted(R) < sorted(best)):
+                best = sorted(R)
+            return
+        if len(R) + len(P) < len(best):
+            return
+        pivot = max(P | X, key=lambda u: len(nbr[u] & P))
+        for v in sorted(P - nbr[pivot]):
+            expand(R | {v}, P & nbr[v], X & nbr[v])
+            P = P - {v}
+            X = X | {v}
+
+    expand(set(), set(range(n)), set())
+    return best
+
+
+@dataclass
+class FusionCheck:
+    """The check :func:`fusion.fuse` calls before it applies a fusion (module docstring).
+
+    ``refused``: ``{(robot, version): reason}`` of the maps refused so far (a map is
+    refused once however often it is fused again); ``worst``: the smallest tail
+    probability seen by either test (how close an accepted fusion came)."""
+
+    probability: float = CHECK_PROBABILITY
+    pcm_probability: float = PCM_PROBABILITY
+    refused: dict = field(default_factory=dict)
+    worst: float = 1.0
+    on_refuse: Optional[object] = None  # callable(reason): the node logs it
+
+    def __call__(self, F, M, c0: int, d: np.ndarray, factor: np.ndarray) -> None:
+        """Raise :class:`FusionRefused` if fusing ``M`` into ``F`` (anchor ``c0``, residual
+        ``d`` with ``P_dd^+ = factor factor^T``) fails a test."""
+        reason = self.anchor_reason(F, M) or self.residual_reason(d, factor)
+        if reason is None:
+            return
+        key = (int(M.robot_id), int(M.version))
+        full = f"fusion of robot {M.robot_id}'s map (version {M.version}) refused: {reason}"
+        if key not in self.refused:
+            self.refused[key] = full
+            if callable(self.on_refuse):
+                self.on_refuse(full)
+        raise FusionRefused(full)
+
+    def residual_reason(self, d: np.ndarray, factor: np.ndarray) -> Optional[str]:
+        nis, dof = residual_nis(d, factor)
+        if dof == 0:
+            return None
+        self.worst = min(self.worst, float(chi2.sf(nis, dof)))
+        if nis > chi2_quantile(self.probability, dof):
+            return f"constraint residual NIS {nis:.4g} over chi2({self.probability:.10g}, {dof})"
+        return None
+
+    def anchor_reason(self, F, M) -> Optional[str]:
+        f_index, m_index = F.index(), M.index()
+        common = [
+            e
+            for e, k in zip(M.ids.tolist(), M.kinds.tolist())
+            if k in (entries.ORIGIN, entries.SIGHTING, entries.UNIQUE_LANDMARK)
+            and e in f_index
+            and int(F.kinds[f_index[e]]) == k
+        ]
+        if len(common) < 2:
+            return None
+        fc = np.concatenate([entries.entry_columns(f_index[e]) for e in common])
+        mc = np.concatenate([entries.entry_columns(m_index[e]) for e in common])
+        t = (F.x[fc] - M.x[mc]).reshape(-1, 2)
+        C = F.P[np.ix_(fc, fc)] + M.P[np.ix_(mc, mc)]
+        ok = pairwise_consistency(t, C, self.pcm_probability)
+        if ok.all():
+            return None
+        clique = set(maximum_clique(ok))
+        out = [common[i] for i in range(len(common)) if i not in clique]
+        return (
+            f"anchors pairwise inconsistent (PCM): {len(out)} of {len(common)} outside the "
+            f"largest consistent set, e.g. {out[:3]}"
+        )
+
+    def count(self) -> int:
+        return len(self.refused)
+
+    def reasons(self) -> list:
+        return [self.refused[k] for k in sorted(self.refused)][:100]

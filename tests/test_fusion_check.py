@@ -1,0 +1,165 @@
+"""Every fusion checked before it is applied (issue 12): the residual's chi-square test and
+the anchors' pairwise consistency (PCM).
+
+The residual is checked against a dense construction of d and P_dd from the definitions
+and, by sampling consistent maps, against chi-square quantiles; the consistency graph
+against a per-pair solve; the maximum clique against an exhaustive search; a refusal
+against the fusion without the refused map, bit for bit.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.stats import binom, chi2, kstest
+
+from test_fusion import make_map, sighting_scene
+
+from maslam_robot import entries
+from maslam_robot.fusion import IncrementalFusion, fuse
+from maslam_robot.fusion_check import (
+    FusionCheck,
+    FusionRefused,
+    maximum_clique,
+    pairwise_consistency,
+    residual_nis,
+)
+
+SID = entries.sighting_id(2, 3, 1)
+STARTS = {1: np.array([0.0, 0.0]), 2: np.array([12.0, 4.0])}
+
+
+def scene_maps(rng, pts, kinds, a_ids, b_ids):
+    Ma, _ = make_map(rng, 1, STARTS[1], [2, 2, 0], {e: pts[e] for e in a_ids}, kinds)
+    Mb, _ = make_map(rng, 2, STARTS[2], [9, 9, 0], {e: pts[e] for e in b_ids}, kinds)
+    return Ma, Mb
+
+
+def dense_residual(F, M, c0):
+    """d and P_dd from their definitions: d_c = (F_c - F_c0) - (y_c - y_c0) for every
+    common entry c != c0, J_D applied to blockdiag(P_F, P_M) as a dense matrix."""
+    fi, mi = F.index(), M.index()
+    common = [e for e in M.ids.tolist() if e in fi and e != c0]
+    nF, nM = F.n, M.n
+    J = np.zeros((2 * len(common), nF + nM))
+    for r, e in enumerate(common):
+        rows = slice(2 * r, 2 * r + 2)
+        for idx, sign, off in ((fi, 1, 0), (mi, -1, nF)):
+            J[rows, off + entries.entry_start(idx[e]) : off + entries.entry_start(idx[e]) + 2] += (
+                sign * np.eye(2)
+            )
+            s0 = off + entries.entry_start(idx[c0])
+            J[rows, s0 : s0 + 2] -= sign * np.eye(2)
+    Z = np.concatenate([F.x, M.x])
+    P = np.zeros((nF + nM, nF + nM))
+    P[:nF, :nF], P[nF:, nF:] = F.P, M.P
+    return J @ Z, J @ P @ J.T
+
+
+def test_residual_equals_its_definition_and_is_chi_square():
+    """Consistent maps: fuse's residual NIS equals d^T P_dd^-1 d built densely, and over
+    2,000 draws it follows chi2(4) (two common landmarks besides the anchor): KS test,
+    and a check at probability 0.9 refuses a binomially plausible tenth."""
+    rng = np.random.default_rng(11)
+    pts, kinds = sighting_scene(rng, 6, SID)
+    seen = []
+    check = FusionCheck(probability=0.9, pcm_probability=0.9)
+    refused = 0
+    for k in range(2000):
+        Ma, Mb = scene_maps(rng, pts, kinds, [1, 2, 3, 4, SID], [3, 4, 5, 6, SID])
+
+        def record(F, M, c0, d, factor):
+            seen.append(residual_nis(d, factor))
+            if k < 20:
+                d_ref, P_ref = dense_residual(F, M, c0)
+                np.testing.assert_allclose(d, d_ref, atol=1e-12)
+                nis_ref = float(d_ref @ np.linalg.solve(P_ref, d_ref))
+                assert seen[-1][0] == pytest.approx(nis_ref, rel=1e-9)
+
+        fuse(Ma, Mb, check=record)
+        try:
+            fuse(Ma, Mb, check=check)
+        except FusionRefused:
+            refused += 1
+    nis = np.array([v for v, _ in seen])
+    assert {r for _, r in seen} == {4}
+    assert kstest(nis, chi2(4).cdf).pvalue > 1e-3
+    lo, hi = binom.ppf([0.0005, 0.9995], 2000, 0.1)
+    assert lo <= refused <= hi
+    assert check.count() == 1  # every draw is robot 2's version 5: refused once, counted once
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_maximum_clique_equals_exhaustive_search(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 10))
+    ok = rng.random((n, n)) < rng.uniform(0.3, 0.9)
+    ok = ok & ok.T
+    np.fill_diagonal(ok, True)
+    got = maximum_clique(ok)
+    assert all(ok[i, j] for i in got for j in got)
+    best = max(
+        (
+            len(c)
+            for r in range(n + 1)
+            for c in itertools.combinations(range(n), r)
+            if all(ok[i, j] for i in c for j in c)
+        ),
+        default=0,
+    )
+    assert len(got) == best
+
+
+def test_pairwise_consistency_equals_a_per_pair_solve():
+    rng = np.random.default_rng(3)
+    s = 7
+    A = rng.normal(size=(2 * s, 2 * s))
+    C = A @ A.T * 0.01 + 1e-4 * np.eye(2 * s)
+    t = rng.normal(size=(s, 2)) * 0.15
+    t[5] += 3.0  # an outlier
+    ok = pairwise_consistency(t, C, 0.99)
+    q = chi2.ppf(0.99, 2)
+    for i, j in itertools.combinations(range(s), 2):
+        H = np.zeros((2, 2 * s))
+        H[:, 2 * i : 2 * i + 2], H[:, 2 * j : 2 * j + 2] = np.eye(2), -np.eye(2)
+        e = t[i] - t[j]
+        assert ok[i, j] == (e @ np.linalg.solve(H @ C @ H.T, e) <= q)
+    assert not ok[5].sum() == s  # the outlier is inconsistent with someone
+
+
+def two_fiducials_scene(rng, shift):
+    """Robots 1 and 2 share a sighting and a unique landmark (code 100); in robot 2's map
+    the post with code 100 is ``shift`` metres from the one robot 1 saw."""
+    pts, kinds = sighting_scene(rng, 6, SID)
+    pts[100] = np.array([6.0, 7.0])
+    kinds[100] = entries.UNIQUE_LANDMARK
+    Ma, Mb = scene_maps(rng, pts, kinds, [1, 2, 3, 100, SID], [3, 5, 6, 100, SID])
+    i = Mb.index()[100]
+    Mb.x[entries.entry_slice(i)] += shift
+    return Ma, Mb
+
+
+def test_a_refused_fusion_changes_nothing_and_is_counted_once():
+    rng = np.random.default_rng(8)
+    Ma, Mb = two_fiducials_scene(rng, np.array([8.0, -3.0]))
+    check = FusionCheck()
+    fusion = IncrementalFusion(check=check)
+    for _ in range(3):  # fused again and again: refused, counted once
+        F = fusion.fused(Ma, [Mb])
+        for name in ("x", "P", "ids", "kinds", "shapes"):
+            np.testing.assert_array_equal(getattr(F, name), getattr(Ma, name))
+    assert check.count() == 1
+    assert "PCM" in check.reasons()[0] and "robot 2" in check.reasons()[0]
+
+
+def test_honest_maps_fuse_as_without_the_check_bit_for_bit():
+    rng = np.random.default_rng(9)
+    Ma, Mb = two_fiducials_scene(rng, np.zeros(2))
+    check = FusionCheck()
+    F1 = IncrementalFusion(check=check).fused(Ma, [Mb])
+    F0 = IncrementalFusion().fused(Ma, [Mb])
+    for name in ("x", "P", "ids", "kinds", "shapes"):
+        np.testing.assert_array_equal(getattr(F1, name), getattr(F0, name))
+    assert check.count() == 0 and 0.0 < check.worst <= 1.0
