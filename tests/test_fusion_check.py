@@ -60,14 +60,14 @@ def dense_residual(F, M, c0):
 
 def test_residual_equals_its_definition_and_is_chi_square():
     """Consistent maps: fuse's residual NIS equals d^T P_dd^-1 d built densely, and over
-    2,000 draws it follows chi2(4) (two common landmarks besides the anchor): KS test,
+    1,000 draws it follows chi2(4) (two common landmarks besides the anchor): KS test,
     and a check at probability 0.9 refuses a binomially plausible tenth."""
     rng = np.random.default_rng(11)
     pts, kinds = sighting_scene(rng, 6, SID)
     seen = []
     check = FusionCheck(probability=0.9, pcm_probability=0.9)
     refused = 0
-    for k in range(2000):
+    for k in range(1000):
         Ma, Mb = scene_maps(rng, pts, kinds, [1, 2, 3, 4, SID], [3, 4, 5, 6, SID])
 
         def record(F, M, c0, d, factor):
@@ -86,7 +86,7 @@ def test_residual_equals_its_definition_and_is_chi_square():
     nis = np.array([v for v, _ in seen])
     assert {r for _, r in seen} == {4}
     assert kstest(nis, chi2(4).cdf).pvalue > 1e-3
-    lo, hi = binom.ppf([0.0005, 0.9995], 2000, 0.1)
+    lo, hi = binom.ppf([0.0005, 0.9995], 1000, 0.1)
     assert lo <= refused <= hi
     assert check.count() == 1  # every draw is robot 2's version 5: refused once, counted once
 

@@ -403,6 +403,7 @@ class IncrementalFusion:
         self._chains: dict[int, list[tuple[GaussianMap, GaussianMap]]] = {}
         self._anchor_sets: dict[int, tuple[GaussianMap, set]] = {}  # id(map) -> (map, set)
         self.fuse_calls = 0
+        self._refused_now = False  # the check refused a step of the current fused()
 
     # What it keeps is a cache, not state: a copy or a pickle starts empty and fuses
     # everything on first use, the same fuse calls on the same maps, so bit for bit the
@@ -423,6 +424,7 @@ class IncrementalFusion:
         except ValueError as exc:
             if type(exc).__name__ != "FusionRefused":
                 raise
+            self._refused_now = True
             return None
 
     def _anchors_of(self, M: GaussianMap) -> set:
@@ -465,6 +467,7 @@ class IncrementalFusion:
     def fused(self, own: GaussianMap, others: list) -> GaussianMap:
         """The map :func:`fuse_all` ``(own, others)`` fuses, up to rounding (its anchors
         aside: they come from tie-breaks in partial fusions that are never built here)."""
+        self._refused_now = False
         chains = self._components(others)
         refreshed = [self._refresh(chain) for chain in chains]
         components = [G for G, _ in refreshed]
@@ -488,6 +491,12 @@ class IncrementalFusion:
                     F, progress = result[0], True
                     used += inside[id(G)]
             pending = rest
+        if self._refused_now:
+            # A refusal among the held maps (or of a component against ours) may leave out
+            # honest maps with the faulty one (a chain's frame map, a component's other
+            # maps): fuse map by map instead, each checked against what is fused so far,
+            # from our own map on (the robot trusts its own sensors first).
+            return self._fused_map_by_map(own, others)
         if F is own:
             return own.copy()
         known = _anchor_entries(own, self.anchor_kinds)
@@ -504,6 +513,23 @@ class IncrementalFusion:
             assert M.shapes is not None
             shapes.append(M.shapes[new])
         return _reordered(F, order, np.concatenate(shapes))
+
+    def _fused_map_by_map(self, own: GaussianMap, others: list) -> GaussianMap:
+        """:func:`fuse_all` with every step checked: a refused map is left out whole."""
+        F = own.copy()
+        pending = sorted(others, key=lambda M: M.robot_id)
+        progress = True
+        while pending and progress:
+            progress = False
+            rest = []
+            for M in pending:
+                result = self._fuse(F, M)
+                if result is None:
+                    rest.append(M)
+                else:
+                    F, progress = result[0], True
+            pending = rest
+        return F
 
 
 def _reordered(F: GaussianMap, order: list, shapes: np.ndarray) -> GaussianMap:

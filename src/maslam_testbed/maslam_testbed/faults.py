@@ -18,6 +18,9 @@ with its true id and exact shape; a world may ask for less (world file keys
   Only with hidden ids (a false detection has no id to carry).
 - ``bias`` b: a constant offset added to every (dx, dy) of that robot (landmarks,
   clutter, robots): a miscalibrated sensor, which the robot does not know of.
+- ``misidentify``: ``[{round: k, seen: s, as: r}, ...]``: in round ``k`` the robot reads
+  robot ``s`` as robot ``r`` (a wrong id on a sighting; no randomness, applied by the
+  simulator before the other faults).
 
 The testbed keeps, for the metrics only, which true landmark each detection came from
 (``0``: clutter; ``None``: a robot). It never reaches a robot: a detection is the
@@ -57,6 +60,9 @@ class SensorFaults:
     detection_probability: float = 1.0
     clutter: float = 0.0  # expected false detections per turn
     bias: tuple = field(default=(0.0, 0.0))  # m, world axes
+    # ((round, seen, reported), ...): in that round the robot's detection of robot
+    # ``seen`` carries the id ``reported`` (a robot misidentified at a sighting)
+    misidentify: tuple = ()
 
     @property
     def active(self) -> bool:

@@ -104,6 +104,7 @@ class Simulator:
         # the metrics (maslam_testbed.faults); it never reaches a robot.
         self.detection_sources: dict = {}
         self._fault_rng = {}
+        self._turns: dict = {}  # detections() calls per robot: its round (misidentify)
         for spec in world.robots:
             self._poses[spec.id] = spec.start_pose
             self._paths[spec.id] = [spec.start_pose]
@@ -234,7 +235,7 @@ class Simulator:
                 out.append(
                     Detection(
                         DETECTED_LANDMARK,
-                        landmark.id,
+                        landmark.reported_id,
                         landmark.unique,
                         float(measured[index, 0]),
                         float(measured[index, 1]),
@@ -272,6 +273,16 @@ class Simulator:
                 sensor.range,
                 self._obstacles,
             )
+        turn = self._turns.get(robot_id, 0)
+        self._turns[robot_id] = turn + 1
+        for k, seen, reported in spec.faults.misidentify:  # faults.py: a wrong robot id
+            if k == turn:
+                out = [
+                    d._replace(id=reported)
+                    if int(d.kind) == DETECTED_ROBOT and int(d.id) == seen
+                    else d
+                    for d in out
+                ]
         return out
 
     def _visible(self, here, point_in_world, sensor_range: float, skip) -> bool:

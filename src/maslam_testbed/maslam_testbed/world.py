@@ -22,6 +22,8 @@ World file schema (every key is checked; unknown keys are errors)::
     landmarks:                            # may be empty
       - {id: 1, circle: {center: [5.0, 5.0], radius: 0.5}}
       - {id: 2, segment: {start: [10.0, 2.0], end: [10.0, 12.0]}, unique: true}
+      - {id: 3, circle: {center: [15, 5], radius: 0.5}, unique: true, code: 2}  # optional
+        # code: a fiducial that reads as another unique landmark's id (a twin; fault worlds)
     robots:                               # at least one
       - id: 1
         start: [2.0, 2.0]
@@ -36,6 +38,7 @@ World file schema (every key is checked; unknown keys are errors)::
       detection_probability: 0.9          # in (0, 1], default 1
       clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
       bias: [0.0, 0.0]                    # m, constant (dx, dy) offset, default none
+      misidentify: [{round: 64, seen: 2, as: 3}]  # in that round robot 2 reads as robot 3
 
 ``compass``: with ``true`` (the paper's) every robot's frame has the world's axes and
 ``noise.sensor.model`` may be ``dxdy_world`` (the default: (dx, dy) in world axes),
@@ -111,6 +114,14 @@ class Landmark:
     start: Optional[tuple] = None
     end: Optional[tuple] = None
     unique: bool = False
+    # a fiducial's code when it is not its id (issue 12's fault worlds: two posts with one
+    # code); the sensor reports the code. None: the code is the id.
+    code: Optional[int] = None
+
+    @property
+    def reported_id(self) -> int:
+        """The id the sensor reads off this landmark (its code, for a fiducial)."""
+        return self.id if self.code is None else self.code
 
     def __post_init__(self):
         if self.shape == "circle":
@@ -372,6 +383,14 @@ class WorldFileReader:
                 )
             seen[landmark.id] = i
             landmarks.append(landmark)
+        for i, landmark in enumerate(landmarks):
+            if landmark.code is not None:
+                twin = seen.get(landmark.code)
+                if twin is None or not landmarks[twin].unique or landmark.code == landmark.id:
+                    self.fail(
+                        f"landmarks[{i}].code",
+                        f"{landmark.code} must be the id of another unique landmark",
+                    )
 
         robots_raw = self.sequence(top["robots"], "robots")
         if not robots_raw:
@@ -410,6 +429,15 @@ class WorldFileReader:
                     "(association gates offsets in world axes: dxdy_world only)",
                 )
             robots.append(robot)
+        robot_ids = {r.id for r in robots}
+        for i, r in enumerate(robots):
+            for j, (_, seen_id, reported) in enumerate(r.faults.misidentify):
+                for key, v in (("seen", seen_id), ("as", reported)):
+                    if v not in robot_ids or v == r.id:
+                        self.fail(
+                            f"robots[{i}].faults.misidentify[{j}].{key}",
+                            f"must be another robot of this world, got {v}",
+                        )
 
         return World(
             name=name,
@@ -444,7 +472,9 @@ class WorldFileReader:
         return landmark_ids, size_sigma, faults
 
     def faults(self, value, field: str, default: SensorFaults, landmark_ids: str) -> SensorFaults:
-        raw = self.mapping(value, field, optional=("detection_probability", "clutter", "bias"))
+        raw = self.mapping(
+            value, field, optional=("detection_probability", "clutter", "bias", "misidentify")
+        )
         p = default.detection_probability
         if "detection_probability" in raw:
             p = self.number(raw["detection_probability"], f"{field}.detection_probability")
@@ -463,7 +493,24 @@ class WorldFileReader:
         bias = default.bias
         if "bias" in raw:
             bias = self.point(raw["bias"], f"{field}.bias")
-        return SensorFaults(detection_probability=p, clutter=clutter, bias=bias)
+        misidentify = default.misidentify
+        if "misidentify" in raw:
+            rules = []
+            for i, rule in enumerate(self.sequence(raw["misidentify"], f"{field}.misidentify")):
+                sub = f"{field}.misidentify[{i}]"
+                rule = self.mapping(rule, sub, required=("round", "seen", "as"))
+                k = rule["round"]
+                if not isinstance(k, int) or isinstance(k, bool) or k < 0:
+                    self.fail(f"{sub}.round", f"must be an integer >= 0, got {k!r}")
+                seen = self.identifier(rule["seen"], f"{sub}.seen")
+                reported = self.identifier(rule["as"], f"{sub}.as")
+                if seen == reported:
+                    self.fail(f"{sub}.as", f"must differ from seen ({seen})")
+                rules.append((int(k), seen, reported))
+            misidentify = tuple(rules)
+        return SensorFaults(
+            detection_probability=p, clutter=clutter, bias=bias, misidentify=misidentify
+        )
 
     def bounds(self, value) -> tuple:
         if not isinstance(value, list) or len(value) != 4:
@@ -535,10 +582,15 @@ class WorldFileReader:
 
     def landmark(self, value, field: str, bounds) -> Landmark:
         raw = self.mapping(
-            value, field, required=("id",), optional=("circle", "segment", "unique")
+            value, field, required=("id",), optional=("circle", "segment", "unique", "code")
         )
         landmark_id = self.identifier(raw["id"], f"{field}.id")
         unique = self.boolean(raw["unique"], f"{field}.unique") if "unique" in raw else False
+        code = None
+        if "code" in raw:
+            code = self.identifier(raw["code"], f"{field}.code")
+            if not unique:
+                self.fail(f"{field}.code", "only a unique landmark (a fiducial) has a code")
         shapes = [key for key in ("circle", "segment") if key in raw]
         if len(shapes) != 1:
             self.fail(field, f"must have exactly one of circle, segment; got {shapes or 'none'}")
@@ -560,7 +612,12 @@ class WorldFileReader:
                     f"bounds {list(bounds)}",
                 )
             return Landmark(
-                id=landmark_id, shape="circle", center=center, radius=radius, unique=unique
+                id=landmark_id,
+                shape="circle",
+                center=center,
+                radius=radius,
+                unique=unique,
+                code=code,
             )
         sub = f"{field}.segment"
         segment = self.mapping(raw["segment"], sub, required=("start", "end"))
@@ -571,7 +628,9 @@ class WorldFileReader:
         for key, p in (("start", start), ("end", end)):
             if not (xmin <= p[0] <= xmax and ymin <= p[1] <= ymax):
                 self.fail(f"{sub}.{key}", f"{list(p)} is not inside bounds {list(bounds)}")
-        return Landmark(id=landmark_id, shape="segment", start=start, end=end, unique=unique)
+        return Landmark(
+            id=landmark_id, shape="segment", start=start, end=end, unique=unique, code=code
+        )
 
     def robot(
         self,
