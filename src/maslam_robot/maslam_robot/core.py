@@ -327,6 +327,11 @@ class RobotCore:
             self.exchange.talk(peers, sightings)
         self.invalidate_fused()
         self._match_between_robots()
+        if self.config.fusion == "exact" and self.held:
+            # Fuse (and so check, fusion_check) the held maps at this point of every turn
+            # in both run modes: the node also fuses to publish, so without it a scripted
+            # robot in-process would check only the versions fused for its report.
+            self.fused_map()
         self._add_own_view()
         kind, amount = self._decide()
         self._predict(kind, amount)
