@@ -183,7 +183,7 @@ class RobotCore:
         self._fused: Optional[GaussianMap] = None
         # the held maps fused so far, kept between rebuilds: only what changed is redone
         # every fusion checked before it is applied (fusion_check): what fails is left out
-        self.fusion_check = FusionCheck(on_refuse=self._log_refused)
+        self.fusion_check = FusionCheck()
         self.fusion = IncrementalFusion(check=self.fusion_check)
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
@@ -253,7 +253,10 @@ class RobotCore:
         own = self.own_map()
         if self.config.fusion == "exact":
             held = renamed_maps(self.map_matcher, [h.map for h in self.held.values()])
+            refused_before = self.fusion_check.count()
             self._fused = self.fusion.fused(own, held)
+            for reason in self.fusion_check.new_reasons(refused_before):
+                self._log_refused(reason)
         else:
             self._fused = own
 

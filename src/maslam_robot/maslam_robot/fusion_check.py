@@ -142,7 +142,6 @@ class FusionCheck:
     pcm_probability: float = PCM_PROBABILITY
     refused: dict = field(default_factory=dict)
     worst: float = 1.0
-    on_refuse: Optional[object] = None  # callable(reason): the node logs it
 
     def __call__(self, F, M, c0: int, d: np.ndarray, factor: np.ndarray) -> None:
         """Raise :class:`FusionRefused` if fusing ``M`` into ``F`` (anchor ``c0``, residual
@@ -152,10 +151,7 @@ class FusionCheck:
             return
         key = (int(M.robot_id), int(M.version))
         full = f"fusion of robot {M.robot_id}'s map (version {M.version}) refused: {reason}"
-        if key not in self.refused:
-            self.refused[key] = full
-            if callable(self.on_refuse):
-                self.on_refuse(full)
+        self.refused.setdefault(key, full)  # in order of first refusal (new_reasons)
         raise FusionRefused(full)
 
     def residual_reason(self, d: np.ndarray, factor: np.ndarray) -> Optional[str]:
@@ -194,6 +190,10 @@ class FusionCheck:
 
     def count(self) -> int:
         return len(self.refused)
+
+    def new_reasons(self, since: int) -> list:
+        """Reasons of the maps refused after the first ``since`` (to log them)."""
+        return list(self.refused.values())[since:]
 
     def reasons(self) -> list:
         return [self.refused[k] for k in sorted(self.refused)][:100]
