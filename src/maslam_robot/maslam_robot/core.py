@@ -48,8 +48,10 @@ from .ekf import EkfSlam
 from .exchange import MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
+from .fusion_check import FusionCheck
 from .fusion_nocompass import Se2Fusion, origin_report, origins_learned_se2
 from .gather_robot import GatherAgent
+from .map_matching import MAX_PASSES, MapMatcher, renamed_maps
 from .models import (
     DXDY_WORLD,
     MOVE,
@@ -184,8 +186,10 @@ class RobotCore:
         # cache of fused_map(); invalidate_fused() clears it
         self._fused: Optional[GaussianMap] = None
         # the held maps fused so far, kept between rebuilds: only what changed is redone
+        # every fusion checked before it is applied (fusion_check): what fails is left out;
         # without a compass frames differ by a rotation too: fusion_nocompass (issue 11)
-        self.fusion = IncrementalFusion() if config.compass else Se2Fusion()
+        self.fusion_check = FusionCheck()
+        self.fusion = IncrementalFusion(check=self.fusion_check) if config.compass else Se2Fusion()
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
         self.nis: list = []
@@ -202,8 +206,12 @@ class RobotCore:
         # hidden landmark ids: data association and tracks (None with the oracle's ids)
         self.associator: Optional[Associator] = None
         self.association_log: list = []  # [round, dx, dy, how, entry id] per detection
+        # hidden ids, exact fusion: other robots' landmarks matched to ours (map_matching)
+        self.map_matcher: Optional[MapMatcher] = None
         if config.landmark_ids == "hidden":
             self.associator = Associator(self.id, config.gate_probability, config.size_sigma)
+            if config.fusion == "exact":
+                self.map_matcher = MapMatcher(self.id, config.gate_probability, config.size_sigma)
         self.explore_options = ExploreOptions(
             config.sensor_range,
             config.robot_radius,
@@ -250,7 +258,11 @@ class RobotCore:
     def _rebuild_fused(self):
         own = self.own_map()
         if self.config.fusion == "exact":
-            self._fused = self.fusion.fused(own, [h.map for h in self.held.values()])
+            held = renamed_maps(self.map_matcher, [h.map for h in self.held.values()])
+            refused_before = self.fusion_check.count()
+            self._fused = self.fusion.fused(own, held)
+            for reason in self.fusion_check.new_reasons(refused_before):
+                self._log_refused(reason)
         else:
             self._fused = own
 
@@ -270,7 +282,9 @@ class RobotCore:
                 for e, k in zip(own.ids.tolist(), own.kinds.tolist())
                 if k == entries.ORIGIN and e != entries.origin_id(self.id)
             }
-        _, anchors = fuse_all(own, [h.map for h in self.held.values()])
+        _, anchors = fuse_all(
+            own, renamed_maps(self.map_matcher, [h.map for h in self.held.values()])
+        )
         learned = {}
         for rid, anchor in anchors.items():
             direct = self.held[rid].via == rid
@@ -328,6 +342,12 @@ class RobotCore:
         # No invalidation here: every change in the exchange (a held map replaced, a
         # clone for a requester, a naive fusion) invalidated the fused map already, so
         # one the last reply's coverage built is this turn's (the same inputs, bit for bit).
+        self._match_between_robots()
+        if self.config.fusion == "exact" and self.held:
+            # Fuse (and so check, fusion_check) the held maps at this point of every turn
+            # in both run modes: the node also fuses to publish, so without it a scripted
+            # robot in-process would check only the versions fused for its report.
+            self.fused_map()
         self._add_own_view()
         kind, amount = self._decide()
         self._predict(kind, amount)
@@ -399,6 +419,24 @@ class RobotCore:
         if self.associator is not None:
             self._book_tracks(anonymous, decisions)
         return sightings
+
+    def _match_between_robots(self) -> None:
+        """Hidden ids: match the held maps' landmarks to ours in the fused map, once a
+        turn at this point (so every run mode matches at the same moments), fusing
+        again after each pass that matched (:mod:`maslam_robot.map_matching`)."""
+        matcher, a = self.map_matcher, self.associator
+        if matcher is None or a is None or not self.held:
+            return
+        held = [h.map for h in self.held.values()]
+
+        def confirmed(e):
+            t = a.tracks.get(int(e))
+            return t is not None and t.confirmed
+
+        for _ in range(MAX_PASSES):
+            if not matcher.match(self.fused_map(), self.own_map(), held, confirmed, self.round):
+                return
+            self.invalidate_fused()
 
     def _associate(self, anonymous, ids, kinds, zs, Rs, shapes, R) -> list:
         """Hidden ids: pair this turn's id-less detections with the own landmarks
@@ -488,6 +526,11 @@ class RobotCore:
             M.x[:2], self.config.sensor_range, obstacles, sigmas, bounds=self.config.arena_in_own
         )
         self.coverage.add_view(self.id, area)
+
+    def _log_refused(self, reason: str) -> None:
+        """A fusion the check refused (counted there, as ``fusion_refused``): logged only."""
+        if self.on_reject is not None:
+            self.on_reject(reason)
 
     def reject(self, reason: str) -> None:
         """Count and log an input refused (it changes nothing else)."""
@@ -832,6 +875,8 @@ class RobotCore:
             },
             "rejected": s.rejected,
             "rejected_reasons": list(s.rejected_reasons),
+            "fusion_refused": self.fusion_check.count(),
+            "fusion_refused_reasons": self.fusion_check.reasons(),
             "gated_out": s.gated_out,
             "bumps": s.bumps,
             "bumps_kept": s.bumps_kept,
@@ -863,5 +908,6 @@ class RobotCore:
                 "tentative": a.tentative(),
                 "jcbb_nodes": a.nodes,
                 "jcbb_capped": a.capped,
+                **({"between": self.map_matcher.report()} if self.map_matcher is not None else {}),
             }
         }

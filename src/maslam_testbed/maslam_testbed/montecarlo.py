@@ -33,7 +33,7 @@ import numpy as np
 from maslam_robot import entries
 from maslam_robot.consistency import anees_series
 
-from .association_metrics import association_metrics
+from .association_metrics import association_metrics, between_robot_metrics
 from .metrics import evaluate
 from .outputs import Progress
 from .runner import run_in_process
@@ -177,7 +177,7 @@ def run_montecarlo(
         )
         _label_new_tracks(labels, seen_log, loop, cores)
         if hidden:
-            _add_association_counts(association, loop, cores)
+            _add_association_counts(association, loop, cores, labels)
         for rid, core in cores.items():
             ev = evaluate(
                 core.fused_map(),
@@ -198,6 +198,7 @@ def run_montecarlo(
                     },
                     "collisions": int(loop.sim.collisions.get(rid, 0)),
                     "rejected": int(core.stats.rejected),
+                    "fusion_refused": int(core.fusion_check.count()),
                     "timeouts": int(core.stats.timeouts),
                     "turn_failures": int(loop.turn_failures.get(rid, 0)),
                 }
@@ -249,7 +250,7 @@ def run_montecarlo(
             # clean-run counters, summed over the runs (0 in a run without faults)
             **{
                 k: int(sum(e[k] for e in final_errors[rid]))
-                for k in ("rejected", "timeouts", "turn_failures")
+                for k in ("rejected", "fusion_refused", "timeouts", "turn_failures")
             },
             "mean_origin_error": _mean_origin_errors(final_errors[rid]),
         }
@@ -270,12 +271,16 @@ def run_montecarlo(
     return result
 
 
-def _add_association_counts(association: dict, loop, cores) -> None:
-    """Hidden ids: add one run's association counts of every robot to ``association``."""
+def _add_association_counts(association: dict, loop, cores, labels) -> None:
+    """Hidden ids: add one run's association counts of every robot to ``association``
+    (those between robots as ``between_<count>``)."""
     for rid, core in cores.items():
-        counts, _ = association_metrics(
-            loop.detection_truth.get(rid, {}), core.report()["association"]
-        )
+        report = core.report()["association"]
+        counts, _ = association_metrics(loop.detection_truth.get(rid, {}), report)
+        if "between" in report:
+            F = core.fused_map()
+            between = between_robot_metrics(report["between"], labels or {}, F.ids, F.kinds)
+            counts.update({f"between_{k}": v for k, v in between.items()})
         for key, v in counts.items():
             if isinstance(v, int):
                 association[rid][key] = association[rid].get(key, 0) + v
@@ -286,6 +291,10 @@ def _finish_association(result: dict, association: dict) -> None:
     for rid, a in association.items():
         a["precision"] = a["correct"] / a["pairings"] if a.get("pairings") else None
         a["recall"] = a["found"] / a["possible"] if a.get("possible") else None
+        if "between_matches" in a:
+            m, p = a["between_matches"], a["between_pairs_possible"]
+            a["between_precision"] = a["between_matches_correct"] / m if m else None
+            a["between_recall"] = a["between_pairs_joined"] / p if p else None
         result["final"][f"robot{rid}"]["association"] = a
 
 
@@ -333,6 +342,13 @@ def format_result(result: dict) -> str:
                 f"{a['clutter_confirmed']} of them confirmed; mean landmark RMSE "
                 f"{f['mean_landmark_rmse']:.4f} m"
             )
+            if "between_matches" in a:
+                lines.append(
+                    f"{key}: between robots precision {_pct(a['between_precision'])} "
+                    f"({a['between_matches']} matches), recall {_pct(a['between_recall'])} "
+                    f"({a['between_pairs_joined']} of {a['between_pairs_possible']} pairs "
+                    "of two robots' entries of one landmark joined in the final maps)"
+                )
     for key, s in result["summary"].items():
         if not s["steps"]:
             continue
