@@ -160,7 +160,7 @@ def test_a_bump_into_a_robot_in_view_travels_to_its_measured_offset(fusion):
     core = robot_facing_the_wall(P_PRIOR, arena=False, fusion=fusion)
     z = np.array([1.5, 0.0])
     other = Detection(entries.DETECTED_ROBOT, 2, False, z[0], z[1], R_ROBOT, 0.0, 0.0)
-    core.take_turn(0, [other], [])
+    core.take_turn(0, [other], [2])  # seen at 1.5 m: in radio range (no peers to ask)
     core.end_of_run(previous_bumped=True)
     assert core.stats.bumps_robot == 1 and core.stats.contacts_unexplained == 0
     sighting = core.ekf.index(entries.sighting_id(2, 0, 1))
