@@ -235,13 +235,15 @@ class MessageGuard:
 
     Thread-safe: a robot signs its own requests in its turn while it answers others'."""
 
-    def __init__(self, run_id: str = "", key: Optional[bytes] = None):
+    def __init__(self, run_id: str = "", key: Optional[bytes] = None, first_seq: int = 1):
         if key is not None and len(key) != KEY_BYTES:
             raise ValueError(f"a run key has {KEY_BYTES} bytes, got {len(key)}")
         self.run_id = str(run_id)
         self.key = key
         self.refused = {reason: 0 for reason in REASONS}
-        self._seq = 0
+        # one process's requests count up from first_seq (a short-lived sender that may
+        # run again, as ./maslam post-task, starts from the clock to stay above its last)
+        self._seq = int(first_seq) - 1
         self._last_seq: Dict[Tuple[str, str], int] = {}  # (service, sender) -> last accepted
         self._lock = threading.Lock()
 

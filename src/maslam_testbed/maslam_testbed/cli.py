@@ -18,6 +18,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import json
 import pathlib
+import signal
 import subprocess
 import sys
 import time
@@ -315,6 +316,28 @@ def cmd_bench(args):
     return 0
 
 
+def cmd_post_task(args):
+    """A gathering task to a robot of a running DDS run, signed with the run's key
+    (:mod:`maslam_testbed.ros.post`): 0 accepted, 1 refused (the reason), 2 otherwise."""
+    from .ros.post import post_task
+
+    code, message = post_task(
+        pathlib.Path(args.out),
+        args.domain,
+        args.robot,
+        args.task_id,
+        args.waypoint,
+        args.robots_needed,
+        args.radius,
+        args.timeout,
+    )
+    print(
+        message if code == 0 else f"maslam: {message}",
+        file=sys.stdout if code == 0 else sys.stderr,
+    )
+    return code
+
+
 def cmd_world(args):
     """A seeded world of constant density (:mod:`maslam_testbed.worldgen`), checked by the
     loader before it is printed or written."""
@@ -510,6 +533,26 @@ def build_parser():
     w.add_argument("--out", default="", help="world YAML file to write (default: stdout)")
     w.set_defaults(func=cmd_world)
 
+    pt = sub.add_parser(
+        "post-task", help="post a gathering task to a robot of a running DDS run (signed)"
+    )
+    pt.add_argument("--out", required=True, help="the run's --out folder (its params/)")
+    pt.add_argument("--domain", type=_domain, required=True, help="the run's ROS domain")
+    pt.add_argument("--robot", type=_positive_int, required=True, help="robot to post to")
+    pt.add_argument("--task-id", type=int, required=True, help="> 0, unique in the run")
+    pt.add_argument(
+        "--waypoint",
+        type=float,
+        nargs=2,
+        required=True,
+        metavar=("X", "Y"),
+        help="m, in that robot's own frame",
+    )
+    pt.add_argument("--robots-needed", type=int, required=True)
+    pt.add_argument("--radius", type=float, required=True, help="m")
+    pt.add_argument("--timeout", type=_nonneg_float, default=30.0, help="s to wait (30)")
+    pt.set_defaults(func=cmd_post_task)
+
     d = sub.add_parser("demo", help="the showcase: the multi-robot world over DDS")
     d.add_argument("--rounds", type=_positive_int, default=150)
     d.add_argument("--seed", type=_nonneg_int, default=0)
@@ -524,6 +567,10 @@ def build_parser():
     return p
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None):
     from .world import WorldError
 
@@ -533,6 +580,8 @@ def main(argv=None):
         # everything after `test` is pytest's (argparse's REMAINDER stops at a leading option)
         return cmd_test(argparse.Namespace(pytest_args=argv[1:]))
     args = parser.parse_args(argv)
+    # SIGTERM ends a command as Ctrl-C does: the run's processes are stopped, not orphaned
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         return args.func(args)
     except (WorldError, LaunchError) as exc:

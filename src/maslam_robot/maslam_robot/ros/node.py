@@ -352,7 +352,10 @@ class SlamRobotNode(Node):
         def refuse(r, reason):
             r.accepted, r.reason = False, reason
 
-        return self._guarded("PostTask", "testbed", request, response, self._post_task, refuse)
+        # the testbed (world-file tasks) or a user (./maslam post-task): the replay rule
+        # counts each sender's requests apart
+        poster = "user" if request.poster == "user" else "testbed"
+        return self._guarded("PostTask", poster, request, response, self._post_task, refuse)
 
     def _post_task(self, request, response):
         with self.lock:  # between turns: the task is learned for the next one

@@ -377,6 +377,7 @@ def run_dds(
                 flush=True,
             )
     robots: dict = {}
+    testbed = None
     try:
         robots = start_robots(world, pdir, logs, robot_extra_args or (), env)
         if recorder is not None:
@@ -404,7 +405,9 @@ def run_dds(
         )
         code = testbed.wait()
     finally:
-        stop_processes(robots)
+        # interrupted (Ctrl-C, SIGTERM) while the testbed runs: it is stopped too, or it
+        # would outlive the run (found by hand: a killed run left it and both robots)
+        stop_processes({**robots, **({} if testbed is None else {"testbed": testbed})})
         if recorder is not None:
             recorder_code = recorder.stop()
     if code != 0:
