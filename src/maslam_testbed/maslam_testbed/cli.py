@@ -385,15 +385,16 @@ def _size(text):
 
 
 def cmd_demo(args):
-    # Three robots explore the courtyard together, one process each, over DDS.
-    args.world = str(TOP / "config" / "worlds" / "courtyard.yaml")
-    args.in_process = False
-    args.fusion, args.no_share = "exact", False
-    args.coverage_stop = 0.95
-    args.no_record = False
-    args.oracle_ids = False
-    print(f"MASLAM demo: {args.world}, {args.rounds} rounds, one process per robot over DDS")
-    return cmd_run(args)
+    # Three robots explore the courtyard together, one process each, over DDS. Every flag
+    # of `run` at its default, then the demo's own: a flag added to `run` can never be
+    # missing here (twice a new one broke the demo with an AttributeError).
+    world = str(TOP / "config" / "worlds" / "courtyard.yaml")
+    run_args = build_parser().parse_args(["run", "--world", world, "--coverage-stop", "0.95"])
+    for name, value in vars(args).items():
+        if name not in ("command", "func"):
+            setattr(run_args, name, value)
+    print(f"MASLAM demo: {world}, {args.rounds} rounds, one process per robot over DDS")
+    return cmd_run(run_args)
 
 
 def cmd_test(args):
