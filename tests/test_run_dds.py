@@ -14,6 +14,7 @@ import pytest
 from conftest import TOP, assert_clean_run, WORLDS
 
 from maslam_testbed.cli import run_in_process_cmd
+from maslam_testbed.multihost_bench import estimates  # every number of the evaluation, keyed
 from maslam_testbed.ros.launcher import executable, run_dds
 from maslam_testbed.world import load_world
 
@@ -25,24 +26,6 @@ ROUNDS = 40
 @pytest.fixture(scope="module")
 def tiny():
     return load_world(WORLDS / "tiny.yaml")
-
-
-def _flatten(summary):
-    """Every number of the estimates' evaluation, by a stable key."""
-    out = {}
-    for r in summary["robots"]:
-        rid = r["id"]
-        out[f"{rid}.pose_xy"] = r["pose_error"]["xy"]
-        out[f"{rid}.heading"] = r["pose_error"]["heading"]
-        out[f"{rid}.rmse"] = r["landmark_rmse"]
-        out[f"{rid}.nees_pose"] = r["nees"]["pose"]
-        out[f"{rid}.nees_lm"] = r["nees"]["landmarks"]
-        for o in r["origins"]:
-            out[f"{rid}.origin{o['of']}"] = o["error"]
-            out[f"{rid}.origin{o['of']}.nees"] = o["nees"]
-        out[f"{rid}.known"] = r["landmarks_known"]
-        out[f"{rid}.bytes"] = r["exchanges"]["bytes_received"]
-    return out
 
 
 def test_dds_run_matches_ground_truth_and_in_process(tiny, ros_domain, tmp_path):
@@ -65,7 +48,7 @@ def test_dds_run_matches_ground_truth_and_in_process(tiny, ros_domain, tmp_path)
         tiny, 3, ROUNDS, tmp_path / "local", {"fusion": "exact"}, progress=False
     )
     assert_clean_run(local)
-    a, b = _flatten(dds), _flatten(local)
+    a, b = estimates(dds), estimates(local)
     assert a.keys() == b.keys()
     for k in a:
         assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9), k
@@ -114,7 +97,7 @@ def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
     )
     assert_clean_run(dds)
     assert_clean_run(local)
-    a, b = _flatten(dds), _flatten(local)
+    a, b = estimates(dds), estimates(local)
     assert a.keys() == b.keys()
     for k in a:
         assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9), k
