@@ -1,7 +1,8 @@
 # Diagnostic world (issue 10), not a shipped scenario: shuttle_pair made (nearly) linear and
 # Gaussian. Sensor range 60 m (no range edge: every post seen from everywhere), turn
 # noise 0 (the heading stays exact, so motion is linear), posts moved out of the robots'
-# reach (no contact). A consistent filter and an exact fusion must give ANEES 1 here:
+# reach (no contact). A consistent filter and an exact fusion give ANEES 1 here (50 runs:
+# own maps 0.96-1.02, fused 0.99-1.06; README "Consistency, measured"):
 #   tools/own_vs_fused.py config/diagnostics/shuttle_pair_linear.yaml --runs 50
 #   ./maslam montecarlo --world config/diagnostics/shuttle_pair_linear.yaml --runs 50 --rounds 300
 bounds:
