@@ -42,6 +42,13 @@ from .runner import run_in_process
 REQUIRED_INSIDE = 0.9  # a series is consistent when inside the 95 % bounds this often
 
 
+def _evaluate_fused(core, M, world, rid: int, loop, labels) -> dict:
+    """:func:`metrics.evaluate` of robot ``rid``'s fused map ``M`` at this point of
+    ``loop``; without a compass with the poses of the frames it fused."""
+    frames = None if world.compass else core.fusion.frames
+    return evaluate(M, world, rid, loop.sim.pose(rid), loop.sighting_truth, labels, frames)
+
+
 def _mean_origin_errors(finals: list) -> dict:
     """``{robot b: {"m", "rad", "runs"}}``: mean final error of b's estimated origin over
     the runs that learned it (``rad``: its frame's rotation, without a compass)."""
@@ -136,15 +143,7 @@ def run_montecarlo(
                 except np.linalg.LinAlgError:
                     checks["not_psd"] += 1
                 M = core.fused_map()
-                ev = evaluate(
-                    M,
-                    world,
-                    rid,
-                    loop.sim.pose(rid),
-                    loop.sighting_truth,
-                    labels,
-                    None if world.compass else core.fusion.frames,
-                )
+                ev = _evaluate_fused(core, M, world, rid, loop, labels)
                 nees = ev["nees"]
                 per_run.setdefault(f"robot{rid}/pose", []).append(
                     (nees["pose"], nees["pose_dof"], nees["pose_outside_support"])
@@ -179,15 +178,7 @@ def run_montecarlo(
         if hidden:
             _add_association_counts(association, loop, cores, labels)
         for rid, core in cores.items():
-            ev = evaluate(
-                core.fused_map(),
-                world,
-                rid,
-                loop.sim.pose(rid),
-                loop.sighting_truth,
-                labels,
-                None if world.compass else core.fusion.frames,
-            )
+            ev = _evaluate_fused(core, core.fused_map(), world, rid, loop, labels)
             final_errors[rid].append(
                 {
                     "landmark_rmse": ev["landmark_rmse"],
