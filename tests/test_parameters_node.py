@@ -44,6 +44,8 @@ NEW_VALUES = {
     "command_kinds": ["move"],
     "command_amounts": [1.0],
     "repeat": True,
+    "route": [1.0, 2.0, 3.0, 4.0],
+    "route_step": 2.0,
     "fusion": "naive",
     "sighting_interval": 3,
     "resend_interval": 4,

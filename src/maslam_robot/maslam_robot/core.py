@@ -65,6 +65,7 @@ from .models import (
     wrap_angle,
 )
 from .geometry import point_segment_distance
+from .route import RouteOptions, route_command
 from .safety import first_contact, position_sigma
 
 FUSION_POLICIES = ("exact", "naive", "none")
@@ -84,6 +85,9 @@ class RobotConfig:
     robot_radius: float = 0.2  # m
     commands: Optional[tuple] = None  # ((kind, amount), ...) or None: explore
     repeat: bool = False
+    # way-points in the own frame, driven closed-loop (route.py); None: none
+    route: Optional[tuple] = None
+    route_step: float = 5.0  # m, longest move along the route
     fusion: str = "exact"
     sighting_interval: int = 10  # rounds between sightings of the same robot
     resend_interval: int = 10  # rounds before a conditional request gets a refresh
@@ -107,6 +111,11 @@ class RobotConfig:
     gather_strategy: str = "go_straight"
     team: tuple = ()  # robot ids of the team (0: not told)
 
+    @property
+    def explores(self) -> bool:
+        """Exploration chooses the moves (no scripted commands, no route)."""
+        return self.commands is None and self.route is None
+
     def __post_init__(self):
         if self.fusion not in FUSION_POLICIES:
             raise ValueError(f"fusion must be one of {FUSION_POLICIES}, got {self.fusion!r}")
@@ -127,6 +136,9 @@ class RobotConfig:
         )  # ValueError: a bad model or its noise
         if not self.compass and self.sensor_model == DXDY_WORLD:
             raise ValueError("sensor_model dxdy_world needs compass: true (world axes)")
+        if self.route is not None and self.commands is not None:
+            raise ValueError("a robot has either commands or a route, not both")
+        RouteOptions(step=self.route_step)  # ValueError: a bad step
         if self.landmark_ids == "hidden" and self.sensor_model != DXDY_WORLD:
             raise ValueError(
                 f"landmark_ids hidden with sensor_model {self.sensor_model} is not built yet: "
@@ -517,7 +529,7 @@ class RobotCore:
     def _add_own_view(self):
         """Seen area this turn (paper 3.4): sensor disc minus what known obstacles,
         grown by their uncertainty, may hide."""
-        if self.config.commands is not None:
+        if not self.config.explores:
             return  # scripted robots do not explore; skip the geometry
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
@@ -803,6 +815,16 @@ class RobotCore:
             kind, amount = cmds[self._command_index]
             self._command_index += 1
             return int(kind), float(amount)
+        if self.config.route is not None:
+            # closed loop on our own estimate (not the fused one: the route is ours)
+            kind, amount, self._command_index = route_command(
+                self.ekf.x[:3].tolist(),
+                self.config.route,
+                self._command_index,
+                self.config.repeat,
+                RouteOptions(step=self.config.route_step),
+            )
+            return int(kind), float(amount)
         return self._explore()
 
     def _explore(self):
@@ -890,7 +912,7 @@ class RobotCore:
             "coverage_sources": self.coverage.sources(),
             "coverage_area_m2": float(self.coverage.area()),
             # what it believes it has seen (own frame), for pictures
-            "coverage_wkt": self.coverage.union().wkt if self.config.commands is None else "",
+            "coverage_wkt": self.coverage.union().wkt if self.config.explores else "",
             **self._association_report(),
             **({"gather": self.gather.report()} if self.gather.active else {}),
         }

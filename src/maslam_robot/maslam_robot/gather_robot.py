@@ -333,7 +333,7 @@ class GatherAgent:
                 going = (tid, w)
         if going is not None:
             return self._go(*going)
-        if core.config.commands is not None:
+        if not core.config.explores:
             return None  # a scripted robot that does not GO keeps to its script
         return self._explore_or_roam()
 

@@ -96,7 +96,18 @@ ROBOT_PARAMETERS = {
         ["none"], "scripted commands, move or turn each; ['none'] = explore", rule=_SCRIPT
     ),
     "command_amounts": ParameterSpec([0.0], "m or rad for each scripted command", rule=_SCRIPT),
-    "repeat": ParameterSpec(False, "run the scripted commands again and again", rule=_SCRIPT),
+    "repeat": ParameterSpec(
+        False, "run the scripted commands (or the route) again and again", rule=_SCRIPT
+    ),
+    "route": ParameterSpec(
+        [0.0],
+        "m, way-points x1, y1, x2, y2, ... in the robot's own frame, driven closed-loop from "
+        "the pose estimate (route.py); [0.0]: no route",
+        rule=_SCRIPT,
+    ),
+    "route_step": ParameterSpec(
+        5.0, "m, longest move along the route", 0.0, math.inf, rule=_SCRIPT
+    ),
     "fusion": ParameterSpec(
         "exact",
         "exact (consistent, default), naive (the paper's), none (no sharing)",
@@ -286,6 +297,21 @@ def commands_from_params(kinds, amounts):
     return tuple(out)
 
 
+def route_to_params(route) -> list:
+    if route is None:
+        return [0.0]
+    return [float(c) for point in route for c in point]
+
+
+def route_from_params(flat) -> Optional[tuple]:
+    flat = [float(v) for v in flat]
+    if len(flat) == 1:
+        return None
+    if len(flat) % 2 or not all(math.isfinite(v) for v in flat):
+        raise ValueError(f"route must be finite pairs x, y (or [0.0]), got {flat}")
+    return tuple((flat[i], flat[i + 1]) for i in range(0, len(flat), 2))
+
+
 def config_from_params(p: dict) -> RobotConfig:
     """RobotConfig from a parameter dict (missing names take the table's defaults)."""
     v = {name: p.get(name, spec.default) for name, spec in ROBOT_PARAMETERS.items()}
@@ -298,6 +324,8 @@ def config_from_params(p: dict) -> RobotConfig:
         robot_radius=float(v["robot_radius"]),
         commands=commands_from_params(v["command_kinds"], v["command_amounts"]),
         repeat=bool(v["repeat"]),
+        route=route_from_params(v["route"]),
+        route_step=float(v["route_step"]),
         fusion=str(v["fusion"]),
         sighting_interval=int(v["sighting_interval"]),
         resend_interval=int(v["resend_interval"]),

@@ -10,6 +10,7 @@ come from per-robot streams, so the two modes give the same run for a seed.
 from __future__ import annotations
 
 import copy
+import numpy as np
 import math
 from dataclasses import dataclass, field
 from typing import Optional, Protocol, Sequence
@@ -17,7 +18,7 @@ from typing import Optional, Protocol, Sequence
 from maslam_robot import entries
 from maslam_robot.core import RobotCore
 from maslam_robot.models import NONE, Detection
-from maslam_robot.params import config_from_params, commands_to_params
+from maslam_robot.params import commands_to_params, config_from_params, route_to_params
 
 from .association_metrics import association_metrics, between_robot_metrics, record_truth
 from .gather_track import GatherTracker
@@ -69,6 +70,13 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         "arena": [float(v) for v in (xmin - sx, ymin - sy, xmax - sx, ymax - sy)],
         "team": [int(s.id) for s in world.robots],
     }
+    if spec.route is not None:  # way-points into the robot's own frame
+        if world.compass:
+            route = np.asarray(spec.route, dtype=float) - np.asarray(spec.start, dtype=float)
+        else:
+            route = world.to_own_frame(spec.id, spec.route)
+        p["route"] = route_to_params(route.tolist())
+        p["route_step"] = float(spec.route_step)
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
         p["landmark_ids"] = world.landmark_ids
         p["size_sigma"] = float(world.size_sigma)
@@ -112,7 +120,7 @@ class TurnLoop:
         (:meth:`GatherTracker.finished`)."""
         if self.gather is not None and self.gather.has_tasks:
             return self.gather.finished()
-        explorers = any(spec.commands is None for spec in self.world.robots)
+        explorers = any(spec.explores for spec in self.world.robots)
         return (
             explorers
             and self.coverage is not None

@@ -30,7 +30,11 @@ World file schema (every key is checked; unknown keys are errors)::
         heading: 0.0
         sensor: {range: 8.0, sigma: 0.03} # optional; either key may be left out
         commands: [[move, 1.0], [turn, 1.5708]]  # optional scripted controller
-        repeat: true                      # optional (needs commands): loop the commands
+        repeat: true                      # optional (needs commands or route): loop them
+        # or, instead of commands, a closed-loop route (maslam_robot.route): way-points in
+        # the world frame, driven from the robot's own pose estimate, moves of <= route_step
+        route: [[10.0, 2.0], [2.0, 2.0]]
+        route_step: 5.0                   # optional (needs route), m, default 5
         faults: {bias: [0.3, 0.0]}        # optional: overrides the world's faults key by key
     landmark_ids: known                   # optional: known (the oracle's, default) or hidden
     size_sigma: 0.05                      # optional (hidden only): m, std of a measured size
@@ -182,6 +186,13 @@ class RobotSpec:
     commands: Optional[tuple] = None  # ((kind MOVE/TURN, amount m or rad), ...)
     repeat: bool = False
     faults: SensorFaults = SensorFaults()
+    route: Optional[tuple] = None  # ((x, y), ...) way-points, world frame, m
+    route_step: float = 5.0  # m
+
+    @property
+    def explores(self) -> bool:
+        """Exploration chooses this robot's moves (no commands, no route)."""
+        return self.commands is None and self.route is None
 
     @property
     def start_pose(self) -> np.ndarray:
@@ -431,11 +442,9 @@ class WorldFileReader:
                 )
             seen[robot.id] = i
             self.check_start(robot, f"{field}.start", bounds, robot_radius, landmarks, robots)
-            if (
-                not compass
-                and robot.commands is None
-                and abs(math.sin(2.0 * robot.heading)) > 1e-9
-            ):
+            for j, w in enumerate(robot.route or ()):
+                self.check_waypoint(w, f"{field}.route[{j}]", bounds, robot_radius, landmarks)
+            if not compass and robot.explores and abs(math.sin(2.0 * robot.heading)) > 1e-9:
                 # An explorer is told its walls as a rectangle in its own frame.
                 self.fail(
                     f"{field}.heading",
@@ -707,7 +716,7 @@ class WorldFileReader:
             value,
             field,
             required=("id", "start", "heading"),
-            optional=("sensor", "commands", "repeat", "faults"),
+            optional=("sensor", "commands", "repeat", "faults", "route", "route_step"),
         )
         robot_id = self.identifier(raw["id"], f"{field}.id")
         if robot_id > MAX_ROBOT_ID:  # sighting ids pack robot ids (maslam_robot.entries)
@@ -723,9 +732,24 @@ class WorldFileReader:
         commands = None
         if "commands" in raw:
             commands = self.commands(raw["commands"], f"{field}.commands")
+        route = None
+        if "route" in raw:
+            if commands is not None:
+                self.fail(f"{field}.route", "a robot has either commands or a route, not both")
+            items = self.sequence(raw["route"], f"{field}.route")
+            if not items:
+                self.fail(f"{field}.route", "must list at least one way-point (or be left out)")
+            route = tuple(self.point(v, f"{field}.route[{j}]") for j, v in enumerate(items))
+        route_step = 5.0
+        if "route_step" in raw:
+            if route is None:
+                self.fail(f"{field}.route_step", "route_step needs a route")
+            route_step = self.number(raw["route_step"], f"{field}.route_step")
+            if not route_step > 0.0:
+                self.fail(f"{field}.route_step", f"must be > 0, got {route_step}")
         repeat = self.boolean(raw["repeat"], f"{field}.repeat") if "repeat" in raw else False
-        if repeat and commands is None:
-            self.fail(f"{field}.repeat", "repeat: true needs commands")
+        if repeat and commands is None and route is None:
+            self.fail(f"{field}.repeat", "repeat: true needs commands or a route")
         faults = default_faults
         if "faults" in raw:
             faults = self.faults(raw["faults"], f"{field}.faults", default_faults, landmark_ids)
@@ -742,6 +766,8 @@ class WorldFileReader:
             commands=commands,
             repeat=repeat,
             faults=faults,
+            route=route,
+            route_step=route_step,
         )
 
     def commands(self, value, field: str) -> tuple:
@@ -761,6 +787,19 @@ class WorldFileReader:
                 self.fail(f"{sub}[1]", f"move amount must be >= 0, got {amount}")
             out.append((COMMAND_KINDS[name], amount))
         return tuple(out)
+
+    def check_waypoint(self, w, field: str, bounds, robot_radius: float, landmarks):
+        """A way-point must be a place the robot's disc fits: inside the walls, on no
+        landmark (else it could never be reached)."""
+        xmin, ymin, xmax, ymax = bounds
+        if not (
+            xmin + robot_radius <= w[0] <= xmax - robot_radius
+            and ymin + robot_radius <= w[1] <= ymax - robot_radius
+        ):
+            self.fail(field, f"{list(w)}: the robot's disc is not inside bounds {list(bounds)}")
+        for landmark in landmarks:
+            if landmark.distance_to(np.asarray(w, dtype=float)) < robot_radius:
+                self.fail(field, f"{list(w)}: the robot's disc overlaps landmark {landmark.id}")
 
     def check_start(
         self, robot: RobotSpec, field: str, bounds, robot_radius: float, landmarks, robots
