@@ -1,7 +1,7 @@
 """CI-sized Monte Carlo on the consistency stress worlds: large turns
 (config/worlds/shuttle.yaml: turns of pi across the wrap, 5 m legs between sightings),
-wall and post contact (corridor.yaml) and two robots meeting after such turns
-(shuttle_pair.yaml).
+wall and post contact (corridor.yaml), two robots meeting after such turns
+(shuttle_pair.yaml) and three on closed-loop routes (shuttle_team_route.yaml).
 
 The full figures (50 runs x 300 rounds) are in the README; this is the same check at a
 size CI can afford. Measured at 12 x 120: pose inside the two-sided 95 % bounds on 0.86
@@ -64,3 +64,26 @@ def test_two_robots_meeting_after_large_turns_fuse_consistently(tmp_path):
         assert m["steps"] > 100 and m["fraction_inside"] >= 0.9, m
         assert o["fraction_not_over"] >= 0.9 and o["fraction_inside"] >= 0.75, o
         assert p["fraction_not_over"] >= 0.85, p
+
+
+def test_three_robots_on_routes_meeting_after_large_turns_are_consistent(tmp_path):
+    """config/worlds/shuttle_team_route.yaml: three robots on closed-loop routes
+    (maslam_robot.route) that turn by about pi at each end, sight their neighbours at the
+    turnarounds and fuse (1 and 3 only through robot 2). No post or robot sits near the
+    sensor's range edge at any stop, so the detections that arrive do not depend on the
+    truth; every series is then two-sided consistent (the README's 50 x 300). Here 10 x 150;
+    measured: every series inside on 0.87-1.00 of steps (maps 0.87-1.00, origins 0.97-1.00,
+    poses 0.93-0.95, NIS 0.93-0.97), mean ANEES 0.84-1.02."""
+    world = load_world(WORLDS / "shuttle_team_route.yaml")
+    res = run_montecarlo(world, 10, 150, 0, tmp_path, progress=False, plot=False)
+    assert_clean_montecarlo(res)  # closed loop: no contact at all
+    s = res["summary"]
+    for rid in (1, 2, 3):
+        for other in {1, 2, 3} - {rid}:
+            o = s[f"robot{rid}/origin{other}"]
+            assert o["steps"] > 100 and o["fraction_inside"] >= 0.85, (rid, other, o)
+            assert o["fraction_not_over"] >= 0.95, (rid, other, o)
+        for series in ("map", "landmarks", "pose", "nis"):
+            v = s[f"robot{rid}/{series}"]
+            assert v["fraction_inside"] >= 0.8 and v["fraction_not_over"] >= 0.9, (rid, series, v)
+    assert res["checks"]["nonfinite"] == res["checks"]["not_psd"] == 0

@@ -88,6 +88,24 @@ def test_executables_resolve_like_ros2_run(ros_domain, tmp_path):
     assert "bad.yaml" in out.stderr and "Traceback" not in out.stderr
 
 
+def test_route_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
+    """Closed-loop routes (maslam_robot.route): the way-points reach each node as the
+    ``route`` parameter in its own frame; the robots steer the same way in both modes."""
+    world = load_world(WORLDS / "shuttle_team_route.yaml")
+    dds = run_dds(world, 2, 20, tmp_path / "dds", {"fusion": "exact"}, progress=False)
+    local = run_in_process_cmd(
+        world, 2, 20, tmp_path / "local", {"fusion": "exact"}, progress=False
+    )
+    assert_clean_run(dds)
+    a, b = estimates(dds), estimates(local)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9), k
+    # they drove their routes to the turnarounds, where neighbours sight each other
+    learned = {r["id"]: {o["of"]: o["how"] for o in r["origins"]} for r in dds["robots"]}
+    assert learned[1][2] == learned[2][1] == learned[2][3] == learned[3][2] == "sight", learned
+
+
 def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
     """Exploration, coverage exchange and all: the two modes make the same decisions."""
     world = load_world(WORLDS / "courtyard.yaml")
