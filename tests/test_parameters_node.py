@@ -46,6 +46,7 @@ NEW_VALUES = {
     "repeat": True,
     "route": [1.0, 2.0, 3.0, 4.0],
     "route_step": 2.0,
+    "safe_scripts": True,
     "fusion": "naive",
     "sighting_interval": 3,
     "resend_interval": 4,

@@ -12,6 +12,7 @@ import yaml
 from maslam_robot.models import MOVE, NONE, TURN, wrap_angle
 from maslam_robot.params import config_from_params, route_from_params, route_to_params
 from maslam_robot.route import RouteOptions, route_command
+from maslam_testbed.cli import run_in_process_cmd
 from maslam_testbed.runner import robot_parameters, run_in_process
 from maslam_testbed.world import world_from_dict
 
@@ -166,3 +167,30 @@ def test_route_keeps_the_turnarounds_where_an_open_loop_script_drifts_away(tmp_p
     # that far short of it. Measured: means 0.08-0.56 m, max 1.49 m; open loop 2.4-4.7 m.
     assert max(closed) < RouteOptions().reach + 0.5, closed
     assert np.mean(opened) > 5.0 * np.mean(closed), (np.mean(opened), np.mean(closed))
+
+
+# --------------------------------------------------------------------------- safe_scripts
+
+
+def test_safe_scripts_cut_the_moves_that_would_hit_and_count_them(tmp_path):
+    """corridor.yaml's open-loop laps run into walls and posts; with ``safe_scripts: true``
+    every scripted move first passes exploration's safety check (maslam_robot.safety, the
+    same margins): a move it refuses is cut to the longest safe one and counted, and no
+    contact happens. Off (the world as shipped) nothing is counted and the laps do hit."""
+    data = yaml.safe_load((WORLDS / "corridor.yaml").read_text())
+    hits, refused = {}, {}
+    for safe in (False, True):
+        data["safe_scripts"] = safe
+        world = world_from_dict(data, tmp_path / f"corridor_{safe}.yaml")
+        hits[safe] = refused[safe] = 0
+        for seed in (0, 1, 2):
+            out = run_in_process_cmd(
+                world, seed, 300, tmp_path / f"{safe}{seed}", {}, progress=False
+            )
+            (robot,) = out["robots"]
+            hits[safe] += robot["collisions"]
+            refused[safe] += robot.get("moves_refused", 0)
+            assert ("moves_refused" in robot) == safe
+            assert math.isfinite(robot["nees"]["pose"])
+    assert hits[False] > 0 and refused[False] == 0, (hits, refused)
+    assert hits[True] == 0 and refused[True] > 0, (hits, refused)

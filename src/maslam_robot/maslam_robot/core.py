@@ -66,7 +66,7 @@ from .models import (
 )
 from .geometry import point_segment_distance
 from .route import RouteOptions, route_command
-from .safety import first_contact, position_sigma
+from .safety import first_contact, max_safe_distance, position_sigma
 
 FUSION_POLICIES = ("exact", "naive", "none")
 CONTACT_SIGMA = 1e-3  # m, least uncertainty of a position a bump stopped (contact.blocked_move)
@@ -88,6 +88,8 @@ class RobotConfig:
     # way-points in the own frame, driven closed-loop (route.py); None: none
     route: Optional[tuple] = None
     route_step: float = 5.0  # m, longest move along the route
+    # scripted and route MOVEs through exploration's safety check (_made_safe)
+    safe_scripts: bool = False
     fusion: str = "exact"
     sighting_interval: int = 10  # rounds between sightings of the same robot
     resend_interval: int = 10  # rounds before a conditional request gets a refresh
@@ -168,6 +170,7 @@ class Stats:
     contacts_unexplained: int = 0  # bumps with nothing known within reach (uniform alone)
     bumps_stuck: int = 0  # bumps while pinned against what it touched already (D = 0)
     bumps_robot: int = 0  # bumps most samples explain by a robot in view (robots move on)
+    moves_refused: int = 0  # safe_scripts: scripted moves the safety check cut short
     clones_redone: int = 0  # sighting clones re-taken after a prediction was undone/replaced
 
 
@@ -814,7 +817,7 @@ class RobotCore:
                 self._command_index = 0
             kind, amount = cmds[self._command_index]
             self._command_index += 1
-            return int(kind), float(amount)
+            return self._made_safe(int(kind), float(amount))
         if self.config.route is not None:
             # closed loop on our own estimate (not the fused one: the route is ours)
             kind, amount, self._command_index = route_command(
@@ -824,20 +827,53 @@ class RobotCore:
                 self.config.repeat,
                 RouteOptions(step=self.config.route_step),
             )
-            return int(kind), float(amount)
+            return self._made_safe(int(kind), float(amount))
         return self._explore()
 
-    def _explore(self):
-        """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area."""
+    def _safety_view(self, step: float):
+        """The fused map, the obstacles we know with their covariances (robots seen this
+        turn among them, uncertain by our position and the sensor) and the pose covariance
+        grown by what the heading's uncertainty does over a move of ``step`` m."""
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
-        # Robots seen this turn are obstacles too, uncertain by our position and the sensor.
         for other, z in self.robots_in_view:
             obstacles.append((M.x[:2] + z, self.config.robot_radius, np.zeros(2)))
             covs = np.concatenate([covs, (M.P[:2, :2] + self._robot_offset_cov(other))[None]])
-        # Heading uncertainty becomes lateral position uncertainty over one step.
         P_pose = M.P[:3, :3].copy()
-        P_pose[:2, :2] += self.config.explore_step**2 * max(P_pose[2, 2], 0.0) * np.eye(2)
+        P_pose[:2, :2] += step**2 * max(P_pose[2, 2], 0.0) * np.eye(2)
+        return M, obstacles, covs, P_pose
+
+    def _made_safe(self, kind: int, amount: float) -> tuple:
+        """``safe_scripts``: a scripted MOVE longer than exploration's safety check allows
+        (the same margins: ``safety_sigmas`` stds of pose, overshoot and obstacles) is cut
+        to the longest safe move, or to no move when that is under 1 cm; counted as
+        ``moves_refused``. Off (the default), the command is returned as it is."""
+        if not self.config.safe_scripts or kind != MOVE or amount <= 0.0:
+            return kind, amount
+        M, obstacles, covs, P_pose = self._safety_view(amount)
+        o = self.explore_options
+        k = o.safety_sigmas
+        sig = k * position_sigma(covs) if len(covs) else np.zeros(0)
+        longest = max_safe_distance(
+            M.x[:3],
+            o.robot_radius,
+            k * o.motion.forward,
+            obstacles,
+            sig,
+            o.bounds,
+            k * float(position_sigma(P_pose[:2, :2])),
+        )[0]
+        if amount <= longest:
+            return kind, amount
+        self.stats.moves_refused += 1
+        # (1 - 1e-9): stay clear of the boundary against round-off, as exploration does
+        longest = float(longest) * (1.0 - 1e-9)
+        return (MOVE, longest) if longest >= 0.01 else (NONE, 0.0)
+
+    def _explore(self):
+        """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area."""
+        # Heading uncertainty becomes lateral position uncertainty over one step.
+        M, obstacles, covs, P_pose = self._safety_view(self.config.explore_step)
         return choose_command(
             M.x[:3], P_pose, obstacles, covs, self.coverage.union(), self.explore_options
         )
@@ -915,6 +951,7 @@ class RobotCore:
             "coverage_wkt": self.coverage.union().wkt if self.config.explores else "",
             **self._association_report(),
             **({"gather": self.gather.report()} if self.gather.active else {}),
+            **({"moves_refused": s.moves_refused} if self.config.safe_scripts else {}),
         }
 
     def _association_report(self) -> dict:

@@ -108,6 +108,12 @@ ROBOT_PARAMETERS = {
     "route_step": ParameterSpec(
         5.0, "m, longest move along the route", 0.0, math.inf, rule=_SCRIPT
     ),
+    "safe_scripts": ParameterSpec(
+        False,
+        "scripted and route moves go through exploration's safety check (cut short when "
+        "unsafe, counted as moves_refused)",
+        rule=_SCRIPT,
+    ),
     "fusion": ParameterSpec(
         "exact",
         "exact (consistent, default), naive (the paper's), none (no sharing)",
@@ -326,6 +332,7 @@ def config_from_params(p: dict) -> RobotConfig:
         repeat=bool(v["repeat"]),
         route=route_from_params(v["route"]),
         route_step=float(v["route_step"]),
+        safe_scripts=bool(v["safe_scripts"]),
         fusion=str(v["fusion"]),
         sighting_interval=int(v["sighting_interval"]),
         resend_interval=int(v["resend_interval"]),

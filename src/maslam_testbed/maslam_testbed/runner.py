@@ -77,6 +77,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
             route = world.to_own_frame(spec.id, spec.route)
         p["route"] = route_to_params(route.tolist())
         p["route_step"] = float(spec.route_step)
+    if world.safe_scripts:
+        p["safe_scripts"] = True
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
         p["landmark_ids"] = world.landmark_ids
         p["size_sigma"] = float(world.size_sigma)
@@ -312,6 +314,8 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
                     "fusion": stats.get("fusion"),
                 }
             )
+            if "moves_refused" in stats:  # safe_scripts worlds only
+                entry["moves_refused"] = stats["moves_refused"]
             if stats.get("rejected_reasons"):  # why (the first 100), only when any
                 entry["rejected_reasons"] = list(stats["rejected_reasons"])
             if rid in association:

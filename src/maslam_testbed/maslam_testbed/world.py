@@ -12,6 +12,8 @@ World file schema (every key is checked; unknown keys are errors)::
     name: courtyard
     bounds: [0.0, 0.0, 40.0, 30.0]        # xmin, ymin, xmax, ymax
     compass: true                         # optional (default true): see below
+    safe_scripts: false                   # optional: scripted/route moves through the
+                                          # explorers' safety check (moves_refused)
     noise:
       sensor: {range: 6.0, sigma: 0.05}   # default sensor: range m, (dx, dy) std m per axis
       # or {range: 6.0, model: dxdy_robot, sigma: 0.05}, or
@@ -231,6 +233,7 @@ class World:
     size_sigma: float = 0.05  # m, std of a measured radius / half length (hidden ids)
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
+    safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
 
     def frame_of(self, robot_id: int) -> tuple:
         """Robot ``robot_id``'s own frame in the world: ``(start_xy, rotation angle)``;
@@ -390,9 +393,12 @@ class WorldFileReader:
             data,
             "(root)",
             required=("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots"),
-            optional=("landmark_ids", "size_sigma", "faults", "compass", "tasks"),
+            optional=("landmark_ids", "size_sigma", "faults", "compass", "tasks", "safe_scripts"),
         )
         compass = self.boolean(top["compass"], "compass") if "compass" in top else True
+        safe_scripts = (
+            self.boolean(top["safe_scripts"], "safe_scripts") if "safe_scripts" in top else False
+        )
         name = top["name"]
         if not isinstance(name, str) or not name.strip():
             self.fail("name", f"must be a non-empty string, got {name!r}")
@@ -486,6 +492,7 @@ class WorldFileReader:
             size_sigma=size_sigma,
             compass=compass,
             tasks=tasks,
+            safe_scripts=safe_scripts,
         )
 
     def tasks(self, value, bounds, robot_radius, landmarks, robots, compass) -> tuple:
