@@ -71,7 +71,7 @@ def test_loader_refuses_what_cannot_be():
     world_error(w, "compass")
     w = loop_world(0.3, False)
     del w["robots"][0]["commands"], w["robots"][0]["repeat"]
-    assert "multiple of pi/2" in world_error(w, "robots[0].heading")
+    assert world_from_dict(w).robots[0].commands is None  # an explorer at any heading
 
 
 def test_loader_takes_the_modes_and_per_robot_overrides():

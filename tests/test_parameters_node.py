@@ -50,6 +50,7 @@ NEW_VALUES = {
     "gate_probability": 0.99,
     "exchange_timeout": 1.5,
     "arena": [-5.0, -5.0, 5.0, 5.0],
+    "arena_turn": 0.3,
     "explore_step": 0.5,
     "drop_reply_probability": 0.25,
     "drop_seed": 9,

@@ -40,6 +40,7 @@ from typing import Optional
 import numpy as np
 
 from . import entries, validate
+from .arena_frame import ArenaFrame
 from .association import MATCHED, NEW, Associator
 from .consistency import nees
 from .contact import apply_blocked_move, blocked_move
@@ -91,6 +92,8 @@ class RobotConfig:
     drop_seed: int = 0  # seed of the drops (with robot_id): deterministic per robot
     gate_probability: float = 0.999
     arena_in_own: Optional[tuple] = None  # (xmin, ymin, xmax, ymax) walls in the own frame
+    # ... or in the own frame turned by arena_turn rad (no compass: arena_frame.py)
+    arena_turn: float = 0.0
     explore_step: float = 1.0  # m
     safety_sigmas: float = 3.0  # collision margins in stds (the paper's tentativeMove: 1)
     concurrent_exchange: bool = False  # ask all neighbours at once (exchange.talk)
@@ -212,6 +215,8 @@ class RobotCore:
             self.associator = Associator(self.id, config.gate_probability, config.size_sigma)
             if config.fusion == "exact":
                 self.map_matcher = MapMatcher(self.id, config.gate_probability, config.size_sigma)
+        # The walls are a rectangle in this frame (the own one unless turned: no compass)
+        self.arena_frame = ArenaFrame(float(config.arena_turn))
         self.explore_options = ExploreOptions(
             config.sensor_range,
             config.robot_radius,
@@ -522,9 +527,25 @@ class RobotCore:
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
         sigmas = [float(position_sigma(c)) for c in covs]
-        area = seen_area(
-            M.x[:2], self.config.sensor_range, obstacles, sigmas, bounds=self.config.arena_in_own
-        )
+        A = self.arena_frame
+        if A.turned:  # the walls are a rectangle in A: see there, and turn back
+            area = A.geometry_out(
+                seen_area(
+                    A.points_in(M.x[:2]),
+                    self.config.sensor_range,
+                    A.obstacles_in(obstacles),
+                    sigmas,
+                    bounds=self.config.arena_in_own,
+                )
+            )
+        else:
+            area = seen_area(
+                M.x[:2],
+                self.config.sensor_range,
+                obstacles,
+                sigmas,
+                bounds=self.config.arena_in_own,
+            )
         self.coverage.add_view(self.id, area)
 
     def _log_refused(self, reason: str) -> None:
@@ -703,11 +724,18 @@ class RobotCore:
             [np.arange(entries.POSE_DIM)] + [entries.entry_columns(i) for i in idx]
         ).astype(np.int64)
         rng = np.random.default_rng([self.id, round_, 0xB0])
+        mean_s, cov_s = e.x[cols], e.P[np.ix_(cols, cols)]
+        half_extents = np.array([e.shapes[i][1:] for i in idx], dtype=float).reshape(len(idx), 2)
+        A = self.arena_frame
+        if A.turned:  # the walls are a rectangle in A: sample there
+            mean_s, cov_s = A.state_in(mean_s, cov_s, len(idx))
+            half_extents = A.points_in(half_extents)
+            robots_apart = [(A.points_in(z), A.covs_in(R)) for z, R in robots_apart]
         bm = blocked_move(
-            e.x[cols],
-            e.P[np.ix_(cols, cols)],
+            mean_s,
+            cov_s,
             [float(e.shapes[i][0]) for i in idx],
-            np.array([e.shapes[i][1:] for i in idx], dtype=float).reshape(len(idx), 2),
+            half_extents,
             cfg.robot_radius,
             f,
             cfg.motion.forward,
@@ -716,6 +744,8 @@ class RobotCore:
             floor=CONTACT_SIGMA,
             robots=robots_apart,
         )
+        if A.turned:
+            bm = A.blocked_move_out(bm, len(idx))
         if not bm.explained:
             return False
         apply_blocked_move(e.x, e.P, cols, bm)
@@ -757,9 +787,19 @@ class RobotCore:
             ids.append(int(e.ids[i]))
         grow = 3.0 * float(position_sigma(P_prior_xy))
         heading = float(prior_pose[2])
-        hit = first_contact(
-            prior_pose[:2], heading, cfg.robot_radius + grow, grown, cfg.arena_in_own
-        )
+        A = self.arena_frame
+        if A.turned:  # the walls are a rectangle in A; the distances do not turn
+            hit = first_contact(
+                A.points_in(prior_pose[:2]),
+                heading - A.beta,
+                cfg.robot_radius + grow,
+                A.obstacles_in(grown),
+                cfg.arena_in_own,
+            )
+        else:
+            hit = first_contact(
+                prior_pose[:2], heading, cfg.robot_radius + grow, grown, cfg.arena_in_own
+            )
         u = np.array([np.cos(heading), np.sin(heading)])
         along = math.sqrt(max(float(u @ P_prior_xy @ u), 0.0))
         reach = self._move_reach(f) + 3.0 * along
@@ -816,6 +856,16 @@ class RobotCore:
         # Heading uncertainty becomes lateral position uncertainty over one step.
         P_pose = M.P[:3, :3].copy()
         P_pose[:2, :2] += self.config.explore_step**2 * max(P_pose[2, 2], 0.0) * np.eye(2)
+        A = self.arena_frame
+        if A.turned:  # the walls are a rectangle in A; a command is the same in any frame
+            return choose_command(
+                A.pose_in(M.x[:3]),
+                A.pose_cov_in(P_pose),
+                A.obstacles_in(obstacles),
+                A.covs_in(covs) if len(covs) else covs,
+                A.geometry_in(self.coverage.union()),
+                self.explore_options,
+            )
         return choose_command(
             M.x[:3], P_pose, obstacles, covs, self.coverage.union(), self.explore_options
         )

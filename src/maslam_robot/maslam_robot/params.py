@@ -129,6 +129,14 @@ ROBOT_PARAMETERS = {
         "m, walls in the robot's own frame (xmin, ymin, xmax, ymax)",
         rule=_START,
     ),
+    "arena_turn": ParameterSpec(
+        0.0,
+        "rad, the frame in which arena is given: the own frame turned by this (no compass, "
+        "a start heading off the walls' axes; 0: the own frame)",
+        -math.pi,
+        math.pi,
+        rule=_START,
+    ),
     "explore_step": ParameterSpec(
         1.0, "m, length of an exploration move", 0.0, math.inf, rule=_START
     ),
@@ -303,6 +311,7 @@ def config_from_params(p: dict) -> RobotConfig:
         resend_interval=int(v["resend_interval"]),
         gate_probability=float(v["gate_probability"]),
         arena_in_own=tuple(float(a) for a in v["arena"]),
+        arena_turn=float(v["arena_turn"]),
         explore_step=float(v["explore_step"]),
         drop_reply_probability=float(v["drop_reply_probability"]),
         drop_seed=int(v["drop_seed"]),

@@ -17,6 +17,7 @@ from typing import Optional, Protocol, Sequence
 from maslam_robot import entries
 from maslam_robot.core import RobotCore
 from maslam_robot.models import NONE, Detection
+from maslam_robot.arena_frame import ArenaFrame, quarter_remainder
 from maslam_robot.params import config_from_params, commands_to_params
 
 from .association_metrics import association_metrics, between_robot_metrics, record_truth
@@ -47,13 +48,17 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
     kinds, amounts = commands_to_params(spec.commands)
     xmin, ymin, xmax, ymax = world.bounds
     sx, sy = float(spec.start[0]), float(spec.start[1])
+    arena_turn = 0.0
     if not world.compass:
         # The walls in the start frame: a rectangle when the start heading is a multiple
-        # of pi/2 (the loader asks it of explorers); else not one, and left unknown.
+        # of pi/2; else a rectangle in the start frame turned by arena_turn, which an
+        # explorer is told (arena_frame.py), and left unknown to a scripted robot.
         corners = world.to_own_frame(spec.id, [[xmin, ymin], [xmax, ymax]])
         (xmin, ymin), (xmax, ymax) = corners.min(axis=0), corners.max(axis=0)
         if abs(math.sin(2.0 * spec.heading)) > 1e-9:
             xmin, ymin, xmax, ymax = -1e3, -1e3, 1e3, 1e3
+            if spec.commands is None:
+                arena_turn, (xmin, ymin, xmax, ymax) = turned_arena(world, spec)
         sx = sy = 0.0
     p = {
         "robot_id": int(spec.id),
@@ -69,6 +74,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         "arena": [float(v) for v in (xmin - sx, ymin - sy, xmax - sx, ymax - sy)],
         "team": [int(s.id) for s in world.robots],
     }
+    if arena_turn != 0.0:
+        p["arena_turn"] = arena_turn
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
         p["landmark_ids"] = world.landmark_ids
         p["size_sigma"] = float(world.size_sigma)
@@ -78,6 +85,20 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["sensor_sigma_bearing"] = float(spec.sensor.sigma_bearing)
     p.update(overrides or {})
     return p
+
+
+def turned_arena(world, spec) -> tuple:
+    """``(beta, (xmin, ymin, xmax, ymax))``: robot ``spec``'s walls (no compass) as a
+    rectangle in its start frame turned by ``beta`` (:mod:`maslam_robot.arena_frame`),
+    ``beta`` the world's x axis seen from the robot less the nearest quarter turn."""
+    xmin, ymin, xmax, ymax = world.bounds
+    beta = quarter_remainder(-float(spec.heading))
+    corners_own = world.to_own_frame(
+        spec.id, [[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]]
+    )
+    corners = ArenaFrame(beta).points_in(corners_own)
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    return beta, (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
 
 
 @dataclass

@@ -431,18 +431,6 @@ class WorldFileReader:
                 )
             seen[robot.id] = i
             self.check_start(robot, f"{field}.start", bounds, robot_radius, landmarks, robots)
-            if (
-                not compass
-                and robot.commands is None
-                and abs(math.sin(2.0 * robot.heading)) > 1e-9
-            ):
-                # An explorer is told its walls as a rectangle in its own frame.
-                self.fail(
-                    f"{field}.heading",
-                    f"{robot.heading} is not a multiple of pi/2: without a compass an "
-                    "exploring robot's walls in its own frame are a rectangle only then "
-                    "(arbitrary headings need scripted commands)",
-                )
             if landmark_ids == "hidden" and robot.sensor.model != "dxdy_world":
                 self.fail(
                     f"{field}.sensor.model"
