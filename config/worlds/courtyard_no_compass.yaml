@@ -3,8 +3,9 @@
 # robots start facing three different ways (north, west, south), so their frames differ
 # by quarter and half turns: they learn each other's frames as poses (x, y, theta) from
 # mutual sightings, the unique post (13) and wall (27), or through a third robot.
-# Explorers' start headings are multiples of pi/2 (their walls in their own frame are a
-# rectangle only then; the loader refuses others). Otherwise the same world.
+# Start headings at multiples of pi/2 keep each explorer's walls axis-aligned in its own
+# frame (courtyard_no_compass_turned.yaml starts them at arbitrary headings). Otherwise
+# the same world.
 name: courtyard_no_compass
 compass: false
 bounds: [0.0, 0.0, 40.0, 30.0]
