@@ -297,7 +297,7 @@ def cmd_bench(args):
         print(f"scale: {', '.join(SCALE_WORLDS)}, {rounds} rounds each", flush=True)
         result["scale"] = run_scale_bench(worlds, rounds=rounds, progress=done)
         text.append(format_scale_table(result["scale"]))
-    if args.section == "gather":  # not in "all": 120 whole runs (see README)
+    if args.section == "gather":  # not in "all": 180 whole runs (see README)
         from .gather_bench import format_gather_table, plot_gather, run_gather_bench
 
         seeds = range(3 if args.quick else 20)

@@ -33,8 +33,10 @@ from .world import TaskSpec, World
 __all__ = ["GATHER_CASES", "run_gather_bench", "format_gather_table", "plot_gather"]
 
 CLEARANCE = 1.0  # m, the way-point's least distance to an obstacle or a wall
-# (world file under config/worlds, radio range m): robots meet often / rarely
-GATHER_CASES = (("courtyard", 15.0), ("courtyard", 5.0))
+# (world file under config/worlds, radio range m): robots meet often (the courtyard at its
+# own 15 m), rarely by a shorter radio (5 m), rarely by the layout (outposts: three rooms,
+# robots starting far apart, its own 6 m radio)
+GATHER_CASES = (("courtyard", 15.0), ("courtyard", 5.0), ("outposts", 6.0))
 
 
 def waypoint_for(world: World, seed: int) -> np.ndarray:
