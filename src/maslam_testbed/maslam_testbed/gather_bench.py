@@ -11,9 +11,10 @@ task is done and some robot's state shows enough committed, or at ``max_rounds``
 
 Outputs per run (rounds from the post; :mod:`maslam_testbed.gather_track`): ``done``
 (the required number truly within the radius), ``known`` (some robot's own state shows
-enough committed), messages and bytes of gathering state, collisions. Per case and
-strategy: median and quartiles over the seeds (an unfinished run counts as
-``max_rounds`` and is counted apart).
+enough committed), ``told`` (a second robot learned the task: the first meeting that
+carried it, a measure of how rare meetings are), messages and bytes of gathering state,
+collisions. Per case and strategy: median and quartiles over the seeds (an unfinished
+run counts as ``max_rounds`` and is counted apart).
 """
 
 from __future__ import annotations
@@ -77,6 +78,12 @@ def run_one(world: World, strategy: str, seed: int, post_round: int, max_rounds:
     }
 
 
+def told_after_post(run: dict, post_round: int) -> Optional[int]:
+    """Rounds from the post until a second robot knew the task (None: nobody was told)."""
+    rounds = sorted(run["learned"].values())
+    return rounds[1] - post_round if len(rounds) > 1 else None
+
+
 def _stats(runs: List[dict], key: str, cap: int) -> dict:
     v = np.array([cap if r[key] is None else r[key] for r in runs], dtype=float)
     q1, med, q3 = np.percentile(v, [25, 50, 75])
@@ -103,6 +110,7 @@ def run_gather_bench(
         case = f"{name} r{radio:g}"
         for strategy in strategies:
             these = [run_one(world, strategy, s, post_round, max_rounds) for s in seeds]
+            these = [dict(r, told=told_after_post(r, post_round)) for r in these]
             runs += [dict(r, case=case) for r in these]
             cap = max_rounds - post_round
             row = {
@@ -111,6 +119,7 @@ def run_gather_bench(
                 "seeds": len(these),
                 "done": _stats(these, "done", cap),
                 "known": _stats(these, "known", cap),
+                "told": _stats(these, "told", cap),
                 "messages": float(np.median([r["messages"] for r in these])),
                 "bytes": float(np.median([r["bytes"] for r in these])),
                 "collisions": int(sum(r["collisions"] for r in these)),
@@ -128,12 +137,13 @@ def _q(s: dict) -> str:
 
 def format_gather_table(result: dict) -> str:
     lines = [
-        "| case | strategy | done | known | messages | bytes | collisions |",
-        "|---|---|---|---|---|---|---|",
+        "| case | strategy | done | known | told | messages | bytes | collisions |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
         lines.append(
             f"| {r['case']} | {r['strategy']} | {_q(r['done'])} | {_q(r['known'])} | "
+            f"{_q(r['told'])} | "
             f"{r['messages']:.0f} | {r['bytes']:.0f} | {r['collisions']} |"
         )
     return "\n".join(lines)
