@@ -102,7 +102,7 @@ def _random_state(rng):
         t = int(rng.integers(1, 3))
         r = int(rng.integers(1, 4))
         rnd = int(rng.integers(0, 5))
-        kind = rng.integers(0, 4)
+        kind = rng.integers(0, 5)
         if kind == 0:  # same ids may come with different contents: the merge must agree
             task = _task(task_id=t, robots_needed=int(rng.integers(1, 3)))
             s = gather.learn(s, task, r, rnd)
@@ -111,8 +111,10 @@ def _random_state(rng):
         elif kind == 2:
             role = (rnd, str(rng.choice([GO, RECRUIT, EXPLORE])), int(rng.integers(1, 4)))
             s = gather.merge_states(s, gather.GatherState(roles={(t, r): role}))
-        else:
+        elif kind == 3:
             s = gather.report_goodness(s, r, rnd, float(rng.integers(0, 3)))
+        else:
+            s = gather.arrive(s, t, r, rnd)
     return s
 
 

@@ -66,6 +66,7 @@ NEW_VALUES = {
     "sensor_sigma_bearing": 0.02,
     "first_estimates": True,
     "gather_strategy": "managed",
+    "gather_release": True,
     "team": [1, 2, 3],
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",

@@ -105,6 +105,7 @@ class RobotConfig:
     first_estimates: bool = False  # FEJ in the filter (nonlinear sensor models only)
     # gathering (gather_robot.py): inert until a task is posted
     gather_strategy: str = "go_straight"
+    gather_release: bool = False  # robots leave a task their state shows done
     team: tuple = ()  # robot ids of the team (0: not told)
 
     def __post_init__(self):
@@ -220,7 +221,9 @@ class RobotCore:
             step=config.explore_step,
             safety_sigmas=config.safety_sigmas,
         )
-        self.gather = GatherAgent(self, config.gather_strategy, config.team)
+        self.gather = GatherAgent(
+            self, config.gather_strategy, config.team, release=config.gather_release
+        )
 
     @property
     def held(self) -> dict:

@@ -29,10 +29,16 @@ idempotent):
   the smaller definition (a total order on the tuple), so every robot keeps the same one;
 - ``learned``: (task, robot) -> first round that robot knew the task (min);
 - ``committed``: (task, robot) -> round that robot committed to come (min); a
-  commitment is never withdrawn in this slice, so the count only grows;
+  commitment is never withdrawn (a released robot keeps its entry), so the count only grows;
 - ``roles``: (task, robot) -> (round, role, assigner): the latest assignment wins, ties
   by the assigner's id then the role, so merging never depends on order;
-- ``goodness``: robot -> (round, value): the latest report of each robot's goodness.
+- ``goodness``: robot -> (round, value): the latest report of each robot's goodness;
+- ``arrived``: (task, robot) -> first round that robot stopped inside its goal disc by
+  its own estimate (min). Recorded only by robots that release their commitments
+  (robot parameter ``gather_release``); a state showing ``robots_needed`` arrived
+  robots shows the task done (:func:`believes_done`), and a robot whose state shows it
+  DONE is released: it explores again. Like the commitments, arrivals only grow, so
+  "done" is monotone and survives any order of merges.
 
 Managers
 --------
@@ -56,6 +62,9 @@ Strategies (:func:`decide`, what a robot does this turn for one task)
   the distances its caller gives: path lengths; straight lines in ``gather_sim``) to GO
   and keeps one RECRUITing while more are missing than the pair can supply; an
   unassigned robot that alone completes the team GOes, else RECRUITs.
+
+In every strategy a robot whose state shows the task done (enough arrivals, recorded
+only with release on) is DONE: released, it explores again.
 """
 
 from __future__ import annotations
@@ -94,12 +103,16 @@ __all__ = [
     "RECRUIT",
     "EXPLORE",
     "WAIT",
+    "DONE",
+    "arrive",
+    "believes_done",
 ]
 
 GO = "go"
 RECRUIT = "recruit"
 EXPLORE = "explore"
 WAIT = "wait"  # knows the task, cannot place its frame yet
+DONE = "done"  # its state shows enough robots arrived: released, explores again
 STRATEGIES = ("recruit_first", "go_straight", "managed")
 
 
@@ -212,6 +225,7 @@ class GatherState:
     committed: Dict[Tuple[int, int], int] = field(default_factory=dict)
     roles: Dict[Tuple[int, int], Tuple[int, str, int]] = field(default_factory=dict)
     goodness: Dict[int, Tuple[int, float]] = field(default_factory=dict)
+    arrived: Dict[Tuple[int, int], int] = field(default_factory=dict)
 
 
 def empty_state() -> GatherState:
@@ -241,6 +255,7 @@ def merge_states(a: GatherState, b: GatherState) -> GatherState:
         # (round, role, assigner): latest round wins; ties broken by the tuple order.
         roles=_max_merge(a.roles, b.roles),
         goodness=_max_merge(a.goodness, b.goodness),
+        arrived=_min_merge(a.arrived, b.arrived),
     )
 
 
@@ -257,6 +272,18 @@ def commit(state: GatherState, task_id: int, robot: int, round_: int) -> GatherS
 
 def report_goodness(state: GatherState, robot: int, round_: int, value: float) -> GatherState:
     return merge_states(state, GatherState(goodness={robot: (round_, float(value))}))
+
+
+def arrive(state: GatherState, task_id: int, robot: int, round_: int) -> GatherState:
+    """``robot`` stopped inside the task's goal disc (its own estimate) at ``round_``."""
+    return merge_states(state, GatherState(arrived={(task_id, robot): round_}))
+
+
+def believes_done(state: GatherState, task_id: int) -> bool:
+    """Does this state show ``robots_needed`` robots arrived at the task's way-point?"""
+    task = state.tasks.get(task_id)
+    arrived = sum(1 for (t, _) in state.arrived if t == task_id)
+    return task is not None and arrived >= task.robots_needed
 
 
 def committed_count(state: GatherState, task_id: int) -> int:
@@ -329,16 +356,20 @@ def assign_roles(
 
 
 def decide(strategy: str, robot: int, state: GatherState, task_id: int, placed: bool) -> str:
-    """What ``robot`` does this turn for task ``task_id`` (GO, RECRUIT, EXPLORE, WAIT).
+    """What ``robot`` does this turn for task ``task_id`` (GO, RECRUIT, EXPLORE, WAIT,
+    DONE).
 
     Pure: commitments that follow from the decision are made by :func:`step_commitment`.
-    ``placed``: the robot can put the way-point in its own frame.
+    ``placed``: the robot can put the way-point in its own frame. DONE (every strategy)
+    once the state shows the task done (:func:`believes_done`): the robot is released.
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; one of {', '.join(STRATEGIES)}")
     task = state.tasks.get(task_id)
     if task is None or (task_id, robot) not in state.learned:
         return EXPLORE
+    if believes_done(state, task_id):
+        return DONE
     if not placed:
         return WAIT
     mine = (task_id, robot) in state.committed

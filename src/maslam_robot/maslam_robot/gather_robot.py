@@ -46,6 +46,13 @@ that fails, or a start the planner cannot join, falls back to exploration's comm
 does not GO explores; once exploration has nothing left (it would only turn on the
 spot) it *roams*: plans to a random free point of its map (seeded by its id) and
 follows it, so that it keeps meeting robots and passing the task on.
+
+Release (robot parameter ``gather_release``, default off: then nothing below happens and
+the wire carries no arrivals): a robot that stops inside a task's goal disc records its
+arrival in the shared state (:func:`maslam_robot.gather.arrive`), which travels like the
+rest; once its state shows ``robots_needed`` arrivals the task is DONE for it
+(:func:`maslam_robot.gather.believes_done`): a parked robot leaves, one on its way turns
+back, and both explore (or roam) again, passing the news on at their meetings.
 """
 
 from __future__ import annotations
@@ -85,6 +92,12 @@ def state_to_wire(state: gather.GatherState) -> dict:
         "committed": [[t, r, v] for (t, r), v in state.committed.items()],
         "roles": [[t, r, *v] for (t, r), v in state.roles.items()],
         "goodness": [[r, *v] for r, v in state.goodness.items()],
+        # only with release on (so a run without it sends what it always sent)
+        **(
+            {"arrived": [[t, r, v] for (t, r), v in state.arrived.items()]}
+            if state.arrived
+            else {}
+        ),
     }
 
 
@@ -135,29 +148,37 @@ def state_from_wire(data) -> gather.GatherState:
             _int(r, "robot"): (_int(rnd, "round"), _num(v, "goodness"))
             for r, rnd, v in data.get("goodness", [])
         }
+        arrived = {
+            (_int(t, "task"), _int(r, "robot")): _int(v, "round")
+            for t, r, v in data.get("arrived", [])
+        }
     except (TypeError, ValueError) as exc:  # wrong shapes unpack into TypeError/ValueError
         raise ValueError(f"malformed gathering state: {exc}") from None
-    for key in list(learned) + list(committed) + list(roles):
+    for key in list(learned) + list(committed) + list(roles) + list(arrived):
         if key[0] not in tasks:
             raise ValueError(f"malformed gathering state: entry for unknown task {key[0]}")
-    return gather.GatherState(tasks, learned, committed, roles, good)
+    return gather.GatherState(tasks, learned, committed, roles, good, arrived)
 
 
 class GatherAgent:
     """The gathering side of one robot (module docstring)."""
 
-    def __init__(self, core: "RobotCore", strategy: str = "go_straight", team=()):
+    def __init__(
+        self, core: "RobotCore", strategy: str = "go_straight", team=(), release: bool = False
+    ):
         if strategy not in gather.STRATEGIES:
             raise ValueError(
                 f"gather_strategy must be one of {gather.STRATEGIES}, got {strategy!r}"
             )
         self.core = core
         self.strategy = strategy
+        self.release = bool(release)
         self.team = tuple(sorted(set(int(r) for r in team if int(r) > 0) | {core.id}))
         self.state = gather.empty_state()
         self.knew_enough: Dict[int, int] = {}  # task -> first round our state showed enough
         self.actions: Dict[int, str] = {}  # task -> this turn's decision
         self.arrived: Dict[int, int] = {}  # task -> round we stopped inside its goal disc
+        self.released: Dict[int, int] = {}  # task -> first round our state showed it done
         self.posted: Dict[int, int] = {}  # task -> round it was posted to us
         self.learned_from: Dict[int, int] = {}  # task -> the robot we first heard it from
         self.refused: list = []  # reasons of refused posts
@@ -327,6 +348,8 @@ class GatherAgent:
                 self.strategy, core.id, self.state, tid, w is not None, rnd
             )
             self.actions[tid] = action
+            if action == gather.DONE and tid not in self.released:
+                self.released[tid] = rnd
             if gather.knows_enough(self.state, tid) and tid not in self.knew_enough:
                 self.knew_enough[tid] = rnd
             if action == gather.GO and going is None and w is not None:
@@ -359,6 +382,8 @@ class GatherAgent:
         goal_r = max(GOAL_FRACTION * task.radius, PLAN_RESOLUTION)
         if float(np.hypot(*(pose[:2] - w))) <= goal_r:
             self.arrived[tid] = core.round
+            if self.release:  # stays this turn; DONE from the next once its state shows it
+                self.state = gather.arrive(self.state, tid, core.id, core.round)
             return NONE, 0.0
         cmd = self._follow(pose, P_pose, obstacles, covs, w, goal_r)
         return cmd if cmd is not None else self._explore(pose, P_pose, obstacles, covs)[0]
@@ -464,6 +489,9 @@ class GatherAgent:
             "state": state_to_wire(self.state),
             "knew_enough": {str(t): r for t, r in self.knew_enough.items()},
             "arrived": {str(t): r for t, r in self.arrived.items()},
+            **(
+                {"released": {str(t): r for t, r in self.released.items()}} if self.release else {}
+            ),
             "posted": {str(t): r for t, r in self.posted.items()},
             "learned_from": {str(t): r for t, r in self.learned_from.items()},
             "refused": list(self.refused),

@@ -214,6 +214,12 @@ ROBOT_PARAMETERS = {
         "until a task is posted",
         rule=_START,
     ),
+    "gather_release": ParameterSpec(
+        False,
+        "gathering tasks: a robot that arrives says so, and robots whose state shows the task "
+        "done (enough arrived) explore again; off: they stay, the paper's",
+        rule=_START,
+    ),
     "team": ParameterSpec(
         [0],
         "robot ids of the team, for checking posted tasks; [0]: not told (only this robot)",
@@ -315,5 +321,6 @@ def config_from_params(p: dict) -> RobotConfig:
         sensor_sigma_bearing=float(v["sensor_sigma_bearing"]),
         first_estimates=bool(v["first_estimates"]),
         gather_strategy=str(v["gather_strategy"]),
+        gather_release=bool(v["gather_release"]),
         team=tuple(int(r) for r in v["team"] if int(r) > 0),
     )

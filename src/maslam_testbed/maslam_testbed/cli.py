@@ -199,6 +199,8 @@ def cmd_run(args):
     overrides = fusion_overrides(args)
     if args.gather_strategy:
         overrides["gather_strategy"] = args.gather_strategy
+    if args.gather_release:
+        overrides["gather_release"] = True
     names = [
         "summary.json",
         "map.png",
@@ -476,6 +478,11 @@ def build_parser():
         "--gather-strategy",
         choices=["recruit_first", "go_straight", "managed"],
         help="how robots gather for a posted task (world file tasks; default go_straight)",
+    )
+    r.add_argument(
+        "--gather-release",
+        action="store_true",
+        help="robots leave a task once their state shows it done, and explore again",
     )
     r.add_argument(
         "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
