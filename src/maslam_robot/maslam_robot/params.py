@@ -217,7 +217,7 @@ ROBOT_PARAMETERS = {
     "gather_release": ParameterSpec(
         False,
         "gathering tasks: a robot that arrives says so, and robots whose state shows the task "
-        "done (enough arrived) explore again; off: they stay, the paper's",
+        "done (enough arrived) explore again; off: they stay at the way-point",
         rule=_START,
     ),
     "team": ParameterSpec(
