@@ -51,8 +51,8 @@ Release (robot parameter ``gather_release``, default off: then nothing below hap
 the wire carries no arrivals): a robot that stops inside a task's goal disc records its
 arrival in the shared state (:func:`maslam_robot.gather.arrive`), which travels like the
 rest; once its state shows ``robots_needed`` arrivals the task is DONE for it
-(:func:`maslam_robot.gather.believes_done`): a parked robot leaves, one on its way turns
-back, and both explore (or roam) again, passing the news on at their meetings.
+(:func:`maslam_robot.gather.believes_done`): a parked robot leaves, one on its way stops
+coming, and both explore (or roam) again, passing the news on at their meetings.
 """
 
 from __future__ import annotations
