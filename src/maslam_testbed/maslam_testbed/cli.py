@@ -199,6 +199,8 @@ def cmd_run(args):
     overrides = fusion_overrides(args)
     if args.gather_strategy:
         overrides["gather_strategy"] = args.gather_strategy
+    if args.gather_release:
+        overrides["gather_release"] = True
     names = [
         "summary.json",
         "map.png",
@@ -297,7 +299,7 @@ def cmd_bench(args):
         print(f"scale: {', '.join(SCALE_WORLDS)}, {rounds} rounds each", flush=True)
         result["scale"] = run_scale_bench(worlds, rounds=rounds, progress=done)
         text.append(format_scale_table(result["scale"]))
-    if args.section == "gather":  # not in "all": 120 whole runs (see README)
+    if args.section == "gather":  # not in "all": 180 whole runs (see README)
         from .gather_bench import format_gather_table, plot_gather, run_gather_bench
 
         seeds = range(3 if args.quick else 20)
@@ -476,6 +478,11 @@ def build_parser():
         "--gather-strategy",
         choices=["recruit_first", "go_straight", "managed"],
         help="how robots gather for a posted task (world file tasks; default go_straight)",
+    )
+    r.add_argument(
+        "--gather-release",
+        action="store_true",
+        help="robots leave a task once their state shows it done, and explore again",
     )
     r.add_argument(
         "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
