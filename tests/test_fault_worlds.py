@@ -1,23 +1,30 @@
 """Issue 12's fault worlds: two fiducials with one code, a biased sensor, a robot
 misidentified at a sighting. Each is courtyard_scripted with one fault; the honest
-robots must refuse what the fault corrupts (fusion_check.py), keep consistent maps
-(landmark and map NEES inside two-sided 99.9 % chi-square bounds) and keep what the
-fault does not touch. The world files' new keys are checked like every other (file and
-field named on a bad value).
+robots must leave out what the fault corrupts (fusion_check.py: the anchor that does
+not fit, or a biased robot's whole map), keep consistent maps (landmark and map NEES
+inside two-sided 99.9 % chi-square bounds) and keep what the fault does not touch. The
+world files' new keys are checked like every other (file and field named on a bad
+value).
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import tempfile
+from pathlib import Path
+
+import numpy as np
 
 import pytest
+import yaml
 from scipy.stats import chi2
 
 from conftest import WORLDS
 from test_world import BASE, assert_world_error
 
 from maslam_robot import entries
+from maslam_testbed.faults import without_faults
 from maslam_testbed.runner import build_summary, core_result, run_in_process
 from maslam_testbed.sim import Simulator
 from maslam_testbed.world import load_world
@@ -25,15 +32,27 @@ from maslam_testbed.world import load_world
 ROUNDS = 100
 
 
-@functools.lru_cache(maxsize=None)  # each world is run once for all the tests that read it
-def summary_of(name: str, seed: int = 0) -> dict:
-    w = load_world(WORLDS / f"{name}.yaml")
+def run_world(w, seed: int = 0):
     loop, cores = run_in_process(w, seed, ROUNDS)
     results = {rid: core_result(c) for rid, c in cores.items()}
-    return {
-        r["id"]: r
-        for r in build_summary(w, seed, ROUNDS, "in-process", 0.0, loop, results)["robots"]
+    summary = build_summary(w, seed, ROUNDS, "in-process", 0.0, loop, results)
+    return {r["id"]: r for r in summary["robots"]}, {
+        rid: res["fused"] for rid, res in results.items()
     }
+
+
+@functools.lru_cache(maxsize=None)  # each world is run once for all the tests that read it
+def summary_of(name: str, fault: bool = True):
+    """``(summary entries, fused maps)`` per robot of seed 0; ``fault=False``: the same
+    world without its fault (:func:`faults.without_faults`: the same laps and noise)."""
+    path = WORLDS / f"{name}.yaml"
+    if fault:
+        return run_world(load_world(path))
+    data = without_faults(yaml.safe_load(path.read_text()))
+    with tempfile.TemporaryDirectory() as tmp:
+        clean = Path(tmp) / "clean.yaml"
+        clean.write_text(yaml.safe_dump(data))
+        return run_world(load_world(clean))
 
 
 def consistent(r) -> bool:
@@ -44,44 +63,59 @@ def consistent(r) -> bool:
     )
 
 
-@pytest.fixture(scope="module")
-def clean():
-    return summary_of("courtyard_scripted")
+def landmark_sq_errors(M, name: str, rid: int) -> dict:
+    """``{landmark: squared error}`` of a fused map against the world's truth."""
+    w = load_world(WORLDS / f"{name}.yaml")
+    start = np.asarray(w.robot_by_id(rid).start)
+    out = {}
+    for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+        if entries.is_landmark_kind(k):
+            err = M.x[entries.entry_columns(i)] - (np.asarray(w.landmark_by_id(e).point) - start)
+            out[e] = float(err @ err)
+    return out
 
 
 @pytest.mark.parametrize(
-    "name, bad, honest, anchor",
+    "name, honest, anchor, lied_to",
     [
-        ("courtyard_twin_fiducial", {3}, (1, 2), "[13]"),
-        ("courtyard_biased", {3}, (1, 2), None),
-        # robot 1's sighting and robot 3's clone of it: the two maps do not fit together
-        ("courtyard_misidentified", {1, 3}, (2,), str(entries.sighting_id(3, 64, 1))),
+        # robot 3 saw post 30, which carries post 13's code: the others drop that anchor
+        ("courtyard_twin_fiducial", (1, 2), "[13]", {30}),
+        # robot 1's sighting of robot 2, read as robot 3, and robot 3's clone of it
+        ("courtyard_misidentified", (1, 2, 3), str(entries.sighting_id(3, 64, 1)), set()),
     ],
 )
-def test_honest_robots_refuse_the_fault_and_stay_consistent(clean, name, bad, honest, anchor):
-    """``bad``: the robots whose maps cannot all be fused with an honest robot's."""
-    faulted = summary_of(name)
-    assert all("fusion_refused" not in r for r in clean.values())  # nothing refused clean
+def test_honest_robots_drop_the_wrong_anchor_and_keep_the_rest(name, honest, anchor, lied_to):
+    """A gross error of one anchor: the honest robots fuse every map without it, so their
+    maps hold every landmark the run without the fault holds (but the post whose code
+    was read on another), stay consistent, and their landmark RMSE over those landmarks
+    stays within 10 % of the run without the fault (same seed, same noise)."""
+    faulted, fused = summary_of(name)
+    clean, clean_fused = summary_of(name, fault=False)
+    assert all("fusion_refused" not in r and "anchors_dropped" not in r for r in clean.values())
     for rid in honest:
         r = faulted[rid]
         assert consistent(r), (rid, r["nees"])
+        assert r["anchors_dropped"] >= 1
+        assert any(anchor in reason for reason in r["anchors_dropped_reasons"])
+        sq = landmark_sq_errors(fused[rid], name, rid)
+        sq_clean = landmark_sq_errors(clean_fused[rid], name, rid)
+        assert set(sq) == set(sq_clean) - lied_to
+        rmse = np.sqrt(np.mean(list(sq.values())))
+        rmse_clean = np.sqrt(np.mean([sq_clean[e] for e in sq]))
+        assert rmse <= 1.1 * rmse_clean, (rid, rmse, rmse_clean)
+
+
+def test_honest_robots_refuse_a_biased_map_and_stay_consistent():
+    """Robot 3's sensor is biased: its anchors split into two groups that each agree
+    within themselves (its measurements; the others' of it), so its map is refused whole
+    (PCM or the residual), and the honest robots' maps, without it, stay consistent."""
+    faulted, fused = summary_of("courtyard_biased")
+    for rid in (1, 2):
+        r = faulted[rid]
+        assert consistent(r), (rid, r["nees"])
         assert r["fusion_refused"] >= 1
-        reasons = " ".join(r["fusion_refused_reasons"])
-        assert any(f"robot {b}'s map" in reasons for b in bad)
-        if anchor is not None:  # PCM names the anchor that does not fit
-            assert anchor in reasons
-        fused = {o["of"] for o in r["origins"]} | {rid}
-        assert not bad <= fused
-        assert set(honest) <= fused  # what the fault does not touch is kept
-
-
-def test_honest_robot_keeps_a_map_whose_component_holds_the_faulty_one():
-    """courtyard_misidentified: robot 1's own map holds the wrong sighting. Robot 1 keeps
-    robot 2's map (map by map after a refusal, from its own map on) though robot 3's,
-    fused with robot 2's in one component, does not fit."""
-    r = summary_of("courtyard_misidentified")[1]
-    assert {o["of"] for o in r["origins"]} == {2}
-    assert consistent(r)
+        assert any("robot 3's map" in reason for reason in r["fusion_refused_reasons"])
+        assert {o["of"] for o in r["origins"]} == {1, 2} - {rid}
 
 
 def test_misidentify_changes_one_robot_detection_only():

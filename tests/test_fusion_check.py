@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.stats import binom, chi2, kstest
 
-from test_fusion import make_map, sighting_scene
+from test_fusion import compare, gls_reference, make_map, sighting_scene
 
 from maslam_robot import entries
 from maslam_robot.fusion import IncrementalFusion, fuse
@@ -23,6 +23,7 @@ from maslam_robot.fusion_check import (
     FusionCheck,
     FusionRefused,
     maximum_clique,
+    maximum_cliques,
     pairwise_consistency,
     residual_nis,
 )
@@ -163,3 +164,101 @@ def test_honest_maps_fuse_as_without_the_check_bit_for_bit():
     for name in ("x", "P", "ids", "kinds", "shapes"):
         np.testing.assert_array_equal(getattr(F1, name), getattr(F0, name))
     assert check.count() == 0 and 0.0 < check.worst <= 1.0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_maximum_cliques_equal_exhaustive_search(seed):
+    """Every largest clique, none missed, none twice: against all subsets."""
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(1, 10))
+    ok = rng.random((n, n)) < rng.uniform(0.3, 0.9)
+    ok = ok & ok.T
+    np.fill_diagonal(ok, True)
+    cliques = [
+        list(c)
+        for r in range(n + 1)
+        for c in itertools.combinations(range(n), r)
+        if all(ok[i, j] for i in c for j in c)
+    ]
+    best = max(len(c) for c in cliques)
+    assert maximum_cliques(ok) == sorted(c for c in cliques if len(c) == best)
+
+
+def fiducials_scene(rng, shifts: dict):
+    """Robots 1 and 2 share a sighting and unique landmarks 100-103; in robot 2's map the
+    posts ``shifts`` names are moved by the given offsets (codes read on other posts)."""
+    pts, kinds = sighting_scene(rng, 6, SID)
+    for k, e in enumerate((100, 101, 102, 103)):
+        pts[e] = np.array([4.0 + 3.0 * k, 7.0 + k])
+        kinds[e] = entries.UNIQUE_LANDMARK
+    anchors = [100, 101, 102, 103, SID]
+    Ma, Mb = scene_maps(rng, pts, kinds, [1, 2, 3] + anchors, [3, 5, 6] + anchors)
+    for e, shift in shifts.items():
+        Mb.x[entries.entry_slice(Mb.index()[e])] += shift
+    return Ma, Mb
+
+
+def test_an_outlier_anchor_is_dropped_and_the_rest_fused_as_without_it():
+    """One post's code read on another post 8 m away (robot 2's 102): the largest
+    consistent set is the other four anchors, brute force over every subset (per-pair
+    solves of the definition); the fusion equals the GLS estimate of robot 1's map and
+    robot 2's map with entry 102 deleted (its exact marginal), and is counted once."""
+    rng = np.random.default_rng(21)
+    Ma, Mb = fiducials_scene(rng, {102: np.array([8.0, -3.0])})
+    anchors = [100, 101, 102, 103, SID]
+    q = chi2.ppf(fusion_check_probability(), 2)
+
+    def fits(e, f):
+        ia, ib = Ma.index(), Mb.index()
+        cols = [entries.entry_columns(ix[x]) for ix in (ia, ib) for x in (e, f)]
+        t_e = Ma.x[cols[0]] - Mb.x[cols[2]]
+        t_f = Ma.x[cols[1]] - Mb.x[cols[3]]
+        H = np.hstack([np.eye(2), -np.eye(2)])
+        C = Ma.P[np.ix_(cols[0] + cols[1], cols[0] + cols[1])]
+        C = C + Mb.P[np.ix_(cols[2] + cols[3], cols[2] + cols[3])]
+        r = t_e - t_f
+        return r @ np.linalg.solve(H @ C @ H.T, r) <= q
+
+    subsets = [
+        set(c)
+        for n in range(len(anchors), 0, -1)
+        for c in itertools.combinations(anchors, n)
+        if all(fits(e, f) for e, f in itertools.combinations(c, 2))
+    ]
+    best = [c for c in subsets if len(c) == len(subsets[0])]
+    assert best == [{100, 101, 103, SID}]
+    check = FusionCheck()
+    fused, _ = fuse(Ma, Mb, check=check)
+    keep = [i for i, e in enumerate(Mb.ids.tolist()) if e != 102]
+    cols = [0, 1, 2] + [c for i in keep for c in (3 + 2 * i, 4 + 2 * i)]
+    Mb_ref = type(Mb)(
+        Mb.robot_id, Mb.version, Mb.x[cols], Mb.P[np.ix_(cols, cols)], Mb.ids[keep], Mb.kinds[keep]
+    )
+    order = [e for e in Ma.ids.tolist() if e != entries.origin_id(1)]
+    order += [e for e in Mb_ref.ids.tolist() if e not in Ma.index()]
+    ref_x, ref_P, col = gls_reference([(Ma, STARTS[1]), (Mb_ref, STARTS[2])], order)
+    compare(fused, ref_x, ref_P, col)
+    assert check.count() == 0 and check.dropped_count() == 1
+    assert "[102]" in check.dropped_reasons()[0] and "robot 2" in check.dropped_reasons()[0]
+    fuse(Ma, Mb, check=check)  # the same map version again: counted once
+    assert check.dropped_count() == 1
+
+
+def test_outliers_that_agree_with_each_other_refuse_the_map_whole():
+    """Two posts off by one offset (as a biased sensor would put them) against three
+    anchors that agree: a second explanation, not one gross error: refused whole."""
+    rng = np.random.default_rng(22)
+    shift = np.array([8.0, -3.0])
+    Ma, Mb = fiducials_scene(rng, {101: shift, 102: shift})
+    check = FusionCheck()
+    with pytest.raises(FusionRefused, match="PCM"):
+        fuse(Ma, Mb, check=check)
+    assert check.count() == 1 and check.dropped_count() == 0
+    old_rule = FusionCheck(drop_outliers=False)  # one outlier, the first version's rule
+    Ma, Mb = fiducials_scene(rng, {102: np.array([8.0, -3.0])})
+    with pytest.raises(FusionRefused, match=r"\[102\]"):
+        fuse(Ma, Mb, check=old_rule)
+
+
+def fusion_check_probability() -> float:
+    return FusionCheck().pcm_probability

@@ -260,8 +260,11 @@ class RobotCore:
         if self.config.fusion == "exact":
             held = renamed_maps(self.map_matcher, [h.map for h in self.held.values()])
             refused_before = self.fusion_check.count()
+            dropped_before = self.fusion_check.dropped_count()
             self._fused = self.fusion.fused(own, held)
             for reason in self.fusion_check.new_reasons(refused_before):
+                self._log_refused(reason)
+            for reason in self.fusion_check.new_dropped(dropped_before):
                 self._log_refused(reason)
         else:
             self._fused = own
@@ -877,6 +880,8 @@ class RobotCore:
             "rejected_reasons": list(s.rejected_reasons),
             "fusion_refused": self.fusion_check.count(),
             "fusion_refused_reasons": self.fusion_check.reasons(),
+            "anchors_dropped": self.fusion_check.dropped_count(),
+            "anchors_dropped_reasons": self.fusion_check.dropped_reasons(),
             "gated_out": s.gated_out,
             "bumps": s.bumps,
             "bumps_kept": s.bumps_kept,

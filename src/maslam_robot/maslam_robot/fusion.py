@@ -198,6 +198,26 @@ def _block_diag(blocks: list) -> np.ndarray:
     return out
 
 
+def without_entries(M: GaussianMap, drop) -> GaussianMap:
+    """``M`` with the entries ``drop`` marginalised out (a Gaussian's marginal: their rows
+    and columns deleted); the same robot and version."""
+    drop = set(int(e) for e in drop)
+    keep = [i for i, e in enumerate(M.ids.tolist()) if e not in drop]
+    cols = np.concatenate(
+        [np.arange(entries.POSE_DIM), _columns([entries.entry_start(i) for i in keep])]
+    ).astype(np.intp)
+    assert M.shapes is not None  # __post_init__ made it an array
+    return GaussianMap(
+        M.robot_id,
+        M.version,
+        M.x[cols],
+        M.P[np.ix_(cols, cols)],
+        M.ids[keep],
+        M.kinds[keep],
+        M.shapes[keep],
+    )
+
+
 def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
     """Fuse independent map ``M`` (``b``'s frame) into ``F`` (``a``'s frame).
 
@@ -223,9 +243,20 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
 
     ``check(F, M, c0, d, factor)`` (:class:`maslam_robot.fusion_check.FusionCheck`), when
     given, sees the residual ``d`` and the factor of ``P_dd^+`` before anything is applied,
-    and may raise to refuse the fusion.
+    and may raise to refuse the fusion. If it has ``anchor_outliers(F, M)`` (the
+    anchors outside the largest pairwise-consistent set), those entries of ``M`` are
+    marginalised out first, the rest is fused and checked as usual, and
+    ``check.record_dropped`` is told once the fusion passed.
     """
     f_index = F.index()
+    dropped: list = []
+    outliers = getattr(check, "anchor_outliers", None)
+    if outliers is not None:
+        # The anchors outside the one largest pairwise-consistent set are left out of this
+        # fusion (marginalised from M: their rows and columns deleted); ambiguity raises.
+        dropped = outliers(F, M)
+        if dropped:
+            M = without_entries(M, dropped)
     anchor = choose_anchor(F, M, anchor_kinds, f_index)
     if anchor is None:
         return None
@@ -300,6 +331,8 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
         factor = V[:, keep] / np.sqrt(w[keep])  # P_dd^+ = factor factor^T
         if check is not None:
             check(F, M, c0, d, factor)
+            if dropped:
+                check.record_dropped(M, dropped)  # applied: counted and logged
         W = P_Ud @ factor
         U -= W @ (factor.T @ d)
         Z.append(W)

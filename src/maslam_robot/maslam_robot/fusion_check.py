@@ -18,12 +18,21 @@ Two tests, both exact for independent Gaussian maps whose common entries truly c
    ``t_c = F_c - y_c``, ``Cov(t_c, t_e) = P_F[c, e] + P_y[c, e]``. Two anchors are
    consistent when ``(t_c - t_e)^T Cov(t_c - t_e)^+ (t_c - t_e) <= chi2.ppf(probability,
    rank)``. PCM keeps the largest set of pairwise consistent anchors (a maximum clique
-   of the consistency graph); here a fusion is refused whole when that set is not all
-   of them, and the reason names the anchors outside it. Why refuse rather than fuse the
-   clique: the residual test (1) conditions on every common entry, anchors included, so
-   a fusion without the outliers would need another map (one without those entries),
-   and an outlier anchor says that one of the two robots is wrong about something it
-   claims exactly (a code, a sighting): which one, two maps cannot tell.
+   of the consistency graph). When the anchors do not all fit, the outliers (the
+   anchors outside that set) are marginalised out of ``M`` (their rows and columns
+   deleted: the exact marginal of the rest) and the rest is fused, the residual test
+   (1) deciding on what is left, if (:meth:`FusionCheck.anchor_outliers`): the largest
+   set is the only one of its size (a tie says nothing about which side is wrong); it
+   holds at least two anchors (two that agree outvote one); and no two outliers agree
+   with each other. The last rule tells a gross error of one entry (a fiducial code on a
+   second post, a sighting of the wrong robot: the outlier agrees with nothing) from a
+   fault of a whole map: a sensor biased by ``b`` puts every landmark and every sighting
+   that robot measures off by ``b``, while its pose and the others' sightings of it are
+   right, so the anchors split into two groups, each consistent within itself; fusing
+   either would bring in the map's new entries (its landmarks, or its origin) off by
+   ``b`` with nothing left to test them against. Such a fusion is refused whole, and the
+   reason names the anchors outside the largest set. A fusion applied without outliers
+   is counted once per map version and logged (``anchors_dropped``).
 
 Why two tests: (1) sees every common entry jointly but, with many honest constraints, a
 few gross ones are diluted over many degrees of freedom; (2) looks at each pair of
@@ -106,19 +115,26 @@ def _pinv_d2(e: np.ndarray, S: np.ndarray) -> tuple[float, int]:
 
 
 def maximum_clique(ok: np.ndarray) -> list:
-    """A largest set of vertices pairwise joined in ``ok`` (Bron-Kerbosch with pivoting;
-    the lowest-numbered one among the largest, so deterministic)."""
+    """A largest set of vertices pairwise joined in ``ok`` (the lowest-numbered one among
+    the largest, so deterministic)."""
+    return maximum_cliques(ok)[0]
+
+
+def maximum_cliques(ok: np.ndarray) -> list:
+    """Every largest set of vertices pairwise joined in ``ok``, each sorted, in order
+    (Bron-Kerbosch with pivoting enumerates every maximal clique once)."""
     n = ok.shape[0]
     nbr = [set(np.flatnonzero(ok[i]).tolist()) - {i} for i in range(n)]
-    best: list = []
+    found: list = []
 
     def expand(R, P, X):
-        nonlocal best
         if not P and not X:
-            if len(R) > len(best) or (len(R) == len(best) and sorted(R) < sorted(best)):
-                best = sorted(R)
+            if not found or len(R) > len(found[0]):
+                found[:] = [sorted(R)]
+            elif len(R) == len(found[0]):
+                found.append(sorted(R))
             return
-        if len(R) + len(P) < len(best):
+        if found and len(R) + len(P) < len(found[0]):
             return
         pivot = max(P | X, key=lambda u: len(nbr[u] & P))
         for v in sorted(P - nbr[pivot]):
@@ -127,7 +143,7 @@ def maximum_clique(ok: np.ndarray) -> list:
             X = X | {v}
 
     expand(set(), set(range(n)), set())
-    return best
+    return sorted(found)
 
 
 @dataclass
@@ -142,13 +158,19 @@ class FusionCheck:
     pcm_probability: float = PCM_PROBABILITY
     refused: dict = field(default_factory=dict)
     worst: float = 1.0
+    # True: fuse without the anchors outside the one largest consistent set
+    # (anchor_outliers); False: refuse such a fusion whole (the first version's rule)
+    drop_outliers: bool = True
+    dropped: dict = field(default_factory=dict)  # {(robot, version): reason}
 
     def __call__(self, F, M, c0: int, d: np.ndarray, factor: np.ndarray) -> None:
         """Raise :class:`FusionRefused` if fusing ``M`` into ``F`` (anchor ``c0``, residual
         ``d`` with ``P_dd^+ = factor factor^T``) fails a test."""
         reason = self.anchor_reason(F, M) or self.residual_reason(d, factor)
-        if reason is None:
-            return
+        if reason is not None:
+            self._refuse(M, reason)
+
+    def _refuse(self, M, reason: str) -> None:
         key = (int(M.robot_id), int(M.version))
         full = f"fusion of robot {M.robot_id}'s map (version {M.version}) refused: {reason}"
         self.refused.setdefault(key, full)  # in order of first refusal (new_reasons)
@@ -163,7 +185,9 @@ class FusionCheck:
             return f"constraint residual NIS {nis:.4g} over chi2({self.probability:.10g}, {dof})"
         return None
 
-    def anchor_reason(self, F, M) -> Optional[str]:
+    def anchor_graph(self, F, M) -> tuple[list, Optional[np.ndarray]]:
+        """The anchors ``F`` and ``M`` share and their consistency graph (None when there
+        are fewer than two)."""
         f_index, m_index = F.index(), M.index()
         common = [
             e
@@ -173,13 +197,17 @@ class FusionCheck:
             and int(F.kinds[f_index[e]]) == k
         ]
         if len(common) < 2:
-            return None
+            return common, None
         fc = np.concatenate([entries.entry_columns(f_index[e]) for e in common])
         mc = np.concatenate([entries.entry_columns(m_index[e]) for e in common])
         t = (F.x[fc] - M.x[mc]).reshape(-1, 2)
         C = F.P[np.ix_(fc, fc)] + M.P[np.ix_(mc, mc)]
-        ok = pairwise_consistency(t, C, self.pcm_probability)
-        if ok.all():
+        return common, pairwise_consistency(t, C, self.pcm_probability)
+
+    def anchor_reason(self, F, M) -> Optional[str]:
+        """Why the anchors do not all fit (None when they do)."""
+        common, ok = self.anchor_graph(F, M)
+        if ok is None or ok.all():
             return None
         clique = set(maximum_clique(ok))
         out = [common[i] for i in range(len(common)) if i not in clique]
@@ -187,6 +215,52 @@ class FusionCheck:
             f"anchors pairwise inconsistent (PCM): {len(out)} of {len(common)} outside the "
             f"largest consistent set, e.g. {out[:3]}"
         )
+
+    def anchor_outliers(self, F, M) -> list:
+        """The anchors to leave out of fusing ``M`` into ``F``: those outside the largest
+        pairwise-consistent set, when there is exactly one such set, it has at least two
+        anchors (two anchors that agree, against one that does not, say which is wrong; a
+        tie says nothing), and no two of the outliers agree with each other (module
+        docstring). Otherwise, if the anchors do not all fit, the fusion is refused whole
+        (:class:`FusionRefused`, counted and logged as usual)."""
+        if not self.drop_outliers:
+            return []
+        common, ok = self.anchor_graph(F, M)
+        if ok is None or ok.all():
+            return []
+        cliques = maximum_cliques(ok)
+        out = [i for i in range(len(common)) if i not in set(cliques[0])]
+        # Outliers that agree with each other are a second explanation of the
+        # translation (a biased sensor splits the anchors into two such groups: its own
+        # measurements and the others' of it), not a gross error of one entry.
+        agree = any(ok[i, j] for n, i in enumerate(out) for j in out[n + 1 :])
+        if len(cliques) == 1 and len(cliques[0]) >= 2 and not agree:
+            return [common[i] for i in out]
+        reason = self.anchor_reason(F, M)
+        assert reason is not None
+        if len(cliques) > 1:
+            reason += f" (and {len(cliques)} sets of {len(cliques[0])} tie)"
+        self._refuse(M, reason)
+        return []  # not reached
+
+    def record_dropped(self, M, dropped: list) -> None:
+        """A fusion applied without the anchors ``dropped`` (counted once per map
+        version, like a refusal)."""
+        key = (int(M.robot_id), int(M.version))
+        self.dropped.setdefault(
+            key,
+            f"fusion of robot {M.robot_id}'s map (version {M.version}) without anchors "
+            f"{sorted(dropped)[:3]}: outside the largest pairwise-consistent set (PCM)",
+        )
+
+    def dropped_count(self) -> int:
+        return len(self.dropped)
+
+    def dropped_reasons(self) -> list:
+        return [self.dropped[k] for k in sorted(self.dropped)][:100]
+
+    def new_dropped(self, since: int) -> list:
+        return list(self.dropped.values())[since:]
 
     def count(self) -> int:
         return len(self.refused)

@@ -162,3 +162,24 @@ def _clutter_point(rng, here, sensor_range: float, bounds, obstacles):
         if geometry.line_of_sight(here, p, obstacles):
             return p
     return None
+
+
+def without_faults(data: dict) -> dict:
+    """A world file's data (as loaded from YAML) without the faults of issue 12's fault
+    worlds: no ``bias`` and no ``misidentify`` (world and robots), every landmark
+    reporting its own id (no ``code``). A copy; the reference a fault world is judged
+    against (``tools/fault_vs_clean.py``): the same world and laps, the same noise."""
+    import copy
+
+    out = copy.deepcopy(data)
+    for lm in out.get("landmarks", []):
+        lm.pop("code", None)
+    for holder in [out] + list(out.get("robots", [])):
+        faults = holder.get("faults")
+        if isinstance(faults, dict):
+            faults.pop("bias", None)
+            faults.pop("misidentify", None)
+            if not faults:
+                holder.pop("faults")
+    out["name"] = f"{out['name']}_without_fault"
+    return out

@@ -311,6 +311,9 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
             if stats.get("fusion_refused"):  # absent: every fusion passed its check
                 entry["fusion_refused"] = stats["fusion_refused"]
                 entry["fusion_refused_reasons"] = stats.get("fusion_refused_reasons", [])
+            if stats.get("anchors_dropped"):  # fusions applied without their outlier anchors
+                entry["anchors_dropped"] = stats["anchors_dropped"]
+                entry["anchors_dropped_reasons"] = stats.get("anchors_dropped_reasons", [])
             if loop.coverage is not None:
                 sources = stats.get("coverage_sources") or [rid]
                 entry["coverage"] = {
