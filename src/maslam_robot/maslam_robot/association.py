@@ -76,7 +76,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 import numpy as np
 import scipy.linalg
 from scipy.spatial import cKDTree
@@ -189,55 +189,54 @@ class JcbbResult:
     capped: bool  # the search stopped at max_nodes (best found so far)
 
 
-def jcbb(
-    candidates: list,
-    nu: dict,
-    G: np.ndarray,
-    R: np.ndarray,
+def jcbb_search(
+    options: list,
+    Sb: np.ndarray,
+    R: Optional[np.ndarray],
     probability: float,
     max_nodes: int = MAX_NODES,
 ) -> JcbbResult:
-    """Joint compatibility branch and bound.
+    """Joint compatibility branch and bound over items, each paired with at most one of
+    its options or left alone: the one search of the robot's association (:func:`jcbb`)
+    and of the matching between robots (:func:`maslam_robot.map_matching.jcbb_pairs`).
 
-    ``candidates[i]``: the IC landmark columns of detection ``i`` (indices into ``G``'s
-    2x2 blocks), best first; ``nu[(i, c)]``: the innovation of that pairing; ``G``:
-    :func:`relative_covariance` of those landmarks; ``R``: 2x2 sensor covariance.
-    """
-    k = len(candidates)
+    ``options[a]``: item ``a``'s options, best first, each ``(key, nu, uses, label)``:
+    ``key`` indexes the 2x2 blocks ``Sb[key, key']`` of the innovations' covariance
+    (``R``, when given, is added on the diagonal: the noise of each pairing's own
+    measurement), ``nu`` the option's innovation, ``uses`` what it takes (no two options
+    of a hypothesis may share any), ``label`` what the answer lists. The answer: the most
+    pairings, then the least joint distance, every prefix jointly inside chi2(p, 2h); the
+    distance grows by the Schur complement, ``S_H^-1`` by the block inverse."""
+    k = len(options)
     thresholds = [0.0] + [chi2_threshold(probability, 2 * h) for h in range(1, k + 1)]
-    best: dict[str, Any] = {"pairs": [], "d2": 0.0}
+    best: dict[str, Any] = {"labels": [], "d2": 0.0}
     state: dict[str, Any] = {"nodes": 0, "capped": False}
-    remaining = [0] * (k + 1)  # detections from i on that have a candidate at all
-    for i in range(k - 1, -1, -1):
-        remaining[i] = remaining[i + 1] + (1 if len(candidates[i]) else 0)
+    remaining = [0] * (k + 1)  # items from a on that have an option at all
+    for a in range(k - 1, -1, -1):
+        remaining[a] = remaining[a + 1] + (1 if len(options[a]) else 0)
 
-    C = G.shape[0] // 2
-    Gb = G.reshape(C, 2, C, 2).transpose(0, 2, 1, 3)  # Gb[a, c]: the 2x2 block of G
-
-    def search(i, pairs, cs_h, Sinv, y, d2):
-        """``Sinv = S_H^-1``, ``y = S_H^-1 nu_H`` of the partial hypothesis ``pairs``."""
+    def search(a, used, keys_h, labels, Sinv, y, d2):
+        """``Sinv = S_H^-1``, ``y = S_H^-1 nu_H`` of the partial hypothesis ``labels``."""
         state["nodes"] += 1
         if state["nodes"] > max_nodes:
             state["capped"] = True
             return
-        h = len(pairs)
-        nb = len(best["pairs"])
+        h = len(keys_h)
+        nb = len(best["labels"])
         if h > nb or (h == nb and h > 0 and d2 < best["d2"]):
-            best["pairs"], best["d2"] = list(pairs), d2
+            best["labels"], best["d2"] = list(labels), d2
             nb = h
-        if i == k:
+        if a == k:
             return
-        # bound: even pairing every remaining detection cannot beat the best
-        if h + remaining[i] < nb or (h + remaining[i] == nb and d2 >= best["d2"] and nb > 0):
+        # bound: even pairing every remaining item cannot beat the best
+        if h + remaining[a] < nb or (h + remaining[a] == nb and d2 >= best["d2"] and nb > 0):
             return
-        used = set(cs_h)
-        for c in candidates[i]:
-            if c in used:
+        for key, v, uses, label in options[a]:
+            if not used.isdisjoint(uses):
                 continue
-            v = nu[(i, c)]
-            S_nn = Gb[c, c] + R
+            S_nn = Sb[key, key] if R is None else Sb[key, key] + R
             if h:
-                B = Gb[cs_h, c].reshape(2 * h, 2)  # S_Hn
+                B = Sb[keys_h, key].reshape(2 * h, 2)  # S_Hn
                 W = Sinv @ B
                 M = S_nn - B.T @ W  # Schur complement: the new pairing given H
                 r = v - B.T @ y
@@ -262,13 +261,38 @@ def jcbb(
                 y_new[: 2 * h] = y - W @ q
             Sinv_new[2 * h :, 2 * h :] = Minv
             y_new[2 * h :] = q
-            search(i + 1, pairs + [(i, c)], cs_h + [c], Sinv_new, y_new, d2_new)
+            search(a + 1, used | uses, keys_h + [key], labels + [label], Sinv_new, y_new, d2_new)
             if state["capped"]:
                 return
-        search(i + 1, pairs, cs_h, Sinv, y, d2)  # detection i unpaired
+        search(a + 1, used, keys_h, labels, Sinv, y, d2)  # item a unpaired
 
-    search(0, [], [], np.zeros((0, 0)), np.zeros(0), 0.0)
-    return JcbbResult(best["pairs"], float(best["d2"]), state["nodes"], state["capped"])
+    search(0, frozenset(), [], [], np.zeros((0, 0)), np.zeros(0), 0.0)
+    return JcbbResult(best["labels"], float(best["d2"]), state["nodes"], state["capped"])
+
+
+def jcbb(
+    candidates: list,
+    nu: dict,
+    G: np.ndarray,
+    R: np.ndarray,
+    probability: float,
+    max_nodes: int = MAX_NODES,
+) -> JcbbResult:
+    """Joint compatibility branch and bound (:func:`jcbb_search`).
+
+    ``candidates[i]``: the IC landmark columns of detection ``i`` (indices into ``G``'s
+    2x2 blocks), best first; ``nu[(i, c)]``: the innovation of that pairing; ``G``:
+    :func:`relative_covariance` of those landmarks; ``R``: 2x2 sensor covariance. Two
+    pairings' innovations share the landmarks' covariance ``G`` and, for one detection,
+    its noise ``R``; a landmark is paired at most once.
+    """
+    C = G.shape[0] // 2
+    Gb = G.reshape(C, 2, C, 2).transpose(0, 2, 1, 3)  # Gb[a, c]: the 2x2 block of G
+    options = [
+        [(c, nu[(i, c)], frozenset((c,)), (i, c)) for c in cands]
+        for i, cands in enumerate(candidates)
+    ]
+    return jcbb_search(options, Gb, R, probability, max_nodes)
 
 
 # ------------------------------------------------------------------ the robot's side

@@ -66,13 +66,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from . import entries
-from .association import MAX_NODES, chi2_threshold, shapes_compatible
+from .association import MAX_NODES, chi2_threshold, jcbb_search, shapes_compatible
 from .fusion import GaussianMap
 
 MAX_PASSES = 4  # match, fuse again, match what is left (the core's turn): rarely two
@@ -141,73 +141,18 @@ def jcbb_pairs(
     edges = [(i, j) for i in items for j in candidates[i]]
     if not edges:
         return MatchResult([], 0.0, 0, False)
-    edge_of = {e: u for u, e in enumerate(edges)}
     S_all = pair_covariance(P, edges)
     E = len(edges)
     Sb = S_all.reshape(E, 2, E, 2).transpose(0, 2, 1, 3)
     nu = np.stack([x[entries.entry_slice(i)] - x[entries.entry_slice(j)] for i, j in edges])
-    k = len(items)
-    thresholds = [0.0] + [chi2_threshold(probability, 2 * h) for h in range(1, k + 1)]
-    remaining = [0] * (k + 1)
-    for a in range(k - 1, -1, -1):
-        remaining[a] = remaining[a + 1] + 1
-    best: dict[str, Any] = {"pairs": [], "d2": 0.0}
-    state: dict[str, Any] = {"nodes": 0, "capped": False}
-
-    def search(a, used, us_h, Sinv, y, d2):
-        state["nodes"] += 1
-        if state["nodes"] > max_nodes:
-            state["capped"] = True
-            return
-        h = len(us_h)
-        nb = len(best["pairs"])
-        if h > nb or (h == nb and h > 0 and d2 < best["d2"]):
-            best["pairs"], best["d2"] = [edges[u] for u in us_h], d2
-            nb = h
-        if a == k:
-            return
-        if h + remaining[a] < nb or (h + remaining[a] == nb and d2 >= best["d2"] and nb > 0):
-            return
-        i = items[a]
-        if i not in used:
-            for j in candidates[i]:
-                if j in used:
-                    continue
-                u = edge_of[(i, j)]
-                S_nn = Sb[u, u]
-                if h:
-                    B = Sb[us_h, u].reshape(2 * h, 2)
-                    W = Sinv @ B
-                    M = S_nn - B.T @ W
-                    r = nu[u] - B.T @ y
-                else:
-                    M, r = S_nn, nu[u]
-                det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-                if not (M[0, 0] > 0.0 and det > 0.0):
-                    continue
-                Minv = np.array([[M[1, 1], -M[0, 1]], [-M[1, 0], M[0, 0]]]) / det
-                q = Minv @ r
-                d2_new = d2 + float(r @ q)
-                if d2_new > thresholds[h + 1]:
-                    continue
-                n2 = 2 * h + 2
-                Sinv_new = np.empty((n2, n2))
-                y_new = np.empty(n2)
-                if h:
-                    WM = W @ Minv
-                    Sinv_new[: 2 * h, : 2 * h] = Sinv + WM @ W.T
-                    Sinv_new[: 2 * h, 2 * h :] = -WM
-                    Sinv_new[2 * h :, : 2 * h] = -WM.T
-                    y_new[: 2 * h] = y - W @ q
-                Sinv_new[2 * h :, 2 * h :] = Minv
-                y_new[2 * h :] = q
-                search(a + 1, used | {i, j}, us_h + [u], Sinv_new, y_new, d2_new)
-                if state["capped"]:
-                    return
-        search(a + 1, used, us_h, Sinv, y, d2)
-
-    search(0, frozenset(), [], np.zeros((0, 0)), np.zeros(0), 0.0)
-    return MatchResult(best["pairs"], float(best["d2"]), state["nodes"], state["capped"])
+    # an option (i, j) takes both entries: each entry in at most one pair
+    edge_of = {e: u for u, e in enumerate(edges)}
+    options = [
+        [(edge_of[(i, j)], nu[edge_of[(i, j)]], frozenset((i, j)), (i, j)) for j in candidates[i]]
+        for i in items
+    ]
+    result = jcbb_search(options, Sb, None, probability, max_nodes)
+    return MatchResult(result.pairs, result.d2, result.nodes, result.capped)
 
 
 @dataclass
