@@ -13,7 +13,9 @@ landmark of every run); its ratio to the run without the fault; the same ratio o
 the landmarks both runs' maps hold (``common``: a map that holds fewer landmarks may look
 better or worse for that alone); the mean number of landmarks; the landmark and map
 ANEES (sum of NEES over sum of dof; 1 when consistent); in how many runs the final
-landmark and map NEES were both inside the two-sided 99.9 % chi-square bounds; the map
+landmark and map NEES were both inside the two-sided 99.9 % chi-square bounds, and on how
+many rounds, over all runs, either was outside them (``rounds out``: the fused map of
+every round, not only the last); the map
 versions refused whole (``fusion_refused``) and those fused without the anchors outside
 the largest consistent set (``anchors_dropped``), summed over the runs.
 
@@ -35,7 +37,7 @@ from scipy.stats import chi2
 
 from maslam_robot import entries
 from maslam_testbed.faults import without_faults
-from maslam_testbed.metrics import truth_of_entry
+from maslam_testbed.metrics import evaluate, truth_of_entry
 from maslam_testbed.runner import build_summary, core_result, run_in_process
 from maslam_testbed.world import load_world
 
@@ -70,11 +72,23 @@ def landmark_errors(M, world, rid: int) -> dict:
 def run(path: Path, seed: int, rounds: int) -> dict:
     """``{robot: {"sq": {landmark: squared error}, "summary": its summary.json entry}}``."""
     world = load_world(path)
-    loop, cores = run_in_process(world, seed, rounds, track_coverage=False)
+    outside: dict = {}
+
+    def on_round(r, loop, cores):  # every round's fused maps, not only the last
+        for rid, core in cores.items():
+            n = evaluate(core.fused_map(), world, rid, loop.sim.pose(rid), loop.sighting_truth)
+            bad = not (inside(n["nees"], "landmarks") and inside(n["nees"], "map"))
+            outside[rid] = outside.get(rid, 0) + bad
+
+    loop, cores = run_in_process(world, seed, rounds, on_round=on_round, track_coverage=False)
     results = {rid: core_result(c) for rid, c in cores.items()}
     summary = build_summary(world, seed, rounds, "in-process", 0.0, loop, results)
     return {
-        r["id"]: {"sq": landmark_errors(results[r["id"]]["fused"], world, r["id"]), "summary": r}
+        r["id"]: {
+            "sq": landmark_errors(results[r["id"]]["fused"], world, r["id"]),
+            "summary": r,
+            "rounds_outside": outside.get(r["id"], 0),
+        }
         for r in summary["robots"]
     }
 
@@ -90,7 +104,7 @@ def row(label: str, rid: int, runs: list, clean: list) -> str:
     """One robot's line: ``runs`` against ``clean``, seed by seed."""
     sq, sq_clean, sq_c, sq_cc, n_lm = [], [], [], [], []
     nees = {"landmarks": [0.0, 0], "map": [0.0, 0]}
-    ok = refused = dropped = 0
+    ok = refused = dropped = rounds_outside = 0
     for a, b in zip(runs, clean):
         ra, rb = a[rid], b[rid]
         sq += list(ra["sq"].values())
@@ -107,6 +121,7 @@ def row(label: str, rid: int, runs: list, clean: list) -> str:
         ok += inside(s["nees"], "landmarks") and inside(s["nees"], "map")
         refused += s.get("fusion_refused", 0)
         dropped += s.get("anchors_dropped", 0)
+        rounds_outside += ra["rounds_outside"]
     rmse = math.sqrt(np.mean(sq))
     ratio = rmse / math.sqrt(np.mean(sq_clean))
     common = math.sqrt(np.mean(sq_c) / np.mean(sq_cc))
@@ -114,7 +129,8 @@ def row(label: str, rid: int, runs: list, clean: list) -> str:
     map_anees = nees["map"][0] / max(nees["map"][1], 1)
     return (
         f"{label:36s} {rid:5d}  {rmse:.4f}  {ratio:6.2f}  {common:6.2f}  {np.mean(n_lm):9.1f}  "
-        f"{lm_anees:8.2f}  {map_anees:9.2f}  {ok:3d}/{len(runs):<3d} {refused:7d}  {dropped:7d}"
+        f"{lm_anees:8.2f}  {map_anees:9.2f}  {ok:3d}/{len(runs):<3d} {rounds_outside:8d}  "
+        f"{refused:7d}  {dropped:7d}"
     )
 
 
@@ -127,7 +143,7 @@ def main() -> int:
     print(f"seeds 0-{args.seeds - 1}, {args.rounds} rounds; ratios to the world without its fault")
     print(
         f"{'world':36s} robot  RMSE m    ratio  common  landmarks  lm ANEES  map ANEES  "
-        "inside  refused  dropped"
+        "inside  rounds out  refused  dropped"
     )
     tmp = Path(tempfile.mkdtemp(prefix="fault_vs_clean-"))
     for name in args.worlds:

@@ -22,17 +22,25 @@ Two tests, both exact for independent Gaussian maps whose common entries truly c
    anchors outside that set) are marginalised out of ``M`` (their rows and columns
    deleted: the exact marginal of the rest) and the rest is fused, the residual test
    (1) deciding on what is left, if (:meth:`FusionCheck.anchor_outliers`): the largest
-   set is the only one of its size (a tie says nothing about which side is wrong); it
-   holds at least two anchors (two that agree outvote one); and no two outliers agree
-   with each other. The last rule tells a gross error of one entry (a fiducial code on a
-   second post, a sighting of the wrong robot: the outlier agrees with nothing) from a
-   fault of a whole map: a sensor biased by ``b`` puts every landmark and every sighting
-   that robot measures off by ``b``, while its pose and the others' sightings of it are
-   right, so the anchors split into two groups, each consistent within itself; fusing
-   either would bring in the map's new entries (its landmarks, or its origin) off by
-   ``b`` with nothing left to test them against. Such a fusion is refused whole, and the
-   reason names the anchors outside the largest set. A fusion applied without outliers
-   is counted once per map version and logged (``anchors_dropped``).
+   set is the only one of its size (a tie says nothing about which side is wrong); no
+   two outliers agree with each other; and the largest set outnumbers them by at least
+   :data:`DROP_MARGIN` (3) anchors. The last two rules tell a gross error of one entry
+   (a fiducial code on a second post, a sighting of the wrong robot: the outlier agrees
+   with nothing, against the many anchors of a shared history) from a fault of a whole
+   map: a sensor biased by ``b`` puts every landmark and every sighting that robot
+   measures off by ``b``, while its pose and the others' sightings of it are right, so
+   the anchors split into two groups, each consistent within itself; fusing either
+   would bring in the map's new entries (its landmarks, or its origin) off by ``b`` with
+   nothing left to test them against. Early on one group may hold a single anchor, and
+   then only the margin keeps it from being outvoted by a group of two or three: with
+   no margin (only "at least two anchors kept"), or a margin of 2, robot 2 of
+   ``courtyard_biased`` had its landmark or map NEES outside the two-sided 99.9 % bounds
+   on 113-131 of 1,000 rounds (seeds 0-9), against 44 when every inconsistent fusion
+   was refused whole, and 46 with the margin of 3; the final maps of the other fault
+   worlds are the same with every margin tried (``tools/fault_vs_clean.py``). Such a
+   fusion is refused whole, and the reason names the anchors outside the largest set. A
+   fusion applied without its outliers is counted once per map version and logged
+   (``anchors_dropped``).
 
 Why two tests: (1) sees every common entry jointly but, with many honest constraints, a
 few gross ones are diluted over many degrees of freedom; (2) looks at each pair of
@@ -60,6 +68,8 @@ from . import entries
 
 CHECK_PROBABILITY = 1.0 - 1e-9
 PCM_PROBABILITY = 1.0 - 1e-9
+# anchors the largest consistent set must outnumber the outliers by to drop them
+DROP_MARGIN = 3
 
 
 class FusionRefused(ValueError):
@@ -161,6 +171,7 @@ class FusionCheck:
     # True: fuse without the anchors outside the one largest consistent set
     # (anchor_outliers); False: refuse such a fusion whole (the first version's rule)
     drop_outliers: bool = True
+    drop_margin: int = DROP_MARGIN
     dropped: dict = field(default_factory=dict)  # {(robot, version): reason}
 
     def __call__(self, F, M, c0: int, d: np.ndarray, factor: np.ndarray) -> None:
@@ -218,9 +229,8 @@ class FusionCheck:
 
     def anchor_outliers(self, F, M) -> list:
         """The anchors to leave out of fusing ``M`` into ``F``: those outside the largest
-        pairwise-consistent set, when there is exactly one such set, it has at least two
-        anchors (two anchors that agree, against one that does not, say which is wrong; a
-        tie says nothing), and no two of the outliers agree with each other (module
+        pairwise-consistent set, when there is exactly one such set, it outnumbers them
+        by at least ``drop_margin``, and no two of them agree with each other (module
         docstring). Otherwise, if the anchors do not all fit, the fusion is refused whole
         (:class:`FusionRefused`, counted and logged as usual)."""
         if not self.drop_outliers:
@@ -234,7 +244,7 @@ class FusionCheck:
         # translation (a biased sensor splits the anchors into two such groups: its own
         # measurements and the others' of it), not a gross error of one entry.
         agree = any(ok[i, j] for n, i in enumerate(out) for j in out[n + 1 :])
-        if len(cliques) == 1 and len(cliques[0]) >= 2 and not agree:
+        if len(cliques) == 1 and len(cliques[0]) >= len(out) + self.drop_margin and not agree:
             return [common[i] for i in out]
         reason = self.anchor_reason(F, M)
         assert reason is not None
