@@ -168,3 +168,19 @@ def test_a_way_point_someone_stands_on_is_still_driven_to():
         else:
             x[:2] += amount * np.array([math.cos(x[2]), math.sin(x[2])])
     assert math.hypot(*(x[:2] - goal)) <= 1.5
+
+
+def test_a_robot_at_a_narrow_gap_keeps_its_way_instead_of_turning_back_and_forth():
+    """The gather bench's slow run (courtyard with a 5 m radio, go_straight, seed 12): robot
+    3 heads for a way-point behind post 19. Planning afresh every turn, it flipped between
+    the two sides of the post, because a turn grows the heading's share of its pose sigma
+    and a move with landmarks in view shrinks it, opening and closing the gap: it hovered
+    for about 145 rounds and the task was done after 205. Keeping last turn's path vertex
+    while the straight way there stays safe (gather_robot._kept_target), it was done after
+    78. Every kept step is still checked under that turn's margins: no collision."""
+    from maslam_testbed.gather_bench import run_one
+
+    world = dataclasses.replace(load_world(WORLDS / "courtyard.yaml"), radio_range=5.0)
+    run = run_one(world, "go_straight", 12, 5, 300)
+    assert run["collisions"] == 0
+    assert run["done"] is not None and run["done"] < 120, run["done"]

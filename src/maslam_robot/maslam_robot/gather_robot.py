@@ -66,7 +66,7 @@ import numpy as np
 from . import entries, gather
 from .exploration import choose_command
 from .models import MOVE, NONE, TURN, wrap_angle
-from .planner import REACHED, REFUSED, PlanOptions, free_grid, plan_path
+from .planner import REACHED, REFUSED, PlanOptions, free_grid, plan_path, segment_clearance
 from .safety import max_safe_distance, position_sigma
 
 if TYPE_CHECKING:
@@ -188,6 +188,8 @@ class GatherAgent:
         self.bytes_received = 0
         self._rng = np.random.default_rng([core.id, 0x6A7])
         self._roam_goal: Optional[np.ndarray] = None
+        # (round, goal, vertex) the last _follow aimed at (see _kept_target)
+        self._target: Optional[tuple] = None
 
     @property
     def active(self) -> bool:
@@ -400,6 +402,52 @@ class GatherAgent:
             k_sigma=k,
             turn_tolerance=TURN_TOLERANCE,
         )
+        target = self._kept_target(
+            pose, obstacles, k * sigmas, cfg.robot_radius + k * pose_sigma, goal
+        )
+        if target is None:
+            target = self._plan_target(pose, obstacles, sigmas, pose_sigma, options, goal, goal_r)
+            if target is None:
+                return None
+        self._target = (self.core.round, np.array(goal, dtype=float), target)
+        d = target - pose[:2]
+        turn = wrap_angle(math.atan2(d[1], d[0]) - float(pose[2]))
+        if abs(turn) > TURN_TOLERANCE:
+            return TURN, float(turn)
+        longest = max_safe_distance(
+            pose, cfg.robot_radius, k * cfg.motion.forward, obstacles, k * sigmas,
+            cfg.arena_in_own, k * pose_sigma,
+        )[0]  # fmt: skip
+        amount = min(float(np.hypot(*d)), cfg.explore_step, float(longest) * (1.0 - 1e-9))
+        if amount < 0.1 * cfg.explore_step:
+            return None
+        return MOVE, amount
+
+    def _kept_target(self, pose, obstacles, grown_sigmas, disc, goal) -> Optional[np.ndarray]:
+        """The path vertex we aimed at last turn, if we still head for the same goal (within
+        PLAN_RESOLUTION: it moves as the estimate of its frame does), have
+        not reached it (LOOK_AHEAD) and the straight way there is still safe under this
+        turn's margins. Keeping it is what stops a robot at a narrow gap from turning back
+        and forth: a turn grows the heading's share of the pose sigma, a move with
+        landmarks in view shrinks it, and a plan made afresh each turn flipped between
+        the two sides of an obstacle with it (a 145-round hover in the gather bench)."""
+        if self._target is None:
+            return None
+        round_, kept_goal, target = self._target
+        # the goal moves a little as our estimate of its frame improves
+        if round_ != self.core.round - 1 or np.hypot(*(kept_goal - goal)) > PLAN_RESOLUTION:
+            return None
+        if float(np.hypot(*(target - pose[:2]))) <= LOOK_AHEAD:
+            return None
+        gap = segment_clearance(
+            pose[:2], target, obstacles, grown_sigmas, disc, self.core.config.arena_in_own
+        )
+        return target if gap > 0.0 else None
+
+    def _plan_target(self, pose, obstacles, sigmas, pose_sigma, options, goal, goal_r):
+        """The first vertex of a safe plan to the disc (goal, goal_r) more than LOOK_AHEAD
+        away, or None."""
+        cfg = self.core.config
         args = (cfg.arena_in_own, obstacles, sigmas, cfg.robot_radius, pose_sigma, options)
         plan = plan_path(pose, goal, goal_r, *args)
         if plan.status == REFUSED:
@@ -425,19 +473,7 @@ class GatherAgent:
         # join to the grid may be a few cm), at most a step along that direction.
         gaps = np.hypot(*(plan.waypoints[1:] - pose[:2]).T)
         far = np.flatnonzero(gaps > LOOK_AHEAD)
-        target = plan.waypoints[1 + int(far[0]) if len(far) else len(plan.waypoints) - 1]
-        d = target - pose[:2]
-        turn = wrap_angle(math.atan2(d[1], d[0]) - float(pose[2]))
-        if abs(turn) > TURN_TOLERANCE:
-            return TURN, float(turn)
-        longest = max_safe_distance(
-            pose, cfg.robot_radius, k * cfg.motion.forward, obstacles, k * sigmas,
-            cfg.arena_in_own, k * pose_sigma,
-        )[0]  # fmt: skip
-        amount = min(float(np.hypot(*d)), cfg.explore_step, float(longest) * (1.0 - 1e-9))
-        if amount < 0.1 * cfg.explore_step:
-            return None
-        return MOVE, amount
+        return np.array(plan.waypoints[1 + int(far[0]) if len(far) else len(plan.waypoints) - 1])
 
     def _explore(self, pose, P_pose, obstacles, covs) -> tuple:
         info: dict = {}
