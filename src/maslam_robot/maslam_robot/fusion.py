@@ -202,19 +202,24 @@ def without_entries(M: GaussianMap, drop) -> GaussianMap:
     """``M`` with the entries ``drop`` marginalised out (a Gaussian's marginal: their rows
     and columns deleted); the same robot and version."""
     drop = set(int(e) for e in drop)
-    keep = [i for i, e in enumerate(M.ids.tolist()) if e not in drop]
-    cols = np.concatenate(
-        [np.arange(entries.POSE_DIM), _columns([entries.entry_start(i) for i in keep])]
-    ).astype(np.intp)
+    keep = np.array([i for i, e in enumerate(M.ids.tolist()) if e not in drop], dtype=np.intp)
     assert M.shapes is not None  # __post_init__ made it an array
+    return _entries_at(M, keep, M.shapes[keep])
+
+
+def _entries_at(M: GaussianMap, positions: np.ndarray, shapes: np.ndarray) -> GaussianMap:
+    """The pose and ``M``'s entries at ``positions`` (0-based entry indices), in that
+    order, with ``shapes``: rows and columns picked, so a marginal or a permutation."""
+    starts = [entries.entry_start(i) for i in positions]
+    cols = np.concatenate([np.arange(entries.POSE_DIM), _columns(starts)]).astype(np.intp)
     return GaussianMap(
         M.robot_id,
         M.version,
         M.x[cols],
         M.P[np.ix_(cols, cols)],
-        M.ids[keep],
-        M.kinds[keep],
-        M.shapes[keep],
+        M.ids[positions],
+        M.kinds[positions],
+        shapes,
     )
 
 
@@ -570,18 +575,7 @@ def _reordered(F: GaussianMap, order: list, shapes: np.ndarray) -> GaussianMap:
     if order == F.ids.tolist():  # already so (one chain): no copy of P
         return GaussianMap(F.robot_id, F.version, F.x, F.P, F.ids, F.kinds, shapes)
     index = F.index()
-    perm = np.array([index[e] for e in order], dtype=np.intp)
-    starts = [entries.entry_start(i) for i in perm]
-    cols = np.concatenate([np.arange(entries.POSE_DIM), _columns(starts)])
-    return GaussianMap(
-        F.robot_id,
-        F.version,
-        F.x[cols],
-        F.P[np.ix_(cols, cols)],
-        F.ids[perm],
-        F.kinds[perm],
-        shapes,
-    )
+    return _entries_at(F, np.array([index[e] for e in order], dtype=np.intp), shapes)
 
 
 def how_learned(anchor_id: int, own: GaussianMap) -> str:
