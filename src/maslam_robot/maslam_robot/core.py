@@ -889,6 +889,16 @@ class RobotCore:
         P_pose[:2, :2] += step**2 * max(P_pose[2, 2], 0.0) * np.eye(2)
         return M, obstacles, covs, P_pose
 
+    def longest_safe_move(self, pose, obstacles, obstacle_sigmas, pose_sigma: float) -> float:
+        """Longest MOVE along the pose's heading that exploration's safety test accepts,
+        every std (obstacles', the pose's, the overshoot's) scaled by ``safety_sigmas``."""
+        cfg = self.config
+        k = cfg.safety_sigmas
+        return max_safe_distance(
+            pose, cfg.robot_radius, k * cfg.motion.forward, obstacles,
+            k * np.asarray(obstacle_sigmas), cfg.arena_in_own, k * pose_sigma,
+        )[0]  # fmt: skip
+
     def _made_safe(self, kind: int, amount: float) -> tuple:
         """``safe_scripts``: a scripted MOVE longer than exploration's safety check allows
         (the same margins: ``safety_sigmas`` stds of pose, overshoot and obstacles) is cut
@@ -897,18 +907,10 @@ class RobotCore:
         if not self.config.safe_scripts or kind != MOVE or amount <= 0.0:
             return kind, amount
         M, obstacles, covs, P_pose = self._safety_view(amount)
-        o = self.explore_options
-        k = o.safety_sigmas
-        sig = k * position_sigma(covs) if len(covs) else np.zeros(0)
-        longest = max_safe_distance(
-            M.x[:3],
-            o.robot_radius,
-            k * o.motion.forward,
-            obstacles,
-            sig,
-            o.bounds,
-            k * float(position_sigma(P_pose[:2, :2])),
-        )[0]
+        sigmas = position_sigma(covs) if len(covs) else np.zeros(0)
+        longest = self.longest_safe_move(
+            M.x[:3], obstacles, sigmas, float(position_sigma(P_pose[:2, :2]))
+        )
         if amount <= longest:
             return kind, amount
         self.stats.moves_refused += 1

@@ -67,7 +67,7 @@ from . import entries, gather
 from .exploration import choose_command
 from .models import MOVE, NONE, TURN, wrap_angle
 from .planner import REACHED, REFUSED, PlanOptions, free_grid, plan_path, segment_clearance
-from .safety import max_safe_distance, position_sigma
+from .safety import position_sigma
 
 if TYPE_CHECKING:
     from .core import RobotCore
@@ -365,14 +365,7 @@ class GatherAgent:
     def _margins(self):
         """Fused pose, its covariance (heading over one step included, as exploration),
         the obstacles (robots in view too) and their covariances."""
-        core = self.core
-        M = core.fused_map()
-        obstacles, covs = core._obstacles(M)
-        for other, z in core.robots_in_view:
-            obstacles.append((M.x[:2] + z, core.config.robot_radius, np.zeros(2)))
-            covs = np.concatenate([covs, (M.P[:2, :2] + core._robot_offset_cov(other))[None]])
-        P_pose = M.P[:3, :3].copy()
-        P_pose[:2, :2] += core.config.explore_step**2 * max(P_pose[2, 2], 0.0) * np.eye(2)
+        M, obstacles, covs, P_pose = self.core._safety_view(self.core.config.explore_step)
         return M.x[:3].copy(), P_pose, obstacles, covs
 
     def _go(self, tid: int, w: np.ndarray) -> tuple:
@@ -414,10 +407,7 @@ class GatherAgent:
         turn = wrap_angle(math.atan2(d[1], d[0]) - float(pose[2]))
         if abs(turn) > TURN_TOLERANCE:
             return TURN, float(turn)
-        longest = max_safe_distance(
-            pose, cfg.robot_radius, k * cfg.motion.forward, obstacles, k * sigmas,
-            cfg.arena_in_own, k * pose_sigma,
-        )[0]  # fmt: skip
+        longest = self.core.longest_safe_move(pose, obstacles, sigmas, pose_sigma)
         amount = min(float(np.hypot(*d)), cfg.explore_step, float(longest) * (1.0 - 1e-9))
         if amount < 0.1 * cfg.explore_step:
             return None
