@@ -358,6 +358,24 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
     return fused, c0
 
 
+def _in_passes(items, join) -> list:
+    """Offer ``items`` to ``join`` in passes, in their order, until a pass takes none
+    (``join(item)`` is True when it took the item: a map may join through one that joined
+    later in the pass before). Returns the items never taken, in order."""
+    pending = list(items)
+    progress = True
+    while pending and progress:
+        progress = False
+        rest = []
+        for item in pending:
+            if join(item):
+                progress = True
+            else:
+                rest.append(item)
+        pending = rest
+    return pending
+
+
 def fuse_all(own: GaussianMap, others: list, anchor_kinds=ANCHOR_KINDS):
     """Exact fused map from our own map and the latest own-sensor maps of others.
 
@@ -366,20 +384,16 @@ def fuse_all(own: GaussianMap, others: list, anchor_kinds=ANCHOR_KINDS):
     Returns ``(fused, anchors)`` with ``anchors[robot_id] = anchor_id`` of each fused map.
     """
     F = own.copy()
-    pending = sorted(others, key=lambda M: M.robot_id)
     anchors = {}
-    progress = True
-    while pending and progress:
-        progress = False
-        rest = []
-        for M in pending:
-            result = fuse(F, M, anchor_kinds)
-            if result is None:
-                rest.append(M)
-            else:
-                F, anchors[M.robot_id] = result
-                progress = True
-        pending = rest
+
+    def join(M) -> bool:
+        nonlocal F
+        result = fuse(F, M, anchor_kinds)
+        if result is not None:
+            F, anchors[M.robot_id] = result
+        return result is not None
+
+    _in_passes(sorted(others, key=lambda M: M.robot_id), join)
     return F, anchors
 
 
@@ -397,22 +411,18 @@ def _join_order(known: set, maps: list, anchors) -> tuple[list, list]:
     the order fuse_all fuses them (passes in robot-id order, each taking every map
     that shares an anchor entry with what is fused so far); ``left`` the maps that
     never anchor."""
-    pending = sorted(maps, key=lambda M: M.robot_id)
     joined = []
-    progress = True
-    while pending and progress:
-        progress = False
-        rest = []
-        for M in pending:
-            entries_M = anchors(M)
-            if not known.isdisjoint(entries_M):
-                joined.append(M)
-                known |= entries_M
-                progress = True
-            else:
-                rest.append(M)
-        pending = rest
-    return joined, pending
+
+    def join(M) -> bool:
+        entries_M = anchors(M)
+        if known.isdisjoint(entries_M):
+            return False
+        joined.append(M)
+        known.update(entries_M)
+        return True
+
+    left = _in_passes(sorted(maps, key=lambda M: M.robot_id), join)
+    return joined, left
 
 
 class IncrementalFusion:
@@ -515,20 +525,17 @@ class IncrementalFusion:
         held = {id(M) for M in others}
         self._anchor_sets = {k: v for k, v in self._anchor_sets.items() if k in held}
         F = own
-        pending = components
         used = []  # the held maps in F
-        progress = True
-        while pending and progress:  # components share no anchor: one pass joins them
-            progress = False
-            rest = []
-            for G in pending:
-                result = self._fuse(F, G)
-                if result is None:
-                    rest.append(G)
-                else:
-                    F, progress = result[0], True
-                    used += inside[id(G)]
-            pending = rest
+
+        def join(G) -> bool:
+            nonlocal F
+            result = self._fuse(F, G)
+            if result is not None:
+                F = result[0]
+                used.extend(inside[id(G)])
+            return result is not None
+
+        _in_passes(components, join)  # components share no anchor: one pass joins them
         if self._refused_now:
             # A refusal among the held maps (or of a component against ours) may leave out
             # honest maps with the faulty one (a chain's frame map, a component's other
@@ -555,18 +562,15 @@ class IncrementalFusion:
     def _fused_map_by_map(self, own: GaussianMap, others: list) -> GaussianMap:
         """:func:`fuse_all` with every step checked: a refused map is left out whole."""
         F = own.copy()
-        pending = sorted(others, key=lambda M: M.robot_id)
-        progress = True
-        while pending and progress:
-            progress = False
-            rest = []
-            for M in pending:
-                result = self._fuse(F, M)
-                if result is None:
-                    rest.append(M)
-                else:
-                    F, progress = result[0], True
-            pending = rest
+
+        def join(M) -> bool:
+            nonlocal F
+            result = self._fuse(F, M)
+            if result is not None:
+                F = result[0]
+            return result is not None
+
+        _in_passes(sorted(others, key=lambda M: M.robot_id), join)
         return F
 
 
