@@ -449,7 +449,7 @@ class WorldFileReader:
             seen[robot.id] = i
             self.check_start(robot, f"{field}.start", bounds, robot_radius, landmarks, robots)
             for j, w in enumerate(robot.route or ()):
-                self.check_waypoint(w, f"{field}.route[{j}]", bounds, robot_radius, landmarks)
+                self.check_disc(w, f"{field}.route[{j}]", bounds, robot_radius, landmarks)
             if landmark_ids == "hidden" and robot.sensor.model != "dxdy_world":
                 self.fail(
                     f"{field}.sensor.model"
@@ -787,23 +787,10 @@ class WorldFileReader:
             out.append((COMMAND_KINDS[name], amount))
         return tuple(out)
 
-    def check_waypoint(self, w, field: str, bounds, robot_radius: float, landmarks):
-        """A way-point must be a place the robot's disc fits: inside the walls, on no
-        landmark (else it could never be reached)."""
-        xmin, ymin, xmax, ymax = bounds
-        if not (
-            xmin + robot_radius <= w[0] <= xmax - robot_radius
-            and ymin + robot_radius <= w[1] <= ymax - robot_radius
-        ):
-            self.fail(field, f"{list(w)}: the robot's disc is not inside bounds {list(bounds)}")
-        for landmark in landmarks:
-            if landmark.distance_to(np.asarray(w, dtype=float)) < robot_radius:
-                self.fail(field, f"{list(w)}: the robot's disc overlaps landmark {landmark.id}")
-
-    def check_start(
-        self, robot: RobotSpec, field: str, bounds, robot_radius: float, landmarks, robots
-    ):
-        x, y = float(robot.start[0]), float(robot.start[1])
+    def check_disc(self, point, field: str, bounds, robot_radius: float, landmarks):
+        """The robot's disc at ``point`` (a start or a way-point) must lie inside the walls
+        and on no landmark."""
+        x, y = float(point[0]), float(point[1])
         xmin, ymin, xmax, ymax = bounds
         if not (
             xmin + robot_radius <= x <= xmax - robot_radius
@@ -815,13 +802,19 @@ class WorldFileReader:
                 f"bounds {list(bounds)}",
             )
         for landmark in landmarks:
-            gap = landmark.distance_to(robot.start) - robot_radius
+            gap = landmark.distance_to(np.asarray(point, dtype=float)) - robot_radius
             if gap < 0.0:
                 self.fail(
                     field,
                     f"robot disc (radius {robot_radius}) at {[x, y]} overlaps "
                     f"landmark {landmark.id} ({landmark.shape}) by {-gap:.3g} m",
                 )
+
+    def check_start(
+        self, robot: RobotSpec, field: str, bounds, robot_radius: float, landmarks, robots
+    ):
+        self.check_disc(robot.start, field, bounds, robot_radius, landmarks)
+        x, y = float(robot.start[0]), float(robot.start[1])
         for other in robots:
             if float(np.linalg.norm(robot.start - other.start)) < 2.0 * robot_radius:
                 self.fail(
