@@ -60,6 +60,7 @@ NEW_VALUES = {
     "turn_delay": 0.01,
     "safety_sigmas": 2.0,
     "concurrent_exchange": True,
+    "sharing": "lean",
     "peers": "2,3",
     "handshake_timeout": 0.5,
     "exit_after_report": 30.0,

@@ -96,10 +96,19 @@ def test_scale_world_counts_agree_with_the_robots_own_counters():
 
 def test_scale_bench_ratios_and_table():
     result = run_scale_bench([small_world(2), small_world(3)], rounds=4)
-    first, last = result["rows"]
-    assert first["turn_ratio"]["mean"] == 1.0
-    assert last["turn_ratio"]["mean"] == last["turn_ms"]["mean"] / first["turn_ms"]["mean"]
+    # both sharing modes, alternating per world; ratios to the first world of each mode
+    assert [(r["robots"], r["sharing"]) for r in result["rows"]] == [
+        (2, "full"),
+        (2, "lean"),
+        (3, "full"),
+        (3, "lean"),
+    ]
+    for mode in ("full", "lean"):
+        first, last = [r for r in result["rows"] if r["sharing"] == mode]
+        assert first["turn_ratio"]["mean"] == 1.0
+        assert last["turn_ratio"]["mean"] == last["turn_ms"]["mean"] / first["turn_ms"]["mean"]
+        assert 0.0 < last["world_coverage"] <= 1.0 and last["coverage_overlap"] >= 0.0
     text = format_scale_table(result)
-    assert len(result["targets"]) == 3
+    assert len(result["targets"]) == 6
     for name, ok in result["targets"].items():
         assert f"{'PASS' if ok else 'FAIL'}  {name}" in text

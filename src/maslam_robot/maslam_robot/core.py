@@ -46,7 +46,7 @@ from .consistency import nees
 from .contact import apply_blocked_move, blocked_move
 from .coverage import Coverage, seen_area
 from .ekf import EkfSlam
-from .exchange import MapExchange, MapReply, MapRequest, Peers
+from .exchange import SHARING_MODES, MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
 from .fusion_check import FusionCheck
@@ -103,6 +103,7 @@ class RobotConfig:
     explore_step: float = 1.0  # m
     safety_sigmas: float = 3.0  # collision margins in stds (the paper's tentativeMove: 1)
     concurrent_exchange: bool = False  # ask all neighbours at once (exchange.talk)
+    sharing: str = "full"  # or "lean": fewer map resends, coverage per turn (exchange.py)
     landmark_ids: str = "known"  # "hidden": detections carry no id (association.py)
     size_sigma: float = 0.05  # m, std of a measured landmark size (hidden ids)
     # Without a compass the frame is the start pose (heading 0) and the sensor measures in
@@ -133,6 +134,8 @@ class RobotConfig:
             )
         if self.drop_seed < 0:
             raise ValueError(f"drop_seed must be >= 0, got {self.drop_seed}")
+        if self.sharing not in SHARING_MODES:
+            raise ValueError(f"sharing must be one of {SHARING_MODES}, got {self.sharing!r}")
         if self.landmark_ids not in ("known", "hidden"):
             raise ValueError(f"landmark_ids must be known or hidden, got {self.landmark_ids!r}")
         if not self.size_sigma > 0:
@@ -221,7 +224,12 @@ class RobotCore:
         self._in_contact: Optional[tuple] = None  # what a bump left us touching
         self._before_predict: Optional[tuple] = None
         self._command_index_before = 0
-        self.coverage = Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
+        self.coverage = Coverage(
+            self.id,
+            simplify_tolerance=0.1,
+            sliver_width=0.2,
+            local_merge=config.sharing == "lean",
+        )
         # hidden landmark ids: data association and tracks (None with the oracle's ids)
         self.associator: Optional[Associator] = None
         self.association_log: list = []  # [round, dx, dy, how, entry id] per detection
@@ -599,8 +607,10 @@ class RobotCore:
 
     # ------------------------------------------------------------------ exchange
     def receive(self, sender: int, reply: MapReply) -> None:
-        """Take another robot's reply in (:meth:`MapExchange.receive`)."""
+        """Take another robot's reply in (:meth:`MapExchange.receive`), its coverage
+        merged at once in either sharing mode (one reply: nothing to wait for)."""
         self.exchange.receive(sender, reply)
+        self.exchange.merge_pending_coverage()
 
     def handle_request(self, request: MapRequest) -> MapReply:
         """Answer another robot's map request (:meth:`MapExchange.answer`)."""

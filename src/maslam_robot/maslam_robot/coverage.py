@@ -64,6 +64,22 @@ def _overlay(op, a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
         return op(a, b, grid_size=1e-6)
 
 
+def _union_all(geoms: list) -> BaseGeometry:
+    """``union_all(geoms)``, polygonal; on a GEOS topology error, on a 1 micron grid."""
+    try:
+        return polygonal(shapely.union_all(geoms))
+    except shapely.errors.GEOSException:
+        return polygonal(shapely.union_all(geoms, grid_size=1e-6))
+
+
+def _near(area: BaseGeometry, g: BaseGeometry, margin: float) -> BaseGeometry:
+    """The part of ``area`` inside ``g``'s bounding box grown by ``margin``: everything
+    of ``area`` an overlay with ``g`` (or a closing of width ``margin`` of their union
+    near ``g``) can touch, cut out cheaply (a rectangle clip)."""
+    x0, y0, x1, y1 = g.bounds
+    return polygonal(shapely.clip_by_rect(area, x0 - margin, y0 - margin, x1 + margin, y1 + margin))
+
+
 def _buffer_twice(g: BaseGeometry, first: float, second: float) -> BaseGeometry:
     """``buffer(buffer(g, first), second)``, polygonal: a morphological opening
     (first < 0) or closing (first > 0). Two segments per quarter circle are enough:
@@ -119,6 +135,7 @@ class Coverage:
         max_chunks: int = 32,
         min_piece_area: float = 1e-4,
         sliver_width: float = 0.0,
+        local_merge: bool = False,
     ):
         if simplify_tolerance < 0.0 or max_chunks < 2 or min_piece_area < 0.0:
             raise ValueError("need simplify_tolerance >= 0, max_chunks >= 2, min_piece_area >= 0")
@@ -131,6 +148,9 @@ class Coverage:
         # pieces fills with thin holes. Opening new parts and closing unions by
         # sliver_width / 2 keeps the geometry (and its cost) bounded.
         self.sliver_width = float(sliver_width)
+        # sharing lean (issue 14): the work of a change near the change only (see
+        # _merge_locally); off, every change closes and simplifies the source's whole area
+        self.local_merge = bool(local_merge)
         self.version = 0
         self._by_source: Dict[int, BaseGeometry] = {}
         self._chunks: Dict[int, List[Tuple[int, BaseGeometry]]] = {}
@@ -189,9 +209,13 @@ class Coverage:
         if geometry.is_empty:
             return False
         old = self._by_source.get(source_id)  # valid: stored geometries pass _simplify
-        new_part = polygonal(
-            geometry if old is None else _overlay(shapely.difference, geometry, old)
-        )
+        if old is not None and self.local_merge:  # the same difference: only what is near
+            old_near = _near(old, geometry, self.sliver_width)
+            new_part = polygonal(_overlay(shapely.difference, geometry, old_near))
+        else:
+            new_part = polygonal(
+                geometry if old is None else _overlay(shapely.difference, geometry, old)
+            )
         if self.sliver_width > 0.0 and old is not None:
             h = self.sliver_width / 2.0
             new_part = _buffer_twice(new_part, -h, h)  # opening: drops slivers
@@ -199,11 +223,15 @@ class Coverage:
             return False
         new_part = self._simplify(new_part)
         self.version += 1
-        merged = geometry if old is None else _overlay(shapely.union, old, new_part)
-        if self.sliver_width > 0.0 and old is not None:
-            h = self.sliver_width / 2.0
-            merged = _buffer_twice(merged, h, -h)  # closing: fills cracks
-        self._by_source[source_id] = self._simplify(merged)
+        if old is not None and self.local_merge:
+            self._merge_locally(source_id, old, new_part)
+        else:
+            merged = geometry if old is None else _overlay(shapely.union, old, new_part)
+            if self.sliver_width > 0.0 and old is not None:
+                h = self.sliver_width / 2.0
+                merged = _buffer_twice(merged, h, -h)  # closing: fills cracks
+            self._by_source[source_id] = self._simplify(merged)
+            self._union = None
         log = self._chunks.setdefault(source_id, [])
         log.append((self.version, new_part))
         if len(log) > self.max_chunks:
@@ -212,8 +240,23 @@ class Coverage:
             half = len(log) // 2
             merged_old = self._simplify(shapely.union_all([g for _, g in log[:half]]))
             log[:half] = [(log[half - 1][0], merged_old)]
-        self._union = None
         return True
+
+    def _merge_locally(self, source_id: int, old: BaseGeometry, new_part: BaseGeometry) -> None:
+        """``local_merge``: join ``new_part`` to the source's area ``old`` with work near
+        it only. Cracks between the two can only be where they meet, so the closing is
+        of the new part with the old area within a sliver width of it (the old area
+        elsewhere is unchanged by a closing, up to its rim), and only that patch is
+        simplified; the union of all sources, when built, takes the patch in by one
+        overlay instead of a union of every source's area."""
+        patch = _overlay(shapely.union, _near(old, new_part, self.sliver_width), new_part)
+        if self.sliver_width > 0.0:
+            h = self.sliver_width / 2.0
+            patch = _buffer_twice(patch, h, -h)  # closing: fills cracks
+        patch = self._simplify(patch)
+        self._by_source[source_id] = polygonal(_overlay(shapely.union, old, patch))
+        if self._union is not None:
+            self._union = polygonal(_overlay(shapely.union, self._union, patch))
 
     def merge_received(
         self,
@@ -233,6 +276,29 @@ class Coverage:
         if int(source_id) == self.robot_id:
             return False
         return self.add_view(source_id, geometry_in_own_frame)
+
+    def merge_received_together(self, received) -> int:
+        """Merge a turn's replies at once (``sharing: lean``): ``received`` lists
+        ``(sender_id, version, [(source_id, geometry in the own frame), ...])``.
+
+        The pieces of one source, from every reply, are joined in one union and merged by
+        one :meth:`add_view` (one difference, one opening, one union with what the source
+        had), instead of one per reply and source as :meth:`merge_received` does; pieces
+        of this robot are ignored as there. Each sender's version is recorded as by
+        :meth:`merge_received`. Returns the number of sources that added area."""
+        by_source: Dict[int, List[BaseGeometry]] = {}
+        for sender_id, version, pieces in received:
+            sender_id = int(sender_id)
+            self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
+            for source_id, g in pieces:
+                if int(source_id) != self.robot_id:
+                    by_source.setdefault(int(source_id), []).append(g)
+        added = 0
+        for source_id in sorted(by_source):
+            geoms = [g if g.is_valid else shapely.make_valid(g) for g in by_source[source_id]]
+            g = geoms[0] if len(geoms) == 1 else _union_all(geoms)
+            added += self.add_view(source_id, g)
+        return added
 
     def pieces_for(self, requester_id: int, since_version: int) -> Tuple[int, List[Piece]]:
         """What is new for ``requester_id`` since it last got ``since_version``.

@@ -20,6 +20,20 @@ checked by :mod:`maslam_robot.validate`) and answers requests
 :class:`~maslam_robot.core.RobotCore`. Peers are anything with a ``request`` method
 (:class:`Peers`): ROS service clients in the node, direct calls in-process.
 
+Sharing modes (robot parameter ``sharing``, world option ``sharing``; issue 14):
+
+- ``full`` (default, the paper's): a conditional request is answered with every map new
+  for the asker (:func:`is_new_for`), a hard or sighting request with every map; each
+  reply's coverage is merged as it arrives, moved by the fused map of that moment.
+- ``lean`` (for many robots; results differ): a map goes only to an asker that lacks it
+  or holds it at least ``resend_interval`` rounds older (:func:`is_stale_for`; a
+  sighting request also gets the responder's own map, which holds the new clone); a
+  map that only grew waits for that. The coverage of a turn's replies is kept until the
+  last reply and merged in one step per source
+  (:meth:`~maslam_robot.coverage.Coverage.merge_received_together`), every piece moved
+  by the one fused map of that point of the turn, so the fused map is built once per
+  turn instead of after every reply that replaced a held map.
+
 The ROS adapter (``maslam_robot.ros``) turns these into ``maslam_msgs_py/srv/GetMap``.
 """
 
@@ -43,6 +57,9 @@ from .fusion_nocompass import fuse_pair_se2
 
 if TYPE_CHECKING:  # the core owns the exchange; imported for types only
     from .core import RobotCore
+
+
+SHARING_MODES = ("full", "lean")
 
 
 @dataclass
@@ -115,6 +132,13 @@ def is_new_for(M: GaussianMap, have: dict, resend_interval: int) -> bool:
     return M.m > count or M.version - version >= resend_interval
 
 
+def is_stale_for(M: GaussianMap, have: dict, resend_interval: int) -> bool:
+    """``sharing: lean``'s rule: the asker lacks this map, or holds it at least
+    ``resend_interval`` rounds older (a map that only grew waits for that)."""
+    held = have.get(int(M.robot_id))
+    return held is None or M.version - held[0] >= resend_interval
+
+
 class MapExchange:
     """One robot's side of the exchange protocol (see the module docstring)."""
 
@@ -124,6 +148,9 @@ class MapExchange:
         self.lost_peers: Set[int] = set()
         config = robot.config
         self._drop_rng = np.random.default_rng([int(config.drop_seed), robot.id])
+        self.lean = config.sharing == "lean"
+        # sharing lean: this turn's replies with coverage, merged after the last one
+        self._coverage_pending: List[Tuple[int, MapReply]] = []
 
     def have(self) -> dict:
         """What we hold, as a request says it: ``{robot: (version, entries)}``."""
@@ -149,9 +176,26 @@ class MapExchange:
             asked = [(other, self._request(other, sightings)) for other in others]
             for (other, _), reply in zip(asked, request_all(peers, asked)):
                 self._take(other, reply, sightings)
+        else:
+            for other in others:
+                reply = peers.request(other, self._request(other, sightings))
+                self._take(other, reply, sightings)
+        self.merge_pending_coverage()
+
+    def merge_pending_coverage(self) -> None:
+        """``sharing: lean``: merge the coverage of the replies taken in since the last
+        call, all moved by the fused map as it is now (built once, after every held map
+        of the turn was replaced); a sender whose origin is not in it yet is left for a
+        later exchange (its received version too), as in :meth:`_receive_coverage`."""
+        pending, self._coverage_pending = self._coverage_pending, []
+        if not pending:
             return
-        for other in others:
-            self._take(other, peers.request(other, self._request(other, sightings)), sightings)
+        received = []
+        for sender, reply in pending:
+            moved = self._moved_pieces(sender, reply)
+            if moved is not None:
+                received.append((sender, reply.coverage_version, moved))
+        self.robot.coverage.merge_received_together(received)
 
     def _request(self, other: int, sightings: dict) -> MapRequest:
         robot, stats = self.robot, self.robot.stats
@@ -259,31 +303,43 @@ class MapExchange:
             except validate.InputError as exc:
                 robot.reject(f"reply from robot {sender}: {exc}")
             else:
-                self._receive_coverage(sender, reply)
+                if self.lean:
+                    self._coverage_pending.append((sender, reply))
+                else:
+                    self._receive_coverage(sender, reply)
 
     def _receive_coverage(self, sender: int, reply: MapReply) -> None:
         """Move the sender's pieces into our frame by its estimated origin; without one
         yet, leave them (and our received version) for a later exchange."""
+        moved = self._moved_pieces(sender, reply)
+        for source, g in moved or ():
+            self.robot.coverage.merge_received(source, g, reply.coverage_version, sender_id=sender)
+
+    def _moved_pieces(self, sender: int, reply: MapReply) -> Optional[list]:
+        """The reply's coverage pieces ``[(source, geometry)]`` moved into our frame by
+        the fused map's estimate of the sender's origin (and frame, without a compass);
+        None while it has none, or when the pieces are refused (counted)."""
         robot = self.robot
         M = robot.fused_map()
         i = M.index().get(entries.origin_id(sender))
         if i is None:
-            return
-        assert reply.coverage is not None  # the one caller checked it
+            return None
+        assert reply.coverage is not None  # the callers checked it
         try:
             pieces = deserialise_pieces(reply.coverage)
         except ValueError as exc:
             robot.reject(f"coverage from robot {sender}: {exc}")
-            return
+            return None
         origin_in_own = M.x[entries.entry_slice(i)]
         frame = None
         if not robot.config.compass:  # frames differ by a rotation too (issue 11)
             frame = getattr(robot.fusion, "frames", {}).get(sender)
             if frame is None:
-                return
-        for source, g in pieces:
-            moved = translate(g, origin_in_own) if frame is None else transform_se2(g, frame[0])
-            robot.coverage.merge_received(source, moved, reply.coverage_version, sender_id=sender)
+                return None
+        return [
+            (source, translate(g, origin_in_own) if frame is None else transform_se2(g, frame[0]))
+            for source, g in pieces
+        ]
 
     # ------------------------------------------------------------ answering
     def answer(self, request: MapRequest) -> MapReply:
@@ -317,7 +373,17 @@ class MapExchange:
         candidates = [robot.own_map()]
         if robot.config.fusion == "exact":
             candidates += [h.map for r, h in sorted(self.held.items()) if r != rid]
-        if request.hard or request.sighting_round >= 0:
+        if self.lean:
+            maps = [
+                M
+                for M in candidates
+                if M.robot_id != rid
+                and (
+                    is_stale_for(M, request.have, robot.config.resend_interval)
+                    or (M.robot_id == robot.id and request.sighting_round >= 0)
+                )
+            ]
+        elif request.hard or request.sighting_round >= 0:
             maps = [M for M in candidates if M.robot_id != rid]
         else:
             maps = [

@@ -196,6 +196,13 @@ ROBOT_PARAMETERS = {
         "another, the paper's); multi-host runs set it",
         rule=_START,
     ),
+    "sharing": ParameterSpec(
+        "full",
+        "full (the paper's exchange, default) or lean (issue 14, for many robots: a map is "
+        "sent only when the asker lacks it or holds it resend_interval rounds older, and "
+        "the coverage of a turn's replies is merged once, after the last)",
+        rule=_START,
+    ),
     "peers": ParameterSpec(
         "",
         "ids of the run's other robots, comma-separated: their get_map is asked at the "
@@ -358,6 +365,7 @@ def config_from_params(p: dict) -> RobotConfig:
         drop_seed=int(v["drop_seed"]),
         safety_sigmas=float(v["safety_sigmas"]),
         concurrent_exchange=bool(v["concurrent_exchange"]),
+        sharing=str(v["sharing"]),
         landmark_ids=str(v["landmark_ids"]),
         size_sigma=float(v["size_sigma"]),
         compass=bool(v["compass"]),

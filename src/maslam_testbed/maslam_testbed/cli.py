@@ -294,7 +294,10 @@ def cmd_bench(args):
 
         def done(row):
             t = row["turn_ms"]
-            print(f"  {row['robots']} robots: median turn {t['median']:.1f} ms", flush=True)
+            print(
+                f"  {row['robots']} robots, {row['sharing']}: median turn {t['median']:.1f} ms",
+                flush=True,
+            )
 
         print(f"scale: {', '.join(SCALE_WORLDS)}, {rounds} rounds each", flush=True)
         result["scale"] = run_scale_bench(worlds, rounds=rounds, progress=done)

@@ -21,7 +21,12 @@ rounds with exact fusion and no coverage stop. Measured:
 - memory: the bytes of the arrays a robot holds at the end (its EKF, the held maps,
   the fused map and the fused chains kept for the next update, the coverage
   vertices), and the peak resident set of the benchmark process;
-- fusion: :func:`~maslam_robot.fusion.fuse` calls per robot turn.
+- fusion: :func:`~maslam_robot.fusion.fuse` calls per robot turn;
+- coverage: the true fraction of the free area seen by some robot at the end, and the
+  overlap (the robots' own fractions summed, minus that: area seen twice or more).
+
+Both sharing modes (:mod:`maslam_robot.exchange`: ``full``, the default, and ``lean``)
+run every world; ratios are to the first world of the same mode.
 
 The ratio of each world's cost per robot turn (mean) to the first world's is printed
 with the targets of issue 14 (20 robots: ratio <= 1.5, median <= 25 ms, p99 <= 100 ms).
@@ -102,9 +107,9 @@ def robot_memory(core) -> int:
     return _nbytes(arrays) + 16 * core.coverage.n_coordinates()
 
 
-def run_scale_world(world, seed: int = 0, rounds: int = 40) -> dict:
-    """One world: the measurements of the module docstring."""
-    cores = make_cores(world, {"fusion": "exact"})
+def run_scale_world(world, seed: int = 0, rounds: int = 40, sharing: str = "full") -> dict:
+    """One world in one sharing mode: the measurements of the module docstring."""
+    cores = make_cores(world, {"fusion": "exact", "sharing": sharing})
     peers = CountingPeers(cores)
     loop = TurnLoop(world, seed)
     turn_s: list = []
@@ -129,6 +134,7 @@ def run_scale_world(world, seed: int = 0, rounds: int = 40) -> dict:
     fused_dims = [c.fused_map().n for c in cores.values()]
     row = {
         "world": world.name,
+        "sharing": sharing,
         "robots": n,
         "landmarks": len(world.landmarks),
         "area_m2": float(
@@ -155,36 +161,49 @@ def run_scale_world(world, seed: int = 0, rounds: int = 40) -> dict:
             sum(c.fusion.fuse_calls for c in cores.values()) / len(turn_s)
         ),
         "world_coverage": loop.coverage.world_fraction() if loop.coverage is not None else None,
+        "coverage_overlap": loop.coverage.overlap() if loop.coverage is not None else None,
     }
     return row
 
 
-def run_scale_bench(worlds: list, seed: int = 0, rounds: int = 40, progress=None) -> dict:
-    """Every world in turn; ratios to the first (the fewest robots)."""
+SHARING = ("full", "lean")
+
+
+def run_scale_bench(
+    worlds: list, seed: int = 0, rounds: int = 40, progress=None, sharing=SHARING
+) -> dict:
+    """Every world in every sharing mode, the modes alternating per world (so that the
+    machine's load hits both alike); ratios to the first world (the fewest robots) of
+    the same mode, targets checked for each mode's last world."""
     rows = []
     for world in worlds:
-        rows.append(run_scale_world(world, seed, rounds))
-        gc.collect()  # the last world's robots, before the next one's peak
-        if progress is not None:
-            progress(rows[-1])
-    base = rows[0]
-    for r in rows:
-        r["turn_ratio"] = {
-            k: r["turn_ms"][k] / base["turn_ms"][k] for k in ("median", "p99", "mean")
-        }
-        r["bytes_ratio"] = r["bytes_per_round_per_robot"] / base["bytes_per_round_per_robot"]
-    last = rows[-1]
-    n, n0 = last["robots"], base["robots"]
-    ratio, t = last["turn_ratio"]["mean"], last["turn_ms"]
-    targets = {
-        f"{n} robots: cost per robot turn <= {TARGETS['ratio']}x {n0} robots' ({ratio:.2f}x)": (
-            ratio <= TARGETS["ratio"]
-        ),
-        f"{n} robots: median turn <= {TARGETS['median_ms']:g} ms": (
+        for mode in sharing:
+            rows.append(run_scale_world(world, seed, rounds, mode))
+            gc.collect()  # the last world's robots, before the next one's peak
+            if progress is not None:
+                progress(rows[-1])
+    targets = {}
+    for mode in sharing:
+        mine = [r for r in rows if r["sharing"] == mode]
+        base = mine[0]
+        for r in mine:
+            r["turn_ratio"] = {
+                k: r["turn_ms"][k] / base["turn_ms"][k] for k in ("median", "p99", "mean")
+            }
+            r["bytes_ratio"] = r["bytes_per_round_per_robot"] / max(
+                base["bytes_per_round_per_robot"], 1.0
+            )
+        last = mine[-1]
+        n, n0 = last["robots"], base["robots"]
+        ratio, t = last["turn_ratio"]["mean"], last["turn_ms"]
+        head = f"{mode}, {n} robots:"
+        targets[
+            f"{head} cost per robot turn <= {TARGETS['ratio']}x {n0} robots' ({ratio:.2f}x)"
+        ] = ratio <= TARGETS["ratio"]
+        targets[f"{head} median turn <= {TARGETS['median_ms']:g} ms"] = (
             t["median"] <= TARGETS["median_ms"]
-        ),
-        f"{n} robots: p99 turn <= {TARGETS['p99_ms']:g} ms": t["p99"] <= TARGETS["p99_ms"],
-    }
+        )
+        targets[f"{head} p99 turn <= {TARGETS['p99_ms']:g} ms"] = t["p99"] <= TARGETS["p99_ms"]
     return {"seed": seed, "rounds": rounds, "rows": rows, "targets": targets}
 
 
@@ -192,27 +211,31 @@ def format_scale_table(result) -> str:
     lines = [
         f"scale benchmark: in-process, seed {result['seed']}, {result['rounds']} rounds, "
         "exploring robots, exact fusion",
-        f"{'robots':>6} {'lmks':>5} {'turn ms: median':>15} {'p99':>7} {'mean':>7} "
+        f"{'sharing':>7} {'robots':>6} {'lmks':>5} {'turn ms: median':>15} {'p99':>7} {'mean':>7} "
         f"{'ratio':>6} {'round/robot':>11} {'kB/round/robot':>14} {'new':>5} {'entries':>7} "
-        f"{'MB/robot':>8} {'fused n':>7} {'fuse/turn':>9}",
+        f"{'MB/robot':>8} {'fused n':>7} {'fuse/turn':>9} {'seen':>5} {'twice':>5}",
     ]
     for r in result["rows"]:
         t = r["turn_ms"]
         total = max(r["bytes_per_round_per_robot"], 1.0)
         new = r["new_bytes_per_round_per_robot"] / total
         rows_new = r["new_entry_bytes_per_round_per_robot"] / total
+        seen, twice = r.get("world_coverage"), r.get("coverage_overlap")
         lines.append(
-            f"{r['robots']:>6} {r['landmarks']:>5} {t['median']:>15.1f} {t['p99']:>7.1f} "
+            f"{r['sharing']:>7} {r['robots']:>6} {r['landmarks']:>5} "
+            f"{t['median']:>15.1f} {t['p99']:>7.1f} "
             f"{t['mean']:>7.1f} {r['turn_ratio']['mean']:>5.2f}x "
             f"{r['round_ms_per_robot']:>9.1f}ms {total / 1e3:>14.1f} "
             f"{100 * new:>4.0f}% {100 * rows_new:>6.0f}% "
             f"{r['memory_per_robot_mb']['mean']:>8.1f} {r['fused_dim']['mean']:>7.0f} "
-            f"{r['fuse_calls_per_turn']:>9.1f}"
+            f"{r['fuse_calls_per_turn']:>9.1f} "
+            + (f"{100 * seen:>4.0f}% {100 * twice:>4.0f}%" if seen is not None else "")
         )
     lines.append(
         "ratio: mean cost per robot turn / the first world's; new: the part of the bytes "
         "the receiver did not hold (maps it held older count whole); entries: the rows of "
-        "entries it did not hold at all; peak RSS "
+        "entries it did not hold at all; seen: true fraction of the free area seen by some "
+        "robot; twice: the robots' own fractions summed minus that; peak RSS "
         f"{max(r['peak_rss_mb'] for r in result['rows']):.0f} MB"
     )
     for name, ok in result["targets"].items():

@@ -14,6 +14,8 @@ World file schema (every key is checked; unknown keys are errors)::
     compass: true                         # optional (default true): see below
     safe_scripts: false                   # optional: scripted/route moves through the
                                           # explorers' safety check (moves_refused)
+    sharing: full                         # optional: full (default) or lean (issue 14:
+                                          # fewer map resends, coverage merged per turn)
     noise:
       sensor: {range: 6.0, sigma: 0.05}   # default sensor: range m, (dx, dy) std m per axis
       # or {range: 6.0, model: dxdy_robot, sigma: 0.05}, or
@@ -87,6 +89,7 @@ from maslam_robot.models import (
 )
 
 from maslam_robot import geometry
+from maslam_robot.exchange import SHARING_MODES
 
 from .faults import LANDMARK_IDS, SensorFaults
 
@@ -234,6 +237,7 @@ class World:
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
+    sharing: str = "full"  # or "lean": the robots' sharing mode (exchange.SHARING_MODES)
 
     def frame_of(self, robot_id: int) -> tuple:
         """Robot ``robot_id``'s own frame in the world: ``(start_xy, rotation angle)``;
@@ -393,12 +397,23 @@ class WorldFileReader:
             data,
             "(root)",
             required=("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots"),
-            optional=("landmark_ids", "size_sigma", "faults", "compass", "tasks", "safe_scripts"),
+            optional=(
+                "landmark_ids",
+                "size_sigma",
+                "faults",
+                "compass",
+                "tasks",
+                "safe_scripts",
+                "sharing",
+            ),
         )
         compass = self.boolean(top["compass"], "compass") if "compass" in top else True
         safe_scripts = (
             self.boolean(top["safe_scripts"], "safe_scripts") if "safe_scripts" in top else False
         )
+        sharing = top.get("sharing", "full")
+        if sharing not in SHARING_MODES:
+            self.fail("sharing", f"must be one of {', '.join(SHARING_MODES)}, got {sharing!r}")
         name = top["name"]
         if not isinstance(name, str) or not name.strip():
             self.fail("name", f"must be a non-empty string, got {name!r}")
@@ -485,6 +500,7 @@ class WorldFileReader:
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
+            sharing=sharing,
         )
 
     def tasks(self, value, bounds, robot_radius, landmarks, robots, compass) -> tuple:
