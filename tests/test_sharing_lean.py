@@ -21,7 +21,7 @@ from maslam_robot import entries
 from maslam_robot.core import RobotCore
 from maslam_robot.coverage import Coverage
 from maslam_robot.exchange import HeldMap, MapRequest
-from maslam_robot.fusion import GaussianMap
+from maslam_robot.fusion import GaussianMap, fuse_all
 from maslam_testbed.runner import make_cores, robot_parameters, run_in_process
 from maslam_testbed.world import WorldError, world_from_dict
 from maslam_testbed.worldgen import WorldSpec, generate_world, world_yaml
@@ -128,8 +128,8 @@ def test_a_turns_coverage_merged_together_is_the_union_of_the_pieces(local_merge
         # equal up to a rim: the simplification (0.1 m) and the sliver opening and
         # closing (0.1 m) move the boundary, within 0.15 m here
         assert shapely.difference(got, truth.buffer(0.15)).area < 1e-9
-        # (less the slivers the openings dropped: 2e-5 of it here; the default 5e-6)
-        assert shapely.difference(truth.buffer(-0.15), got).area < 1e-4 * truth.area
+        # (less the slivers the openings dropped)
+        assert shapely.difference(truth.buffer(-0.15), got).area < 1e-3 * truth.area
         assert abs(got.area - truth.area) < 0.03 * truth.area
     # the union of all sources, kept up to date patch by patch with local_merge
     everything = shapely.union_all(pieces[2] + pieces[3])
@@ -194,5 +194,27 @@ def test_a_local_merge_of_many_views_is_their_union():
     truth = shapely.union_all(views)
     for got in (c.own(), c.union()):
         assert shapely.difference(got, truth.buffer(0.15)).area < 1e-9
-        # (less the slivers the openings dropped: 2e-5 of it here; the default 5e-6)
-        assert shapely.difference(truth.buffer(-0.15), got).area < 1e-4 * truth.area
+        # (less the slivers the openings dropped and the cracks not closed yet: 6e-4 here)
+        assert shapely.difference(truth.buffer(-0.15), got).area < 1e-3 * truth.area
+
+
+def test_every_fused_map_of_a_lean_run_equals_the_batch_fusion(monkeypatch):
+    """The fused map of lean sharing (once a turn, incremental: IncrementalFusion's
+    chains) against the batch rebuild from all pieces (fusion.fuse_all), to 1e-9."""
+    original = RobotCore.fused_map
+    compared = []
+
+    def checked(self):
+        M = original(self)
+        if self.held and self.round % 3 == 0:
+            B, _ = fuse_all(self.own_map(), [h.map for h in self.held.values()])
+            assert M.ids.tolist() == B.ids.tolist()
+            scale = max(1.0, float(np.max(np.abs(B.P))))
+            assert np.max(np.abs(M.x - B.x)) < 1e-9 * max(1.0, float(np.max(np.abs(B.x))))
+            assert np.max(np.abs(M.P - B.P)) < 1e-9 * scale
+            compared.append(len(self.held))
+        return M
+
+    monkeypatch.setattr(RobotCore, "fused_map", checked)
+    run_in_process(generated(5, 30.0, 16.0, 3, sharing="lean"), 0, 24, track_coverage=False)
+    assert len(compared) > 20 and max(compared) >= 3  # maps of several robots fused

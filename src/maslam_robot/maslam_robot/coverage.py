@@ -72,14 +72,6 @@ def _union_all(geoms: list) -> BaseGeometry:
         return polygonal(shapely.union_all(geoms, grid_size=1e-6))
 
 
-def _near(area: BaseGeometry, g: BaseGeometry, margin: float) -> BaseGeometry:
-    """The part of ``area`` inside ``g``'s bounding box grown by ``margin``: everything
-    of ``area`` an overlay with ``g`` (or a closing of width ``margin`` of their union
-    near ``g``) can touch, cut out cheaply (a rectangle clip)."""
-    x0, y0, x1, y1 = g.bounds
-    return polygonal(shapely.clip_by_rect(area, x0 - margin, y0 - margin, x1 + margin, y1 + margin))
-
-
 def _buffer_twice(g: BaseGeometry, first: float, second: float) -> BaseGeometry:
     """``buffer(buffer(g, first), second)``, polygonal: a morphological opening
     (first < 0) or closing (first > 0). Two segments per quarter circle are enough:
@@ -148,9 +140,10 @@ class Coverage:
         # pieces fills with thin holes. Opening new parts and closing unions by
         # sliver_width / 2 keeps the geometry (and its cost) bounded.
         self.sliver_width = float(sliver_width)
-        # sharing lean (issue 14): the work of a change near the change only (see
-        # _merge_locally); off, every change closes and simplifies the source's whole area
+        # sharing lean (issue 14): a source's whole area is closed and simplified only
+        # when it has grown by half since the last time (see add_view); off, every change
         self.local_merge = bool(local_merge)
+        self._tidy_size: Dict[int, int] = {}  # source -> vertices after its last tidy-up
         self.version = 0
         self._by_source: Dict[int, BaseGeometry] = {}
         self._chunks: Dict[int, List[Tuple[int, BaseGeometry]]] = {}
@@ -209,13 +202,9 @@ class Coverage:
         if geometry.is_empty:
             return False
         old = self._by_source.get(source_id)  # valid: stored geometries pass _simplify
-        if old is not None and self.local_merge:  # the same difference: only what is near
-            old_near = _near(old, geometry, self.sliver_width)
-            new_part = polygonal(_overlay(shapely.difference, geometry, old_near))
-        else:
-            new_part = polygonal(
-                geometry if old is None else _overlay(shapely.difference, geometry, old)
-            )
+        new_part = polygonal(
+            geometry if old is None else _overlay(shapely.difference, geometry, old)
+        )
         if self.sliver_width > 0.0 and old is not None:
             h = self.sliver_width / 2.0
             new_part = _buffer_twice(new_part, -h, h)  # opening: drops slivers
@@ -223,15 +212,21 @@ class Coverage:
             return False
         new_part = self._simplify(new_part)
         self.version += 1
-        if old is not None and self.local_merge:
-            self._merge_locally(source_id, old, new_part)
+        merged = geometry if old is None else _overlay(shapely.union, old, new_part)
+        if old is not None and self.local_merge and not self._tidy_due(source_id, merged):
+            # The cracks a closing would fill are slivers (less than sliver_width wide):
+            # left until the next tidy-up, the new part already simplified.
+            self._by_source[source_id] = polygonal(merged)
         else:
-            merged = geometry if old is None else _overlay(shapely.union, old, new_part)
             if self.sliver_width > 0.0 and old is not None:
                 h = self.sliver_width / 2.0
                 merged = _buffer_twice(merged, h, -h)  # closing: fills cracks
             self._by_source[source_id] = self._simplify(merged)
-            self._union = None
+            if self.local_merge:
+                self._tidy_size[source_id] = shapely.get_num_coordinates(
+                    self._by_source[source_id]
+                )
+        self._union = None
         log = self._chunks.setdefault(source_id, [])
         log.append((self.version, new_part))
         if len(log) > self.max_chunks:
@@ -242,21 +237,13 @@ class Coverage:
             log[:half] = [(log[half - 1][0], merged_old)]
         return True
 
-    def _merge_locally(self, source_id: int, old: BaseGeometry, new_part: BaseGeometry) -> None:
-        """``local_merge``: join ``new_part`` to the source's area ``old`` with work near
-        it only. Cracks between the two can only be where they meet, so the closing is
-        of the new part with the old area within a sliver width of it (the old area
-        elsewhere is unchanged by a closing, up to its rim), and only that patch is
-        simplified; the union of all sources, when built, takes the patch in by one
-        overlay instead of a union of every source's area."""
-        patch = _overlay(shapely.union, _near(old, new_part, self.sliver_width), new_part)
-        if self.sliver_width > 0.0:
-            h = self.sliver_width / 2.0
-            patch = _buffer_twice(patch, h, -h)  # closing: fills cracks
-        patch = self._simplify(patch)
-        self._by_source[source_id] = polygonal(_overlay(shapely.union, old, patch))
-        if self._union is not None:
-            self._union = polygonal(_overlay(shapely.union, self._union, patch))
+    def _tidy_due(self, source_id: int, merged: BaseGeometry) -> bool:
+        """``local_merge``: is it time to close and simplify the source's whole area
+        again? When its vertices have grown by half since the last time: the cost of
+        those whole-area steps is then shared by the changes in between, and the
+        stored size stays within 1.5 times a tidy one."""
+        last = self._tidy_size.get(source_id)
+        return last is None or shapely.get_num_coordinates(merged) > 1.5 * max(last, 64)
 
     def merge_received(
         self,
