@@ -218,3 +218,16 @@ def test_every_fused_map_of_a_lean_run_equals_the_batch_fusion(monkeypatch):
     monkeypatch.setattr(RobotCore, "fused_map", checked)
     run_in_process(generated(5, 30.0, 16.0, 3, sharing="lean"), 0, 24, track_coverage=False)
     assert len(compared) > 20 and max(compared) >= 3  # maps of several robots fused
+
+
+def test_pieces_of_sources_out_of_range_wait_for_a_later_merge():
+    a, b, c = Point(0, 0).buffer(2.0), Point(1, 0).buffer(2.0), Point(8, 0).buffer(2.0)
+    cov = Coverage(1, simplify_tolerance=0.1, sliver_width=0.2, local_merge=True)
+    # sender 2 (in range) relays robot 3's piece; only robot 2's own is merged now
+    assert cov.merge_received_together([(2, 5, [(2, a), (3, c)])], now={2}) == 1
+    assert cov.from_source(3).is_empty and cov.received_version(2) == 5  # not asked again
+    assert cov.merge_received_together([(2, 6, [(2, b)])], now={2}) == 1
+    assert cov.from_source(3).is_empty
+    assert cov.merge_received_together([], now=None) == 1  # a round to merge them all
+    assert shapely.difference(c.buffer(-0.15), cov.from_source(3)).area < 1e-9
+    assert shapely.difference(cov.from_source(2), a.union(b).buffer(0.15)).area < 1e-9

@@ -144,6 +144,8 @@ class Coverage:
         # when it has grown by half since the last time (see add_view); off, every change
         self.local_merge = bool(local_merge)
         self._tidy_size: Dict[int, int] = {}  # source -> vertices after its last tidy-up
+        # merge_received_together: received pieces not merged yet, per source
+        self._held_back: Dict[int, List[BaseGeometry]] = {}
         self.version = 0
         self._by_source: Dict[int, BaseGeometry] = {}
         self._chunks: Dict[int, List[Tuple[int, BaseGeometry]]] = {}
@@ -264,7 +266,7 @@ class Coverage:
             return False
         return self.add_view(source_id, geometry_in_own_frame)
 
-    def merge_received_together(self, received) -> int:
+    def merge_received_together(self, received, now=None) -> int:
         """Merge a turn's replies at once (``sharing: lean``): ``received`` lists
         ``(sender_id, version, [(source_id, geometry in the own frame), ...])``.
 
@@ -272,17 +274,22 @@ class Coverage:
         one :meth:`add_view` (one difference, one opening, one union with what the source
         had), instead of one per reply and source as :meth:`merge_received` does; pieces
         of this robot are ignored as there. Each sender's version is recorded as by
-        :meth:`merge_received`. Returns the number of sources that added area."""
-        by_source: Dict[int, List[BaseGeometry]] = {}
+        :meth:`merge_received`. ``now``: the sources to merge now (None: all); the
+        pieces of the others are held back, to be merged with those of a later call
+        that takes them. Returns the number of sources that added area."""
         for sender_id, version, pieces in received:
             sender_id = int(sender_id)
             self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
             for source_id, g in pieces:
                 if int(source_id) != self.robot_id:
-                    by_source.setdefault(int(source_id), []).append(g)
+                    self._held_back.setdefault(int(source_id), []).append(g)
         added = 0
-        for source_id in sorted(by_source):
-            geoms = [g if g.is_valid else shapely.make_valid(g) for g in by_source[source_id]]
+        for source_id in sorted(self._held_back):
+            if now is not None and source_id not in now:
+                continue
+            geoms = [
+                g if g.is_valid else shapely.make_valid(g) for g in self._held_back.pop(source_id)
+            ]
             g = geoms[0] if len(geoms) == 1 else _union_all(geoms)
             added += self.add_view(source_id, g)
         return added

@@ -32,7 +32,10 @@ Sharing modes (robot parameter ``sharing``, world option ``sharing``; issue 14):
   last reply and merged in one step per source
   (:meth:`~maslam_robot.coverage.Coverage.merge_received_together`), every piece moved
   by the one fused map of that point of the turn, so the fused map is built once per
-  turn instead of after every reply that replaced a held map.
+  turn instead of after every reply that replaced a held map. Pieces whose source is
+  out of radio range (relayed) are held back and merged every ``resend_interval``
+  rounds; a source's whole area is tidied (closed, simplified) only when it has grown
+  by half (``Coverage(local_merge=True)``).
 
 The ROS adapter (``maslam_robot.ros``) turns these into ``maslam_msgs_py/srv/GetMap``.
 """
@@ -186,16 +189,21 @@ class MapExchange:
         """``sharing: lean``: merge the coverage of the replies taken in since the last
         call, all moved by the fused map as it is now (built once, after every held map
         of the turn was replaced); a sender whose origin is not in it yet is left for a
-        later exchange (its received version too), as in :meth:`_receive_coverage`."""
+        later exchange (its received version too), as in :meth:`_receive_coverage`.
+        Only the pieces of sources in radio range are merged at once; the others wait
+        for a round that is a multiple of ``resend_interval``."""
         pending, self._coverage_pending = self._coverage_pending, []
-        if not pending:
-            return
+        robot = self.robot
         received = []
         for sender, reply in pending:
             moved = self._moved_pieces(sender, reply)
             if moved is not None:
                 received.append((sender, reply.coverage_version, moved))
-        self.robot.coverage.merge_received_together(received)
+        # The pieces of robots out of radio range (relayed: seen elsewhere, or earlier)
+        # are merged every resend_interval rounds, those of the neighbours every turn.
+        every = max(1, int(robot.config.resend_interval))
+        now = None if robot.round % every == 0 else set(robot.neighbours)
+        robot.coverage.merge_received_together(received, now)
 
     def _request(self, other: int, sightings: dict) -> MapRequest:
         robot, stats = self.robot, self.robot.stats

@@ -200,7 +200,8 @@ ROBOT_PARAMETERS = {
         "full",
         "full (the paper's exchange, default) or lean (issue 14, for many robots: a map is "
         "sent only when the asker lacks it or holds it resend_interval rounds older, and "
-        "the coverage of a turn's replies is merged once, after the last)",
+        "the coverage of a turn's replies is merged once, after the last; that of robots "
+        "out of radio range every resend_interval rounds)",
         rule=_START,
     ),
     "peers": ParameterSpec(
