@@ -11,6 +11,7 @@ from scipy.stats import chi2
 
 from maslam_robot import entries
 from maslam_robot.fusion import GaussianMap
+from maslam_robot.consistency import nees
 from maslam_robot.fusion_nocompass import fuse_all_se2
 from maslam_robot.fusion_se2 import fuse_two
 
@@ -273,3 +274,57 @@ def test_one_common_anchor_does_not_tie_the_frames():
     B = true_map(2, [(1, LANDMARK), (3, UNIQUE), (6, LANDMARK)], pts, frames, poses, rng)
     got = fuse_all_se2(A, [B])
     assert got.frames == {} and got.map.ids.tolist() == A.ids.tolist()
+
+
+def test_exact_directions_stay_exact():
+    """Our pose on its straight start: lateral position and heading exact (zero rows of
+    P). The fused map keeps them exact (zero variance to round-off, so the NEES has the
+    true rank, 1) and the rest is the problem with those unknowns eliminated, solved by
+    scipy.optimize.least_squares: the limit of the jittered solution, not the jittered
+    one (that leaves a false variance of 1e-10 there, counted as 2 more dof)."""
+    rng, pts, frames, poses = world(4)
+    ids_a = [(1, LANDMARK), (3, UNIQUE), (4, UNIQUE), (5, UNIQUE)]
+    A = true_map(1, ids_a, pts, frames, poses, rng)
+    A.P[1:3, :] = 0.0  # y and heading exact: a move along x from an exact start
+    A.P[:, 1:3] = 0.0
+    B = true_map(2, [(3, UNIQUE), (4, UNIQUE), (6, LANDMARK)], pts, frames, poses, rng)
+    A, B = sample(A, rng), sample(B, rng)
+    got = fuse_all_se2(A, [B])
+    F = got.map
+    assert F.ids.tolist() == [1, 3, 4, 5, -1, 6, -2]
+
+    # the reference: unknowns pose x, T_B, points 1, 3, 4, 5, 6; pose y, heading fixed
+    ids = [1, 3, 4, 5, 6]
+    a_rows = [0] + list(range(3, 3 + 2 * 4))  # pose x and A's points (not y, heading)
+    b_rows = list(range(3, 3 + 2 * 3))  # B's points (its pose marginalised)
+    La = np.linalg.inv(np.linalg.cholesky(A.P[np.ix_(a_rows, a_rows)]))
+    Lb = np.linalg.inv(np.linalg.cholesky(B.P[np.ix_(b_rows, b_rows)]))
+
+    def point(z, e):
+        j = 4 + 2 * ids.index(e)
+        return z[j : j + 2]
+
+    def residual(z):
+        ra = [z[0]] + [c for e, _ in ids_a for c in point(z, e)]
+        T = z[1:4]
+        rb = [c for e in (3, 4, 6) for c in rot(T[2]).T @ (point(z, e) - T[:2])]
+        return np.concatenate([La @ (np.array(ra) - A.x[a_rows]), Lb @ (rb - B.x[b_rows])])
+
+    z0 = np.concatenate([[A.x[0]], got.frames[2][0] + 0.05, *[F.point(e) + 0.02 for e in ids]])
+    sol = least_squares(residual, z0, xtol=1e-15, ftol=1e-15, gtol=1e-15, jac="3-point")
+    cov = np.linalg.inv(sol.jac.T @ sol.jac)
+    # fused map's layout -> reference unknowns: pose x, points 1, 3, 4, 5, 6, t_B
+    sel_f = [0, 3, 4, 5, 6, 7, 8, 9, 10, 13, 14, 15, 16]
+    sel_r = [0, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 1, 2]
+    np.testing.assert_allclose(F.x[sel_f], sol.x[sel_r], atol=1e-6)
+    np.testing.assert_allclose(F.x[1:3], A.x[1:3], atol=1e-12)  # exact: as measured
+    ref = cov[np.ix_(sel_r, sel_r)]
+    mine = F.P[np.ix_(sel_f, sel_f)]
+    assert np.max(np.abs(mine - ref) / np.sqrt(np.outer(np.diag(ref), np.diag(ref)))) < 1e-6
+    T, P_T = got.frames[2]
+    np.testing.assert_allclose(T, sol.x[1:4], atol=1e-6)
+    ref_T = cov[1:4, 1:4]
+    assert np.max(np.abs(P_T - ref_T) / np.sqrt(np.outer(np.diag(ref_T), np.diag(ref_T)))) < 1e-6
+    # exact directions: no variance beyond round-off, so the pose NEES has dof 1
+    assert np.max(np.abs(F.P[1:3, :])) < 1e-15 * np.max(np.abs(F.P))
+    assert nees(F.x[:3] - A.x[:3], F.P[:3, :3])[1] == 1

@@ -14,6 +14,7 @@ from shapely import affinity
 
 from maslam_robot import entries, frames, se2
 from maslam_robot.exchange import MapReply
+from maslam_testbed.metrics import evaluate
 from maslam_testbed.runner import build_summary, core_result, run_in_process
 from maslam_testbed.world import load_world
 
@@ -192,3 +193,25 @@ def test_relay_without_a_compass_is_consistent_and_naive_is_not(tmp_path):
     )
     for rid in (1, 2, 3):
         assert naive["summary"][f"robot{rid}/map"]["mean_anees"] > 100.0, naive["summary"]
+
+
+def test_straight_start_keeps_its_rank_in_the_fused_map():
+    """Robot 2 of the relay drives straight for 23 rounds from an exact start: its own
+    pose covariance has rank 1 (the motion model adds noise along the track only), and
+    the fused map it judges its pose by, tied to robot 1's from round 1, must keep that
+    rank (the fusion's jitter on the exact rows left a false variance of 1e-10 there,
+    which the NEES counted as 2 more dof: the relay's robot 2 was under-confident)."""
+    world = load_world(WORLDS / "relay_no_compass.yaml")
+    seen = []
+
+    def on_round(r, loop, cores):
+        core = cores[2]
+        M = core.fused_map()
+        ev = evaluate(M, world, 2, loop.sim.pose(2), loop.sighting_truth, None, core.fusion.frames)
+        own_rank = np.linalg.matrix_rank(core.ekf.P[:3, :3], tol=1e-14)
+        seen.append((bool(core.fusion.frames), own_rank, ev["nees"]["pose_dof"]))
+        assert ev["nees"]["pose_outside_support"] < 1e-9
+
+    run_in_process(world, 0, 12, on_round=on_round, track_coverage=False)
+    assert sum(tied for tied, _, _ in seen) >= 8  # tied to robot 1's map most rounds
+    assert all(own == 1 and dof == 1 for _, own, dof in seen), seen

@@ -32,12 +32,34 @@ robot's sighting of the other and the other's clone of its position; a sighting 
 unique landmark, two unique landmarks, or a third robot's map, relay, do as well). Its
 first guess is the Procrustes fit of those points.
 
-Exact entries (a pose at the start, a clone of a pose that has not moved since) make a
-map's covariance singular; then (only then) the whitening adds ``JITTER`` (m^2, rad^2)
-to its diagonal,
-a standard deviation of 1e-5, three orders below any sensor's, so the exact entries stay
-exact to that. The cost per iteration is O(rows * n^2) dense: fine for the worlds here
-(a few hundred state rows); the compass mode keeps its structured O(n^2 r) fusion.
+Exact directions. Exact entries (a pose before its first turn: its lateral position and
+heading; a clone of a pose that has not moved since) make a map's covariance singular:
+``y_M`` is then exact along the eigenvectors ``V_M`` of ``P_M`` with eigenvalue at most
+``JITTER`` (1e-10 m^2 or rad^2, a standard deviation of 1e-5, three orders below any
+sensor's; round-off of a true zero is far below it, every true variance here far above),
+so the fused estimate must satisfy the *constraints*
+
+    c_M(z) = V_M^T (h_M(z) - y_M) = 0.
+
+Gauss-Newton cannot whiten an exact row, so there (only there) the whitening adds
+``JITTER`` to the map's diagonal: the constraints enter as measurements of standard
+deviation 1e-5. That alone would leave the fused map a false variance of about
+``JITTER`` along every exact direction (e.g. the lateral position and heading of a pose
+on its straight start), which the NEES's rank would count as degrees of freedom. So the
+solution is then conditioned on the exact constraints, ``C = dc/dz`` (stacked over the
+maps) at the optimum:
+
+    z   <- z - Cov C^T (C Cov C^T)^+ c(z)
+    Cov <- Cov - Cov C^T (C Cov C^T)^+ C Cov
+
+which is the limit of the jittered estimate as the jitter goes to 0 (on the null space of
+C the jittered information is the exact one, and conditioning on C dz = 0 removes the
+rest): the exact directions come out with zero variance to round-off, the others as
+before to O(JITTER / variance). ``tests/test_fusion_nocompass.py`` checks it against the
+problem with the exact unknowns eliminated, solved by ``scipy.optimize.least_squares``.
+
+The cost per iteration is O(rows * n^2) dense: fine for the worlds here (a few hundred
+state rows); the compass mode keeps its structured O(n^2 r) fusion.
 """
 
 from __future__ import annotations
@@ -55,18 +77,21 @@ from .models import wrap_angle
 JITTER = 1e-10
 
 
-def _whitening(P_full: np.ndarray, cols: list) -> np.ndarray:
-    """Cholesky factor L of a map's covariance on ``cols`` (residuals whitened by L^-1);
-    with ``JITTER`` on the diagonal when the covariance is (numerically) singular."""
+def _whitening(P_full: np.ndarray, cols: list) -> tuple:
+    """``(L, V)``: the Cholesky factor L of a map's covariance on ``cols`` (residuals
+    whitened by L^-1), and None; or, when the covariance is (numerically) singular, L of
+    it plus ``JITTER`` on the diagonal and V its exact directions (eigenvectors with
+    eigenvalue <= ``JITTER``, as columns): the module docstring's "Exact directions"."""
     P = P_full[np.ix_(cols, cols)]
     P = 0.5 * (P + P.T)
     try:
         L = np.linalg.cholesky(P)
         if float(np.min(np.diag(L))) ** 2 >= JITTER:
-            return L
+            return L, None
     except np.linalg.LinAlgError:
         pass
-    return np.linalg.cholesky(P + JITTER * np.eye(len(cols)))
+    w, V = np.linalg.eigh(P)
+    return np.linalg.cholesky(P + JITTER * np.eye(len(cols))), V[:, w <= JITTER]
 
 
 class FusedFrames(NamedTuple):
@@ -164,6 +189,7 @@ class _Stacked:
             if c is not None:
                 self.z0[c : c + 2] = known[e][0]
         self.blocks = []
+        self.exact: list = []  # (index of a block, its exact directions V as columns)
         for M in [own] + order:
             b = int(M.robot_id)
             rows = [i for i, e in enumerate(M.ids.tolist()) if e != entries.origin_id(b)]
@@ -171,7 +197,10 @@ class _Stacked:
                 c for i in rows for c in entries.entry_columns(i)
             ]
             ids = [int(M.ids[i]) for i in rows]
-            self.blocks.append((b, self._columns(ids), M.x[cols], _whitening(M.P, cols)))
+            L, exact = _whitening(M.P, cols)
+            self.blocks.append((b, self._columns(ids), M.x[cols], L))
+            if exact is not None and exact.shape[1]:
+                self.exact.append((len(self.blocks) - 1, exact))
         self.nr = sum(len(blk[2]) for blk in self.blocks)
 
     def where(self, e: int):
@@ -218,16 +247,23 @@ class _Stacked:
                 D[rows + i, kc + j] += R.T[i, j]
         return h, D
 
+    def _block_residual(self, block, z: np.ndarray):
+        """``(h_M(z) - y_M, dh_M/dz)`` of one block, unwhitened (our heading wrapped)."""
+        b, cols, y, _ = block
+        h, D = self._model(b, cols, z)
+        res = h - y
+        if b == self.a:
+            res[2] = wrap_angle(float(res[2]))
+        return res, D
+
     def residual_and_jacobian(self, z: np.ndarray):
         r = np.empty(self.nr)
         J = np.empty((self.nr, self.nz))
         row = 0
-        for b, cols, y, L in self.blocks:
-            h, D = self._model(b, cols, z)
-            res = h - y
-            if b == self.a:
-                res[2] = wrap_angle(float(res[2]))
-            n = len(y)
+        for block in self.blocks:
+            res, D = self._block_residual(block, z)
+            L = block[3]
+            n = len(res)
             r[row : row + n] = solve_triangular(L, res, lower=True)
             J[row : row + n] = solve_triangular(L, D, lower=True)
             row += n
@@ -249,7 +285,32 @@ class _Stacked:
                 break
         _, J = self.residual_and_jacobian(z)
         cov_z = np.linalg.inv(J.T @ J)
-        return z, 0.5 * (cov_z + cov_z.T), it
+        cov_z = 0.5 * (cov_z + cov_z.T)
+        if self.exact:
+            z, cov_z = self._condition_on_exact(z, cov_z)
+        return z, cov_z, it
+
+    def _condition_on_exact(self, z: np.ndarray, cov_z: np.ndarray):
+        """The jittered solution conditioned on the exact constraints ``c(z) = 0`` (module
+        docstring, "Exact directions"): ``(z, Cov)``, the limit as the jitter goes to 0.
+        Dependent constraints (two maps exact about the same thing) make ``C Cov C^T``
+        singular: its pseudo-inverse, cut at round-off of its largest eigenvalue."""
+        c_parts, C_parts = [], []
+        for k, V in self.exact:
+            res, D = self._block_residual(self.blocks[k], z)
+            c_parts.append(V.T @ res)
+            C_parts.append(V.T @ D)
+        c, C = np.concatenate(c_parts), np.vstack(C_parts)
+        CS = C @ cov_z  # (constraints, nz)
+        S = CS @ C.T
+        w, U = np.linalg.eigh(0.5 * (S + S.T))
+        keep = w > len(w) * np.finfo(float).eps * max(float(w.max()), 0.0)
+        G = U[:, keep].T @ CS  # S^+ = U_k diag(1/w_k) U_k^T
+        z = z - G.T @ ((U[:, keep].T @ c) / w[keep])
+        for col in [0] + list(self.frame_col.values()):
+            z[col + 2] = wrap_angle(float(z[col + 2]))
+        cov_z = cov_z - G.T @ (G / w[keep][:, None])
+        return z, 0.5 * (cov_z + cov_z.T)
 
     def fused_map(self, own: GaussianMap, z: np.ndarray, cov_z: np.ndarray) -> GaussianMap:
         """Pose, then every entry's point: a selection of z's columns (our origin 0)."""
