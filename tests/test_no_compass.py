@@ -140,3 +140,17 @@ def test_single_robot_range_bearing_without_a_compass_is_consistent(tmp_path):
         s = result["summary"][key]
         assert s["verdict"] == "consistent", (key, s)
     assert result["checks"]["not_psd"] == result["checks"]["nonfinite"] == 0
+
+
+def test_meet_for_frames_is_a_no_compass_option():
+    w = loop_world(0.0, False)
+    assert not world_from_dict(w).meet_for_frames  # the default: off
+    w["meet_for_frames"] = True
+    assert world_from_dict(w).meet_for_frames
+    w["meet_for_frames"] = "yes"
+    world_error(w, "meet_for_frames")
+    w = loop_world(0.0, True, {"range": 6, "sigma": 0.05})
+    w["meet_for_frames"] = True
+    assert "needs compass: false" in world_error(w, "meet_for_frames")
+    with pytest.raises(ValueError, match="without a compass"):
+        RobotConfig(1, 0.0, MotionNoise(0.05, 0.02), 0.05, meet_for_frames=True)

@@ -10,13 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+import yaml
 from shapely import affinity
 
 from maslam_robot import entries, frames, se2
 from maslam_robot.exchange import MapReply
+from maslam_robot.gather_robot import MEET_FRACTION
 from maslam_testbed.metrics import evaluate
 from maslam_testbed.runner import build_summary, core_result, run_in_process
-from maslam_testbed.world import load_world
+from maslam_testbed.world import load_world, world_from_dict
 
 WORLDS = Path(__file__).resolve().parents[1] / "config" / "worlds"
 
@@ -215,3 +217,34 @@ def test_straight_start_keeps_its_rank_in_the_fused_map():
     run_in_process(world, 0, 12, on_round=on_round, track_coverage=False)
     assert sum(tied for tied, _, _ in seen) >= 8  # tied to robot 1's map most rounds
     assert all(own == 1 and dof == 1 for _, own, dof in seen), seen
+
+
+@pytest.mark.parametrize("seed", [6, 19])
+def test_explorers_meet_at_the_centre_for_the_frames(seed):
+    """The turned courtyard (start headings 0.4, 2.3, -1.9 rad) with meet_for_frames, the
+    two seeds where, exploring from the start, robot 2 never tied robot 1's map: each robot
+    reaches the walls' centre, found in its own (turned) frame, truly within the meeting
+    disc, and every robot knows every frame after 30 rounds, with no collision. Without
+    the option robot 2 still lacks robot 1's frame then."""
+    data = yaml.safe_load((WORLDS / "courtyard_no_compass_turned.yaml").read_text())
+    assert data["meet_for_frames"] is True
+    team = {r["id"] for r in data["robots"]}
+    centre = np.array([20.0, 15.0])  # of the bounds [0, 0, 40, 30]
+    arrived_at = {}
+
+    def on_round(r, loop, cores):
+        for rid, core in cores.items():
+            if core.meeting is not None and core.meeting.arrived == r:
+                arrived_at[rid] = np.linalg.norm(loop.sim.pose(rid)[:2] - centre)
+
+    for meet in (True, False):
+        data["meet_for_frames"] = meet
+        world = world_from_dict(data)
+        loop, cores = run_in_process(world, seed, 30, on_round=on_round, track_coverage=False)
+        known = {rid: set(c.fusion.frames) for rid, c in cores.items()}
+        assert sum(loop.sim.collisions.values()) == 0
+        if meet:
+            assert all(known[r] == team - {r} for r in team), known
+            assert arrived_at and all(d < MEET_FRACTION * 6.0 + 0.3 for d in arrived_at.values())
+        else:
+            assert 1 not in known[2], known

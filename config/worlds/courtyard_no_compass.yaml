@@ -6,8 +6,11 @@
 # Start headings at multiples of pi/2 keep each explorer's walls axis-aligned in its own
 # frame (courtyard_no_compass_turned.yaml starts them at arbitrary headings). Otherwise
 # the same world.
+# meet_for_frames: while a robot lacks a team member's frame it first drives to the
+# centre of its walls and waits there for the others (gather_robot.FrameMeeting).
 name: courtyard_no_compass
 compass: false
+meet_for_frames: true
 bounds: [0.0, 0.0, 40.0, 30.0]
 noise:
   sensor: {range: 6.0, model: range_bearing, sigma_range: 0.05, sigma_bearing: 0.01}

@@ -5,8 +5,11 @@
 # absolute heading. The frames differ by rotations of 1.9, 2.3 and 4.2 rad: the robots
 # learn them as poses from mutual sightings, the unique post (13) and wall (27), or
 # through a third robot. Otherwise the same world (landmarks, starts, noise).
+# meet_for_frames: while a robot lacks a team member's frame it first drives to the
+# centre of its walls and waits there for the others (gather_robot.FrameMeeting).
 name: courtyard_no_compass_turned
 compass: false
+meet_for_frames: true
 bounds: [0.0, 0.0, 40.0, 30.0]
 noise:
   sensor: {range: 6.0, model: range_bearing, sigma_range: 0.05, sigma_bearing: 0.01}

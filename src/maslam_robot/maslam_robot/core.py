@@ -51,7 +51,7 @@ from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
 from .fusion_check import FusionCheck
 from .fusion_nocompass import Se2Fusion, origin_report, origins_learned_se2
-from .gather_robot import GatherAgent
+from .gather_robot import FrameMeeting, GatherAgent
 from .map_matching import MAX_PASSES, MapMatcher, renamed_maps
 from .models import (
     DXDY_WORLD,
@@ -116,6 +116,9 @@ class RobotConfig:
     gather_strategy: str = "go_straight"
     gather_release: bool = False  # robots leave a task their state shows done
     team: tuple = ()  # robot ids of the team (0: not told)
+    # no compass: meet at the walls' centre for the frames first (gather_robot.FrameMeeting)
+    meet_for_frames: bool = False
+    meet_patience: int = 40  # rounds waited there at most
 
     @property
     def explores(self) -> bool:
@@ -142,6 +145,10 @@ class RobotConfig:
         )  # ValueError: a bad model or its noise
         if not self.compass and self.sensor_model == DXDY_WORLD:
             raise ValueError("sensor_model dxdy_world needs compass: true (world axes)")
+        if self.meet_for_frames and self.compass:
+            raise ValueError("meet_for_frames is for robots without a compass")
+        if self.meet_patience < 0:
+            raise ValueError(f"meet_patience must be >= 0, got {self.meet_patience}")
         if self.route is not None and self.commands is not None:
             raise ValueError("a robot has either commands or a route, not both")
         RouteOptions(step=self.route_step)  # ValueError: a bad step
@@ -244,6 +251,7 @@ class RobotCore:
         self.gather = GatherAgent(
             self, config.gather_strategy, config.team, release=config.gather_release
         )
+        self.meeting = FrameMeeting(self) if config.meet_for_frames else None
 
     @property
     def held(self) -> dict:
@@ -919,7 +927,12 @@ class RobotCore:
         return (MOVE, longest) if longest >= 0.01 else (NONE, 0.0)
 
     def _explore(self):
-        """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area."""
+        """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area.
+        With ``meet_for_frames``, first the meeting for the frames (FrameMeeting)."""
+        if self.meeting is not None:
+            command = self.meeting.command()
+            if command is not None:
+                return command
         # Heading uncertainty becomes lateral position uncertainty over one step.
         M, obstacles, covs, P_pose = self._safety_view(self.config.explore_step)
         A = self.arena_frame

@@ -53,6 +53,22 @@ arrival in the shared state (:func:`maslam_robot.gather.arrive`), which travels 
 rest; once its state shows ``robots_needed`` arrivals the task is DONE for it
 (:func:`maslam_robot.gather.believes_done`): a parked robot leaves, one on its way stops
 coming, and both explore (or roam) again, passing the news on at their meetings.
+
+Meeting for the frames (:class:`FrameMeeting`, robot parameter ``meet_for_frames``, no
+compass, explorers only; off by default, and then nothing below happens). Without a
+compass another robot's frame is learned from a mutual sighting, two common unique
+landmarks, or a robot that has it (relay): all need a meeting, and robots that explore
+apart may never have one (the turned courtyard: 2 seeds in 20 where a robot never tied
+a map it held). The one place every explorer can find in its own frame is the centre
+of its walls: it is told the walls (a rectangle, in its arena frame when turned,
+:mod:`maslam_robot.arena_frame`), and the centre is the same under the rectangle's
+symmetries. So while a robot lacks the frame of a team member, it drives there, the way
+a robot GOes to a task (the same planner and margins, in the arena frame), to within
+``MEET_FRACTION`` of its sensor range, and waits (``NONE``) until it has every frame or
+``meet_patience`` rounds have passed since it arrived; then, and whenever the planner
+finds no safe way, it explores. Robots that arrive are within two thirds of the sensor
+range of each other, so each pair sights each other and a map exchange ties the
+frames (a robot that cannot be sighted is tied by relay).
 """
 
 from __future__ import annotations
@@ -72,13 +88,14 @@ from .safety import position_sigma
 if TYPE_CHECKING:
     from .core import RobotCore
 
-__all__ = ["GatherAgent", "state_to_wire", "state_from_wire", "GOAL_FRACTION"]
+__all__ = ["FrameMeeting", "GatherAgent", "state_to_wire", "state_from_wire", "GOAL_FRACTION"]
 
 GOAL_FRACTION = 0.7  # a GOing robot aims for this fraction of the task's radius
 PLAN_RESOLUTION = 0.5  # m, the planner's cells
 TURN_TOLERANCE = 0.05  # rad: smaller heading errors are driven, not turned for
 LOOK_AHEAD = 0.3  # m: path vertices nearer than this are passed, not aimed at
 _EXPLORED = ("explored", "frontier unreachable", "nothing safe")
+MEET_FRACTION = 1.0 / 3.0  # the meeting disc's radius, a fraction of the sensor range
 
 
 def state_to_wire(state: gather.GatherState) -> dict:
@@ -526,3 +543,54 @@ class GatherAgent:
             "messages_received": self.messages_received,
             "bytes_received": self.bytes_received,
         }
+
+
+class FrameMeeting:
+    """Meeting at the centre of the walls for the frames (module docstring). ``arrived``:
+    the round the robot reached the meeting disc (None before); ``done``: the round it
+    stopped meeting (every frame known, or its patience gone; None before)."""
+
+    def __init__(self, core: "RobotCore"):
+        self.core = core
+        self.arrived: Optional[int] = None
+        self.done: Optional[int] = None
+
+    def missing(self) -> set:
+        """Team members whose frame the fused map does not hold."""
+        core = self.core
+        core.fused_map()  # brings the fusion's frames up to date
+        frames = set(getattr(core.fusion, "frames", {}))
+        return set(core.gather.team) - {core.id} - frames
+
+    def centre(self) -> np.ndarray:
+        """The centre of the walls in the arena frame (the own frame when not turned)."""
+        arena = self.core.config.arena_in_own
+        assert arena is not None  # explorers are told their walls
+        xmin, ymin, xmax, ymax = arena
+        return np.array([0.5 * (xmin + xmax), 0.5 * (ymin + ymax)])
+
+    def command(self) -> Optional[tuple]:
+        """This turn's command while meeting, else None (the robot explores)."""
+        core = self.core
+        if self.done is not None:
+            return None
+        patience_gone = (
+            self.arrived is not None and core.round - self.arrived >= core.config.meet_patience
+        )
+        if patience_gone or not self.missing():
+            self.done = core.round
+            return None
+        pose, P_pose, obstacles, covs = core.gather._margins()
+        A = core.arena_frame
+        if A.turned:  # the walls are a rectangle in A; a command is the same in any frame
+            pose, P_pose = A.pose_in(pose), A.pose_cov_in(P_pose)
+            obstacles, covs = A.obstacles_in(obstacles), A.covs_in(covs) if len(covs) else covs
+        goal, goal_r = self.centre(), MEET_FRACTION * core.config.sensor_range
+        if self.arrived is not None or float(np.hypot(*(pose[:2] - goal))) <= goal_r:
+            if self.arrived is None:
+                self.arrived = core.round
+            return NONE, 0.0
+        return core.gather._follow(pose, P_pose, obstacles, covs, goal, goal_r)
+
+    def report(self) -> dict:
+        return {"arrived": self.arrived, "done": self.done}

@@ -245,6 +245,21 @@ ROBOT_PARAMETERS = {
         "done (enough arrived) explore again; off: they stay at the way-point",
         rule=_START,
     ),
+    "meet_for_frames": ParameterSpec(
+        False,
+        "no compass, explorers: while the robot lacks a team member's frame it drives to "
+        "the centre of its walls and waits there (meet_patience rounds at most) to sight "
+        "the others (gather_robot.FrameMeeting); off: it explores from the start",
+        rule=_START,
+    ),
+    "meet_patience": ParameterSpec(
+        40,
+        "rounds a robot with meet_for_frames waits at the centre for the frames it lacks "
+        "before it explores anyway",
+        0,
+        INT_MAX,
+        rule=_START,
+    ),
     "team": ParameterSpec(
         [0],
         "robot ids of the team, for checking posted tasks; [0]: not told (only this robot)",
@@ -367,4 +382,6 @@ def config_from_params(p: dict) -> RobotConfig:
         gather_strategy=str(v["gather_strategy"]),
         gather_release=bool(v["gather_release"]),
         team=tuple(int(r) for r in v["team"] if int(r) > 0),
+        meet_for_frames=bool(v["meet_for_frames"]),
+        meet_patience=int(v["meet_patience"]),
     )

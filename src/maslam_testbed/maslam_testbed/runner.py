@@ -86,6 +86,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["route_step"] = float(spec.route_step)
     if world.safe_scripts:
         p["safe_scripts"] = True
+    if world.meet_for_frames:
+        p["meet_for_frames"] = True
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
         p["landmark_ids"] = world.landmark_ids
         p["size_sigma"] = float(world.size_sigma)

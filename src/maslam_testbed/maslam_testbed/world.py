@@ -14,6 +14,8 @@ World file schema (every key is checked; unknown keys are errors)::
     compass: true                         # optional (default true): see below
     safe_scripts: false                   # optional: scripted/route moves through the
                                           # explorers' safety check (moves_refused)
+    meet_for_frames: false                # optional, compass: false only: explorers meet
+                                          # at the walls' centre for the frames first
     noise:
       sensor: {range: 6.0, sigma: 0.05}   # default sensor: range m, (dx, dy) std m per axis
       # or {range: 6.0, model: dxdy_robot, sigma: 0.05}, or
@@ -234,6 +236,7 @@ class World:
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
+    meet_for_frames: bool = False  # no compass: explorers meet for the frames first (issue 11)
 
     def frame_of(self, robot_id: int) -> tuple:
         """Robot ``robot_id``'s own frame in the world: ``(start_xy, rotation angle)``;
@@ -393,12 +396,27 @@ class WorldFileReader:
             data,
             "(root)",
             required=("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots"),
-            optional=("landmark_ids", "size_sigma", "faults", "compass", "tasks", "safe_scripts"),
+            optional=(
+                "landmark_ids",
+                "size_sigma",
+                "faults",
+                "compass",
+                "tasks",
+                "safe_scripts",
+                "meet_for_frames",
+            ),
         )
         compass = self.boolean(top["compass"], "compass") if "compass" in top else True
         safe_scripts = (
             self.boolean(top["safe_scripts"], "safe_scripts") if "safe_scripts" in top else False
         )
+        meet_for_frames = (
+            self.boolean(top["meet_for_frames"], "meet_for_frames")
+            if "meet_for_frames" in top
+            else False
+        )
+        if meet_for_frames and compass:
+            self.fail("meet_for_frames", "needs compass: false (with a compass frames are known)")
         name = top["name"]
         if not isinstance(name, str) or not name.strip():
             self.fail("name", f"must be a non-empty string, got {name!r}")
@@ -485,6 +503,7 @@ class WorldFileReader:
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
+            meet_for_frames=meet_for_frames,
         )
 
     def tasks(self, value, bounds, robot_radius, landmarks, robots, compass) -> tuple:
