@@ -54,9 +54,11 @@ maps) at the optimum:
 
 which is the limit of the jittered estimate as the jitter goes to 0 (on the null space of
 C the jittered information is the exact one, and conditioning on C dz = 0 removes the
-rest): the exact directions come out with zero variance to round-off, the others as
-before to O(JITTER / variance). ``tests/test_fusion_nocompass.py`` checks it against the
-problem with the exact unknowns eliminated, solved by ``scipy.optimize.least_squares``.
+rest), computed in null-space form (``_Stacked._condition_on_exact``) so that it stays
+positive semi-definite: the exact directions come out with zero variance to round-off,
+the others as before to O(JITTER / variance). ``tests/test_fusion_nocompass.py`` checks
+it against the problem with the exact unknowns eliminated, solved by
+``scipy.optimize.least_squares``.
 
 The cost per iteration is O(rows * n^2) dense: fine for the worlds here (a few hundred
 state rows); the compass mode keeps its structured O(n^2 r) fusion.
@@ -284,32 +286,37 @@ class _Stacked:
             if float(np.max(np.abs(step))) < tol:
                 break
         _, J = self.residual_and_jacobian(z)
-        cov_z = np.linalg.inv(J.T @ J)
-        cov_z = 0.5 * (cov_z + cov_z.T)
         if self.exact:
-            z, cov_z = self._condition_on_exact(z, cov_z)
-        return z, cov_z, it
+            return (*self._condition_on_exact(z, J), it)
+        cov_z = np.linalg.inv(J.T @ J)
+        return z, 0.5 * (cov_z + cov_z.T), it
 
-    def _condition_on_exact(self, z: np.ndarray, cov_z: np.ndarray):
-        """The jittered solution conditioned on the exact constraints ``c(z) = 0`` (module
-        docstring, "Exact directions"): ``(z, Cov)``, the limit as the jitter goes to 0.
-        Dependent constraints (two maps exact about the same thing) make ``C Cov C^T``
-        singular: its pseudo-inverse, cut at round-off of its largest eigenvalue."""
+    def _condition_on_exact(self, z: np.ndarray, J: np.ndarray):
+        """The jittered solution ``z`` (whitened Jacobian ``J`` there) conditioned on the
+        exact constraints ``c(z) = 0`` (module docstring, "Exact directions"): ``(z, Cov)``,
+        the limit as the jitter goes to 0, in null-space form. With ``C = U S V^T`` (rank r:
+        dependent constraints, two maps exact about the same thing, count once) and N the
+        null space of C: ``Cov = N (N^T L N)^-1 N^T`` with ``L = J^T J`` (on null(C) the
+        jitter's rows vanish, so ``J N`` is the exact information's root: positive
+        semi-definite by construction), and the step ``d = d_p + N y`` from the least-norm
+        ``C d_p = -c`` with ``y`` minimising the quadratic cost along N."""
         c_parts, C_parts = [], []
         for k, V in self.exact:
             res, D = self._block_residual(self.blocks[k], z)
             c_parts.append(V.T @ res)
             C_parts.append(V.T @ D)
         c, C = np.concatenate(c_parts), np.vstack(C_parts)
-        CS = C @ cov_z  # (constraints, nz)
-        S = CS @ C.T
-        w, U = np.linalg.eigh(0.5 * (S + S.T))
-        keep = w > len(w) * np.finfo(float).eps * max(float(w.max()), 0.0)
-        G = U[:, keep].T @ CS  # S^+ = U_k diag(1/w_k) U_k^T
-        z = z - G.T @ ((U[:, keep].T @ c) / w[keep])
+        U, sv, Vt = np.linalg.svd(C, full_matrices=True)
+        r = int(np.count_nonzero(sv > max(C.shape) * np.finfo(float).eps * sv[0]))
+        N = Vt[r:].T  # (nz, nz - r)
+        d_p = -Vt[:r].T @ ((U[:, :r].T @ c) / sv[:r])
+        JN = J @ N
+        M_inv = np.linalg.inv(JN.T @ JN)
+        d = d_p - N @ (M_inv @ (JN.T @ (J @ d_p)))
+        z = z + d
         for col in [0] + list(self.frame_col.values()):
             z[col + 2] = wrap_angle(float(z[col + 2]))
-        cov_z = cov_z - G.T @ (G / w[keep][:, None])
+        cov_z = N @ M_inv @ N.T
         return z, 0.5 * (cov_z + cov_z.T)
 
     def fused_map(self, own: GaussianMap, z: np.ndarray, cov_z: np.ndarray) -> GaussianMap:
