@@ -1024,6 +1024,7 @@ class RobotCore:
             "coverage_wkt": self.coverage.union().wkt if self.config.explores else "",
             **self._association_report(),
             **({"gather": self.gather.report()} if self.gather.active else {}),
+            **({"meeting": self.meeting.report()} if self.meeting is not None else {}),
             **({"moves_refused": s.moves_refused} if self.config.safe_scripts else {}),
         }
 

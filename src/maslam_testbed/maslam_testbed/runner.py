@@ -339,6 +339,8 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
             )
             if "moves_refused" in stats:  # safe_scripts worlds only
                 entry["moves_refused"] = stats["moves_refused"]
+            if "meeting" in stats:  # meet_for_frames worlds only: rounds arrived, done
+                entry["meeting"] = stats["meeting"]
             if stats.get("rejected_reasons"):  # why (the first 100), only when any
                 entry["rejected_reasons"] = list(stats["rejected_reasons"])
             if rid in association:
