@@ -71,6 +71,8 @@ NEW_VALUES = {
     "first_estimates": True,
     "gather_strategy": "managed",
     "gather_release": True,
+    "meet_for_frames": True,
+    "meet_patience": 10,
     "team": [1, 2, 3],
     "run_id": "another run",
     "key_file": "/nonexistent/run.key",
