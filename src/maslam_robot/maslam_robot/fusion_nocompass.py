@@ -34,16 +34,17 @@ first guess is the Procrustes fit of those points.
 
 Exact directions. Exact entries (a pose before its first turn: its lateral position and
 heading; a clone of a pose that has not moved since) make a map's covariance singular:
-``y_M`` is then exact along the eigenvectors ``V_M`` of ``P_M`` with eigenvalue at most
-``JITTER`` (1e-10 m^2 or rad^2, a standard deviation of 1e-5, three orders below any
-sensor's; round-off of a true zero is far below it, every true variance here far above),
-so the fused estimate must satisfy the *constraints*
+``y_M`` is then exact along the eigenvectors ``V_M`` of ``P_M`` whose eigenvalue is zero
+to round-off (at most ``k eps`` times the largest, k rows: the eigensolver's backward
+error; the filter keeps such directions exactly 0, or a few ulps off), so the fused
+estimate must satisfy the *constraints*
 
     c_M(z) = V_M^T (h_M(z) - y_M) = 0.
 
-Gauss-Newton cannot whiten an exact row, so there (only there) the whitening adds
-``JITTER`` to the map's diagonal: the constraints enter as measurements of standard
-deviation 1e-5. That alone would leave the fused map a false variance of about
+Gauss-Newton cannot whiten an exact row, so there (only there: a Cholesky pivot below
+``JITTER``) the whitening adds ``JITTER`` (1e-10 m^2 or rad^2, a standard deviation of
+1e-5, three orders below any sensor's) to the map's diagonal: the constraints enter as
+measurements of standard deviation 1e-5. That alone would leave the fused map a false variance of about
 ``JITTER`` along every exact direction (e.g. the lateral position and heading of a pose
 on its straight start), which the NEES's rank would count as degrees of freedom. So the
 solution is then conditioned on the exact constraints, ``C = dc/dz`` (stacked over the
@@ -56,7 +57,10 @@ which is the limit of the jittered estimate as the jitter goes to 0 (on the null
 C the jittered information is the exact one, and conditioning on C dz = 0 removes the
 rest), computed in null-space form (``_Stacked._condition_on_exact``) so that it stays
 positive semi-definite: the exact directions come out with zero variance to round-off,
-the others as before to O(JITTER / variance). ``tests/test_fusion_nocompass.py`` checks
+the others as before to O(JITTER / variance). This needs maps that are independent, as the exact
+policy's are (each robot's own-sensor map), so that no two exact claims contradict each
+other; the naive policy's pairwise fusion (:func:`fuse_pair_se2`) fuses maps that are
+not, and only jitters. ``tests/test_fusion_nocompass.py`` checks
 it against the problem with the exact unknowns eliminated, solved by
 ``scipy.optimize.least_squares``.
 
@@ -83,7 +87,8 @@ def _whitening(P_full: np.ndarray, cols: list) -> tuple:
     """``(L, V)``: the Cholesky factor L of a map's covariance on ``cols`` (residuals
     whitened by L^-1), and None; or, when the covariance is (numerically) singular, L of
     it plus ``JITTER`` on the diagonal and V its exact directions (eigenvectors with
-    eigenvalue <= ``JITTER``, as columns): the module docstring's "Exact directions"."""
+    eigenvalue at round-off of the largest, as columns): the module docstring's "Exact
+    directions"."""
     P = P_full[np.ix_(cols, cols)]
     P = 0.5 * (P + P.T)
     try:
@@ -93,7 +98,8 @@ def _whitening(P_full: np.ndarray, cols: list) -> tuple:
     except np.linalg.LinAlgError:
         pass
     w, V = np.linalg.eigh(P)
-    return np.linalg.cholesky(P + JITTER * np.eye(len(cols))), V[:, w <= JITTER]
+    exact = w <= len(cols) * np.finfo(float).eps * max(float(w[-1]), 0.0)
+    return np.linalg.cholesky(P + JITTER * np.eye(len(cols))), V[:, exact]
 
 
 class FusedFrames(NamedTuple):
@@ -165,7 +171,9 @@ class _Stacked:
     """The stacked problem: layout of z (own pose, T of each joined map, one point per
     entry), each map's rows with their whitening, residuals and Jacobian."""
 
-    def __init__(self, own: GaussianMap, order: list, T0: dict, known: dict):
+    def __init__(
+        self, own: GaussianMap, order: list, T0: dict, known: dict, exact_directions=True
+    ):
         self.a = a = int(own.robot_id)
         self.frame_col = {b: 3 + 3 * j for j, b in enumerate(T0)}
         self.point_col: dict = {}
@@ -201,7 +209,7 @@ class _Stacked:
             ids = [int(M.ids[i]) for i in rows]
             L, exact = _whitening(M.P, cols)
             self.blocks.append((b, self._columns(ids), M.x[cols], L))
-            if exact is not None and exact.shape[1]:
+            if exact_directions and exact is not None and exact.shape[1]:
                 self.exact.append((len(self.blocks) - 1, exact))
         self.nr = sum(len(blk[2]) for blk in self.blocks)
 
@@ -360,13 +368,16 @@ def fuse_all_se2(
     anchor_kinds=ANCHOR_KINDS,
     iterations: int = 50,
     tol: float = 1e-10,
+    exact_directions: bool = True,
 ) -> FusedFrames:
     """The MAP fusion of the module docstring of ``own`` and the held maps ``others``
-    (one per robot, none of ours). ``guesses``: ``{robot: T_b}`` to start from."""
+    (one per robot, none of ours). ``guesses``: ``{robot: T_b}`` to start from.
+    ``exact_directions`` False: exact directions only jittered, never conditioned on
+    (:func:`fuse_pair_se2`)."""
     order, T0, joined, known = _join(own, others, guesses or {}, anchor_kinds)
     if not order:  # no other map tied in: the solution is our own map, as it is
         return FusedFrames(own.copy(), {}, {}, 0)
-    problem = _Stacked(own, order, T0, known)
+    problem = _Stacked(own, order, T0, known, exact_directions)
     z, cov_z, it = problem.solve(iterations, tol)
     frames = {
         b: (z[c : c + 3].copy(), cov_z[c : c + 3, c : c + 3].copy())
@@ -397,8 +408,11 @@ class Se2Fusion:
 def fuse_pair_se2(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
     """The naive policy's step without a compass: ``M`` fused into ``F`` as if the two
     were independent (they are not: that is the point of the negative control).
-    ``(fused, frame of M)`` or None when fewer than two anchors tie them."""
-    result = fuse_all_se2(F, [M], None, anchor_kinds)
+    ``(fused, frame of M)`` or None when fewer than two anchors tie them. The maps'
+    exact directions are only jittered: the maps are not independent, so their exact
+    claims can contradict each other (conditioned on, the naive runs' estimates went
+    to 1e13 m)."""
+    result = fuse_all_se2(F, [M], None, anchor_kinds, exact_directions=False)
     if not result.frames:
         return None
     return result.map, result.frames[int(M.robot_id)]
