@@ -44,11 +44,11 @@ estimate must satisfy the *constraints*
 Gauss-Newton cannot whiten an exact row, so there (only there: a Cholesky pivot below
 ``JITTER``) the whitening adds ``JITTER`` (1e-10 m^2 or rad^2, a standard deviation of
 1e-5, three orders below any sensor's) to the map's diagonal: the constraints enter as
-measurements of standard deviation 1e-5. That alone would leave the fused map a false variance of about
-``JITTER`` along every exact direction (e.g. the lateral position and heading of a pose
-on its straight start), which the NEES's rank would count as degrees of freedom. So the
-solution is then conditioned on the exact constraints, ``C = dc/dz`` (stacked over the
-maps) at the optimum:
+measurements of standard deviation 1e-5. That alone would leave the fused map a false
+variance of about ``JITTER`` along every exact direction (e.g. the lateral position and
+heading of a pose on its straight start), which the NEES's rank would count as degrees
+of freedom. So the solution is then conditioned on the exact constraints, ``C = dc/dz``
+(stacked over the maps) at the optimum:
 
     z   <- z - Cov C^T (C Cov C^T)^+ c(z)
     Cov <- Cov - Cov C^T (C Cov C^T)^+ C Cov
@@ -57,12 +57,11 @@ which is the limit of the jittered estimate as the jitter goes to 0 (on the null
 C the jittered information is the exact one, and conditioning on C dz = 0 removes the
 rest), computed in null-space form (``_Stacked._condition_on_exact``) so that it stays
 positive semi-definite: the exact directions come out with zero variance to round-off,
-the others as before to O(JITTER / variance). This needs maps that are independent, as the exact
+the others as before to O(JITTER / variance). This needs independent maps, as the exact
 policy's are (each robot's own-sensor map), so that no two exact claims contradict each
 other; the naive policy's pairwise fusion (:func:`fuse_pair_se2`) fuses maps that are
-not, and only jitters. ``tests/test_fusion_nocompass.py`` checks
-it against the problem with the exact unknowns eliminated, solved by
-``scipy.optimize.least_squares``.
+not, and only jitters. ``tests/test_fusion_nocompass.py`` checks it against the problem
+with the exact unknowns eliminated, solved by ``scipy.optimize.least_squares``.
 
 The cost per iteration is O(rows * n^2) dense: fine for the worlds here (a few hundred
 state rows); the compass mode keeps its structured O(n^2 r) fusion.
