@@ -246,5 +246,10 @@ def test_explorers_meet_at_the_centre_for_the_frames(seed):
         if meet:
             assert all(known[r] == team - {r} for r in team), known
             assert arrived_at and all(d < MEET_FRACTION * 6.0 + 0.3 for d in arrived_at.values())
+            for rid, core in cores.items():  # done meeting by round 30, as summary.json says
+                report = core.report()["meeting"]
+                assert report["done"] is not None and report["done"] < 30
+                assert (report["arrived"] is not None) == (rid in arrived_at)
         else:
             assert 1 not in known[2], known
+            assert "meeting" not in cores[2].report()
