@@ -66,7 +66,8 @@ symmetries. So while a robot lacks the frame of a team member, it drives there, 
 a robot GOes to a task (the same planner and margins, in the arena frame), to within
 ``MEET_FRACTION`` of its sensor range, and waits (``NONE``) until it has every frame or
 ``meet_patience`` rounds have passed since it arrived; then, and whenever the planner
-finds no safe way, it explores. Robots that arrive are within two thirds of the sensor
+finds no safe way, it explores. A robot that does not share (fusion ``none``) explores:
+no meeting can tie a frame then. Robots that arrive are within two thirds of the sensor
 range of each other, so each pair sights each other and a map exchange ties the
 frames (a robot that cannot be sighted is tied by relay).
 """
@@ -572,8 +573,8 @@ class FrameMeeting:
     def command(self) -> Optional[tuple]:
         """This turn's command while meeting, else None (the robot explores)."""
         core = self.core
-        if self.done is not None:
-            return None
+        if self.done is not None or core.config.fusion == "none":
+            return None  # (without sharing no meeting can tie a frame)
         patience_gone = (
             self.arrived is not None and core.round - self.arrived >= core.config.meet_patience
         )
