@@ -256,11 +256,13 @@ def test_explorers_meet_at_the_centre_for_the_frames(seed):
 
 
 def test_robots_that_do_not_share_do_not_meet():
-    """fusion none: no meeting can tie a frame, so meet_for_frames changes nothing."""
+    """fusion none: no meeting can tie a frame, so meet_for_frames changes nothing (the
+    paths, and no meeting in the report)."""
     data = yaml.safe_load((WORLDS / "courtyard_no_compass_turned.yaml").read_text())
     paths = []
     for meet in (True, False):
         data["meet_for_frames"] = meet
-        loop, _ = run_in_process(world_from_dict(data), 0, 8, {"fusion": "none"})
+        loop, cores = run_in_process(world_from_dict(data), 0, 8, {"fusion": "none"})
         paths.append([np.array(loop.sim.path(r)) for r in (1, 2, 3)])
+        assert "meeting" not in cores[1].report()
     assert all(np.array_equal(a, b) for a, b in zip(*paths))

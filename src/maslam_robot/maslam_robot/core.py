@@ -259,6 +259,11 @@ class RobotCore:
         return self.exchange.held
 
     @property
+    def meeting_active(self) -> bool:
+        """meet_for_frames and sharing (without it no meeting can tie a frame)."""
+        return self.meeting is not None and self.config.fusion != "none"
+
+    @property
     def lost_peers(self) -> set:
         return self.exchange.lost_peers
 
@@ -929,7 +934,7 @@ class RobotCore:
     def _explore(self):
         """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area.
         With ``meet_for_frames``, first the meeting for the frames (FrameMeeting)."""
-        if self.meeting is not None:
+        if self.meeting is not None and self.meeting_active:
             command = self.meeting.command()
             if command is not None:
                 return command
@@ -1024,7 +1029,7 @@ class RobotCore:
             "coverage_wkt": self.coverage.union().wkt if self.config.explores else "",
             **self._association_report(),
             **({"gather": self.gather.report()} if self.gather.active else {}),
-            **({"meeting": self.meeting.report()} if self.meeting is not None else {}),
+            **({"meeting": self.meeting.report()} if self.meeting_active else {}),
             **({"moves_refused": s.moves_refused} if self.config.safe_scripts else {}),
         }
 

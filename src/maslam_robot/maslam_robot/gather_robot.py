@@ -573,8 +573,8 @@ class FrameMeeting:
     def command(self) -> Optional[tuple]:
         """This turn's command while meeting, else None (the robot explores)."""
         core = self.core
-        if self.done is not None or core.config.fusion == "none":
-            return None  # (without sharing no meeting can tie a frame)
+        if self.done is not None:
+            return None
         patience_gone = (
             self.arrived is not None and core.round - self.arrived >= core.config.meet_patience
         )
