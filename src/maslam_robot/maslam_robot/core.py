@@ -1029,7 +1029,7 @@ class RobotCore:
             "coverage_wkt": self.coverage.union().wkt if self.config.explores else "",
             **self._association_report(),
             **({"gather": self.gather.report()} if self.gather.active else {}),
-            **({"meeting": self.meeting.report()} if self.meeting_active else {}),
+            **({"meeting": self.meeting.report()} if self.meeting and self.meeting_active else {}),
             **({"moves_refused": s.moves_refused} if self.config.safe_scripts else {}),
         }
 
