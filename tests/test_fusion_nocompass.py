@@ -328,3 +328,25 @@ def test_exact_directions_stay_exact():
     # exact directions: no variance beyond round-off, so the pose NEES has dof 1
     assert np.max(np.abs(F.P[1:3, :])) < 1e-15 * np.max(np.abs(F.P))
     assert nees(F.x[:3] - A.x[:3], F.P[:3, :3])[1] == 1
+
+
+def test_coincident_anchors_do_not_tie_the_frames():
+    """B's only anchors in common are two clones of its position taken while it only
+    turned (the same point, to the bit): they fix a translation, not a rotation, so B is
+    not tied in; a third anchor a metre away ties it, to the least-squares optimum."""
+    rng, pts, frames, poses = world(5)
+    s1, s2, s3 = -(10**18) - 1, -(10**18) - 2, -(10**18) - 3
+    pts = dict(pts)
+    pts[s1] = pts[s2] = poses[2][:2]
+    pts[s3] = poses[2][:2] + np.array([1.0, 0.0])
+    A = true_map(1, [(1, LANDMARK), (s1, SIGHTING), (s2, SIGHTING)], pts, frames, poses, rng)
+    B = true_map(2, [(s1, SIGHTING), (s2, SIGHTING), (6, LANDMARK)], pts, frames, poses, rng)
+    B.x[3:5] = B.x[5:7]  # the two clones: one point in B, exactly
+    got = fuse_all_se2(A, [B])
+    assert got.frames == {} and got.map.ids.tolist() == A.ids.tolist()
+    A3 = true_map(1, [(1, LANDMARK), (s1, SIGHTING), (s3, SIGHTING)], pts, frames, poses, rng)
+    B3 = true_map(2, [(s1, SIGHTING), (s3, SIGHTING), (6, LANDMARK)], pts, frames, poses, rng)
+    got = fuse_all_se2(A3, [B3])
+    assert set(got.frames) == {2}
+    d = got.frames[2][0] - rel(frames[1], frames[2])
+    assert np.hypot(d[0], d[1]) < 1.0 and abs(wrap(d[2])) < 0.5

@@ -25,9 +25,12 @@ pose marginalised); ``tests/test_fusion_nocompass.py`` checks both, and the cova
 against Monte Carlo.
 
 Which maps are tied in, and the first guess: as :func:`fusion.fuse_all`, in passes over
-the held maps in robot-id order; a map joins when it shares at least **two** anchor
-entries (origins, sightings, unique landmarks: paper 2.2.1's kinds) with what is joined
-so far, two points fixing rotation and translation (a mutual sighting gives two: each
+the held maps in robot-id order; a map joins when it shares at least **two** distinct
+anchor entries (origins, sightings, unique landmarks: paper 2.2.1's kinds) with what is
+joined so far (distinct: farther apart than ``COINCIDENT`` in its frame; two clones of a
+robot that only turned or waited in between are one point and fix no rotation: tied by
+them, the meeting's waiting robots had frames off by kilometres), two points fixing
+rotation and translation (a mutual sighting gives two: each
 robot's sighting of the other and the other's clone of its position; a sighting and a
 unique landmark, two unique landmarks, or a third robot's map, relay, do as well). Its
 first guess is the Procrustes fit of those points.
@@ -80,6 +83,7 @@ from .fusion import ANCHOR_KINDS, GaussianMap
 from .models import wrap_angle
 
 JITTER = 1e-10
+COINCIDENT = 1e-6  # m: anchors nearer than this in their map are one point (_fix_a_rotation)
 
 
 def _whitening(P_full: np.ndarray, cols: list) -> tuple:
@@ -128,6 +132,18 @@ def _anchor_points(M: GaussianMap, anchor_kinds) -> dict:
     }
 
 
+def _fix_a_rotation(M: GaussianMap, indices: list) -> bool:
+    """Do M's entries ``indices`` hold two distinct points (farther apart than
+    ``COINCIDENT`` m in M's frame)? Two clones of a robot that did not move between them
+    (it turned, or waited) are one point: they fix a translation only."""
+    pts = np.array([M.x[entries.entry_slice(i)] for i in indices]).reshape(-1, 2)
+    if len(pts) < 2:
+        return False
+    return bool(np.max(np.linalg.norm(pts - pts[0], axis=1)) > COINCIDENT) or _fix_a_rotation(
+        M, indices[1:]
+    )
+
+
 def _join(own: GaussianMap, others: list, guesses: dict, anchor_kinds):
     """Which held maps join, in fuse_all's order: ``(order, T0, joined, known)`` with
     each joined map's first guess ``T0[b]``, the anchors it joined by, and the first guess
@@ -146,7 +162,7 @@ def _join(own: GaussianMap, others: list, guesses: dict, anchor_kinds):
         for M in pending:
             anchors = _anchor_points(M, anchor_kinds)
             common = [e for e in anchors if e in known and known[e][1] == M.kinds[anchors[e]]]
-            if len(common) < 2:
+            if not _fix_a_rotation(M, [anchors[e] for e in common]):
                 rest.append(M)
                 continue
             b = int(M.robot_id)
