@@ -10,12 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+import yaml
 from shapely import affinity
 
 from maslam_robot import entries, frames, se2
 from maslam_robot.exchange import MapReply
+from maslam_robot.gather_robot import MEET_FRACTION
+from maslam_testbed.metrics import evaluate
 from maslam_testbed.runner import build_summary, core_result, run_in_process
-from maslam_testbed.world import load_world
+from maslam_testbed.world import load_world, world_from_dict
 
 WORLDS = Path(__file__).resolve().parents[1] / "config" / "worlds"
 
@@ -192,3 +195,74 @@ def test_relay_without_a_compass_is_consistent_and_naive_is_not(tmp_path):
     )
     for rid in (1, 2, 3):
         assert naive["summary"][f"robot{rid}/map"]["mean_anees"] > 100.0, naive["summary"]
+
+
+def test_straight_start_keeps_its_rank_in_the_fused_map():
+    """Robot 2 of the relay drives straight for 23 rounds from an exact start: its own
+    pose covariance has rank 1 (the motion model adds noise along the track only), and
+    the fused map it judges its pose by, tied to robot 1's from round 1, must keep that
+    rank (the fusion's jitter on the exact rows left a false variance of 1e-10 there,
+    which the NEES counted as 2 more dof: the relay's robot 2 was under-confident)."""
+    world = load_world(WORLDS / "relay_no_compass.yaml")
+    seen = []
+
+    def on_round(r, loop, cores):
+        core = cores[2]
+        M = core.fused_map()
+        ev = evaluate(M, world, 2, loop.sim.pose(2), loop.sighting_truth, None, core.fusion.frames)
+        own_rank = np.linalg.matrix_rank(core.ekf.P[:3, :3], tol=1e-14)
+        seen.append((bool(core.fusion.frames), own_rank, ev["nees"]["pose_dof"]))
+        assert ev["nees"]["pose_outside_support"] < 1e-9
+
+    run_in_process(world, 0, 12, on_round=on_round, track_coverage=False)
+    assert sum(tied for tied, _, _ in seen) >= 8  # tied to robot 1's map most rounds
+    assert all(own == 1 and dof == 1 for _, own, dof in seen), seen
+
+
+@pytest.mark.parametrize("seed", [6, 19])
+def test_explorers_meet_at_the_centre_for_the_frames(seed):
+    """The turned courtyard (start headings 0.4, 2.3, -1.9 rad) with meet_for_frames, the
+    two seeds where, exploring from the start, robot 2 never tied robot 1's map: each robot
+    reaches the walls' centre, found in its own (turned) frame, truly within the meeting
+    disc, and every robot knows every frame after 30 rounds, with no collision. Without
+    the option robot 2 still lacks robot 1's frame then."""
+    data = yaml.safe_load((WORLDS / "courtyard_no_compass_turned.yaml").read_text())
+    assert data["meet_for_frames"] is True
+    team = {r["id"] for r in data["robots"]}
+    centre = np.array([20.0, 15.0])  # of the bounds [0, 0, 40, 30]
+    arrived_at = {}
+
+    def on_round(r, loop, cores):
+        for rid, core in cores.items():
+            if core.meeting is not None and core.meeting.arrived == r:
+                arrived_at[rid] = np.linalg.norm(loop.sim.pose(rid)[:2] - centre)
+
+    for meet in (True, False):
+        data["meet_for_frames"] = meet
+        world = world_from_dict(data)
+        loop, cores = run_in_process(world, seed, 30, on_round=on_round, track_coverage=False)
+        known = {rid: set(c.fusion.frames) for rid, c in cores.items()}
+        assert sum(loop.sim.collisions.values()) == 0
+        if meet:
+            assert all(known[r] == team - {r} for r in team), known
+            assert arrived_at and all(d < MEET_FRACTION * 6.0 + 0.3 for d in arrived_at.values())
+            for rid, core in cores.items():  # done meeting by round 30, as summary.json says
+                report = core.report()["meeting"]
+                assert report["done"] is not None and report["done"] < 30
+                assert (report["arrived"] is not None) == (rid in arrived_at)
+        else:
+            assert 1 not in known[2], known
+            assert "meeting" not in cores[2].report()
+
+
+def test_robots_that_do_not_share_do_not_meet():
+    """fusion none: no meeting can tie a frame, so meet_for_frames changes nothing (the
+    paths, and no meeting in the report)."""
+    data = yaml.safe_load((WORLDS / "courtyard_no_compass_turned.yaml").read_text())
+    paths = []
+    for meet in (True, False):
+        data["meet_for_frames"] = meet
+        loop, cores = run_in_process(world_from_dict(data), 0, 8, {"fusion": "none"})
+        paths.append([np.array(loop.sim.path(r)) for r in (1, 2, 3)])
+        assert "meeting" not in cores[1].report()
+    assert all(np.array_equal(a, b) for a, b in zip(*paths))

@@ -51,7 +51,7 @@ from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
 from .fusion_check import FusionCheck
 from .fusion_nocompass import Se2Fusion, origin_report, origins_learned_se2
-from .gather_robot import GatherAgent
+from .gather_robot import FrameMeeting, GatherAgent
 from .map_matching import MAX_PASSES, MapMatcher, renamed_maps
 from .models import (
     DXDY_WORLD,
@@ -117,6 +117,9 @@ class RobotConfig:
     gather_strategy: str = "go_straight"
     gather_release: bool = False  # robots leave a task their state shows done
     team: tuple = ()  # robot ids of the team (0: not told)
+    # no compass: meet at the walls' centre for the frames first (gather_robot.FrameMeeting)
+    meet_for_frames: bool = False
+    meet_patience: int = 40  # rounds waited there at most
 
     @property
     def explores(self) -> bool:
@@ -145,6 +148,10 @@ class RobotConfig:
         )  # ValueError: a bad model or its noise
         if not self.compass and self.sensor_model == DXDY_WORLD:
             raise ValueError("sensor_model dxdy_world needs compass: true (world axes)")
+        if self.meet_for_frames and self.compass:
+            raise ValueError("meet_for_frames is for robots without a compass")
+        if self.meet_patience < 0:
+            raise ValueError(f"meet_patience must be >= 0, got {self.meet_patience}")
         if self.route is not None and self.commands is not None:
             raise ValueError("a robot has either commands or a route, not both")
         RouteOptions(step=self.route_step)  # ValueError: a bad step
@@ -252,11 +259,17 @@ class RobotCore:
         self.gather = GatherAgent(
             self, config.gather_strategy, config.team, release=config.gather_release
         )
+        self.meeting = FrameMeeting(self) if config.meet_for_frames else None
 
     @property
     def held(self) -> dict:
         """Latest own map of every other robot we hold: ``{robot: HeldMap}``."""
         return self.exchange.held
+
+    @property
+    def meeting_active(self) -> bool:
+        """meet_for_frames and sharing (without it no meeting can tie a frame)."""
+        return self.meeting is not None and self.config.fusion != "none"
 
     @property
     def lost_peers(self) -> set:
@@ -929,7 +942,12 @@ class RobotCore:
         return (MOVE, longest) if longest >= 0.01 else (NONE, 0.0)
 
     def _explore(self):
-        """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area."""
+        """FindAll (paper 3.4): greedy, safe, prefers its heading, skips covered area.
+        With ``meet_for_frames``, first the meeting for the frames (FrameMeeting)."""
+        if self.meeting is not None and self.meeting_active:
+            command = self.meeting.command()
+            if command is not None:
+                return command
         # Heading uncertainty becomes lateral position uncertainty over one step.
         M, obstacles, covs, P_pose = self._safety_view(self.config.explore_step)
         A = self.arena_frame
@@ -1021,6 +1039,7 @@ class RobotCore:
             "coverage_wkt": self.coverage.union().wkt if self.config.explores else "",
             **self._association_report(),
             **({"gather": self.gather.report()} if self.gather.active else {}),
+            **({"meeting": self.meeting.report()} if self.meeting and self.meeting_active else {}),
             **({"moves_refused": s.moves_refused} if self.config.safe_scripts else {}),
         }
 

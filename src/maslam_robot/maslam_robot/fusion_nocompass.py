@@ -25,19 +25,49 @@ pose marginalised); ``tests/test_fusion_nocompass.py`` checks both, and the cova
 against Monte Carlo.
 
 Which maps are tied in, and the first guess: as :func:`fusion.fuse_all`, in passes over
-the held maps in robot-id order; a map joins when it shares at least **two** anchor
-entries (origins, sightings, unique landmarks: paper 2.2.1's kinds) with what is joined
-so far, two points fixing rotation and translation (a mutual sighting gives two: each
+the held maps in robot-id order; a map joins when it shares at least **two** distinct
+anchor entries (origins, sightings, unique landmarks: paper 2.2.1's kinds) with what is
+joined so far (distinct: farther apart than ``COINCIDENT`` in its frame; two clones of a
+robot that only turned or waited in between are one point and fix no rotation: tied by
+them, the meeting's waiting robots had frames off by kilometres), two points fixing
+rotation and translation (a mutual sighting gives two: each
 robot's sighting of the other and the other's clone of its position; a sighting and a
 unique landmark, two unique landmarks, or a third robot's map, relay, do as well). Its
 first guess is the Procrustes fit of those points.
 
-Exact entries (a pose at the start, a clone of a pose that has not moved since) make a
-map's covariance singular; then (only then) the whitening adds ``JITTER`` (m^2, rad^2)
-to its diagonal,
-a standard deviation of 1e-5, three orders below any sensor's, so the exact entries stay
-exact to that. The cost per iteration is O(rows * n^2) dense: fine for the worlds here
-(a few hundred state rows); the compass mode keeps its structured O(n^2 r) fusion.
+Exact directions. Exact entries (a pose before its first turn: its lateral position and
+heading; a clone of a pose that has not moved since) make a map's covariance singular:
+``y_M`` is then exact along the eigenvectors ``V_M`` of ``P_M`` whose eigenvalue is zero
+to round-off (at most ``k eps`` times the largest, k rows: the eigensolver's backward
+error; the filter keeps such directions exactly 0, or a few ulps off), so the fused
+estimate must satisfy the *constraints*
+
+    c_M(z) = V_M^T (h_M(z) - y_M) = 0.
+
+Gauss-Newton cannot whiten an exact row, so there (only there: a Cholesky pivot below
+``JITTER``) the whitening adds ``JITTER`` (1e-10 m^2 or rad^2, a standard deviation of
+1e-5, three orders below any sensor's) to the map's diagonal: the constraints enter as
+measurements of standard deviation 1e-5. That alone would leave the fused map a false
+variance of about ``JITTER`` along every exact direction (e.g. the lateral position and
+heading of a pose on its straight start), which the NEES's rank would count as degrees
+of freedom. So the solution is then conditioned on the exact constraints, ``C = dc/dz``
+(stacked over the maps) at the optimum:
+
+    z   <- z - Cov C^T (C Cov C^T)^+ c(z)
+    Cov <- Cov - Cov C^T (C Cov C^T)^+ C Cov
+
+which is the limit of the jittered estimate as the jitter goes to 0 (on the null space of
+C the jittered information is the exact one, and conditioning on C dz = 0 removes the
+rest), computed in null-space form (``_Stacked._condition_on_exact``) so that it stays
+positive semi-definite: the exact directions come out with zero variance to round-off,
+the others as before to O(JITTER / variance). This needs independent maps, as the exact
+policy's are (each robot's own-sensor map), so that no two exact claims contradict each
+other; the naive policy's pairwise fusion (:func:`fuse_pair_se2`) fuses maps that are
+not, and only jitters. ``tests/test_fusion_nocompass.py`` checks it against the problem
+with the exact unknowns eliminated, solved by ``scipy.optimize.least_squares``.
+
+The cost per iteration is O(rows * n^2) dense: fine for the worlds here (a few hundred
+state rows); the compass mode keeps its structured O(n^2 r) fusion.
 """
 
 from __future__ import annotations
@@ -53,20 +83,26 @@ from .fusion import ANCHOR_KINDS, GaussianMap
 from .models import wrap_angle
 
 JITTER = 1e-10
+COINCIDENT = 1e-6  # m: anchors nearer than this in their map are one point (_fix_a_rotation)
 
 
-def _whitening(P_full: np.ndarray, cols: list) -> np.ndarray:
-    """Cholesky factor L of a map's covariance on ``cols`` (residuals whitened by L^-1);
-    with ``JITTER`` on the diagonal when the covariance is (numerically) singular."""
+def _whitening(P_full: np.ndarray, cols: list) -> tuple:
+    """``(L, V)``: the Cholesky factor L of a map's covariance on ``cols`` (residuals
+    whitened by L^-1), and None; or, when the covariance is (numerically) singular, L of
+    it plus ``JITTER`` on the diagonal and V its exact directions (eigenvectors with
+    eigenvalue at round-off of the largest, as columns): the module docstring's "Exact
+    directions"."""
     P = P_full[np.ix_(cols, cols)]
     P = 0.5 * (P + P.T)
     try:
         L = np.linalg.cholesky(P)
         if float(np.min(np.diag(L))) ** 2 >= JITTER:
-            return L
+            return L, None
     except np.linalg.LinAlgError:
         pass
-    return np.linalg.cholesky(P + JITTER * np.eye(len(cols)))
+    w, V = np.linalg.eigh(P)
+    exact = w <= len(cols) * np.finfo(float).eps * max(float(w[-1]), 0.0)
+    return np.linalg.cholesky(P + JITTER * np.eye(len(cols))), V[:, exact]
 
 
 class FusedFrames(NamedTuple):
@@ -96,6 +132,18 @@ def _anchor_points(M: GaussianMap, anchor_kinds) -> dict:
     }
 
 
+def _fix_a_rotation(M: GaussianMap, indices: list) -> bool:
+    """Do M's entries ``indices`` hold two distinct points (farther apart than
+    ``COINCIDENT`` m in M's frame)? Two clones of a robot that did not move between them
+    (it turned, or waited) are one point: they fix a translation only."""
+    pts = np.array([M.x[entries.entry_slice(i)] for i in indices]).reshape(-1, 2)
+    if len(pts) < 2:
+        return False
+    return bool(np.max(np.linalg.norm(pts - pts[0], axis=1)) > COINCIDENT) or _fix_a_rotation(
+        M, indices[1:]
+    )
+
+
 def _join(own: GaussianMap, others: list, guesses: dict, anchor_kinds):
     """Which held maps join, in fuse_all's order: ``(order, T0, joined, known)`` with
     each joined map's first guess ``T0[b]``, the anchors it joined by, and the first guess
@@ -114,7 +162,7 @@ def _join(own: GaussianMap, others: list, guesses: dict, anchor_kinds):
         for M in pending:
             anchors = _anchor_points(M, anchor_kinds)
             common = [e for e in anchors if e in known and known[e][1] == M.kinds[anchors[e]]]
-            if len(common) < 2:
+            if not _fix_a_rotation(M, [anchors[e] for e in common]):
                 rest.append(M)
                 continue
             b = int(M.robot_id)
@@ -138,7 +186,9 @@ class _Stacked:
     """The stacked problem: layout of z (own pose, T of each joined map, one point per
     entry), each map's rows with their whitening, residuals and Jacobian."""
 
-    def __init__(self, own: GaussianMap, order: list, T0: dict, known: dict):
+    def __init__(
+        self, own: GaussianMap, order: list, T0: dict, known: dict, exact_directions=True
+    ):
         self.a = a = int(own.robot_id)
         self.frame_col = {b: 3 + 3 * j for j, b in enumerate(T0)}
         self.point_col: dict = {}
@@ -164,6 +214,7 @@ class _Stacked:
             if c is not None:
                 self.z0[c : c + 2] = known[e][0]
         self.blocks = []
+        self.exact: list = []  # (index of a block, its exact directions V as columns)
         for M in [own] + order:
             b = int(M.robot_id)
             rows = [i for i, e in enumerate(M.ids.tolist()) if e != entries.origin_id(b)]
@@ -171,7 +222,10 @@ class _Stacked:
                 c for i in rows for c in entries.entry_columns(i)
             ]
             ids = [int(M.ids[i]) for i in rows]
-            self.blocks.append((b, self._columns(ids), M.x[cols], _whitening(M.P, cols)))
+            L, exact = _whitening(M.P, cols)
+            self.blocks.append((b, self._columns(ids), M.x[cols], L))
+            if exact_directions and exact is not None and exact.shape[1]:
+                self.exact.append((len(self.blocks) - 1, exact))
         self.nr = sum(len(blk[2]) for blk in self.blocks)
 
     def where(self, e: int):
@@ -218,16 +272,23 @@ class _Stacked:
                 D[rows + i, kc + j] += R.T[i, j]
         return h, D
 
+    def _block_residual(self, block, z: np.ndarray):
+        """``(h_M(z) - y_M, dh_M/dz)`` of one block, unwhitened (our heading wrapped)."""
+        b, cols, y, _ = block
+        h, D = self._model(b, cols, z)
+        res = h - y
+        if b == self.a:
+            res[2] = wrap_angle(float(res[2]))
+        return res, D
+
     def residual_and_jacobian(self, z: np.ndarray):
         r = np.empty(self.nr)
         J = np.empty((self.nr, self.nz))
         row = 0
-        for b, cols, y, L in self.blocks:
-            h, D = self._model(b, cols, z)
-            res = h - y
-            if b == self.a:
-                res[2] = wrap_angle(float(res[2]))
-            n = len(y)
+        for block in self.blocks:
+            res, D = self._block_residual(block, z)
+            L = block[3]
+            n = len(res)
             r[row : row + n] = solve_triangular(L, res, lower=True)
             J[row : row + n] = solve_triangular(L, D, lower=True)
             row += n
@@ -248,8 +309,38 @@ class _Stacked:
             if float(np.max(np.abs(step))) < tol:
                 break
         _, J = self.residual_and_jacobian(z)
+        if self.exact:
+            return (*self._condition_on_exact(z, J), it)
         cov_z = np.linalg.inv(J.T @ J)
         return z, 0.5 * (cov_z + cov_z.T), it
+
+    def _condition_on_exact(self, z: np.ndarray, J: np.ndarray):
+        """The jittered solution ``z`` (whitened Jacobian ``J`` there) conditioned on the
+        exact constraints ``c(z) = 0`` (module docstring, "Exact directions"): ``(z, Cov)``,
+        the limit as the jitter goes to 0, in null-space form. With ``C = U S V^T`` (rank r:
+        dependent constraints, two maps exact about the same thing, count once) and N the
+        null space of C: ``Cov = N (N^T L N)^-1 N^T`` with ``L = J^T J`` (on null(C) the
+        jitter's rows vanish, so ``J N`` is the exact information's root: positive
+        semi-definite by construction), and the step ``d = d_p + N y`` from the least-norm
+        ``C d_p = -c`` with ``y`` minimising the quadratic cost along N."""
+        c_parts, C_parts = [], []
+        for k, V in self.exact:
+            res, D = self._block_residual(self.blocks[k], z)
+            c_parts.append(V.T @ res)
+            C_parts.append(V.T @ D)
+        c, C = np.concatenate(c_parts), np.vstack(C_parts)
+        U, sv, Vt = np.linalg.svd(C, full_matrices=True)
+        r = int(np.count_nonzero(sv > max(C.shape) * np.finfo(float).eps * sv[0]))
+        N = Vt[r:].T  # (nz, nz - r)
+        d_p = -Vt[:r].T @ ((U[:, :r].T @ c) / sv[:r])
+        JN = J @ N
+        M_inv = np.linalg.inv(JN.T @ JN)
+        d = d_p - N @ (M_inv @ (JN.T @ (J @ d_p)))
+        z = z + d
+        for col in [0] + list(self.frame_col.values()):
+            z[col + 2] = wrap_angle(float(z[col + 2]))
+        cov_z = N @ M_inv @ N.T
+        return z, 0.5 * (cov_z + cov_z.T)
 
     def fused_map(self, own: GaussianMap, z: np.ndarray, cov_z: np.ndarray) -> GaussianMap:
         """Pose, then every entry's point: a selection of z's columns (our origin 0)."""
@@ -292,13 +383,16 @@ def fuse_all_se2(
     anchor_kinds=ANCHOR_KINDS,
     iterations: int = 50,
     tol: float = 1e-10,
+    exact_directions: bool = True,
 ) -> FusedFrames:
     """The MAP fusion of the module docstring of ``own`` and the held maps ``others``
-    (one per robot, none of ours). ``guesses``: ``{robot: T_b}`` to start from."""
+    (one per robot, none of ours). ``guesses``: ``{robot: T_b}`` to start from.
+    ``exact_directions`` False: exact directions only jittered, never conditioned on
+    (:func:`fuse_pair_se2`)."""
     order, T0, joined, known = _join(own, others, guesses or {}, anchor_kinds)
     if not order:  # no other map tied in: the solution is our own map, as it is
         return FusedFrames(own.copy(), {}, {}, 0)
-    problem = _Stacked(own, order, T0, known)
+    problem = _Stacked(own, order, T0, known, exact_directions)
     z, cov_z, it = problem.solve(iterations, tol)
     frames = {
         b: (z[c : c + 3].copy(), cov_z[c : c + 3, c : c + 3].copy())
@@ -329,8 +423,11 @@ class Se2Fusion:
 def fuse_pair_se2(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS):
     """The naive policy's step without a compass: ``M`` fused into ``F`` as if the two
     were independent (they are not: that is the point of the negative control).
-    ``(fused, frame of M)`` or None when fewer than two anchors tie them."""
-    result = fuse_all_se2(F, [M], None, anchor_kinds)
+    ``(fused, frame of M)`` or None when fewer than two anchors tie them. The maps'
+    exact directions are only jittered: the maps are not independent, so their exact
+    claims can contradict each other (conditioned on, the naive runs' estimates went
+    to 1e13 m)."""
+    result = fuse_all_se2(F, [M], None, anchor_kinds, exact_directions=False)
     if not result.frames:
         return None
     return result.map, result.frames[int(M.robot_id)]

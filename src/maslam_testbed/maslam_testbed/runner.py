@@ -88,6 +88,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["safe_scripts"] = True
     if world.sharing != "full":
         p["sharing"] = world.sharing
+    if world.meet_for_frames:
+        p["meet_for_frames"] = True
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
         p["landmark_ids"] = world.landmark_ids
         p["size_sigma"] = float(world.size_sigma)
@@ -339,6 +341,8 @@ def build_summary(world, seed, rounds, mode, wall_s, loop: TurnLoop, results: di
             )
             if "moves_refused" in stats:  # safe_scripts worlds only
                 entry["moves_refused"] = stats["moves_refused"]
+            if "meeting" in stats:  # meet_for_frames worlds only: rounds arrived, done
+                entry["meeting"] = stats["meeting"]
             if stats.get("rejected_reasons"):  # why (the first 100), only when any
                 entry["rejected_reasons"] = list(stats["rejected_reasons"])
             if rid in association:

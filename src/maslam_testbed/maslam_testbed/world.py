@@ -16,6 +16,8 @@ World file schema (every key is checked; unknown keys are errors)::
                                           # explorers' safety check (moves_refused)
     sharing: full                         # optional: full (default) or lean (issue 14:
                                           # fewer map resends, coverage merged per turn)
+    meet_for_frames: false                # optional, compass: false only: explorers meet
+                                          # at the walls' centre for the frames first
     noise:
       sensor: {range: 6.0, sigma: 0.05}   # default sensor: range m, (dx, dy) std m per axis
       # or {range: 6.0, model: dxdy_robot, sigma: 0.05}, or
@@ -238,6 +240,7 @@ class World:
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
     sharing: str = "full"  # or "lean": the robots' sharing mode (exchange.SHARING_MODES)
+    meet_for_frames: bool = False  # no compass: explorers meet for the frames first (issue 11)
 
     def frame_of(self, robot_id: int) -> tuple:
         """Robot ``robot_id``'s own frame in the world: ``(start_xy, rotation angle)``;
@@ -405,6 +408,7 @@ class WorldFileReader:
                 "tasks",
                 "safe_scripts",
                 "sharing",
+                "meet_for_frames",
             ),
         )
         compass = self.boolean(top["compass"], "compass") if "compass" in top else True
@@ -414,6 +418,13 @@ class WorldFileReader:
         sharing = top.get("sharing", "full")
         if sharing not in SHARING_MODES:
             self.fail("sharing", f"must be one of {', '.join(SHARING_MODES)}, got {sharing!r}")
+        meet_for_frames = (
+            self.boolean(top["meet_for_frames"], "meet_for_frames")
+            if "meet_for_frames" in top
+            else False
+        )
+        if meet_for_frames and compass:
+            self.fail("meet_for_frames", "needs compass: false (with a compass frames are known)")
         name = top["name"]
         if not isinstance(name, str) or not name.strip():
             self.fail("name", f"must be a non-empty string, got {name!r}")
@@ -501,6 +512,7 @@ class WorldFileReader:
             tasks=tasks,
             safe_scripts=safe_scripts,
             sharing=sharing,
+            meet_for_frames=meet_for_frames,
         )
 
     def tasks(self, value, bounds, robot_radius, landmarks, robots, compass) -> tuple:
