@@ -58,8 +58,6 @@ def record(out: pathlib.Path, top: pathlib.Path, seeds, worlds, domain: int, rou
                         cmd += ["--rounds", str(rounds)]
                     if mode == "in-process":
                         cmd.append("--in-process")
-                    if _without_compass(wf):  # sharing is not built there (issue 11)
-                        cmd.append("--no-share")
                     res = subprocess.run(
                         cmd,
                         cwd=top,
@@ -77,13 +75,6 @@ def record(out: pathlib.Path, top: pathlib.Path, seeds, worlds, domain: int, rou
                     shutil.copy(summary, out / name)
                     print(f"recorded {name}", flush=True)
     return 1 if failures else 0
-
-
-def _without_compass(world_file: pathlib.Path) -> bool:
-    import yaml
-
-    data = yaml.safe_load(world_file.read_text())
-    return isinstance(data, dict) and data.get("compass") is False
 
 
 def _strip(d: dict) -> dict:
