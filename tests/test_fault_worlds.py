@@ -25,6 +25,7 @@ from test_world import BASE, assert_world_error
 
 from maslam_robot import entries
 from maslam_testbed.faults import without_faults
+from maslam_testbed.metrics import evaluate
 from maslam_testbed.runner import build_summary, core_result, run_in_process
 from maslam_testbed.sim import Simulator
 from maslam_testbed.world import load_world
@@ -58,7 +59,8 @@ def summary_of(name: str, fault: bool = True):
 def consistent(r) -> bool:
     n = r["nees"]
     return all(
-        chi2.ppf(0.0005, n[f"{k}_dof"]) <= n[k] <= chi2.ppf(0.9995, n[f"{k}_dof"])
+        n.get(k) is None
+        or chi2.ppf(0.0005, n[f"{k}_dof"]) <= n[k] <= chi2.ppf(0.9995, n[f"{k}_dof"])
         for k in ("landmarks", "map")
     )
 
@@ -103,6 +105,37 @@ def test_honest_robots_drop_the_wrong_anchor_and_keep_the_rest(name, honest, anc
         rmse = np.sqrt(np.mean(list(sq.values())))
         rmse_clean = np.sqrt(np.mean([sq_clean[e] for e in sq]))
         assert rmse <= 1.1 * rmse_clean, (rid, rmse, rmse_clean)
+
+
+@functools.lru_cache(maxsize=None)
+def rounds_outside(name: str, tie_anchors: int = 0) -> dict:
+    """``{robot: [rounds whose fused map's landmark or map NEES is outside the two-sided
+    99.9 % bounds]}``, seed 0, every round (not only the last); ``tie_anchors``: the
+    world's, or this one."""
+    w = load_world(WORLDS / f"{name}.yaml")
+    out: dict = {r.id: [] for r in w.robots}
+
+    def on_round(r, loop, cores):
+        for rid, core in cores.items():
+            n = evaluate(core.fused_map(), w, rid, loop.sim.pose(rid), loop.sighting_truth)
+            if not consistent({"nees": n["nees"]}):
+                out[rid].append(r)
+
+    overrides = {"tie_anchors": tie_anchors} if tie_anchors else None
+    run_in_process(w, 0, ROUNDS, overrides=overrides, on_round=on_round, track_coverage=False)
+    return out
+
+
+@pytest.mark.parametrize(
+    "name, honest", [("courtyard_twin_fiducial", (1, 2)), ("courtyard_misidentified", (1, 2, 3))]
+)
+def test_honest_maps_are_consistent_at_every_round(name, honest):
+    """A frame is tied only through two pairwise-consistent anchors (tie_anchors: 2): the
+    twin fiducial's code alone no longer ties robot 3's frame 24.5 m off before a sighting
+    outvotes it (rounds 13-19 with one anchor enough), so every round's fused map of the
+    honest robots is consistent, not only the last."""
+    outside = rounds_outside(name)
+    assert all(outside[rid] == [] for rid in honest), outside
 
 
 def test_honest_robots_refuse_a_biased_map_and_stay_consistent():
@@ -160,6 +193,8 @@ def world_with(**changes):
             data["landmarks"].append(value)
         elif key == "faults":
             data["robots"][0]["faults"] = value
+        else:
+            data[key] = value
     return data
 
 
@@ -215,6 +250,8 @@ def world_with(**changes):
             "robots[0].faults.misidentify[0].seen",
             "another robot",
         ),
+        ({"tie_anchors": 0}, "tie_anchors", "positive integer"),
+        ({"tie_anchors": 1.5}, "tie_anchors", "must be an integer"),
     ],
 )
 def test_bad_fault_keys_name_file_and_field(tmp_path, change, field, pattern):

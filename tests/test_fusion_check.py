@@ -262,3 +262,87 @@ def test_outliers_that_agree_with_each_other_refuse_the_map_whole():
 
 def fusion_check_probability() -> float:
     return FusionCheck().pcm_probability
+
+
+def one_fiducial_scene(rng, shift, with_sighting: bool):
+    """Robots 1 and 2 share unique landmark 100 (robot 2 reads its code on a post
+    ``shift`` metres off) and, if ``with_sighting``, a sighting."""
+    pts, kinds = sighting_scene(rng, 6, SID)
+    pts[100] = np.array([6.0, 7.0])
+    kinds[100] = entries.UNIQUE_LANDMARK
+    shared = [100] + ([SID] if with_sighting else [])
+    Ma, Mb = scene_maps(rng, pts, kinds, [1, 2, 3] + shared, [5, 6] + shared)
+    Mb.x[entries.entry_slice(Mb.index()[100])] += shift
+    return Ma, Mb
+
+
+def test_one_anchor_is_no_tie_with_min_anchors_two():
+    """A single anchor cannot be checked: a code read on a post 8 m off ties robot 2's
+    frame 8 m off (its origin error then 8 m, against a covariance of centimetres) unless
+    two pairwise-consistent anchors are asked for; then nothing is fused, nothing is
+    refused, and the map waits as one without any anchor would."""
+    rng = np.random.default_rng(31)
+    shift = np.array([8.0, -3.0])
+    Ma, Mb = one_fiducial_scene(rng, shift, with_sighting=False)
+    old = fuse(Ma, Mb, check=FusionCheck())  # the rule of the oracle's ids: one is enough
+    assert old is not None and old[1] == 100
+    F = old[0]
+    origin_err = F.point(entries.origin_id(2)) - (STARTS[2] - STARTS[1])
+    nees = origin_err @ np.linalg.solve(F.block(entries.origin_id(2)), origin_err)
+    assert nees > chi2.ppf(1 - 1e-9, 2)  # tied 8 m off, confidently: the window
+    check = FusionCheck(min_anchors=2)
+    assert fuse(Ma, Mb, check=check) is None
+    assert check.count() == 0 and check.dropped_count() == 0
+    fusion = IncrementalFusion(check=check)
+    G = fusion.fused(Ma, [Mb])
+    for name in ("x", "P", "ids", "kinds", "shapes"):
+        np.testing.assert_array_equal(getattr(G, name), getattr(Ma, name))
+
+
+def test_two_consistent_anchors_tie_as_one_did_and_two_inconsistent_are_refused():
+    """The same scene with a sighting as well: honest, the two anchors fuse bit for bit as
+    without the rule; with the code on the wrong post, the two disagree and the map is
+    refused (one against one: nothing says which is wrong)."""
+    rng = np.random.default_rng(32)
+    Ma, Mb = one_fiducial_scene(rng, np.zeros(2), with_sighting=True)
+    two, one = fuse(Ma, Mb, check=FusionCheck(min_anchors=2)), fuse(Ma, Mb, check=FusionCheck())
+    assert two is not None and one is not None
+    for name in ("x", "P", "ids", "kinds", "shapes"):
+        np.testing.assert_array_equal(getattr(two[0], name), getattr(one[0], name))
+    Ma, Mb = one_fiducial_scene(rng, np.array([8.0, -3.0]), with_sighting=True)
+    check = FusionCheck(min_anchors=2)
+    with pytest.raises(FusionRefused, match="PCM"):
+        fuse(Ma, Mb, check=check)
+
+
+def test_a_map_one_anchor_from_its_chain_joins_through_ours():
+    """Robot 3's map shares one anchor with robot 2's (so the held maps' chain leaves it
+    out) and two with ours: it is fused after robot 2's, exactly as fusing the three maps
+    one after the other (the generalised least squares of all three: fuse is exact)."""
+    rng = np.random.default_rng(33)
+    starts = {1: np.zeros(2), 2: np.array([12.0, 4.0]), 3: np.array([3.0, 14.0])}
+    s21, s12 = entries.sighting_id(2, 3, 1), entries.sighting_id(1, 3, 2)
+    s31, s13 = entries.sighting_id(3, 4, 1), entries.sighting_id(1, 4, 3)
+    s32 = entries.sighting_id(3, 5, 2)
+    pts = {e: rng.uniform(0, 15, 2) for e in (1, 2, 3, 4, 5, s21, s12, s31, s13, s32)}
+    kinds = {e: entries.LANDMARK if e > 0 else entries.SIGHTING for e in pts}
+    own_ids = [1, 2, s21, s12, s31, s13]
+    maps = {
+        1: make_map(rng, 1, starts[1], [2, 2, 0], {e: pts[e] for e in own_ids}, kinds)[0],
+        2: make_map(
+            rng, 2, starts[2], [9, 9, 0], {e: pts[e] for e in (2, 3, s21, s12, s32)}, kinds
+        )[0],
+        3: make_map(
+            rng, 3, starts[3], [5, 12, 0], {e: pts[e] for e in (4, 5, s31, s13, s32)}, kinds
+        )[0],
+    }
+    check = FusionCheck(min_anchors=2)
+    assert fuse(maps[2], maps[3], check=check) is None  # one anchor (s32) between them
+    F = IncrementalFusion(check=check).fused(maps[1], [maps[2], maps[3]])
+    ref = fuse(fuse(maps[1], maps[2], check=check)[0], maps[3], check=check)[0]
+    assert sorted(F.ids.tolist()) == sorted(ref.ids.tolist())
+    order = [F.index()[e] for e in ref.ids.tolist()]
+    cols = np.concatenate([[0, 1, 2]] + [entries.entry_columns(i) for i in order])
+    np.testing.assert_allclose(F.x[cols], ref.x, atol=1e-9)
+    np.testing.assert_allclose(F.P[np.ix_(cols, cols)], ref.P, atol=1e-9)
+    assert check.count() == 0

@@ -65,6 +65,7 @@ NEW_VALUES = {
     "exit_after_report": 30.0,
     "landmark_ids": "hidden",
     "size_sigma": 0.1,
+    "tie_anchors": 3,
     "compass": False,
     "sensor_model": "range_bearing",
     "sensor_sigma_bearing": 0.02,

@@ -13,6 +13,10 @@ noise:
   motion: {forward: 0.05, turn: 0.02}
 radio: {range: 15.0}
 robot_radius: 0.2
+# A fiducial's code and a sighting's identity can be wrong here, and one anchor cannot be
+# checked: a frame is tied through two pairwise-consistent anchors at least (the default
+# with hidden ids; fusion_check.py, "One anchor is no tie").
+tie_anchors: 2
 landmarks:
   - {id: 1, circle: {center: [9.5, 10], radius: 0.5}}
   - {id: 2, segment: {start: [10.5, 10], end: [12.5, 10]}}

@@ -105,6 +105,9 @@ class RobotConfig:
     concurrent_exchange: bool = False  # ask all neighbours at once (exchange.talk)
     landmark_ids: str = "known"  # "hidden": detections carry no id (association.py)
     size_sigma: float = 0.05  # m, std of a measured landmark size (hidden ids)
+    # pairwise-consistent anchors a fusion needs to tie two frames (fusion_check's
+    # min_anchors); 0: 1 with known ids (the paper's three ways), 2 with hidden ones
+    tie_anchors: int = 0
     # Without a compass the frame is the start pose (heading 0) and the sensor measures in
     # the robot's frame (models.SENSOR_MODELS); sensor_sigma is then the range's std for
     # range_bearing, sensor_sigma_bearing its bearing's (rad).
@@ -116,6 +119,13 @@ class RobotConfig:
     gather_strategy: str = "go_straight"
     gather_release: bool = False  # robots leave a task their state shows done
     team: tuple = ()  # robot ids of the team (0: not told)
+
+    @property
+    def anchors_to_tie(self) -> int:
+        """:attr:`tie_anchors`, its default resolved: 2 with hidden ids, else 1."""
+        if self.tie_anchors:
+            return int(self.tie_anchors)
+        return 2 if self.landmark_ids == "hidden" else 1
 
     @property
     def explores(self) -> bool:
@@ -135,6 +145,8 @@ class RobotConfig:
             raise ValueError(f"drop_seed must be >= 0, got {self.drop_seed}")
         if self.landmark_ids not in ("known", "hidden"):
             raise ValueError(f"landmark_ids must be known or hidden, got {self.landmark_ids!r}")
+        if self.tie_anchors < 0:
+            raise ValueError(f"tie_anchors must be >= 0, got {self.tie_anchors}")
         if not self.size_sigma > 0:
             raise ValueError(f"size_sigma must be > 0, got {self.size_sigma}")
         SensorNoise(
@@ -207,7 +219,10 @@ class RobotCore:
         # the held maps fused so far, kept between rebuilds: only what changed is redone
         # every fusion checked before it is applied (fusion_check): what fails is left out;
         # without a compass frames differ by a rotation too: fusion_nocompass (issue 11)
-        self.fusion_check = FusionCheck()
+        # With hidden ids a fiducial's code and a sighting's identity are measurements that
+        # can be wrong, and one anchor cannot be checked: a frame is tied through two
+        # pairwise-consistent anchors at least (fusion_check, "One anchor is no tie").
+        self.fusion_check = FusionCheck(min_anchors=config.anchors_to_tie)
         self.fusion = IncrementalFusion(check=self.fusion_check) if config.compass else Se2Fusion()
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()

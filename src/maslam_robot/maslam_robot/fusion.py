@@ -262,6 +262,9 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
         dropped = outliers(F, M)
         if dropped:
             M = without_entries(M, dropped)
+    ties = getattr(check, "ties", None)
+    if ties is not None and not ties(F, M):
+        return None  # fewer anchors than the check asks for (min_anchors): no tie yet
     anchor = choose_anchor(F, M, anchor_kinds, f_index)
     if anchor is None:
         return None
@@ -504,8 +507,9 @@ class IncrementalFusion:
         steps = old[:keep] or [(chain[0], chain[0])]
         for M in chain[len(steps) :]:
             result = self._fuse(steps[-1][1], M)
-            # None: the check refused it (or refused the map whose anchors tied it in):
-            # the step keeps the fusion before it, so the map is left out whole.
+            # None: the check refused it (or refused the map whose anchors tied it in), or
+            # it shares fewer anchors than the check asks for (min_anchors): the step
+            # keeps the fusion before it, so the map is left out of the chain whole.
             assert result is not None or self.check is not None  # _join_order: an anchor
             steps.append((M, steps[-1][1] if result is None else result[0]))
         self._chains[chain[0].robot_id] = steps
@@ -520,6 +524,13 @@ class IncrementalFusion:
         refreshed = [self._refresh(chain) for chain in chains]
         components = [G for G, _ in refreshed]
         inside = {id(G): maps for G, maps in refreshed}
+        # Maps a chain left out without a refusal (too few anchors with it: min_anchors)
+        # may still tie to our map, or to what joins it, by anchors of their own: they are
+        # offered map by map after the components, in the same passes. (After a refusal
+        # everything is fused map by map below.)
+        chained = {id(M) for _, maps in refreshed for M in maps}
+        loose = [] if self._refused_now else [M for c in chains for M in c if id(M) not in chained]
+        inside.update({id(M): [M] for M in loose})
         for rid in set(self._chains) - {chain[0].robot_id for chain in chains}:
             del self._chains[rid]  # a frame map that is no longer first of a chain
         held = {id(M) for M in others}
@@ -535,7 +546,8 @@ class IncrementalFusion:
                 used.extend(inside[id(G)])
             return result is not None
 
-        _in_passes(components, join)  # components share no anchor: one pass joins them
+        # Components share no anchor: one pass joins them (loose maps may need more).
+        _in_passes(components + loose, join)
         if self._refused_now:
             # A refusal among the held maps (or of a component against ours) may leave out
             # honest maps with the faulty one (a chain's frame map, a component's other

@@ -42,6 +42,23 @@ Two tests, both exact for independent Gaussian maps whose common entries truly c
    fusion applied without its outliers is counted once per map version and logged
    (``anchors_dropped``).
 
+One anchor is no tie (:attr:`FusionCheck.min_anchors`, the world's ``tie_anchors``). With
+hidden ids a fiducial's code and a sighting's identity are measurements that can be wrong
+(a code read on a second post, a robot read as another), and a single anchor has nothing
+to be checked against: it ties the frame wherever it says, with the confidence of a
+correct one. So with ``landmark_ids: hidden`` (and in the fault worlds, which set
+``tie_anchors: 2``) :func:`fusion.fuse` ties a map in only through at least two anchors
+left pairwise consistent (two fiducials, a fiducial and a sighting, two sightings; a
+relay is a map tied to another through two, whose anchors then count for the fused
+map): with fewer it returns None, as with no anchor (the map waits; nothing is refused
+or counted). Two anchors that disagree are refused (one against one, nothing says which
+is wrong). With the oracle's ids one anchor ties (the paper's three ways), and nothing
+changes. What it cost and fixed (``courtyard_twin_fiducial``: the honest robots' maps
+wrong in rounds 13-19, NEES/dof about 26,000, until a sighting outvoted the code): the
+README, "Landmarks without ids". What it does not fix: a biased sensor's anchors that
+agree within the PCM gate (two sightings, one by each robot, whose disagreement by the
+bias is under the 6.4-sigma gate while the poses are uncertain).
+
 Why two tests: (1) sees every common entry jointly but, with many honest constraints, a
 few gross ones are diluted over many degrees of freedom; (2) looks at each pair of
 anchors alone (2 dof), so one wrong anchor among many stands out, and it says which.
@@ -173,6 +190,10 @@ class FusionCheck:
     drop_outliers: bool = True
     drop_margin: int = DROP_MARGIN
     dropped: dict = field(default_factory=dict)  # {(robot, version): reason}
+    # anchors (pairwise consistent, after the outliers are left out) a fusion needs to
+    # tie two frames: 1 with the oracle's ids (the paper's three ways), 2 with hidden ids
+    # (module docstring, "One anchor is no tie")
+    min_anchors: int = 1
 
     def __call__(self, F, M, c0: int, d: np.ndarray, factor: np.ndarray) -> None:
         """Raise :class:`FusionRefused` if fusing ``M`` into ``F`` (anchor ``c0``, residual
@@ -252,6 +273,11 @@ class FusionCheck:
             reason += f" (and {len(cliques)} sets of {len(cliques[0])} tie)"
         self._refuse(M, reason)
         return []  # not reached
+
+    def ties(self, F, M) -> bool:
+        """Whether ``F`` and ``M`` share the :attr:`min_anchors` anchors a fusion needs
+        (called on ``M`` without its outliers, so those left are pairwise consistent)."""
+        return self.min_anchors <= 1 or len(self.anchor_graph(F, M)[0]) >= self.min_anchors
 
     def record_dropped(self, M, dropped: list) -> None:
         """A fusion applied without the anchors ``dropped`` (counted once per map

@@ -233,6 +233,14 @@ ROBOT_PARAMETERS = {
         math.inf,
         rule=_START,
     ),
+    "tie_anchors": ParameterSpec(
+        0,
+        "pairwise-consistent anchors a fusion needs to tie two frames (fusion_check); 0: "
+        "1 with known landmark ids (the paper's three ways), 2 with hidden ones",
+        0,
+        INT_MAX,
+        rule=_START,
+    ),
     "gather_strategy": ParameterSpec(
         "go_straight",
         "gathering tasks (gather_robot.py): recruit_first, go_straight or managed; unused "
@@ -360,6 +368,7 @@ def config_from_params(p: dict) -> RobotConfig:
         concurrent_exchange=bool(v["concurrent_exchange"]),
         landmark_ids=str(v["landmark_ids"]),
         size_sigma=float(v["size_sigma"]),
+        tie_anchors=int(v["tie_anchors"]),
         compass=bool(v["compass"]),
         sensor_model=str(v["sensor_model"]),
         sensor_sigma_bearing=float(v["sensor_sigma_bearing"]),

@@ -89,6 +89,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
         p["landmark_ids"] = world.landmark_ids
         p["size_sigma"] = float(world.size_sigma)
+    if world.tie_anchors:  # only worlds that set it (else the robot's default)
+        p["tie_anchors"] = int(world.tie_anchors)
     if not world.compass or spec.sensor.model != "dxdy_world":
         p["compass"] = bool(world.compass)
         p["sensor_model"] = spec.sensor.model

@@ -40,6 +40,9 @@ World file schema (every key is checked; unknown keys are errors)::
         faults: {bias: [0.3, 0.0]}        # optional: overrides the world's faults key by key
     landmark_ids: known                   # optional: known (the oracle's, default) or hidden
     size_sigma: 0.05                      # optional (hidden only): m, std of a measured size
+    tie_anchors: 2                        # optional: pairwise-consistent anchors a fusion
+                                          # needs to tie two frames (default 1 with known
+                                          # ids, the paper's; 2 with hidden ids)
     faults:                               # optional sensor faults (maslam_testbed.faults)
       detection_probability: 0.9          # in (0, 1], default 1
       clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
@@ -231,6 +234,9 @@ class World:
     robots: tuple
     landmark_ids: str = "known"  # or "hidden" (maslam_testbed.faults)
     size_sigma: float = 0.05  # m, std of a measured radius / half length (hidden ids)
+    # anchors a fusion needs to tie two frames (maslam_robot.fusion_check); 0: the
+    # default of landmark_ids (1 known, 2 hidden)
+    tie_anchors: int = 0
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
@@ -393,7 +399,15 @@ class WorldFileReader:
             data,
             "(root)",
             required=("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots"),
-            optional=("landmark_ids", "size_sigma", "faults", "compass", "tasks", "safe_scripts"),
+            optional=(
+                "landmark_ids",
+                "size_sigma",
+                "tie_anchors",
+                "faults",
+                "compass",
+                "tasks",
+                "safe_scripts",
+            ),
         )
         compass = self.boolean(top["compass"], "compass") if "compass" in top else True
         safe_scripts = (
@@ -411,6 +425,9 @@ class WorldFileReader:
         radio_range = self.number(radio["range"], "radio.range", positive=True)
         robot_radius = self.number(top["robot_radius"], "robot_radius", positive=True)
         landmark_ids, size_sigma, faults = self.id_options(top)
+        tie_anchors = (
+            self.identifier(top["tie_anchors"], "tie_anchors") if "tie_anchors" in top else 0
+        )
 
         landmarks = []
         seen: dict[int, int] = {}
@@ -482,6 +499,7 @@ class WorldFileReader:
             robots=tuple(sorted(robots, key=lambda r: r.id)),
             landmark_ids=landmark_ids,
             size_sigma=size_sigma,
+            tie_anchors=tie_anchors,
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
