@@ -28,10 +28,12 @@ from maslam_robot.association import (
     jcbb,
     joint_d2,
     relative_covariance,
+    sensor_candidate_search,
+    sensor_covariance_blocks,
     shapes_compatible,
 )
 from maslam_robot.ekf import EkfSlam
-from maslam_robot.models import MotionNoise
+from maslam_robot.models import DXDY_ROBOT, RANGE_BEARING, MotionNoise
 
 PROB = 0.999
 R = 0.05**2 * np.eye(2)
@@ -229,3 +231,116 @@ def test_no_duplicate_next_to_a_confirmed_landmark():
     beyond = 2.0 + sigma * np.sqrt(t_excl) * 1.01
     got = a.associate(ekf, np.array([[between, 0.0], [beyond, 0.0]]), np.repeat(shape, 2, 0), R, 1)
     assert [x.how for x in got] == [UNUSED, NEW]
+
+
+# ------------------------------------------------------------------ nonlinear sensor models
+def h_reference(model, pose, p):
+    """The sensor models written out again (not models.predict_measurements)."""
+    d = np.asarray(p, dtype=float) - np.asarray(pose[:2], dtype=float)
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    if model == DXDY_ROBOT:
+        return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return np.array([np.hypot(d[0], d[1]), np.arctan2(d[1], d[0]) - pose[2]])
+
+
+def reference_d2(model, x, P, j, z, Rz):
+    """d^2 of detection z paired with entry j, S from a finite-difference Jacobian of
+    :func:`h_reference` over the whole state (n columns)."""
+    n = x.shape[0]
+    s = entries.entry_slice(j)
+
+    def h(xx):
+        return h_reference(model, xx[:3], xx[s])
+
+    J = np.zeros((2, n))
+    for c in list(range(3)) + list(range(s.start, s.stop)):
+        e = np.zeros(n)
+        e[c] = 1e-6
+        J[:, c] = (h(x + e) - h(x - e)) / 2e-6
+    nu = np.asarray(z) - h(x)
+    if model == RANGE_BEARING:
+        nu[1] = (nu[1] + np.pi) % (2 * np.pi) - np.pi
+    return float(nu @ np.linalg.solve(J @ P @ J.T + Rz, nu)), J
+
+
+SENSOR_R = {DXDY_ROBOT: 0.05**2 * np.eye(2), RANGE_BEARING: np.diag([0.05**2, 0.01**2])}
+
+
+@pytest.mark.parametrize("model", [DXDY_ROBOT, RANGE_BEARING])
+@pytest.mark.parametrize("seed", range(10))
+def test_sensor_candidate_search_misses_no_compatible_pairing(model, seed):
+    """The radius around each detection's point holds every landmark whose pairing
+    passes the gate with the linearised S (brute force with a finite-difference Jacobian
+    over the whole state), with the heading's std from 0.005 to 0.12 rad and a detection
+    next to the robot; and, with the heading known to a few centiradians, it cuts the
+    search."""
+    rng = np.random.default_rng(300 + seed)
+    m = 150
+    x, P = random_state(rng, m, spread=10.0, scale=0.05 + 0.1 * rng.random(), rank=20)
+    P *= 4.0 / P.shape[0]  # about 0.1-0.3 m std per coordinate: many pairings pass
+    x[2] = rng.uniform(-np.pi, np.pi)
+    f = (0.005, 0.01, 0.02, 0.05, 0.12)[seed % 5] / np.sqrt(P[2, 2])  # heading std, rad
+    P[2, :] *= f  # D P D with D = diag(1, 1, f, 1, ...): still a covariance
+    P[:, 2] *= f
+    Rz = SENSOR_R[model]
+    idx = np.arange(1, m + 1)
+    cols = 3 + 2 * idx
+    points = np.stack([x[cols], x[cols + 1]], axis=1)
+    var_tr = P[cols, cols] + P[cols + 1, cols + 1]
+    picks = rng.choice(m, 15)
+    zs = np.array([h_reference(model, x[:3], points[j]) for j in picks])
+    zs += (
+        0.3
+        * rng.standard_normal((15, 2))
+        * (np.array([1.0, 0.1]) if model == RANGE_BEARING else 1.0)
+    )
+    zs[0] = h_reference(model, x[:3], x[:2] + [0.3, 0.1])  # a detection next to the robot
+    t = chi2.ppf(PROB, 2)
+    found = sensor_candidate_search(model, x[:3], P[:3, :3], points, var_tr, Rz, zs, t)
+    for i, z in enumerate(zs):
+        brute = {a for a in range(m) if reference_d2(model, x, P, a + 1, z, Rz)[0] <= t}
+        assert brute <= set(found[i].tolist()), (i, brute - set(found[i].tolist()))
+    if P[2, 2] < 0.015**2:  # and with a heading known to a centiradian it cuts
+        assert sum(len(f) for f in found) < 15 * m / 2
+
+
+@pytest.mark.parametrize("model", [DXDY_ROBOT, RANGE_BEARING])
+def test_sensor_covariance_blocks_are_J_P_Jt(model):
+    """``H P H^T`` of several entries (their cross-covariances through the pose and the
+    map) and the predictions equal finite differences of the model written out again."""
+    rng = np.random.default_rng(7)
+    x, P = random_state(rng, 8)
+    x[2] = 0.7
+    js = [2, 5, 7]
+    h, S = sensor_covariance_blocks(model, x, P, js)
+    Js = [reference_d2(model, x, P, j, np.zeros(2), SENSOR_R[model])[1] for j in js]
+    J = np.concatenate(Js)
+    np.testing.assert_allclose(S, J @ P @ J.T, rtol=1e-6, atol=1e-12)
+    for a, j in enumerate(js):
+        np.testing.assert_allclose(h[a], h_reference(model, x[:3], x[entries.entry_slice(j)]))
+
+
+@pytest.mark.parametrize("model", [DXDY_ROBOT, RANGE_BEARING])
+def test_associator_pairs_in_the_sensor_models_space(model):
+    """Three posts mapped from a turned robot with a nonlinear sensor: detected again
+    after a move and a turn (the filter's prediction), each is paired with its own
+    landmark, a far one is new, a second look next to a mapped post is not used, and
+    JCBB's joint distance is that of the dense reference."""
+    Rz = SENSOR_R[model]
+    ekf = EkfSlam(1, MotionNoise(0.05, 0.02), heading=0.4, sensor_model=model)
+    a = Associator(1, PROB, 0.05)
+    posts = np.array([[3.0, 0.5], [1.0, 3.0], [-2.5, 1.0]])
+    shape = np.array([[0.4, 0.0, 0.0]] * 3)
+    zs = np.array([h_reference(model, ekf.x[:3], p) for p in posts])
+    d = a.associate(ekf, zs, shape, Rz, 0, model)
+    assert [x.how for x in d] == [NEW] * 3
+    ekf.observe([x.entry_id for x in d], [0] * 3, zs, np.array([Rz] * 3), shape)
+    a.record(d, shape, 0)
+    ekf.predict_move(1.0)
+    ekf.predict_turn(0.8)
+    pose = ekf.x[:3]
+    far = pose[:2] + [4.0, 4.0]
+    zs2 = np.array([h_reference(model, pose, p) for p in [*posts[:2], far, posts[0] + 0.02]])
+    d2 = a.associate(ekf, zs2, np.array([[0.4, 0, 0]] * 4), Rz, 1, model)
+    assert [x.how for x in d2] == [MATCHED, MATCHED, NEW, UNUSED]
+    assert [x.entry_id for x in d2[:2]] == [x.entry_id for x in d[:2]]

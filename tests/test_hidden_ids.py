@@ -73,27 +73,53 @@ def test_loader_refuses_bad_options_naming_the_field(top, field):
     assert err.value.field == field and err.value.file == "test.yaml"
 
 
-def test_hidden_ids_need_world_axes_offsets_until_association_takes_other_models():
-    """Association gates (dx, dy) in world axes; with another sensor model it would pair
-    wrongly, so the loader and the robot's config refuse the combination by name."""
+def test_hidden_ids_take_every_sensor_model_with_and_without_a_compass():
+    """Association gates in the sensor model's own space (the filter's nonlinear models
+    too) and the matching between robots works in both fusions: the loader and the
+    robot's config take hidden ids with every model, with and without a compass."""
     from maslam_robot.core import RobotConfig
     from maslam_robot.models import MotionNoise
 
     sensor = {"range": 6.0, "sigma_range": 0.05, "sigma_bearing": 0.01, "model": "range_bearing"}
-    with pytest.raises(WorldError) as err:
-        world(landmark_ids="hidden", compass=False, noise={**BASE["noise"], "sensor": sensor})
-    assert err.value.field == "noise.sensor.model" and err.value.file == "test.yaml"
-    world(compass=False, noise={**BASE["noise"], "sensor": sensor})  # known ids: fine
+    for compass in (True, False):
+        w = world(
+            landmark_ids="hidden", compass=compass, noise={**BASE["noise"], "sensor": sensor}
+        )
+        assert w.landmark_ids == "hidden" and w.compass == compass
     config = dict(robot_id=1, heading=0.0, motion=MotionNoise(0.05, 0.02), fusion="none")
-    with pytest.raises(ValueError, match="landmark_ids hidden with sensor_model dxdy_robot"):
-        RobotConfig(
+    for compass in (True, False):
+        c = RobotConfig(
             **config,
             sensor_sigma=0.05,
-            compass=False,
+            compass=compass,
             sensor_model="dxdy_robot",
             landmark_ids="hidden",
         )
-    RobotConfig(**config, sensor_sigma=0.05, landmark_ids="hidden")  # the paper's sensor
+        assert c.anchors_to_tie == 2
+
+
+def test_false_detections_are_in_the_robots_axes_with_a_robot_frame_sensor():
+    """A false detection's (dx, dy) is an offset in the sensor's axes: in the robot's for
+    dxdy_robot and range_bearing, so its point (the robot's true pose and the offset
+    turned back) lies inside the arena and in the sensor's disc like a true one's."""
+    from maslam_testbed.faults import SensorFaults, corrupt
+
+    w = world(landmark_ids="hidden")
+    rng = np.random.default_rng(3)
+    here, heading = np.array([3.0, 2.0]), 2.0
+    obstacles = geometry.obstacle_arrays(w.obstacles)
+    faults = SensorFaults(clutter=30.0)
+    for heading_arg in (None, heading):
+        out, _ = corrupt([], [], w, faults, True, 0.05, rng, here, 6.0, obstacles, heading_arg)
+        off = np.array([[d.dx, d.dy] for d in out])
+        if heading_arg is not None:  # turn the robot-axes offsets back into world axes
+            c, s = np.cos(heading), np.sin(heading)
+            off = off @ np.array([[c, s], [-s, c]])
+        pts = here + off
+        xmin, ymin, xmax, ymax = w.bounds
+        assert len(out) > 10
+        assert np.all((pts[:, 0] >= xmin) & (pts[:, 0] <= xmax))
+        assert np.all((pts[:, 1] >= ymin) & (pts[:, 1] <= ymax))
 
 
 def test_robot_faults_override_the_worlds_key_by_key():

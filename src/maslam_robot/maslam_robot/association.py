@@ -83,6 +83,8 @@ from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
 from . import entries
+from .models import DXDY_ROBOT, DXDY_WORLD, RANGE_BEARING, inverse_measurements
+from .models import measurement_residual, predict_measurements
 
 SEGMENT_ANGLE_TOL = 0.05  # rad: a segment's direction is measured exactly
 EXCLUSION_PROBABILITY = 1.0 - 1e-6  # a confirmed landmark this close blocks a new one
@@ -151,6 +153,81 @@ def candidate_search(
     tree = cKDTree(points)
     found = tree.query_ball_point(np.asarray(robot_xy)[None, :] + zs, math.sqrt(rho2))
     return [np.asarray(sorted(f), dtype=np.intp) for f in found]
+
+
+def sensor_gate_radii(
+    model: str, pose, P_pose, max_point_var_trace: float, R, zs, threshold: float
+) -> np.ndarray:
+    """Nonlinear sensor models: for each detection ``z_i`` (the model's space) a radius
+    around its point ``q_i = g(pose, z_i)`` (:func:`models.inverse_measurements` at the
+    estimated pose) that holds every landmark whose pairing passes ``d^2 <= threshold``
+    with the filter's linearised ``S = H P H^T + R``; ``inf`` where no bound holds
+    (module docstring, "Nonlinear sensor models")."""
+    k = zs.shape[0]
+    G = 2.0 * float(np.trace(P_pose[:2, :2])) + 2.0 * max_point_var_trace  # >= tr Cov(p - r)
+    v_phi = max(float(P_pose[2, 2]), 0.0)
+    q = inverse_measurements(model, pose, zs)[0]
+    if model == DXDY_ROBOT:
+        # |p - q| = |nu| <= sqrt(threshold tr S), tr S <= 2 G + 2 v_phi rho^2 + tr R and
+        # rho = |p - r| <= L + |nu|: the positive root of a quadratic in u = |nu|.
+        L = np.hypot(q[:, 0] - pose[0], q[:, 1] - pose[1])
+        a = 1.0 - 2.0 * threshold * v_phi
+        if a <= 0.0:
+            return np.full(k, np.inf)
+        b = -4.0 * threshold * v_phi * L
+        c = -threshold * (2.0 * G + float(np.trace(R)) + 2.0 * v_phi * L * L)
+        return (-b + np.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+    if model == RANGE_BEARING:
+        # |p - q| <= |d range| + z_range |d bearing|; each innovation component is at most
+        # sqrt(threshold S_kk); S_rr <= G + s_r^2, S_bb <= 2 G / rho^2 + 2 v_phi + s_b^2
+        # with rho >= z_range - sqrt(threshold S_rr) (no bound when that is <= 0).
+        s_rr = G + float(R[0, 0])
+        rho_min = zs[:, 0] - math.sqrt(threshold * s_rr)
+        safe = np.where(rho_min > 0.0, rho_min, 1.0)
+        s_bb = 2.0 * G / (safe * safe) + 2.0 * v_phi + float(R[1, 1])
+        radius = math.sqrt(threshold) * (math.sqrt(s_rr) + zs[:, 0] * np.sqrt(s_bb))
+        return np.where(rho_min > 0.0, radius, np.inf)
+    raise ValueError(f"no gate radius for sensor model {model!r}")
+
+
+def sensor_candidate_search(
+    model: str, pose, P_pose, points, point_var_trace, R, zs, threshold: float
+) -> list:
+    """:func:`candidate_search` for the nonlinear sensor models: the landmark rows within
+    :func:`sensor_gate_radii` of each detection's point (every row where unbounded)."""
+    k = zs.shape[0]
+    if points.shape[0] == 0 or k == 0:
+        return [np.zeros(0, dtype=np.intp) for _ in range(k)]
+    radii = sensor_gate_radii(
+        model, pose, P_pose, float(np.max(point_var_trace)), R, zs, threshold
+    )
+    q = inverse_measurements(model, pose, zs)[0]
+    tree = cKDTree(points)
+    every = np.arange(points.shape[0], dtype=np.intp)
+    return [
+        every
+        if not math.isfinite(float(rad))
+        else np.asarray(sorted(tree.query_ball_point(q[i], float(rad))), dtype=np.intp)
+        for i, rad in enumerate(radii)
+    ]
+
+
+def sensor_covariance_blocks(model: str, x, P, entry_indices):
+    """``h`` (c, 2), the predicted measurements of the given entries, and ``H P H^T``
+    (2c, 2c), their joint covariance with the filter's Jacobians (:func:`models.
+    predict_measurements`: pose columns and each entry's own); ``R`` not added."""
+    idx = np.asarray(entry_indices, dtype=np.intp).reshape(-1)
+    c = idx.shape[0]
+    cols = (entries.POSE_DIM + entries.POINT_DIM * idx[:, None] + np.arange(2)).reshape(-1)
+    points = x[cols].reshape(c, 2)
+    h, H_pose, H_point = predict_measurements(model, x[:3], points)
+    J = np.zeros((2 * c, 3 + 2 * c))
+    for a in range(c):
+        J[2 * a : 2 * a + 2, :3] = H_pose[a]
+        J[2 * a : 2 * a + 2, 3 + 2 * a : 5 + 2 * a] = H_point[a]
+    sub = np.concatenate([np.arange(3), cols])
+    S = J @ P[np.ix_(sub, sub)] @ J.T
+    return h, 0.5 * (S + S.T)
 
 
 def individual_d2(x, P, entry_index: int, z, R) -> float:
@@ -341,9 +418,17 @@ class Associator:
         self.next_track += 1
         return e
 
-    def associate(self, ekf, zs: np.ndarray, shapes: np.ndarray, R: np.ndarray, round_: int):
-        """Decisions for detections ``zs`` (k, 2) with shapes (k, 3), against the EKF's
-        tracks (landmark entries this associator made)."""
+    def associate(
+        self,
+        ekf,
+        zs: np.ndarray,
+        shapes: np.ndarray,
+        R: np.ndarray,
+        round_: int,
+        model: str = DXDY_WORLD,
+    ):
+        """Decisions for detections ``zs`` (k, 2; the sensor model's space) with shapes
+        (k, 3), against the EKF's tracks (landmark entries this associator made)."""
         k = zs.shape[0]
         lo = entries.track_id(self.robot_id, 1)  # this robot's block of ids
         idx = np.flatnonzero((ekf.ids >= lo) & (ekf.ids < lo + entries.TRACK_BLOCK - 1))
@@ -352,15 +437,27 @@ class Associator:
         points = np.stack([x[cols], x[cols + 1]], axis=1)
         var_tr = P[cols, cols] + P[cols + 1, cols + 1]
         search = max(self.threshold2, self.threshold_exclusion)
-        near = candidate_search(x[:2], points, var_tr, P[:2, :2], R, zs, search)
+        if model == DXDY_WORLD:
+            near = candidate_search(x[:2], points, var_tr, P[:2, :2], R, zs, search)
+        else:
+            near = sensor_candidate_search(model, x[:3], P[:3, :3], points, var_tr, R, zs, search)
         union = np.unique(np.concatenate(near)) if k else np.zeros(0, dtype=np.intp)
-        G = relative_covariance(P, idx[union]) if union.size else np.zeros((0, 0))
+        h = np.zeros((0, 2))
+        if not union.size:
+            G = np.zeros((0, 0))
+        elif model == DXDY_WORLD:
+            G = relative_covariance(P, idx[union])
+        else:  # G = H P H^T of the candidates (the filter's Jacobians), h their predictions
+            h, G = sensor_covariance_blocks(model, x, P, idx[union])
         C = union.shape[0]
         G_diag = G.reshape(C, 2, C, 2)[np.arange(C), :, np.arange(C), :] + R  # S of each
         candidates, nu, blocked = [], {}, []
         for i in range(k):
             a = np.searchsorted(union, near[i])  # candidate columns of G
-            v = zs[i] - (points[near[i]] - x[:2])
+            if model == DXDY_WORLD:
+                v = zs[i] - (points[near[i]] - x[:2])
+            else:
+                v = measurement_residual(model, np.broadcast_to(zs[i], (a.size, 2)), h[a])
             S = G_diag[a]
             det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
             d2 = (

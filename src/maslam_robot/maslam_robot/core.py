@@ -157,11 +157,6 @@ class RobotConfig:
         if self.route is not None and self.commands is not None:
             raise ValueError("a robot has either commands or a route, not both")
         RouteOptions(step=self.route_step)  # ValueError: a bad step
-        if self.landmark_ids == "hidden" and self.sensor_model != DXDY_WORLD:
-            raise ValueError(
-                f"landmark_ids hidden with sensor_model {self.sensor_model} is not built yet: "
-                "association (association.py) gates (dx, dy) offsets in world axes only"
-            )
 
 
 @dataclass
@@ -486,10 +481,13 @@ class RobotCore:
         if self.associator is None or not anonymous:
             return []
         z = np.array([[float(d.dx), float(d.dy)] for d in anonymous])
+        model = self.config.sensor_model
+        if model != DXDY_WORLD:
+            z = measurement_from_wire(model, z)  # the model's space, as the filter's
         shape = np.array(
             [[float(d.radius), float(d.half_extent_x), float(d.half_extent_y)] for d in anonymous]
         )
-        decisions = self.associator.associate(self.ekf, z, shape, R, self.round)
+        decisions = self.associator.associate(self.ekf, z, shape, R, self.round, model)
         for d, decision, zi, si in zip(anonymous, decisions, z, shape):
             self.association_log.append(
                 [self.round, float(d.dx), float(d.dy), decision.how, decision.entry_id]

@@ -89,12 +89,17 @@ def corrupt(
     here,
     sensor_range: float,
     obstacles,
+    axes_heading=None,
 ):
     """The detections a faulty / id-less sensor returns instead of ``detections``.
 
     ``sources[i]`` is the true landmark id of ``detections[i]`` (None for a robot).
     Returns ``(detections, sources)``, ``0`` the source of a false detection.
     ``obstacles``: the world's capsules (:func:`geometry.obstacle_arrays`).
+    ``axes_heading``: None when the wire's (dx, dy) are in world axes (``dxdy_world``),
+    else the robot's true heading: a false detection's offset is then turned into the
+    robot's axes, as the sensor reports it (``r (cos b, sin b)`` of range-bearing is the
+    same offset).
     """
     bx, by = (float(v) for v in faults.bias)
     out, out_sources = [], []
@@ -138,6 +143,9 @@ def corrupt(
             else:
                 shape = _noisy_shape(template.radius, template.half_extent, size_noise)
             off = p - here
+            if axes_heading is not None:  # into the robot's axes (models.SensorNoise.wire)
+                c, s = math.cos(axes_heading), math.sin(axes_heading)
+                off = np.array([c * off[0] + s * off[1], -s * off[0] + c * off[1]])
             out.append(
                 Detection(
                     DETECTED_LANDMARK, 0, False, float(off[0]) + bx, float(off[1]) + by, *shape

@@ -277,6 +277,7 @@ class Simulator:
                 here,
                 sensor.range,
                 self._obstacles,
+                None if sensor.model == "dxdy_world" else float(self._poses[robot_id][2]),
             )
         turn = self._turns.get(robot_id, 0)
         self._turns[robot_id] = turn + 1

@@ -467,14 +467,6 @@ class WorldFileReader:
             self.check_start(robot, f"{field}.start", bounds, robot_radius, landmarks, robots)
             for j, w in enumerate(robot.route or ()):
                 self.check_disc(w, f"{field}.route[{j}]", bounds, robot_radius, landmarks)
-            if landmark_ids == "hidden" and robot.sensor.model != "dxdy_world":
-                self.fail(
-                    f"{field}.sensor.model"
-                    if robot.sensor is not sensor
-                    else "noise.sensor.model",
-                    f"{robot.sensor.model} with landmark_ids: hidden is not built yet "
-                    "(association gates offsets in world axes: dxdy_world only)",
-                )
             robots.append(robot)
         robot_ids = {r.id for r in robots}
         for i, r in enumerate(robots):
