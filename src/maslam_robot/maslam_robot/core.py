@@ -106,6 +106,9 @@ class RobotConfig:
     sharing: str = "full"  # or "lean": fewer map resends, coverage per turn (exchange.py)
     landmark_ids: str = "known"  # "hidden": detections carry no id (association.py)
     size_sigma: float = 0.05  # m, std of a measured landmark size (hidden ids)
+    # pairwise-consistent anchors a fusion needs to tie two frames (fusion_check's
+    # min_anchors); 0: 1 with known ids (the paper's three ways), 2 with hidden ones
+    tie_anchors: int = 0
     # Without a compass the frame is the start pose (heading 0) and the sensor measures in
     # the robot's frame (models.SENSOR_MODELS); sensor_sigma is then the range's std for
     # range_bearing, sensor_sigma_bearing its bearing's (rad).
@@ -120,6 +123,13 @@ class RobotConfig:
     # no compass: meet at the walls' centre for the frames first (gather_robot.FrameMeeting)
     meet_for_frames: bool = False
     meet_patience: int = 40  # rounds waited there at most
+
+    @property
+    def anchors_to_tie(self) -> int:
+        """:attr:`tie_anchors`, its default resolved: 2 with hidden ids, else 1."""
+        if self.tie_anchors:
+            return int(self.tie_anchors)
+        return 2 if self.landmark_ids == "hidden" else 1
 
     @property
     def explores(self) -> bool:
@@ -141,6 +151,8 @@ class RobotConfig:
             raise ValueError(f"sharing must be one of {SHARING_MODES}, got {self.sharing!r}")
         if self.landmark_ids not in ("known", "hidden"):
             raise ValueError(f"landmark_ids must be known or hidden, got {self.landmark_ids!r}")
+        if self.tie_anchors < 0:
+            raise ValueError(f"tie_anchors must be >= 0, got {self.tie_anchors}")
         if not self.size_sigma > 0:
             raise ValueError(f"size_sigma must be > 0, got {self.size_sigma}")
         SensorNoise(
@@ -155,11 +167,6 @@ class RobotConfig:
         if self.route is not None and self.commands is not None:
             raise ValueError("a robot has either commands or a route, not both")
         RouteOptions(step=self.route_step)  # ValueError: a bad step
-        if self.landmark_ids == "hidden" and self.sensor_model != DXDY_WORLD:
-            raise ValueError(
-                f"landmark_ids hidden with sensor_model {self.sensor_model} is not built yet: "
-                "association (association.py) gates (dx, dy) offsets in world axes only"
-            )
 
 
 @dataclass
@@ -217,7 +224,10 @@ class RobotCore:
         # the held maps fused so far, kept between rebuilds: only what changed is redone
         # every fusion checked before it is applied (fusion_check): what fails is left out;
         # without a compass frames differ by a rotation too: fusion_nocompass (issue 11)
-        self.fusion_check = FusionCheck()
+        # With hidden ids a fiducial's code and a sighting's identity are measurements that
+        # can be wrong, and one anchor cannot be checked: a frame is tied through two
+        # pairwise-consistent anchors at least (fusion_check, "One anchor is no tie").
+        self.fusion_check = FusionCheck(min_anchors=config.anchors_to_tie)
         self.fusion = IncrementalFusion(check=self.fusion_check) if config.compass else Se2Fusion()
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
@@ -492,10 +502,13 @@ class RobotCore:
         if self.associator is None or not anonymous:
             return []
         z = np.array([[float(d.dx), float(d.dy)] for d in anonymous])
+        model = self.config.sensor_model
+        if model != DXDY_WORLD:
+            z = measurement_from_wire(model, z)  # the model's space, as the filter's
         shape = np.array(
             [[float(d.radius), float(d.half_extent_x), float(d.half_extent_y)] for d in anonymous]
         )
-        decisions = self.associator.associate(self.ekf, z, shape, R, self.round)
+        decisions = self.associator.associate(self.ekf, z, shape, R, self.round, model)
         for d, decision, zi, si in zip(anonymous, decisions, z, shape):
             self.association_log.append(
                 [self.round, float(d.dx), float(d.dy), decision.how, decision.entry_id]
