@@ -221,10 +221,10 @@ def sensor_covariance_blocks(model: str, x, P, entry_indices):
     cols = (entries.POSE_DIM + entries.POINT_DIM * idx[:, None] + np.arange(2)).reshape(-1)
     points = x[cols].reshape(c, 2)
     h, H_pose, H_point = predict_measurements(model, x[:3], points)
-    J = np.zeros((2 * c, 3 + 2 * c))
+    J = np.zeros((2 * c, entries.state_dim(c)))  # over the sub-state [pose, the c entries]
     for a in range(c):
         J[2 * a : 2 * a + 2, :3] = H_pose[a]
-        J[2 * a : 2 * a + 2, 3 + 2 * a : 5 + 2 * a] = H_point[a]
+        J[2 * a : 2 * a + 2, entries.entry_slice(a)] = H_point[a]
     sub = np.concatenate([np.arange(3), cols])
     S = J @ P[np.ix_(sub, sub)] @ J.T
     return h, 0.5 * (S + S.T)
