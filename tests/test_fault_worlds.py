@@ -108,10 +108,10 @@ def test_honest_robots_drop_the_wrong_anchor_and_keep_the_rest(name, honest, anc
 
 
 @functools.lru_cache(maxsize=None)
-def rounds_outside(name: str, tie_anchors: int = 0) -> dict:
+def rounds_outside(name: str, tie_anchors: int = 0, seed: int = 0) -> dict:
     """``{robot: [rounds whose fused map's landmark or map NEES is outside the two-sided
-    99.9 % bounds]}``, seed 0, every round (not only the last); ``tie_anchors``: the
-    world's, or this one."""
+    99.9 % bounds]}``, every round (not only the last); ``tie_anchors``: the world's, or
+    this one."""
     w = load_world(WORLDS / f"{name}.yaml")
     out: dict = {r.id: [] for r in w.robots}
 
@@ -122,7 +122,7 @@ def rounds_outside(name: str, tie_anchors: int = 0) -> dict:
                 out[rid].append(r)
 
     overrides = {"tie_anchors": tie_anchors} if tie_anchors else None
-    run_in_process(w, 0, ROUNDS, overrides=overrides, on_round=on_round, track_coverage=False)
+    run_in_process(w, seed, ROUNDS, overrides=overrides, on_round=on_round, track_coverage=False)
     return out
 
 
@@ -149,6 +149,18 @@ def test_honest_robots_refuse_a_biased_map_and_stay_consistent():
         assert r["fusion_refused"] >= 1
         assert any("robot 3's map" in reason for reason in r["fusion_refused_reasons"])
         assert {o["of"] for o in r["origins"]} == {1, 2} - {rid}
+
+
+def test_honest_maps_stay_consistent_with_a_biased_robot_at_every_round():
+    """Seed 3 of courtyard_biased: robot 3's map came in through its sighting of robot 2
+    and robot 2's of it, which disagree by the bias (0.5 m) but passed the residual's and
+    PCM's 1 - 1e-9 gate (NIS 32.8 on 2 dof), and the honest maps were outside the 99.9 %
+    bounds on 47 rounds (robot 2 rounds 20-54, robot 1 21-32: map NEES about 1,030 on 46
+    dof, robot 3's origin against its own landmarks, known to 0.01 m, off by the bias).
+    With the bias test (bias_test: true, fusion_check.py) that map is refused and the
+    honest robots' maps are inside at every round."""
+    outside = rounds_outside("courtyard_biased", seed=3)
+    assert outside[1] == [] and outside[2] == [], outside
 
 
 def test_misidentify_changes_one_robot_detection_only():
@@ -252,6 +264,7 @@ def world_with(**changes):
         ),
         ({"tie_anchors": 0}, "tie_anchors", "positive integer"),
         ({"tie_anchors": 1.5}, "tie_anchors", "must be an integer"),
+        ({"bias_test": 1}, "bias_test", "true or false"),
     ],
 )
 def test_bad_fault_keys_name_file_and_field(tmp_path, change, field, pattern):

@@ -20,10 +20,12 @@ from test_fusion import compare, gls_reference, make_map, sighting_scene
 from maslam_robot import entries
 from maslam_robot.fusion import IncrementalFusion, fuse
 from maslam_robot.fusion_check import (
+    BIAS_PROBABILITY,
     FusionCheck,
     FusionRefused,
     maximum_clique,
     maximum_cliques,
+    measured_by_robot,
     pairwise_consistency,
     residual_nis,
 )
@@ -346,3 +348,134 @@ def test_a_map_one_anchor_from_its_chain_joins_through_ours():
     np.testing.assert_allclose(F.x[cols], ref.x, atol=1e-9)
     np.testing.assert_allclose(F.P[np.ix_(cols, cols)], ref.P, atol=1e-9)
     assert check.count() == 0
+
+
+# Robot 2 seen by robot 1 (in robot 2's map one of its own positions) and robot 1 seen by
+# robot 2 (a measurement of robot 2's sensor, like every landmark in its map).
+SEEN_BY_1 = SID
+SEEN_BY_2 = entries.sighting_id(1, 4, 2)
+
+
+def bias_scene(rng, beta, b_ids=(3, 4, 5, 6, SEEN_BY_1, SEEN_BY_2)):
+    """Robots 1 and 2 share landmarks 3 and 4 and both sightings; robot 2's sensor adds
+    ``beta`` to everything it measured (its landmarks and its sighting of robot 1), not to
+    its own positions (its origin, robot 1's sighting of it)."""
+    pts, kinds = sighting_scene(rng, 6, SEEN_BY_1)
+    pts[SEEN_BY_2] = rng.uniform(0, 20, 2)
+    kinds[SEEN_BY_2] = entries.SIGHTING
+    Ma, Mb = scene_maps(rng, pts, kinds, [1, 2, 3, 4, SEEN_BY_1, SEEN_BY_2], list(b_ids))
+    for i, e in enumerate(Mb.ids.tolist()):
+        if e > 0 or e == SEEN_BY_2:  # what robot 2 measured
+            Mb.x[entries.entry_columns(i)] += beta
+    return Ma, Mb
+
+
+def reference_bias_statistic(F, M, c0):
+    """The likelihood-ratio statistic of a shift beta of robot 2's measurements, from the
+    definitions: d and P_dd built densely, d's change under beta by shifting the map's
+    measured entries themselves (so A is never written down), and
+    ``d^T P^-1 d - min_beta (d - A beta)^T P^-1 (d - A beta)`` by least squares."""
+    d, P = dense_residual(F, M, c0)
+    A = np.zeros((len(d), 2))
+    for k in range(2):
+        shifted = M.copy()
+        for i, e in enumerate(M.ids.tolist()):
+            if e > 0 or e == SEEN_BY_2:
+                shifted.x[entries.entry_columns(i)] += np.eye(2)[k]
+        A[:, k] = dense_residual(F, shifted, c0)[0] - d
+    L = np.linalg.cholesky(P)
+    dw, Aw = np.linalg.solve(L, d), np.linalg.solve(L, A)
+    beta = np.linalg.lstsq(Aw, dw, rcond=None)[0]
+    return float(dw @ dw - (dw - Aw @ beta) @ (dw - Aw @ beta))
+
+
+def test_bias_statistic_equals_a_least_squares_fit_and_is_chi_square():
+    """Consistent maps: the check's bias statistic equals the likelihood ratio of a shift
+    of robot 2's measurements fitted by least squares from the definitions, and over 500
+    draws follows chi2(2) (KS); its refusals at 0.9 are a binomially plausible tenth."""
+    rng = np.random.default_rng(5)
+    seen, refused = [], 0
+    check = FusionCheck(bias_probability=0.9, own_robot=1)
+    for k in range(500):
+        Ma, Mb = bias_scene(rng, np.zeros(2))
+
+        def record(F, M, c0, d, factor):
+            stats = check.bias_statistics(F, M, c0, d, factor)
+            assert [(r, dof) for r, _, dof in stats] == [(2, 2)]
+            seen.append(stats[0][1])
+            if k < 20:
+                assert seen[-1] == pytest.approx(reference_bias_statistic(F, M, c0), rel=1e-8)
+            assert seen[-1] <= residual_nis(d, factor)[0] + 1e-9
+
+        fuse(Ma, Mb, check=record)
+        try:
+            fuse(Ma, Mb, check=check)
+        except FusionRefused as exc:
+            assert "sensor bias" in str(exc)
+            refused += 1
+    assert kstest(seen, chi2(2).cdf).pvalue > 1e-3
+    lo, hi = binom.ppf([0.0005, 0.9995], 500, 0.1)
+    assert lo <= refused <= hi
+
+
+def test_a_biased_map_the_residual_passes_is_refused_by_the_bias_test():
+    """A shift of robot 2's measurements by 6 of its own sigmas (noncentrality 36 in the
+    bias statistic): the residual's test at 1 - 1e-9 passes most draws (77 of 100: the shift
+    is spread over its 6 dof, against a gate of 52.5), the bias test at 99.9 % (2 dof, a
+    gate of 13.8) refuses every one."""
+    rng = np.random.default_rng(8)
+    by_residual = by_bias = 0
+    for _ in range(100):
+        Ma, Mb = bias_scene(rng, np.zeros(2))
+        info = {}
+
+        def record(F, M, c0, d, factor):
+            info["N"] = None
+            # the shift's columns in the whitened residual: A^T P^+ A = N
+            common = [e for e in M.ids.tolist() if e in F.index() and e != c0]
+            s = np.array([1.0 if (e > 0 or e == SEEN_BY_2) else 0.0 for e in common])
+            s -= 1.0 if (c0 > 0 or c0 == SEEN_BY_2) else 0.0
+            a = factor.T @ np.kron(s[:, None], np.eye(2))
+            info["N"] = a.T @ a
+
+        fuse(Ma, Mb, check=record)
+        w, V = np.linalg.eigh(info["N"])
+        beta = V[:, 0] * 6.0 / np.sqrt(w[0])  # its least visible direction, 6 sigma
+        for i, e in enumerate(Mb.ids.tolist()):
+            if e > 0 or e == SEEN_BY_2:
+                Mb.x[entries.entry_columns(i)] += beta
+        for probability, counter in ((None, "residual"), (BIAS_PROBABILITY, "bias")):
+            try:
+                fuse(Ma, Mb, check=FusionCheck(bias_probability=probability, own_robot=1))
+            except FusionRefused:
+                if counter == "residual":
+                    by_residual += 1
+                else:
+                    by_bias += 1
+    assert by_residual <= 30 and by_bias >= 95, (by_residual, by_bias)
+
+
+def test_a_map_whose_bias_cannot_show_waits():
+    """Robot 2's map shares only what robot 2 measured (landmarks, its sighting of robot
+    1): a shift of its sensor is then a translation of its frame, and its origin would
+    come in off by it, untested. With the bias test it does not tie (fuse returns None,
+    nothing refused); with robot 1's sighting of it also shared it fuses, bit for bit as
+    without the test when the test passes; without the test it fuses as before."""
+    rng = np.random.default_rng(2)
+    Ma, Mb = bias_scene(rng, np.zeros(2), b_ids=(3, 4, 5, 6, SEEN_BY_2))
+    check = FusionCheck(bias_probability=BIAS_PROBABILITY, own_robot=1)
+    assert fuse(Ma, Mb, check=check) is None and check.count() == 0
+    assert fuse(Ma, Mb, check=FusionCheck(own_robot=1)) is not None
+    Ma, Mb = bias_scene(rng, np.zeros(2))
+    fused, _ = fuse(Ma, Mb, check=check)
+    plain, _ = fuse(Ma, Mb)
+    assert np.array_equal(fused.x, plain.x) and np.array_equal(fused.P, plain.P)
+
+
+def test_measured_by_robot_splits_one_robots_map_and_skips_a_fused_one():
+    rng = np.random.default_rng(4)
+    Ma, Mb = bias_scene(rng, np.zeros(2))
+    measured = measured_by_robot(Mb)
+    own = {entries.origin_id(2): 0, SEEN_BY_1: 0}  # its positions
+    assert measured == {**own, SEEN_BY_2: 1, 3: 1, 4: 1, 5: 1, 6: 1}
+    assert measured_by_robot(fuse(Ma, Mb)[0]) is None  # robot 2's origin in robot 1's map

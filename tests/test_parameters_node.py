@@ -67,6 +67,7 @@ NEW_VALUES = {
     "landmark_ids": "hidden",
     "size_sigma": 0.1,
     "tie_anchors": 3,
+    "bias_test": True,
     "compass": False,
     "sensor_model": "range_bearing",
     "sensor_sigma_bearing": 0.02,

@@ -17,6 +17,10 @@ robot_radius: 0.2
 # checked: a frame is tied through two pairwise-consistent anchors at least (the default
 # with hidden ids; fusion_check.py, "One anchor is no tie").
 tie_anchors: 2
+# A robot's sensor can be miscalibrated: every fusion is tested for a constant shift of the
+# other robot's measurements against its positions, and its map ties in only where such a
+# shift would show (fusion_check.py, "A biased sensor").
+bias_test: true
 landmarks:
   - {id: 1, circle: {center: [9.5, 10], radius: 0.5}}
   - {id: 2, segment: {start: [10.5, 10], end: [12.5, 10]}}

@@ -49,7 +49,7 @@ from .ekf import EkfSlam
 from .exchange import SHARING_MODES, MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
 from .fusion import GaussianMap, IncrementalFusion, fuse_all, how_learned
-from .fusion_check import FusionCheck
+from .fusion_check import BIAS_PROBABILITY, FusionCheck
 from .fusion_nocompass import Se2Fusion, origin_report, origins_learned_se2
 from .gather_robot import FrameMeeting, GatherAgent
 from .map_matching import MAX_PASSES, MapMatcher, renamed_maps
@@ -109,6 +109,8 @@ class RobotConfig:
     # pairwise-consistent anchors a fusion needs to tie two frames (fusion_check's
     # min_anchors); 0: 1 with known ids (the paper's three ways), 2 with hidden ones
     tie_anchors: int = 0
+    # test fusions for a biased sensor of the other robot (fusion_check, "A biased sensor")
+    bias_test: bool = False
     # Without a compass the frame is the start pose (heading 0) and the sensor measures in
     # the robot's frame (models.SENSOR_MODELS); sensor_sigma is then the range's std for
     # range_bearing, sensor_sigma_bearing its bearing's (rad).
@@ -227,7 +229,11 @@ class RobotCore:
         # With hidden ids a fiducial's code and a sighting's identity are measurements that
         # can be wrong, and one anchor cannot be checked: a frame is tied through two
         # pairwise-consistent anchors at least (fusion_check, "One anchor is no tie").
-        self.fusion_check = FusionCheck(min_anchors=config.anchors_to_tie)
+        self.fusion_check = FusionCheck(
+            min_anchors=config.anchors_to_tie,
+            bias_probability=BIAS_PROBABILITY if config.bias_test else None,
+            own_robot=self.id,
+        )
         self.fusion = IncrementalFusion(check=self.fusion_check) if config.compass else Se2Fusion()
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()

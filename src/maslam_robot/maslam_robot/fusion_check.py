@@ -57,7 +57,40 @@ changes. What it cost and fixed (``courtyard_twin_fiducial``: the honest robots'
 wrong in rounds 13-19, NEES/dof about 26,000, until a sighting outvoted the code): the
 README, "Landmarks without ids". What it does not fix: a biased sensor's anchors that
 agree within the PCM gate (two sightings, one by each robot, whose disagreement by the
-bias is under the 6.4-sigma gate while the poses are uncertain).
+bias is under the 6.4-sigma gate while the poses are uncertain): the next section.
+
+A biased sensor (:attr:`FusionCheck.bias_probability`, the world's ``bias_test``).
+Model: robot ``k``'s sensor adds a constant ``beta`` to every offset it measures. In its
+own map (:func:`measured_by_robot`) every entry it measured (landmarks, its sightings of
+others) is then off by ``beta`` and every one of its own positions (its origin, another
+robot's sighting of it) is not: against its own map alone ``beta`` is invisible (its
+pose is right and every landmark agrees with it), and in a fusion it is a shift of the
+measured entries against the others, ``d = d_0 + A beta`` with ``A`` stacking ``(s_c -
+s_c0) I_2`` (:func:`bias_statistic`). Its generalised likelihood-ratio statistic is the
+part of the whitened residual in the span of ``A``, ``chi2(2)`` for consistent maps: the
+residual's NIS less the part no shift explains, so a shift is not diluted over the
+residual's other dof. Why a test of its own, at the evaluation's level
+(:data:`BIAS_PROBABILITY`, 99.9 %, not 1 - 1e-9): what a bias does to the fused map is
+far larger than what it shows in the residual. Robot 3's origin against its own
+landmarks is known to its map to 0.01 m, while the others see its bias only through
+sightings 0.1 m apart (the poses' uncertainty): ``courtyard_biased`` seed 3, round 20,
+robot 2 fused robot 3's map through two sightings (NIS 32.8 on 2 dof, tail probability
+8e-8, under the gate of 41.4) and its map NEES went from 31 on 32 dof to 1,027 on 46.
+Against that bias (noncentrality about 33) the test at 1 - 1e-9 has power 0.26, at 99.9
+% 0.98 (the bias it detects with power 0.8, along this one: 0.63 m against 0.39 m). The
+evaluation asks the honest maps inside the 99.9 % bounds on every round, so the robot
+should refuse what that test would catch; the price, a false refusal in about one of
+1,000 fusions where a bias can show, is why the test is a world option (the paper's
+worlds do not set it and are bit for bit unchanged) and why it is only this 2-dof test,
+not the residual's, that runs at that level.
+Where the bias cannot show (``F`` and ``M`` share only what ``k`` measured, or only its
+positions: ``A = 0``) the shift is a translation of ``k``'s frame, and its origin or its
+landmarks would come in off by ``beta`` with nothing to test them against: like a single
+anchor (below), that map waits (:meth:`FusionCheck.bias_observable`, through
+:meth:`FusionCheck.ties`), until the two share a measurement of ``k`` and a position of
+``k``. The robot's own map is not tested (:attr:`FusionCheck.own_robot`: it trusts its
+own sensor), nor a fused map (its entries mix several robots' measurements): the other
+robot's map is tested where it joins a held map or ours.
 
 Why two tests: (1) sees every common entry jointly but, with many honest constraints, a
 few gross ones are diluted over many degrees of freedom; (2) looks at each pair of
@@ -87,6 +120,8 @@ CHECK_PROBABILITY = 1.0 - 1e-9
 PCM_PROBABILITY = 1.0 - 1e-9
 # anchors the largest consistent set must outnumber the outliers by to drop them
 DROP_MARGIN = 3
+# level of the sensor-bias test (bias_probability): the evaluation's, two-sided 99.9 %
+BIAS_PROBABILITY = 1.0 - 1e-3
 
 
 class FusionRefused(ValueError):
@@ -139,6 +174,49 @@ def _pinv_d2(e: np.ndarray, S: np.ndarray) -> tuple[float, int]:
     if off.size and float(np.max(np.abs(off))) > 1e-6:
         return float("inf"), max(int(keep.sum()), 1)
     return d2, int(keep.sum())
+
+
+def measured_by_robot(X) -> Optional[dict]:
+    """For a map built from one robot's sensors alone (its only origin its own): ``{entry
+    id: 1 if the robot measured it (a landmark, its sighting of another robot), 0 if it is
+    one of its own positions (its origin, another robot's sighting of it)}``; None for a
+    fused map (another robot's origin in it)."""
+    own = entries.origin_id(int(X.robot_id))
+    out = {}
+    for e, k in zip(X.ids.tolist(), X.kinds.tolist()):
+        if k == entries.ORIGIN:
+            if e != own:
+                return None
+            out[e] = 0
+        elif k == entries.SIGHTING:
+            out[e] = 0 if entries.sighting_robot(e) == X.robot_id else 1
+        else:
+            out[e] = 1
+    return out
+
+
+def bias_statistic(
+    d: np.ndarray, factor: np.ndarray, measured: list, measured_c0: int
+) -> tuple[float, int]:
+    """The generalised likelihood-ratio statistic of a constant shift ``beta`` of one
+    robot's measurements against its positions, and its dof (the rank of the shift's
+    columns in the whitened residual, 0 or 2).
+
+    ``d`` stacks ``d_c`` (2 rows per common entry but the anchor), ``measured[c]`` (0 or
+    1) says whether that robot measured entry ``c``, ``measured_c0`` the anchor. A shift
+    adds ``beta`` to every measured entry, so ``d_c`` moves by ``+-(s_c - s_c0) beta``:
+    ``d = d_0 + A beta``, ``A`` stacking ``(s_c - s_c0) I_2`` (the sign is immaterial).
+    Whitened (``q = f^T d``, ``a = f^T A``, ``P_dd^+ = f f^T``) the statistic is the part
+    of ``|q|^2`` in the span of ``a``: ``q^T a (a^T a)^+ a^T q ~ chi2(rank a)`` when the
+    maps are consistent (and never more than the residual's NIS)."""
+    s = np.asarray(measured, dtype=float) - float(measured_c0)
+    A = np.kron(s[:, None], np.eye(2))  # (2 nc, 2)
+    a = factor.T @ A
+    q = factor.T @ d
+    u, sv, _ = np.linalg.svd(a, full_matrices=False)
+    keep = sv > 1e-9 * max(float(sv[0]) if sv.size else 0.0, 1e-300)
+    proj = u[:, keep].T @ q
+    return float(proj @ proj), int(keep.sum())
 
 
 def maximum_clique(ok: np.ndarray) -> list:
@@ -194,13 +272,75 @@ class FusionCheck:
     # tie two frames: 1 with the oracle's ids (the paper's three ways), 2 with hidden ids
     # (module docstring, "One anchor is no tie")
     min_anchors: int = 1
+    # the sensor-bias test (module docstring, "A biased sensor"): its level, None: off
+    bias_probability: Optional[float] = None
+    # whose map the robot holds as its own (trusted: its bias is not tested); None: none
+    own_robot: Optional[int] = None
 
     def __call__(self, F, M, c0: int, d: np.ndarray, factor: np.ndarray) -> None:
         """Raise :class:`FusionRefused` if fusing ``M`` into ``F`` (anchor ``c0``, residual
         ``d`` with ``P_dd^+ = factor factor^T``) fails a test."""
-        reason = self.anchor_reason(F, M) or self.residual_reason(d, factor)
+        reason = (
+            self.anchor_reason(F, M)
+            or self.residual_reason(d, factor)
+            or self.bias_reason(F, M, c0, d, factor)
+        )
         if reason is not None:
             self._refuse(M, reason)
+
+    def _bias_sources(self, F, M) -> list:
+        """``[(map, measured_by_robot(map))]`` of the maps whose robot's bias is tested:
+        those of ``F`` and ``M`` built from one robot's sensors, but the robot's own."""
+        if self.bias_probability is None:
+            return []
+        out = []
+        for X in (M, F):
+            if self.own_robot is not None and int(X.robot_id) == self.own_robot:
+                continue
+            measured = measured_by_robot(X)
+            if measured is not None:
+                out.append((X, measured))
+        return out
+
+    def bias_statistics(self, F, M, c0: int, d: np.ndarray, factor: np.ndarray) -> list:
+        """``[(robot, statistic, dof)]``: :func:`bias_statistic` of each tested robot."""
+        sources = self._bias_sources(F, M)
+        if not sources or factor.shape[1] == 0:
+            return []
+        f_index = F.index()
+        common = [e for e in M.ids.tolist() if e in f_index and e != c0]
+        return [
+            (int(X.robot_id),)
+            + bias_statistic(d, factor, [measured[e] for e in common], measured[c0])
+            for X, measured in sources
+        ]
+
+    def bias_reason(self, F, M, c0: int, d: np.ndarray, factor: np.ndarray) -> Optional[str]:
+        """Why a robot's measurements look shifted against its positions (None when they do
+        not): :func:`bias_statistic` over ``chi2(bias_probability, rank)``."""
+        for robot, stat, dof in self.bias_statistics(F, M, c0, d, factor):
+            if dof == 0:
+                continue
+            assert self.bias_probability is not None
+            self.worst = min(self.worst, float(chi2.sf(stat, dof)))
+            if stat > chi2_quantile(self.bias_probability, dof):
+                return (
+                    f"robot {robot}'s measurements shifted against its positions "
+                    f"(sensor bias): {stat:.4g} over chi2({self.bias_probability:.10g}, {dof})"
+                )
+        return None
+
+    def bias_observable(self, F, M) -> bool:
+        """Whether every tested robot's bias shows in the residual: ``F`` and ``M`` share
+        both an entry that robot measured and one of its positions (else a shift of its
+        measurements is a translation of its frame, and its origin would come in off by
+        it, untested)."""
+        f_index = F.index()
+        common = [e for e in M.ids.tolist() if e in f_index]
+        for _, measured in self._bias_sources(F, M):
+            if len({measured[e] for e in common}) < 2:
+                return False
+        return True
 
     def _refuse(self, M, reason: str) -> None:
         key = (int(M.robot_id), int(M.version))
@@ -277,7 +417,9 @@ class FusionCheck:
     def ties(self, F, M) -> bool:
         """Whether ``F`` and ``M`` share the :attr:`min_anchors` anchors a fusion needs
         (called on ``M`` without its outliers, so those left are pairwise consistent)."""
-        return self.min_anchors <= 1 or len(self.anchor_graph(F, M)[0]) >= self.min_anchors
+        if self.min_anchors > 1 and len(self.anchor_graph(F, M)[0]) < self.min_anchors:
+            return False
+        return self.bias_observable(F, M)
 
     def record_dropped(self, M, dropped: list) -> None:
         """A fusion applied without the anchors ``dropped`` (counted once per map

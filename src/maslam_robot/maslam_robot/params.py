@@ -249,6 +249,13 @@ ROBOT_PARAMETERS = {
         INT_MAX,
         rule=_START,
     ),
+    "bias_test": ParameterSpec(
+        False,
+        "test every fusion for a constant bias of the other robot's sensor (fusion_check: "
+        "its measurements shifted against its positions, 2 dof at 99.9 %) and tie its map "
+        "only where such a bias would show",
+        rule=_START,
+    ),
     "gather_strategy": ParameterSpec(
         "go_straight",
         "gathering tasks (gather_robot.py): recruit_first, go_straight or managed; unused "
@@ -393,6 +400,7 @@ def config_from_params(p: dict) -> RobotConfig:
         landmark_ids=str(v["landmark_ids"]),
         size_sigma=float(v["size_sigma"]),
         tie_anchors=int(v["tie_anchors"]),
+        bias_test=bool(v["bias_test"]),
         compass=bool(v["compass"]),
         sensor_model=str(v["sensor_model"]),
         sensor_sigma_bearing=float(v["sensor_sigma_bearing"]),

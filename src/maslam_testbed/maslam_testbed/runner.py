@@ -95,6 +95,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["size_sigma"] = float(world.size_sigma)
     if world.tie_anchors:  # only worlds that set it (else the robot's default)
         p["tie_anchors"] = int(world.tie_anchors)
+    if world.bias_test:
+        p["bias_test"] = True
     if not world.compass or spec.sensor.model != "dxdy_world":
         p["compass"] = bool(world.compass)
         p["sensor_model"] = spec.sensor.model

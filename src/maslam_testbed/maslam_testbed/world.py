@@ -47,6 +47,8 @@ World file schema (every key is checked; unknown keys are errors)::
     tie_anchors: 2                        # optional: pairwise-consistent anchors a fusion
                                           # needs to tie two frames (default 1 with known
                                           # ids, the paper's; 2 with hidden ids)
+    bias_test: false                      # optional: test every fusion for a biased sensor
+                                          # of the other robot (fusion_check.py)
     faults:                               # optional sensor faults (maslam_testbed.faults)
       detection_probability: 0.9          # in (0, 1], default 1
       clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
@@ -242,6 +244,7 @@ class World:
     # anchors a fusion needs to tie two frames (maslam_robot.fusion_check); 0: the
     # default of landmark_ids (1 known, 2 hidden)
     tie_anchors: int = 0
+    bias_test: bool = False  # fusions tested for a biased sensor (maslam_robot.fusion_check)
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
@@ -410,6 +413,7 @@ class WorldFileReader:
                 "landmark_ids",
                 "size_sigma",
                 "tie_anchors",
+                "bias_test",
                 "faults",
                 "compass",
                 "tasks",
@@ -447,6 +451,7 @@ class WorldFileReader:
         tie_anchors = (
             self.identifier(top["tie_anchors"], "tie_anchors") if "tie_anchors" in top else 0
         )
+        bias_test = self.boolean(top["bias_test"], "bias_test") if "bias_test" in top else False
 
         landmarks = []
         seen: dict[int, int] = {}
@@ -511,6 +516,7 @@ class WorldFileReader:
             landmark_ids=landmark_ids,
             size_sigma=size_sigma,
             tie_anchors=tie_anchors,
+            bias_test=bias_test,
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
