@@ -94,7 +94,9 @@ robot's map is tested where it joins a held map or ours.
 
 Why two tests: (1) sees every common entry jointly but, with many honest constraints, a
 few gross ones are diluted over many degrees of freedom; (2) looks at each pair of
-anchors alone (2 dof), so one wrong anchor among many stands out, and it says which.
+anchors alone (2 dof), so one wrong anchor among many stands out, and it says which. The
+bias test, where a world sets it, is a third: the two dof along which one robot's
+miscalibrated sensor moves the whole residual.
 
 False alarms: in the paper's default mode (oracle ids, honest robots) nothing may be
 refused, and every summary stays bit for bit what it was. A turn of a run fuses a few
