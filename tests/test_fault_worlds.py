@@ -140,8 +140,9 @@ def test_honest_maps_are_consistent_at_every_round(name, honest):
 
 def test_honest_robots_refuse_a_biased_map_and_stay_consistent():
     """Robot 3's sensor is biased: its anchors split into two groups that each agree
-    within themselves (its measurements; the others' of it), so its map is refused whole
-    (PCM or the residual), and the honest robots' maps, without it, stay consistent."""
+    within themselves (its measurements; the others' of it), and its measurements are
+    shifted against its positions, so its map is refused whole (the bias test, PCM or the
+    residual), and the honest robots' maps, without it, stay consistent."""
     faulted, fused = summary_of("courtyard_biased")
     for rid in (1, 2):
         r = faulted[rid]
@@ -265,6 +266,18 @@ def world_with(**changes):
         ({"tie_anchors": 0}, "tie_anchors", "positive integer"),
         ({"tie_anchors": 1.5}, "tie_anchors", "must be an integer"),
         ({"bias_test": 1}, "bias_test", "true or false"),
+        (
+            {
+                "bias_test": True,
+                "compass": False,
+                "noise": {
+                    **BASE["noise"],
+                    "sensor": {**BASE["noise"]["sensor"], "model": "dxdy_robot"},
+                },
+            },
+            "bias_test",
+            "needs compass: true",
+        ),
     ],
 )
 def test_bad_fault_keys_name_file_and_field(tmp_path, change, field, pattern):

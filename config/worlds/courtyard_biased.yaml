@@ -4,8 +4,8 @@
 # does not know. Its own map is self-consistent (its pose is right, every landmark it maps
 # is off by the bias), so nothing in it alone shows the fault; against the honest robots'
 # maps it does: the common landmarks' residual and its sightings against theirs. Every
-# fusion of robot 3's map is refused (fusion_check.py) and the honest robots' maps stay
-# consistent; compare courtyard_scripted.yaml.
+# fusion of robot 3's map is refused (fusion_check.py: the bias test, bias_test below, or
+# PCM) and the honest robots' maps stay consistent; compare courtyard_scripted.yaml.
 name: courtyard_biased
 bounds: [0.0, 0.0, 40.0, 30.0]
 noise:

@@ -162,6 +162,8 @@ class RobotConfig:
         )  # ValueError: a bad model or its noise
         if not self.compass and self.sensor_model == DXDY_WORLD:
             raise ValueError("sensor_model dxdy_world needs compass: true (world axes)")
+        if self.bias_test and not self.compass:
+            raise ValueError("bias_test is for robots with a compass (fusion_check)")
         if self.meet_for_frames and self.compass:
             raise ValueError("meet_for_frames is for robots without a compass")
         if self.meet_patience < 0:

@@ -452,6 +452,8 @@ class WorldFileReader:
             self.identifier(top["tie_anchors"], "tie_anchors") if "tie_anchors" in top else 0
         )
         bias_test = self.boolean(top["bias_test"], "bias_test") if "bias_test" in top else False
+        if bias_test and not compass:
+            self.fail("bias_test", "needs compass: true (the frames differ by a translation)")
 
         landmarks = []
         seen: dict[int, int] = {}
