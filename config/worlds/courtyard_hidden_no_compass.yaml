@@ -5,9 +5,12 @@
 # area. The robots associate their detections themselves in the sensor's (range,
 # bearing) space (maslam_robot/association.py) and match each other's landmarks in the
 # fused map of the no-compass fusion (map_matching.py, fusion_nocompass.py). Otherwise
-# the same world as courtyard_no_compass.yaml.
+# the same world as courtyard_no_compass.yaml, meet_for_frames included (without it the
+# robots' paths may never cross: in seed 4 no robot ever sights another in 100 rounds and
+# no frame is ever tied; issue 12, session 8).
 name: courtyard_hidden_no_compass
 compass: false
+meet_for_frames: true
 bounds: [0.0, 0.0, 40.0, 30.0]
 noise:
   sensor: {range: 6.0, model: range_bearing, sigma_range: 0.05, sigma_bearing: 0.01}
