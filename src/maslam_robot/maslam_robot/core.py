@@ -228,7 +228,11 @@ class RobotCore:
         # can be wrong, and one anchor cannot be checked: a frame is tied through two
         # pairwise-consistent anchors at least (fusion_check, "One anchor is no tie").
         self.fusion_check = FusionCheck(min_anchors=config.anchors_to_tie)
-        self.fusion = IncrementalFusion(check=self.fusion_check) if config.compass else Se2Fusion()
+        self.fusion = (
+            IncrementalFusion(check=self.fusion_check)
+            if config.compass
+            else Se2Fusion(check=self.fusion_check)
+        )
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
         self.nis: list = []

@@ -203,10 +203,14 @@ class FusionCheck:
             self._refuse(M, reason)
 
     def _refuse(self, M, reason: str) -> None:
+        raise FusionRefused(self.record_refused(M, reason))
+
+    def record_refused(self, M, reason: str) -> str:
+        """Count and keep a refusal of ``M`` (once per map version); the full reason."""
         key = (int(M.robot_id), int(M.version))
         full = f"fusion of robot {M.robot_id}'s map (version {M.version}) refused: {reason}"
         self.refused.setdefault(key, full)  # in order of first refusal (new_reasons)
-        raise FusionRefused(full)
+        return full
 
     def residual_reason(self, d: np.ndarray, factor: np.ndarray) -> Optional[str]:
         nis, dof = residual_nis(d, factor)

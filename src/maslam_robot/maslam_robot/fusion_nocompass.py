@@ -66,8 +66,45 @@ other; the naive policy's pairwise fusion (:func:`fuse_pair_se2`) fuses maps tha
 not, and only jitters. ``tests/test_fusion_nocompass.py`` checks it against the problem
 with the exact unknowns eliminated, solved by ``scipy.optimize.least_squares``.
 
+The check (issue 12; :class:`Se2Fusion` with a :class:`fusion_check.FusionCheck`, the
+exact policy's fusion). Every fusion is checked before it is applied, as the compass
+mode's (:mod:`maslam_robot.fusion_check`), by two tests with the same probabilities:
+
+1. Pairwise consistency in SE(2) (PCM, Mangelson et al. 2018), before the solve: for
+   each joined map M and each map N joined before it (our own first), the entries both
+   hold (anchors, and landmarks that share an id: the oracle's, or a match between
+   robots renamed into one) must keep their distances, which a rotation and a
+   translation do not change: for each pair ``(c, e)`` of them ``s^M_ce - s^N_ce ~ N(0,
+   v^M + v^N)``, 1 dof (:func:`distance_consistency`; exact to first order, as the two
+   maps are independent; no solve is needed). The compass mode compares the pair's
+   translations (2 dof); without one the distance is the invariant left. The largest
+   pairwise-consistent set is kept by the compass mode's rules: the entries of M
+   outside it are marginalised out of M when it is the only largest set, the outliers
+   agree with none of each other, and the set outnumbers them by ``drop_margin``;
+   otherwise M is refused whole. Each change joins the maps again (a map without some
+   entries may tie others differently).
+2. The residual at the optimum: with ``r(z)`` the stacked whitened residuals, ``q =
+   |r(z*)|^2 ~ chi2(dof)``, ``dof = (rows - exact directions) - (unknowns - rank of the
+   exact constraints)`` (:meth:`_Stacked.residual_chi2`): its covariance at the optimum
+   is the projection ``I - J Cov J^T`` given by the information there, and ``r(z*)``
+   is orthogonal to J's range, so ``r^T (I - J Cov J^T)^+ r = |r|^2``. For two maps that
+   is the compass mode's ``d^T P_dd^+ d``, the fusion's constraint residual. If it fails,
+   the maps are solved again one more at a time in join order (ours trusted first, as
+   the compass mode's map-by-map fusion) and the first whose addition fails is refused
+   whole. It sees what no pair of maps shares enough of to test (a map tied through
+   one entry of each of two others).
+
+What fails changes nothing: a refused map is left out of the solve (and so are the maps
+only it tied in), counted once per map version (``FusionCheck.refused``, summary.json's
+``fusion_refused``) with its reason, and a fusion without some entries is counted once
+it is applied (``anchors_dropped``). A check that passes changes nothing, to the bit.
+Without a check (the naive policy's pairwise fusion, whose maps are not independent) the
+fusion is as before.
+
 The cost per iteration is O(rows * n^2) dense: fine for the worlds here (a few hundred
-state rows); the compass mode keeps its structured O(n^2 r) fusion.
+state rows); the compass mode keeps its structured O(n^2 r) fusion. The check adds the
+residual's norm and, per pair of maps, O(k^2) for k common entries; a solve per map only
+when the residual fails.
 """
 
 from __future__ import annotations
@@ -77,13 +114,16 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 from scipy.linalg import lstsq, solve_triangular
+from scipy.stats import chi2
 
 from . import entries, se2
-from .fusion import ANCHOR_KINDS, GaussianMap
+from .fusion import ANCHOR_KINDS, GaussianMap, without_entries
+from .fusion_check import chi2_quantile, maximum_cliques
 from .models import wrap_angle
 
 JITTER = 1e-10
 COINCIDENT = 1e-6  # m: anchors nearer than this in their map are one point (_fix_a_rotation)
+NEAR = 3.0  # std: a distance below this many of its spread is judged by a bound (PCM)
 
 
 def _whitening(P_full: np.ndarray, cols: list) -> tuple:
@@ -227,6 +267,7 @@ class _Stacked:
             if exact_directions and exact is not None and exact.shape[1]:
                 self.exact.append((len(self.blocks) - 1, exact))
         self.nr = sum(len(blk[2]) for blk in self.blocks)
+        self.exact_rank = 0  # rank of the exact constraints at the optimum (solve)
 
     def where(self, e: int):
         """``(kind of place, first column of z)`` of an entry's point in A: its own
@@ -331,6 +372,7 @@ class _Stacked:
         c, C = np.concatenate(c_parts), np.vstack(C_parts)
         U, sv, Vt = np.linalg.svd(C, full_matrices=True)
         r = int(np.count_nonzero(sv > max(C.shape) * np.finfo(float).eps * sv[0]))
+        self.exact_rank = r
         N = Vt[r:].T  # (nz, nz - r)
         d_p = -Vt[:r].T @ ((U[:, :r].T @ c) / sv[:r])
         JN = J @ N
@@ -341,6 +383,24 @@ class _Stacked:
             z[col + 2] = wrap_angle(float(z[col + 2]))
         cov_z = N @ M_inv @ N.T
         return z, 0.5 * (cov_z + cov_z.T)
+
+    def residual_chi2(self, z: np.ndarray) -> tuple[float, int]:
+        """``(q, dof)``: the whitened residual's squared norm at the optimum ``z`` and its
+        degrees of freedom (module docstring, "The check"). A map's exact directions are
+        projected out of its residual (they are constraints, satisfied at ``z``, not
+        measurements), so ``dof = (rows - exact directions) - (unknowns - rank of the
+        exact constraints)``."""
+        q = 0.0
+        exact = dict(self.exact)
+        for k, block in enumerate(self.blocks):
+            res, _ = self._block_residual(block, z)
+            V = exact.get(k)
+            if V is not None:
+                res = res - V @ (V.T @ res)
+            w = solve_triangular(block[3], res, lower=True)
+            q += float(w @ w)
+        n_exact = sum(V.shape[1] for V in exact.values())
+        return q, (self.nr - n_exact) - (self.nz - self.exact_rank)
 
     def fused_map(self, own: GaussianMap, z: np.ndarray, cov_z: np.ndarray) -> GaussianMap:
         """Pose, then every entry's point: a selection of z's columns (our origin 0)."""
@@ -384,21 +444,211 @@ def fuse_all_se2(
     iterations: int = 50,
     tol: float = 1e-10,
     exact_directions: bool = True,
+    check=None,
 ) -> FusedFrames:
     """The MAP fusion of the module docstring of ``own`` and the held maps ``others``
     (one per robot, none of ours). ``guesses``: ``{robot: T_b}`` to start from.
     ``exact_directions`` False: exact directions only jittered, never conditioned on
-    (:func:`fuse_pair_se2`)."""
-    order, T0, joined, known = _join(own, others, guesses or {}, anchor_kinds)
-    if not order:  # no other map tied in: the solution is our own map, as it is
+    (:func:`fuse_pair_se2`). ``check``: a :class:`fusion_check.FusionCheck`: every
+    fusion checked before it is applied (module docstring, "The check"); what fails is
+    left out and counted there."""
+    if check is not None:
+        return _checked_fusion(own, others, guesses or {}, anchor_kinds, iterations, tol, check)
+    solved = _solve(own, others, guesses or {}, anchor_kinds, iterations, tol, exact_directions)
+    if solved is None:  # no other map tied in: the solution is our own map, as it is
         return FusedFrames(own.copy(), {}, {}, 0)
+    return solved.result(own)
+
+
+class _Solved(NamedTuple):
+    problem: _Stacked
+    z: np.ndarray
+    cov_z: np.ndarray
+    iterations: int
+    order: list  # the joined maps, in join order
+    joined: dict
+
+    def result(self, own: GaussianMap) -> FusedFrames:
+        frames = {
+            b: (self.z[c : c + 3].copy(), self.cov_z[c : c + 3, c : c + 3].copy())
+            for b, c in self.problem.frame_col.items()
+        }
+        fused = self.problem.fused_map(own, self.z, self.cov_z)
+        return FusedFrames(fused, frames, self.joined, self.iterations)
+
+
+def _solve(own, others, guesses, anchor_kinds, iterations, tol, exact_directions=True):
+    """The MAP solve of the maps that tie in (None when none does)."""
+    order, T0, joined, known = _join(own, others, guesses, anchor_kinds)
+    if not order:
+        return None
     problem = _Stacked(own, order, T0, known, exact_directions)
     z, cov_z, it = problem.solve(iterations, tol)
-    frames = {
-        b: (z[c : c + 3].copy(), cov_z[c : c + 3, c : c + 3].copy())
-        for b, c in problem.frame_col.items()
-    }
-    return FusedFrames(problem.fused_map(own, z, cov_z), frames, joined, it)
+    return _Solved(problem, z, cov_z, it, order, joined)
+
+
+def _common_points(A: GaussianMap, B: GaussianMap) -> list:
+    """Ids of the entries ``A`` and ``B`` both hold with one kind, origins aside (a map's
+    own origin is no point of the other's): anchors, and landmarks that share an id
+    (the oracle's, or a match between robots renamed into one)."""
+    b_index = B.index()
+    return [
+        e
+        for e, k in zip(A.ids.tolist(), A.kinds.tolist())
+        if k != entries.ORIGIN and e in b_index and int(B.kinds[b_index[e]]) == k
+    ]
+
+
+def _points_and_cov(M: GaussianMap, ids: list) -> tuple[np.ndarray, np.ndarray]:
+    index = M.index()
+    cols = np.concatenate([entries.entry_columns(index[e]) for e in ids]).astype(np.intp)
+    return M.x[cols].reshape(-1, 2), M.P[np.ix_(cols, cols)]
+
+
+def _distance_and_variance(p: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(s, v)``, (k, k) each: the distance ``s_ce = |p_c - p_e|`` of every pair of the
+    points ``p`` (k, 2) and a variance ``v_ce`` of it from their covariance ``C`` (2k,
+    2k): ``u^T S u`` (first order, ``u`` the unit vector along ``p_c - p_e``, ``S =
+    Cov(p_c - p_e)``) where the pair is farther apart than ``NEAR`` standard deviations
+    (``s^2 > NEAR^2 tr S``), else ``tr S``, a bound: ``|d|`` is 1-Lipschitz in ``d``, so
+    ``Var |d| <= E |d - E d|^2 = tr S``, and ``| E|d| - |E d| | <= sqrt(tr S)``."""
+    k = p.shape[0]
+    Cb = C.reshape(k, 2, k, 2).transpose(0, 2, 1, 3)  # Cb[c, e] = Cov(p_c, p_e)
+    diag = Cb[np.arange(k), np.arange(k)]
+    S = diag[:, None] + diag[None, :] - Cb - Cb.transpose(1, 0, 3, 2)
+    d = p[:, None, :] - p[None, :, :]
+    s = np.linalg.norm(d, axis=2)
+    tr = S[..., 0, 0] + S[..., 1, 1]
+    u = d / np.where(s > 0.0, s, 1.0)[..., None]
+    along = np.einsum("cei,ceij,cej->ce", u, S, u)
+    far = s * s > NEAR * NEAR * tr
+    return s, np.where(far, along, tr)
+
+
+def distance_consistency(
+    pa: np.ndarray, Ca: np.ndarray, pb: np.ndarray, Cb: np.ndarray, probability: float
+) -> np.ndarray:
+    """Consistency graph, in SE(2), of ``k`` entries common to two independent maps:
+    ``pa`` (k, 2) their points in map A's frame with covariance ``Ca`` (2k, 2k), ``pb``
+    and ``Cb`` in B's. A rotation and a translation keep distances, so if the entries
+    truly are the same points ``s^A_ce - s^B_ce ~ N(0, v^A_ce + v^B_ce)`` (the maps are
+    independent; :func:`_distance_and_variance`): the pair is consistent when ``(s^A -
+    s^B)^2 <= chi2(probability, 1) (v^A + v^B)``. Without variance (both exact) the
+    distances must agree to ``COINCIDENT``. True on the diagonal. The compass mode's test
+    of two anchors compares their translations, 2 dof; without a compass the distance is
+    what a frame change leaves (one number per pair: Mangelson et al.'s PCM with the
+    pairwise invariant of point correspondences)."""
+    sa, va = _distance_and_variance(pa, Ca)
+    sb, vb = _distance_and_variance(pb, Cb)
+    e2, v = (sa - sb) ** 2, va + vb
+    ok = np.where(v > 0.0, e2 <= chi2_quantile(probability, 1) * v, e2 <= COINCIDENT**2)
+    np.fill_diagonal(ok, True)
+    return ok
+
+
+def _pcm(M: GaussianMap, N: GaussianMap, check) -> tuple[list, Optional[str]]:
+    """The entries of ``M`` to leave out against ``N`` (outside the one largest
+    consistent set, by the compass mode's rules, :meth:`FusionCheck.anchor_outliers`), or
+    a reason to refuse ``M`` whole (the largest set not alone of its size, outliers that
+    agree with each other, or too few kept)."""
+    common = _common_points(M, N)
+    if len(common) < 2:
+        return [], None
+    pm, Cm = _points_and_cov(M, common)
+    pn, Cn = _points_and_cov(N, common)
+    ok = distance_consistency(pm, Cm, pn, Cn, check.pcm_probability)
+    if ok.all():
+        return [], None
+    cliques = maximum_cliques(ok)
+    inside = set(cliques[0])
+    out = [i for i in range(len(common)) if i not in inside]
+    agree = any(ok[i, j] for n, i in enumerate(out) for j in out[n + 1 :])
+    if (
+        check.drop_outliers
+        and len(cliques) == 1
+        and len(cliques[0]) >= len(out) + check.drop_margin
+        and not agree
+    ):
+        return [common[i] for i in out], None
+    reason = (
+        f"distances to robot {N.robot_id}'s map pairwise inconsistent (PCM in SE(2)): "
+        f"{len(out)} of {len(common)} common entries outside the largest consistent set, "
+        f"e.g. {[common[i] for i in out][:3]}"
+    )
+    if len(cliques) > 1:
+        reason += f" (and {len(cliques)} sets of {len(cliques[0])} tie)"
+    return [], reason
+
+
+def _checked_fusion(own, others, guesses, anchor_kinds, iterations, tol, check) -> FusedFrames:
+    """:func:`fuse_all_se2` with every fusion checked (module docstring, "The check"):
+    first the pairwise consistency of what each joined map shares with each map joined
+    before it (our own first), its outliers left out of it or the map refused; then the
+    residual at the optimum. If that fails, the maps are fused one by one in join order,
+    each checked against those before it, and the first that fails is refused. Each
+    change joins the maps again from the start (a map left out, or without some entries,
+    may tie others differently). What is refused or dropped is recorded in ``check``."""
+    maps = {int(M.robot_id): M for M in others}
+    drops: dict = {}  # robot -> (its map as held, entries left out): recorded once applied
+    while True:
+        order, _, _, _ = _join(own, list(maps.values()), guesses, anchor_kinds)
+        if not order:
+            return FusedFrames(own.copy(), {}, {}, 0)
+        changed = False
+        for q, M in enumerate(order):
+            dropped: set = set()
+            for N in [own] + order[:q]:
+                out, reason = _pcm(M, N, check)
+                if reason is not None:
+                    check.record_refused(M, reason)
+                    del maps[int(M.robot_id)]
+                    break
+                dropped.update(out)
+            else:
+                if not dropped:
+                    continue
+                maps[int(M.robot_id)] = without_entries(M, dropped)
+                held, before = drops.get(int(M.robot_id), (M, set()))
+                drops[int(M.robot_id)] = (held, before | dropped)
+            changed = True
+            break
+        if changed:
+            continue
+        solved = _solve(own, order, guesses, anchor_kinds, iterations, tol)
+        assert solved is not None
+        reason = _residual_reason(solved, check)
+        if reason is None:
+            for M in solved.order:
+                if int(M.robot_id) in drops:
+                    held, dropped = drops[int(M.robot_id)]
+                    check.record_dropped(held, sorted(dropped))
+            return solved.result(own)
+        # Which map does not fit: the first whose addition fails, in join order (our
+        # own map is trusted first, as the compass mode's map-by-map fusion).
+        bad, why = order[-1], reason
+        for q in range(1, len(order)):
+            part = _solve(own, order[:q], guesses, anchor_kinds, iterations, tol)
+            assert part is not None
+            why_q = _residual_reason(part, check)
+            if why_q is not None:
+                bad, why = order[q - 1], why_q
+                break
+        check.record_refused(bad, why)
+        del maps[int(bad.robot_id)]
+
+
+def _residual_reason(solved: _Solved, check) -> Optional[str]:
+    """Why the residual at the optimum fails its chi-square test (None when it passes)."""
+    q, dof = solved.problem.residual_chi2(solved.z)
+    if dof <= 0:
+        return None
+    check.worst = min(check.worst, float(chi2.sf(q, dof)))
+    if q > chi2_quantile(check.probability, dof):
+        return (
+            f"MAP residual {q:.4g} over chi2({check.probability:.10g}, {dof}) "
+            f"(maps of robots {[int(M.robot_id) for M in solved.order]})"
+        )
+    return None
 
 
 class Se2Fusion:
@@ -407,14 +657,15 @@ class Se2Fusion:
     then a function of the maps alone, to the bit, whichever turns asked for it, so the
     DDS and in-process runs agree). ``frames`` and ``joined`` of the last call."""
 
-    def __init__(self, anchor_kinds=ANCHOR_KINDS):
+    def __init__(self, anchor_kinds=ANCHOR_KINDS, check=None):
         self.anchor_kinds = anchor_kinds
+        self.check = check  # fusion_check.FusionCheck or None (module docstring, "The check")
         self.frames: dict = {}
         self.joined: dict = {}
         self.fuse_calls = 0
 
     def fused(self, own: GaussianMap, others: list) -> GaussianMap:
-        result = fuse_all_se2(own, others, None, self.anchor_kinds)
+        result = fuse_all_se2(own, others, None, self.anchor_kinds, check=self.check)
         self.fuse_calls += 1
         self.frames, self.joined = result.frames, result.joined
         return result.map
