@@ -219,3 +219,65 @@ def test_an_error_no_pair_of_maps_sees_is_refused_by_the_residual():
     assert same(got.map, fuse_all_se2(A, [B]).map) and set(got.frames) == {2}
     assert check.count() == 1 and "robot 3's map" in check.reasons()[0]
     assert "MAP residual" in check.reasons()[0]
+
+
+def test_a_wrong_match_planted_in_a_run_is_dropped():
+    """courtyard_hidden_no_compass, seed 0: in round 60 robot 1 is made to match one of
+    robot 2's landmarks to one of its own 2-8 m away (the nearest such pair). Its next
+    fused map leaves that entry out (PCM: one outlier against robot 2's seven other
+    common entries) and stays consistent (map NEES inside the 99.9 % bounds); the same
+    fusion without the check takes it and is far outside them."""
+    from conftest import WORLDS
+    from maslam_testbed.montecarlo import _evaluate_fused, _label_new_tracks
+    from maslam_testbed.runner import run_in_process
+    from maslam_testbed.world import load_world
+
+    w = load_world(WORLDS / "courtyard_hidden_no_compass.yaml")
+    labels: dict = {}
+    seen = {s.id: 0 for s in w.robots}
+    got: dict = {}
+
+    def map_nees(core, loop):
+        ev = _evaluate_fused(core, core.fused_map(), w, 1, loop, labels)
+        return ev["nees"]["map"], ev["nees"]["map_dof"]
+
+    def on_round(r, loop, cores):
+        _label_new_tracks(labels, seen, loop, cores)
+        if r != 60:
+            return
+        core = cores[1]
+        own, F = core.own_map(), core.fused_map()
+        held = core.map_matcher.renamed(core.held[2].map)
+        confirmed = [
+            e
+            for e, k in zip(own.ids.tolist(), own.kinds.tolist())
+            if k == LANDMARK
+            and e in core.associator.tracks
+            and core.associator.tracks[e].confirmed
+        ]
+        pairs = sorted(
+            (float(np.linalg.norm(F.point(e2) - own.point(e1))), e2, e1)
+            for e2, k in zip(held.ids.tolist(), held.kinds.tolist())
+            if k == LANDMARK and e2 not in own.index() and e2 not in core.map_matcher.alias
+            for e1 in confirmed
+            if e1 not in held.index()
+        )
+        _, e2, e1 = next(p for p in pairs if 2.0 < p[0] < 8.0)
+        core.map_matcher.alias[e2] = e1  # a wrong match between robots
+        core.invalidate_fused()
+        got["checked"] = map_nees(core, loop)
+        got["dropped"] = core.fusion_check.dropped_reasons()
+        got["refused"] = core.fusion_check.count()
+        core.fusion.check = None
+        core.invalidate_fused()
+        got["unchecked"] = map_nees(core, loop)
+        core.fusion.check = core.fusion_check
+        core.invalidate_fused()
+        got["e1"] = e1
+
+    run_in_process(w, 0, 61, on_round=on_round, track_coverage=False)
+    nees, dof = got["checked"]
+    assert chi2.ppf(0.0005, dof) <= nees <= chi2.ppf(0.9995, dof)
+    assert got["refused"] == 0 and len(got["dropped"]) == 1 and str(got["e1"]) in got["dropped"][0]
+    nees, dof = got["unchecked"]
+    assert nees > chi2.ppf(0.9995, dof)

@@ -190,6 +190,7 @@ def run_montecarlo(
                     "collisions": int(loop.sim.collisions.get(rid, 0)),
                     "rejected": int(core.stats.rejected),
                     "fusion_refused": int(core.fusion_check.count()),
+                    "anchors_dropped": int(core.fusion_check.dropped_count()),
                     "timeouts": int(core.stats.timeouts),
                     "turn_failures": int(loop.turn_failures.get(rid, 0)),
                 }
@@ -241,7 +242,13 @@ def run_montecarlo(
             # clean-run counters, summed over the runs (0 in a run without faults)
             **{
                 k: int(sum(e[k] for e in final_errors[rid]))
-                for k in ("rejected", "fusion_refused", "timeouts", "turn_failures")
+                for k in (
+                    "rejected",
+                    "fusion_refused",
+                    "anchors_dropped",
+                    "timeouts",
+                    "turn_failures",
+                )
             },
             "mean_origin_error": _mean_origin_errors(final_errors[rid]),
         }
