@@ -236,7 +236,11 @@ class RobotCore:
             bias_probability=BIAS_PROBABILITY if config.bias_test else None,
             own_robot=self.id,
         )
-        self.fusion = IncrementalFusion(check=self.fusion_check) if config.compass else Se2Fusion()
+        self.fusion = (
+            IncrementalFusion(check=self.fusion_check)
+            if config.compass
+            else Se2Fusion(check=self.fusion_check)
+        )
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
         self.nis: list = []
