@@ -7,6 +7,7 @@ over-confident (so this test can fail), and sharing lowers the error of landmark
 robots saw."""
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -111,3 +112,15 @@ def test_same_reply_twice_changes_nothing(tiny):
     twice = a.fused_map()
     np.testing.assert_allclose(twice.x, once.x, atol=1e-9)
     np.testing.assert_allclose(twice.P, once.P, atol=1e-9)
+
+
+def test_parallel_runs_give_the_same_result(tiny, tmp_path):
+    """--jobs: the runs in forked workers give the serial result, every series, counter
+    and final error to the bit (each run is seeded; they are aggregated in seed order)."""
+    args = dict(runs=3, rounds=25, seed=3, progress=False, plot=False)
+    serial = run_montecarlo(tiny, out=tmp_path / "s", **args)
+    parallel = run_montecarlo(tiny, out=tmp_path / "p", jobs=2, **args)
+    for res in (serial, parallel):
+        res.pop("wall_s"), res.pop("text")
+    assert serial["series"] and serial["final"]
+    assert json.dumps(serial, sort_keys=True) == json.dumps(parallel, sort_keys=True)

@@ -154,18 +154,22 @@ def test_merges_keep_own_names_and_never_give_a_map_one_id_twice():
                 assert matcher.alias.get(e, e) == name
 
 
-@pytest.mark.parametrize("name", ["courtyard_hidden", "courtyard_hidden_no_compass"])
-def test_courtyard_hidden_robots_match_each_others_landmarks(name):
-    """CI-sized: courtyard_hidden (p_D 0.9, one false detection per turn), seed 0, 60
-    rounds, with a compass (world axes offsets, the compass fusion) and without (range
-    and bearing associated in the sensor's space, matching in the no-compass fusion's
-    map): every match between robots is right, most pairs of two robots' entries of one
-    landmark are joined, and the fused landmarks are consistent (NEES inside the
-    two-sided 99.9 % bounds)."""
+@pytest.mark.parametrize(
+    "name, rounds", [("courtyard_hidden", 60), ("courtyard_hidden_no_compass", 100)]
+)
+def test_courtyard_hidden_robots_match_each_others_landmarks(name, rounds):
+    """CI-sized: courtyard_hidden (p_D 0.9, one false detection per turn), seed 0, with a
+    compass (world axes offsets, the compass fusion; 60 rounds) and without (range and
+    bearing associated in the sensor's space, matching in the no-compass fusion's map;
+    100 rounds): every match between robots is right, most pairs of two robots' entries
+    of one landmark are joined, and the fused landmarks are consistent (NEES inside the
+    two-sided 99.9 % bounds). A pair that became possible since the last exchange is
+    joined at the next: without a compass, at round 60 one of robot 1's 4 pairs and at
+    round 80 one of robot 3's 4 are still waiting for it (both joined by round 100)."""
     w = load_world(WORLDS / f"{name}.yaml")
-    loop, cores = run_in_process(w, 0, 60)
+    loop, cores = run_in_process(w, 0, rounds)
     results = {rid: core_result(c) for rid, c in cores.items()}
-    summary = build_summary(w, 0, 60, "in-process", 0.0, loop, results)
+    summary = build_summary(w, 0, rounds, "in-process", 0.0, loop, results)
     for r in summary["robots"]:
         assert r["association"]["precision"] >= 0.995 and r["association"]["recall"] >= 0.95
         between = r["association"]["between"]

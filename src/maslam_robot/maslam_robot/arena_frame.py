@@ -29,10 +29,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from .contact import BlockedMove
 from .entries import POSE_DIM
+from .visibility import polygonal
 
 __all__ = ["ArenaFrame", "quarter_remainder"]
 
@@ -161,4 +163,9 @@ class ArenaFrame:
 def _turn_geometry(geometry: BaseGeometry, angle: float) -> BaseGeometry:
     """``geometry`` turned by ``angle`` (rad) about the origin."""
     c, s = math.cos(angle), math.sin(angle)
-    return shapely.transform(geometry, lambda xy: xy @ np.array([[c, s], [-s, c]]))
+    turned = shapely.transform(geometry, lambda xy: xy @ np.array([[c, s], [-s, c]]))
+    # Rounding in the turn can make a valid polygon with near-touching rings self-touch
+    # (GEOS then refuses set operations on it: a TopologyException in the exploration).
+    if isinstance(turned, (Polygon, MultiPolygon)) and not turned.is_valid:
+        turned = polygonal(shapely.make_valid(turned))
+    return turned

@@ -257,7 +257,7 @@ def cmd_montecarlo(args):
     if getattr(args, "first_estimates", False):
         overrides["first_estimates"] = True
     result = run_montecarlo(
-        world, args.runs, args.rounds, args.seed, pathlib.Path(args.out), overrides
+        world, args.runs, args.rounds, args.seed, pathlib.Path(args.out), overrides, jobs=args.jobs
     )
     print(result["text"])
     return 0
@@ -511,6 +511,12 @@ def build_parser():
     m.add_argument("--rounds", type=_positive_int, default=500)
     m.add_argument("--seed", type=_nonneg_int, default=0)
     m.add_argument("--out", default="runs/montecarlo")
+    m.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=1,
+        help="runs at once in forked workers (default 1); the result does not depend on it",
+    )
     fusion_flags(m)
     m.add_argument(
         "--first-estimates",

@@ -94,6 +94,125 @@ def _series_stats(series: dict) -> dict:
     }
 
 
+def _one_run(world, run_seed: int, rounds: int, overrides: dict | None) -> dict:
+    """One seeded in-process run: its NEES series (``per_run``), NIS (``nis``), final
+    errors and counters (``final``), association counts (``association``, hidden ids)
+    and covariance checks (``checks``), all per robot; picklable, for a worker."""
+    robot_ids = [spec.id for spec in world.robots]
+    hidden = world.landmark_ids == "hidden"
+    checks = {"steps": 0, "nonfinite": 0, "asymmetric": 0, "not_psd": 0}
+    per_run: dict[str, list] = {}
+    nis_run: dict[int, list] = {rid: [] for rid in robot_ids}
+    labels: Optional[dict] = {} if hidden else None  # hidden ids: track -> true landmark
+    seen_log = {rid: 0 for rid in robot_ids}
+
+    def on_round(r, loop, cores):
+        _label_new_tracks(labels, seen_log, loop, cores)
+        for rid, core in cores.items():
+            if loop.bumped.get(rid, False):
+                # The bump sensor's report of this round reaches the robot with its
+                # next turn; the estimate of this step is the one given that report.
+                core = copy.deepcopy(core)
+                core.end_of_run(previous_bumped=True)
+            P = core.ekf.P
+            checks["steps"] += 1
+            if not (np.all(np.isfinite(P)) and np.all(np.isfinite(core.ekf.x))):
+                checks["nonfinite"] += 1
+                continue
+            scale = max(1.0, float(np.max(np.abs(P))))
+            if np.max(np.abs(P - P.T)) > 1e-9 * scale:
+                checks["asymmetric"] += 1
+            try:
+                np.linalg.cholesky(P + 1e-12 * np.eye(P.shape[0]))
+            except np.linalg.LinAlgError:
+                checks["not_psd"] += 1
+            M = core.fused_map()
+            ev = _evaluate_fused(core, M, world, rid, loop, labels)
+            nees = ev["nees"]
+            per_run.setdefault(f"robot{rid}/pose", []).append(
+                (nees["pose"], nees["pose_dof"], nees["pose_outside_support"])
+            )
+            per_run.setdefault(f"robot{rid}/landmarks", []).append(
+                (nees["landmarks"], nees["landmarks_dof"], nees["landmarks_outside_support"])
+                if nees["landmarks"] is not None
+                else None
+            )
+            contact = any(
+                k == entries.ORIGIN and e != entries.origin_id(rid)
+                for e, k in zip(M.ids.tolist(), M.kinds.tolist())
+            )
+            per_run.setdefault(f"robot{rid}/map", []).append(
+                (nees["map"], nees["map_dof"], nees["map_outside_support"])
+                if contact and nees["map"] is not None
+                else None
+            )
+            for o in ev["origins"]:
+                key = f"robot{rid}/origin{o['of']}"
+                per_run.setdefault(key, [None] * r)
+                per_run[key].append((o["nees"], o["nees_dof"], o["outside_support"]))
+            for key, lst in per_run.items():  # keep every series aligned with rounds
+                if key.startswith(f"robot{rid}/") and len(lst) < r + 1:
+                    lst.append(None)
+            nis_run[rid].append(core.last_nis_batch)
+
+    loop, cores = run_in_process(
+        world, run_seed, rounds, overrides, on_round=on_round, track_coverage=False
+    )
+    _label_new_tracks(labels, seen_log, loop, cores)
+    association: dict[int, dict] = {rid: {} for rid in robot_ids}
+    if hidden:
+        _add_association_counts(association, loop, cores, labels)
+    final = {}
+    for rid, core in cores.items():
+        ev = _evaluate_fused(core, core.fused_map(), world, rid, loop, labels)
+        final[rid] = {
+            "landmark_rmse": ev["landmark_rmse"],
+            "pose_xy": ev["pose_error"]["xy"],
+            # m, and rad without a compass (the estimated frame's rotation)
+            "origins": {str(o["of"]): [o["error"], o.get("heading_error")] for o in ev["origins"]},
+            "collisions": int(loop.sim.collisions.get(rid, 0)),
+            "rejected": int(core.stats.rejected),
+            "fusion_refused": int(core.fusion_check.count()),
+            "anchors_dropped": int(core.fusion_check.dropped_count()),
+            "timeouts": int(core.stats.timeouts),
+            "turn_failures": int(loop.turn_failures.get(rid, 0)),
+        }
+    return {
+        "per_run": per_run,
+        "nis": nis_run,
+        "final": final,
+        "association": association,
+        "checks": checks,
+    }
+
+
+_WORKER_ARGS: tuple = ()  # (world, rounds, overrides) in a forked worker
+
+
+def _worker_run(run_seed: int) -> dict:
+    world, rounds, overrides = _WORKER_ARGS
+    return _one_run(world, run_seed, rounds, overrides)
+
+
+def _runs(world, seeds: list, rounds: int, overrides, jobs: int):
+    """The runs' results in seed order; ``jobs`` > 1: that many forked workers (each run
+    is independent and seeded, so the result does not depend on ``jobs``)."""
+    if jobs <= 1 or len(seeds) <= 1:
+        for s in seeds:
+            yield _one_run(world, s, rounds, overrides)
+        return
+    import multiprocessing
+
+    global _WORKER_ARGS
+    _WORKER_ARGS = (world, rounds, overrides)
+    try:
+        ctx = multiprocessing.get_context("fork")
+        with ctx.Pool(min(jobs, len(seeds))) as pool:
+            yield from pool.imap(_worker_run, seeds)
+    finally:
+        _WORKER_ARGS = ()
+
+
 def run_montecarlo(
     world,
     runs: int,
@@ -103,6 +222,7 @@ def run_montecarlo(
     overrides: dict | None = None,
     progress: bool = True,
     plot: bool = True,
+    jobs: int = 1,
 ) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     robot_ids = [spec.id for spec in world.robots]
@@ -116,89 +236,17 @@ def run_montecarlo(
     bar = Progress(runs, enabled=progress, label="runs")
     t0 = time.monotonic()
 
-    for i in range(runs):
-        per_run: dict[str, list] = {}
-        nis_run: dict[int, list] = {rid: [] for rid in robot_ids}
-        labels: Optional[dict] = {} if hidden else None  # hidden ids: track -> true landmark
-        seen_log = {rid: 0 for rid in robot_ids}
-
-        def on_round(r, loop, cores):
-            _label_new_tracks(labels, seen_log, loop, cores)
-            for rid, core in cores.items():
-                if loop.bumped.get(rid, False):
-                    # The bump sensor's report of this round reaches the robot with its
-                    # next turn; the estimate of this step is the one given that report.
-                    core = copy.deepcopy(core)
-                    core.end_of_run(previous_bumped=True)
-                P = core.ekf.P
-                checks["steps"] += 1
-                if not (np.all(np.isfinite(P)) and np.all(np.isfinite(core.ekf.x))):
-                    checks["nonfinite"] += 1
-                    continue
-                scale = max(1.0, float(np.max(np.abs(P))))
-                if np.max(np.abs(P - P.T)) > 1e-9 * scale:
-                    checks["asymmetric"] += 1
-                try:
-                    np.linalg.cholesky(P + 1e-12 * np.eye(P.shape[0]))
-                except np.linalg.LinAlgError:
-                    checks["not_psd"] += 1
-                M = core.fused_map()
-                ev = _evaluate_fused(core, M, world, rid, loop, labels)
-                nees = ev["nees"]
-                per_run.setdefault(f"robot{rid}/pose", []).append(
-                    (nees["pose"], nees["pose_dof"], nees["pose_outside_support"])
-                )
-                per_run.setdefault(f"robot{rid}/landmarks", []).append(
-                    (nees["landmarks"], nees["landmarks_dof"], nees["landmarks_outside_support"])
-                    if nees["landmarks"] is not None
-                    else None
-                )
-                contact = any(
-                    k == entries.ORIGIN and e != entries.origin_id(rid)
-                    for e, k in zip(M.ids.tolist(), M.kinds.tolist())
-                )
-                per_run.setdefault(f"robot{rid}/map", []).append(
-                    (nees["map"], nees["map_dof"], nees["map_outside_support"])
-                    if contact and nees["map"] is not None
-                    else None
-                )
-                for o in ev["origins"]:
-                    key = f"robot{rid}/origin{o['of']}"
-                    per_run.setdefault(key, [None] * r)
-                    per_run[key].append((o["nees"], o["nees_dof"], o["outside_support"]))
-                for key, lst in per_run.items():  # keep every series aligned with rounds
-                    if key.startswith(f"robot{rid}/") and len(lst) < r + 1:
-                        lst.append(None)
-                nis_run[rid].append(core.last_nis_batch)
-
-        loop, cores = run_in_process(
-            world, seed + i, rounds, overrides, on_round=on_round, track_coverage=False
-        )
-        _label_new_tracks(labels, seen_log, loop, cores)
-        if hidden:
-            _add_association_counts(association, loop, cores, labels)
-        for rid, core in cores.items():
-            ev = _evaluate_fused(core, core.fused_map(), world, rid, loop, labels)
-            final_errors[rid].append(
-                {
-                    "landmark_rmse": ev["landmark_rmse"],
-                    "pose_xy": ev["pose_error"]["xy"],
-                    # m, and rad without a compass (the estimated frame's rotation)
-                    "origins": {
-                        str(o["of"]): [o["error"], o.get("heading_error")] for o in ev["origins"]
-                    },
-                    "collisions": int(loop.sim.collisions.get(rid, 0)),
-                    "rejected": int(core.stats.rejected),
-                    "fusion_refused": int(core.fusion_check.count()),
-                    "anchors_dropped": int(core.fusion_check.dropped_count()),
-                    "timeouts": int(core.stats.timeouts),
-                    "turn_failures": int(loop.turn_failures.get(rid, 0)),
-                }
-            )
-        for key, lst in per_run.items():
-            records.setdefault(key, []).append(lst)
+    seeds = [seed + i for i in range(runs)]
+    for i, one in enumerate(_runs(world, seeds, rounds, overrides, jobs)):
+        for k, v in one["checks"].items():
+            checks[k] += v
         for rid in robot_ids:
-            nis_records[rid].append(nis_run[rid])
+            final_errors[rid].append(one["final"][rid])
+            nis_records[rid].append(one["nis"][rid])
+            for key, v in one["association"][rid].items():
+                association[rid][key] = association[rid].get(key, 0) + v
+        for key, lst in one["per_run"].items():
+            records.setdefault(key, []).append(lst)
         bar(i + 1, runs)
     bar.close()
 
