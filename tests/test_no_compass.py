@@ -142,6 +142,36 @@ def test_single_robot_range_bearing_without_a_compass_is_consistent(tmp_path):
     assert result["checks"]["not_psd"] == result["checks"]["nonfinite"] == 0
 
 
+def test_first_estimates_is_a_world_option_that_reaches_every_filter():
+    """``first_estimates: true`` in a world file is the robots' FEJ parameter: the run
+    equals the one given it as an override (``montecarlo --first-estimates``), to the
+    bit, and differs from the plain filter's; the loader refuses it where no filter has a
+    first estimate (dxdy_world) and a non-boolean value."""
+    w = loop_world(0.3, False)
+    assert not world_from_dict(w).first_estimates  # the default: off
+    w["first_estimates"] = "yes"
+    world_error(w, "first_estimates")
+    w = loop_world(0.0, True, {"range": 6, "sigma": 0.05})
+    w["first_estimates"] = True
+    assert "robot-frame sensor model" in world_error(w, "first_estimates")
+    w["robots"][0]["sensor"] = {"model": "dxdy_robot", "sigma": 0.05}  # one is enough
+    assert world_from_dict(w).first_estimates
+
+    plain = world_from_dict(loop_world(0.3, False))
+    keyed = world_from_dict({**loop_world(0.3, False), "first_estimates": True})
+
+    def run(world, overrides=None):
+        _, cores = run_in_process(world, 2, 40, overrides, track_coverage=False)
+        return cores[1].ekf.x.copy(), cores[1].ekf.P.copy(), cores[1].ekf.first_estimates
+
+    x_key, P_key, on_key = run(keyed)
+    x_flag, P_flag, on_flag = run(plain, {"first_estimates": True})
+    x_plain, _, on_plain = run(plain)
+    assert on_key and on_flag and not on_plain
+    assert np.array_equal(x_key, x_flag) and np.array_equal(P_key, P_flag)
+    assert not np.array_equal(x_key, x_plain)
+
+
 def test_meet_for_frames_is_a_no_compass_option():
     w = loop_world(0.0, False)
     assert not world_from_dict(w).meet_for_frames  # the default: off

@@ -7,9 +7,13 @@
 # through a third robot. Otherwise the same world (landmarks, starts, noise).
 # meet_for_frames: while a robot lacks a team member's frame it first drives to the
 # centre of its walls and waits there for the others (gather_robot.FrameMeeting).
+# first_estimates: first-estimates Jacobians in every filter (ekf.py, "Gauge"): with the
+# plain EKF this world's Monte Carlo (M = 50 x 300) has the origins between robots 2
+# and 3 and robot 3's pose over-confident (README, "No compass").
 name: courtyard_no_compass_turned
 compass: false
 meet_for_frames: true
+first_estimates: true
 bounds: [0.0, 0.0, 40.0, 30.0]
 noise:
   sensor: {range: 6.0, model: range_bearing, sigma_range: 0.05, sigma_bearing: 0.01}

@@ -25,6 +25,7 @@ import copy
 import json
 import math
 import pathlib
+import signal
 import time
 from typing import Optional
 
@@ -189,6 +190,13 @@ def _one_run(world, run_seed: int, rounds: int, overrides: dict | None) -> dict:
 _WORKER_ARGS: tuple = ()  # (world, rounds, overrides) in a forked worker
 
 
+def _worker_init() -> None:
+    # The pool ends its idle workers with SIGTERM: the default action, not the CLI's
+    # handler (which turns it into a KeyboardInterrupt and a traceback per worker).
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+
 def _worker_run(run_seed: int) -> dict:
     world, rounds, overrides = _WORKER_ARGS
     return _one_run(world, run_seed, rounds, overrides)
@@ -207,8 +215,10 @@ def _runs(world, seeds: list, rounds: int, overrides, jobs: int):
     _WORKER_ARGS = (world, rounds, overrides)
     try:
         ctx = multiprocessing.get_context("fork")
-        with ctx.Pool(min(jobs, len(seeds))) as pool:
+        with ctx.Pool(min(jobs, len(seeds)), initializer=_worker_init) as pool:
             yield from pool.imap(_worker_run, seeds)
+            pool.close()
+            pool.join()
     finally:
         _WORKER_ARGS = ()
 

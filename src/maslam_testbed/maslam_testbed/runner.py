@@ -97,6 +97,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["tie_anchors"] = int(world.tie_anchors)
     if world.bias_test:
         p["bias_test"] = True
+    if world.first_estimates:
+        p["first_estimates"] = True
     if not world.compass or spec.sensor.model != "dxdy_world":
         p["compass"] = bool(world.compass)
         p["sensor_model"] = spec.sensor.model

@@ -49,6 +49,8 @@ World file schema (every key is checked; unknown keys are errors)::
                                           # ids, the paper's; 2 with hidden ids)
     bias_test: false                      # optional: test every fusion for a biased sensor
                                           # of the other robot (fusion_check.py)
+    first_estimates: false                # optional: first-estimates Jacobians in every
+                                          # robot's filter (a robot-frame sensor model only)
     faults:                               # optional sensor faults (maslam_testbed.faults)
       detection_probability: 0.9          # in (0, 1], default 1
       clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
@@ -245,6 +247,7 @@ class World:
     # default of landmark_ids (1 known, 2 hidden)
     tie_anchors: int = 0
     bias_test: bool = False  # fusions tested for a biased sensor (maslam_robot.fusion_check)
+    first_estimates: bool = False  # FEJ in every robot's filter (maslam_robot.ekf)
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
@@ -414,6 +417,7 @@ class WorldFileReader:
                 "size_sigma",
                 "tie_anchors",
                 "bias_test",
+                "first_estimates",
                 "faults",
                 "compass",
                 "tasks",
@@ -454,6 +458,11 @@ class WorldFileReader:
         bias_test = self.boolean(top["bias_test"], "bias_test") if "bias_test" in top else False
         if bias_test and not compass:
             self.fail("bias_test", "needs compass: true (the frames differ by a translation)")
+        first_estimates = (
+            self.boolean(top["first_estimates"], "first_estimates")
+            if "first_estimates" in top
+            else False
+        )
 
         landmarks = []
         seen: dict[int, int] = {}
@@ -494,6 +503,12 @@ class WorldFileReader:
             for j, w in enumerate(robot.route or ()):
                 self.check_disc(w, f"{field}.route[{j}]", bounds, robot_radius, landmarks)
             robots.append(robot)
+        if first_estimates and all(r.sensor.model == DXDY_WORLD for r in robots):
+            self.fail(
+                "first_estimates",
+                "needs a robot-frame sensor model (dxdy_robot or range_bearing): with "
+                "dxdy_world every robot's measurement is linear and there is no first estimate",
+            )
         robot_ids = {r.id for r in robots}
         for i, r in enumerate(robots):
             for j, (_, seen_id, reported) in enumerate(r.faults.misidentify):
@@ -519,6 +534,7 @@ class WorldFileReader:
             size_sigma=size_sigma,
             tie_anchors=tie_anchors,
             bias_test=bias_test,
+            first_estimates=first_estimates,
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
