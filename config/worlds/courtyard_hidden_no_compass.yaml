@@ -7,10 +7,12 @@
 # fused map of the no-compass fusion (map_matching.py, fusion_nocompass.py). Otherwise
 # the same world as courtyard_no_compass.yaml, meet_for_frames included (without it the
 # robots' paths may never cross: in seed 4 no robot ever sights another in 100 rounds and
-# no frame is ever tied; issue 12, session 8).
+# no frame is ever tied; issue 12, session 8). first_estimates: FEJ in every filter, as
+# courtyard_no_compass_turned (with it robot 3's pose, over-confident before, passes).
 name: courtyard_hidden_no_compass
 compass: false
 meet_for_frames: true
+first_estimates: true
 bounds: [0.0, 0.0, 40.0, 30.0]
 noise:
   sensor: {range: 6.0, model: range_bearing, sigma_range: 0.05, sigma_bearing: 0.01}
