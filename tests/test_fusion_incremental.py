@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from maslam_robot import entries
-from maslam_robot.fusion import IncrementalFusion, fuse_all
+from maslam_robot.fusion import IncrementalFusion, LazyCovarianceMap, _entries_at, fuse, fuse_all
 
 LM, ULM, SIGHT = entries.LANDMARK, entries.UNIQUE_LANDMARK, entries.SIGHTING
 ROBOTS = (1, 2, 3, 4, 5, 6)
@@ -62,6 +62,10 @@ class World:
 def assert_same_as_batch(inc, own, held):
     ref, _ = fuse_all(own, list(held.values()))
     got = inc.fused(own, list(held.values()))
+    if isinstance(got, LazyCovarianceMap):  # the marginals, before P is formed
+        assert not got.formed
+        assert np.max(np.abs(got.entry_blocks() - ref.entry_blocks())) <= 1e-9
+        assert np.max(np.abs(got.pose_block() - ref.pose_block())) <= 1e-9
     assert got.ids.tolist() == ref.ids.tolist()
     np.testing.assert_array_equal(got.kinds, ref.kinds)
     np.testing.assert_array_equal(got.shapes, ref.shapes)
@@ -71,15 +75,16 @@ def assert_same_as_batch(inc, own, held):
     return got, ref
 
 
+@pytest.mark.parametrize("stable_order, lazy", [(False, False), (True, False), (True, True)])
 @pytest.mark.parametrize("seed", range(12))
-def test_incremental_fusion_equals_the_batch_rebuild(seed):
+def test_incremental_fusion_equals_the_batch_rebuild(seed, stable_order, lazy):
     rng = np.random.default_rng(seed)
     world = World(rng)
     seen = {r: set(rng.choice(range(1, 41), 6, replace=False).tolist()) for r in ROBOTS}
     own_id = 1
     held = {}
     own = world.robot_map(own_id, seen[own_id])
-    inc = IncrementalFusion()
+    inc = IncrementalFusion(stable_order=stable_order, lazy_covariance=lazy)
     for step in range(25):
         what = rng.choice(["held", "held", "own", "sight", "new"])
         if what == "sight" or not held:
@@ -171,3 +176,61 @@ def test_the_cache_is_not_state_a_copy_fuses_the_same_bits():
         np.testing.assert_array_equal(again.x, warm.x)
         np.testing.assert_array_equal(again.P, warm.P)
     assert pickle.dumps(inc) == pickle.dumps(IncrementalFusion())
+
+
+def test_in_arrival_order_a_map_replaced_again_costs_its_own_step():
+    """stable_order (sharing lean): robots 3, 4, 5 each tied to robot 2 (the chain's
+    frame) by a sighting, 2 to us. Replaced once, robot 3's map moves behind 4 and 5
+    (the steps after its old place fused again, as in robot-id order); replaced again,
+    only its own step and ours, where robot-id order fuses 3, 4 and 5 again."""
+    world = World(np.random.default_rng(6))
+    s12, s23, s24, s25 = (world.sighting(b, a) for a, b in ((1, 2), (2, 3), (2, 4), (2, 5)))
+    own = world.robot_map(1, {1, 2, s12})
+
+    def held_maps():
+        return {
+            2: world.robot_map(2, {2, 3, s12, s23, s24, s25}),
+            3: world.robot_map(3, {4, s23}),
+            4: world.robot_map(4, {5, s24}),
+            5: world.robot_map(5, {6, s25}),
+        }
+
+    for stable, second in ((True, 2), (False, 4)):
+        held = held_maps()
+        inc = IncrementalFusion(stable_order=stable)
+
+        def calls_for(update):
+            update()
+            before = inc.fuse_calls
+            assert_same_as_batch(inc, own, held)
+            return inc.fuse_calls - before
+
+        assert calls_for(lambda: None) == 4  # 3 steps of the chain, then own
+        assert calls_for(lambda: held.update({3: world.robot_map(3, {4, 7, s23})})) == 4
+        assert calls_for(lambda: held.update({3: world.robot_map(3, {4, 8, s23})})) == second
+
+
+def test_a_lazy_fusion_forms_the_same_covariance_bit_for_bit_when_read():
+    world = World(np.random.default_rng(9))
+    s12, s23 = world.sighting(2, 1), world.sighting(3, 2)
+    own = world.robot_map(1, {1, 2, 3, s12})
+    other = world.robot_map(2, {2, 3, 4, 5, s12, s23})
+    eager, a = fuse(own, other)
+    lazy, b = fuse(own, other, lazy=True)
+    assert a == b and not lazy.formed
+    np.testing.assert_array_equal(lazy.x, eager.x)
+    np.testing.assert_allclose(lazy.entry_blocks(), eager.entry_blocks(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(lazy.pose_block(), eager.pose_block(), rtol=0, atol=1e-12)
+    # a permutation stays lazy, and forms the permuted matrix
+    order = np.array([3, 0, 2, 1] + list(range(4, eager.m)))
+    perm_lazy = _entries_at(lazy, order, eager.shapes[order])
+    perm_eager = _entries_at(eager, order, eager.shapes[order])
+    assert isinstance(perm_lazy, LazyCovarianceMap) and not perm_lazy.formed
+    np.testing.assert_allclose(perm_lazy.entry_blocks(), perm_eager.entry_blocks(), atol=1e-12)
+    np.testing.assert_array_equal(perm_lazy.P, perm_eager.P)
+    np.testing.assert_array_equal(lazy.P, eager.P)  # read: the very matrix
+    assert lazy.formed
+    np.testing.assert_array_equal(lazy.entry_blocks(), eager.entry_blocks())
+    copy = lazy.copy()
+    assert type(copy) is not LazyCovarianceMap or copy.formed
+    np.testing.assert_array_equal(copy.P, eager.P)

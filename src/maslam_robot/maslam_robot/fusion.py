@@ -104,6 +104,17 @@ class GaussianMap:
         s = entries.entry_slice(i)
         return self.P[s, s]
 
+    def entry_blocks(self) -> np.ndarray:
+        """``(m, 2, 2)``: the covariance block of every entry (its marginal)."""
+        starts = entries.POSE_DIM + entries.POINT_DIM * np.arange(self.m)
+        rows = starts[:, None, None] + np.arange(2)[None, :, None]
+        cols = starts[:, None, None] + np.arange(2)[None, None, :]
+        return self.P[rows, cols]
+
+    def pose_block(self) -> np.ndarray:
+        """``(3, 3)``: the pose's covariance."""
+        return self.P[: entries.POSE_DIM, : entries.POSE_DIM]
+
     def copy(self) -> "GaussianMap":
         assert self.shapes is not None  # __post_init__ made it an array
         return GaussianMap(
@@ -119,6 +130,64 @@ class GaussianMap:
     def payload_bytes(self) -> int:
         """Bytes of the arrays this map puts on the wire (x, P, ids, kinds, shapes)."""
         return 8 * (self.n + self.n * self.n + self.m + 3 * self.m) + self.m + 16
+
+
+class LazyCovarianceMap(GaussianMap):
+    """A fused map whose full covariance is formed only when first read (``P``), its
+    marginals (:meth:`entry_blocks`, :meth:`pose_block`) without it (``sharing:
+    lean``: a turn reads only those). ``P`` is then the very matrix the eager fusion
+    forms; the blocks equal its blocks up to rounding."""
+
+    def __init__(self, robot_id, version, x, ids, kinds, shapes, make_P, pose, blocks):
+        self._make_P = make_P
+        self._P: Optional[np.ndarray] = None
+        self._pose = np.asarray(pose, dtype=float)
+        self._blocks = np.asarray(blocks, dtype=float)
+        self.robot_id = robot_id
+        self.version = version
+        self.x = np.asarray(x, dtype=float)
+        self.ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        self.kinds = np.asarray(kinds, dtype=np.uint8).reshape(-1)
+        self.shapes = np.asarray(shapes, dtype=float).reshape(-1, 3)
+
+    @property
+    def P(self) -> np.ndarray:
+        if self._P is None:
+            self._P = np.asarray(self._make_P(), dtype=float)
+            self._make_P = None
+        return self._P
+
+    @P.setter
+    def P(self, value) -> None:
+        self._P = np.asarray(value, dtype=float)
+
+    @property
+    def formed(self) -> bool:
+        """Whether the full covariance was formed (read) yet."""
+        return self._P is not None
+
+    def entry_blocks(self) -> np.ndarray:
+        if self._P is not None:
+            return GaussianMap.entry_blocks(self)
+        return self._blocks
+
+    def pose_block(self) -> np.ndarray:
+        if self._P is not None:
+            return GaussianMap.pose_block(self)
+        return self._pose
+
+    def permuted(self, positions: np.ndarray, shapes: np.ndarray) -> "LazyCovarianceMap":
+        """:func:`_entries_at` of this map, lazily too."""
+        positions = np.asarray(positions, dtype=np.intp)
+        cols = _state_columns(positions)
+        base = self
+        same = bool(np.array_equal(positions, np.arange(self.m)))  # no copy of P then
+        return LazyCovarianceMap(
+            self.robot_id, self.version, self.x[cols], self.ids[positions],
+            self.kinds[positions], shapes,
+            (lambda: base.P) if same else (lambda: base.P[np.ix_(cols, cols)]),
+            self._pose, self._blocks[positions],
+        )  # fmt: skip
 
 
 class MapError(ValueError):
@@ -207,11 +276,18 @@ def without_entries(M: GaussianMap, drop) -> GaussianMap:
     return _entries_at(M, keep, M.shapes[keep])
 
 
+def _state_columns(positions) -> np.ndarray:
+    """State columns of the pose and of the entries at ``positions`` (0-based)."""
+    starts = [entries.entry_start(i) for i in positions]
+    return np.concatenate([np.arange(entries.POSE_DIM), _columns(starts)]).astype(np.intp)
+
+
 def _entries_at(M: GaussianMap, positions: np.ndarray, shapes: np.ndarray) -> GaussianMap:
     """The pose and ``M``'s entries at ``positions`` (0-based entry indices), in that
     order, with ``shapes``: rows and columns picked, so a marginal or a permutation."""
-    starts = [entries.entry_start(i) for i in positions]
-    cols = np.concatenate([np.arange(entries.POSE_DIM), _columns(starts)]).astype(np.intp)
+    if isinstance(M, LazyCovarianceMap) and not M.formed:
+        return M.permuted(positions, shapes)
+    cols = _state_columns(positions)
     return GaussianMap(
         M.robot_id,
         M.version,
@@ -223,7 +299,7 @@ def _entries_at(M: GaussianMap, positions: np.ndarray, shapes: np.ndarray) -> Ga
     )
 
 
-def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
+def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None, lazy=False):
     """Fuse independent map ``M`` (``b``'s frame) into ``F`` (``a``'s frame).
 
     Returns ``(fused, anchor_id)`` or ``None`` when no anchor ties the frames yet.
@@ -252,6 +328,10 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
     anchors outside the largest pairwise-consistent set), those entries of ``M`` are
     marginalised out first, the rest is fused and checked as usual, and
     ``check.record_dropped`` is told once the fusion passed.
+
+    ``lazy``: the fused map is a :class:`LazyCovarianceMap`: its marginals at once, in
+    O(n_U q^2) for the q columns of the update, its full covariance (the same matrix)
+    when first read.
     """
     f_index = F.index()
     dropped: list = []
@@ -346,18 +426,33 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None):
         Z.append(W)
         S.append(-np.eye(W.shape[1]))
     Zs = np.concatenate(Z, axis=1)
+    assert M.shapes is not None  # __post_init__ made it an array
+    ids = np.concatenate([F.ids, M.ids[new]])
+    kinds = np.concatenate([F.kinds, M.kinds[new]])
+    shapes = np.concatenate([F.shapes, M.shapes[new]])
+    if lazy:
+        ZS = Zs @ _block_diag(S)
+
+        def make_P():
+            P = P_U + ZS @ Zs.T
+            return 0.5 * (P + P.T)
+
+        # The marginals: the base's blocks plus each row pair's part of ZS Zs^T.
+        m = len(ids)
+        rows = entries.POSE_DIM + entries.POINT_DIM * np.arange(m)
+        two = rows[:, None] + np.arange(2)
+        base = P_U[two[:, :, None], two[:, None, :]]
+        blocks = base + np.einsum("kiq,kjq->kij", ZS[two], Zs[two])
+        blocks = 0.5 * (blocks + blocks.transpose(0, 2, 1))
+        pose = P_U[:3, :3] + ZS[:3] @ Zs[:3].T
+        pose = 0.5 * (pose + pose.T)
+        lazy_map = LazyCovarianceMap(
+            F.robot_id, F.version, U, ids, kinds, shapes, make_P, pose, blocks
+        )
+        return lazy_map, c0
     P_U += (Zs @ _block_diag(S)) @ Zs.T
     P_U = 0.5 * (P_U + P_U.T)
-    assert M.shapes is not None  # __post_init__ made it an array
-    fused = GaussianMap(
-        F.robot_id,
-        F.version,
-        U,
-        P_U,
-        np.concatenate([F.ids, M.ids[new]]),
-        np.concatenate([F.kinds, M.kinds[new]]),
-        np.concatenate([F.shapes, M.shapes[new]]),
-    )
+    fused = GaussianMap(F.robot_id, F.version, U, P_U, ids, kinds, shapes)
     return fused, c0
 
 
@@ -406,11 +501,12 @@ def _anchor_entries(M: GaussianMap, anchor_kinds) -> set:
     return {(e, k) for e, k in zip(M.ids.tolist(), M.kinds.tolist()) if k in anchor_kinds}
 
 
-def _join_order(known: set, maps: list, anchors) -> tuple[list, list]:
+def _join_order(known: set, maps: list, anchors, key=None) -> tuple[list, list]:
     """:func:`fuse_all`'s order, from ids and kinds alone: ``(joined, left)``.
 
     ``known`` (updated in place) holds the anchor entries fused so far;
-    ``anchors(M)`` gives a map's (:func:`_anchor_entries`). ``joined`` lists the maps in
+    ``anchors(M)`` gives a map's (:func:`_anchor_entries`); ``key``: the order of the
+    passes (default: robot id, fuse_all's). ``joined`` lists the maps in
     the order fuse_all fuses them (passes in robot-id order, each taking every map
     that shares an anchor entry with what is fused so far); ``left`` the maps that
     never anchor."""
@@ -424,7 +520,7 @@ def _join_order(known: set, maps: list, anchors) -> tuple[list, list]:
         known.update(entries_M)
         return True
 
-    left = _in_passes(sorted(maps, key=lambda M: M.robot_id), join)
+    left = _in_passes(sorted(maps, key=key or (lambda M: M.robot_id)), join)
     return joined, left
 
 
@@ -444,10 +540,32 @@ class IncrementalFusion:
 
     Cost: replacing one held map costs the steps from its own on; a new own map, one
     fusion per component. ``fuse_calls`` counts :func:`fuse` calls (benchmarks).
+
+    ``stable_order`` (``sharing: lean``): after its frame (still the lowest-numbered
+    map), a chain in the order the held maps arrived (the longest held first; robot id
+    among maps that arrived in one call) instead of robot id, each map still tied to
+    those before it: a replaced map moves to the end of its chain, so replacing it
+    costs about one step, not the steps from its robot id's place on. The same fused
+    map up to rounding (the fusion does not depend on the order), its entries in
+    fuse_all's order; which map a refusal leaves out may differ.
+
+    ``lazy_covariance`` (``sharing: lean``): our map's fusion with the components gives
+    a :class:`LazyCovarianceMap`: a turn that reads only means and marginals never
+    forms the full fused covariance.
     """
 
-    def __init__(self, anchor_kinds=ANCHOR_KINDS, check=None):
+    def __init__(
+        self,
+        anchor_kinds=ANCHOR_KINDS,
+        check=None,
+        stable_order: bool = False,
+        lazy_covariance: bool = False,
+    ):
         self.anchor_kinds = anchor_kinds
+        self.stable_order = bool(stable_order)
+        self.lazy_covariance = bool(lazy_covariance)
+        self._arrival: dict[int, tuple[GaussianMap, int]] = {}  # id(map) -> (map, call)
+        self._calls = 0
         # fusion_check.FusionCheck or None: a step it refuses leaves that map out, whole
         self.check = check
         # frame robot -> [(held map fused at this step, fusion after it)], step 0 the frame's
@@ -458,20 +576,43 @@ class IncrementalFusion:
 
     # What it keeps is a cache, not state: a copy or a pickle starts empty and fuses
     # everything on first use, the same fuse calls on the same maps, so bit for bit the
-    # same result (and a robot's state compares equal whatever its cache holds).
+    # same result (and a robot's state compares equal whatever its cache holds). With
+    # stable_order the arrival order is kept with it: a copy fuses in robot-id order
+    # again, the same map up to rounding.
     def __getstate__(self):
-        return {"anchor_kinds": self.anchor_kinds, "check": self.check}
+        return {
+            "anchor_kinds": self.anchor_kinds,
+            "check": self.check,
+            "stable_order": self.stable_order,
+            "lazy_covariance": self.lazy_covariance,
+        }
 
     def __setstate__(self, state):
-        IncrementalFusion.__init__(self, state["anchor_kinds"], state.get("check"))
+        IncrementalFusion.__init__(
+            self,
+            state["anchor_kinds"],
+            state.get("check"),
+            state.get("stable_order", False),
+            state.get("lazy_covariance", False),
+        )
 
-    def _fuse(self, F: GaussianMap, M: GaussianMap):
+    def _order(self, M: GaussianMap):
+        """The chains' order: robot id, or (``stable_order``) arrival, then robot id."""
+        if not self.stable_order:
+            return M.robot_id
+        kept = self._arrival.get(id(M))
+        if kept is None or kept[0] is not M:
+            kept = (M, self._calls)
+            self._arrival[id(M)] = kept
+        return (kept[1], M.robot_id)
+
+    def _fuse(self, F: GaussianMap, M: GaussianMap, lazy: bool = False):
         """:func:`fuse`, or None also when the check refused it (it changed nothing)."""
         self.fuse_calls += 1
         if self.check is None:
-            return fuse(F, M, self.anchor_kinds)
+            return fuse(F, M, self.anchor_kinds, lazy=lazy)
         try:
-            return fuse(F, M, self.anchor_kinds, self.check)
+            return fuse(F, M, self.anchor_kinds, self.check, lazy=lazy)
         except ValueError as exc:
             if type(exc).__name__ != "FusionRefused":
                 raise
@@ -491,9 +632,10 @@ class IncrementalFusion:
         pending = sorted(others, key=lambda M: M.robot_id)
         chains = []
         while pending:
-            base = pending[0]
+            base = pending[0]  # the frame of the chain: its lowest-numbered map
             known = set(self._anchors_of(base))
-            joined, pending = _join_order(known, pending[1:], self._anchors_of)
+            joined, left = _join_order(known, pending[1:], self._anchors_of, self._order)
+            pending = sorted(left, key=lambda M: M.robot_id)
             chains.append([base] + joined)
         return chains
 
@@ -520,6 +662,7 @@ class IncrementalFusion:
         """The map :func:`fuse_all` ``(own, others)`` fuses, up to rounding (its anchors
         aside: they come from tie-breaks in partial fusions that are never built here)."""
         self._refused_now = False
+        self._calls += 1
         chains = self._components(others)
         refreshed = [self._refresh(chain) for chain in chains]
         components = [G for G, _ in refreshed]
@@ -535,12 +678,13 @@ class IncrementalFusion:
             del self._chains[rid]  # a frame map that is no longer first of a chain
         held = {id(M) for M in others}
         self._anchor_sets = {k: v for k, v in self._anchor_sets.items() if k in held}
+        self._arrival = {k: v for k, v in self._arrival.items() if k in held}
         F = own
         used = []  # the held maps in F
 
         def join(G) -> bool:
             nonlocal F
-            result = self._fuse(F, G)
+            result = self._fuse(F, G, lazy=self.lazy_covariance)
             if result is not None:
                 F = result[0]
                 used.extend(inside[id(G)])
@@ -588,6 +732,9 @@ class IncrementalFusion:
 
 def _reordered(F: GaussianMap, order: list, shapes: np.ndarray) -> GaussianMap:
     """``F`` with its entries in ``order`` (the same ids; pose first) and ``shapes``."""
+    if isinstance(F, LazyCovarianceMap) and not F.formed:
+        index = F.index()
+        return F.permuted(np.array([index[e] for e in order], dtype=np.intp), shapes)
     if order == F.ids.tolist():  # already so (one chain): no copy of P
         return GaussianMap(F.robot_id, F.version, F.x, F.P, F.ids, F.kinds, shapes)
     index = F.index()
