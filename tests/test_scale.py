@@ -10,6 +10,7 @@ from maslam_robot.exchange import HeldMap, MapReply, MapRequest
 from maslam_robot.fusion import GaussianMap
 from maslam_testbed.runner import build_summary, core_result, run_in_process
 from maslam_testbed.scale_bench import (
+    changed_bytes,
     CountingPeers,
     format_scale_table,
     robot_memory,
@@ -112,3 +113,22 @@ def test_scale_bench_ratios_and_table():
     assert len(result["targets"]) == 6
     for name, ok in result["targets"].items():
         assert f"{'PASS' if ok else 'FAIL'}  {name}" in text
+
+
+def test_changed_bytes_count_the_values_that_differ_and_the_new_entries_whole():
+    held = map_of(3, 5, 4)  # origin and landmarks 1, 2, 3: n = 11
+    M = map_of(3, 9, 5)  # ... and landmark 4: n = 13
+    assert changed_bytes(M, None) == M.payload_bytes()
+    # the same values where both hold them: only the new entry's rows and columns, and
+    # its id, kind and shape
+    assert changed_bytes(M, held) == 8 * (13 * 13 - 11 * 11 + 13 - 11) + 8 + 1 + 24
+    M.x[5] = 1.0  # landmark 1's x
+    M.P[5, 6] = M.P[6, 5] = 0.5
+    M.P[0, 0] = 2.0
+    assert changed_bytes(M, held) == 8 * (1 + 3 + 13 * 13 - 11 * 11 + 13 - 11) + 33
+    # entries in another order are aligned by id
+    perm = GaussianMap(3, 9, M.x.copy(), M.P.copy(), M.ids.copy(), M.kinds.copy())
+    order = [0, 2, 1, 3, 4]
+    cols = [0, 1, 2] + [c for j in order for c in entries.entry_columns(j)]
+    perm.x, perm.P, perm.ids = M.x[cols], M.P[np.ix_(cols, cols)], M.ids[order]
+    assert changed_bytes(perm, held) == changed_bytes(M, held)

@@ -178,6 +178,31 @@ class Coverage:
         (-1: none): the next ``since_version``."""
         return self._received.get(int(sender_id), -1)
 
+    def planning_view(self) -> BaseGeometry:
+        """What the decision reads (:func:`maslam_robot.exploration.choose_command`): the
+        union of all sources."""
+        return self.union()
+
+    def nbytes(self) -> int:
+        """Stored size in bytes (16 per vertex), for memory accounting."""
+        return 16 * self.n_coordinates()
+
+    @staticmethod
+    def serialise(pieces: Sequence[Piece]) -> "PackedPieces":
+        """:func:`serialise_pieces` (the wire format of :meth:`pieces_for`'s pieces)."""
+        return serialise_pieces(pieces)
+
+    @staticmethod
+    def decode(packed: "PackedPieces", origin_in_own=None, frame=None) -> List[Piece]:
+        """Received pieces moved into the own frame: :func:`deserialise_pieces`, then
+        :func:`translate` by ``origin_in_own`` (or :func:`transform_se2` by ``frame``)."""
+        pieces = deserialise_pieces(packed)
+        if frame is not None:
+            return [(source, transform_se2(g, frame)) for source, g in pieces]
+        if origin_in_own is None:
+            return pieces
+        return [(source, translate(g, origin_in_own)) for source, g in pieces]
+
     def n_coordinates(self) -> int:
         """Stored size (vertices of unions and chunk logs), for memory accounting."""
         n = sum(shapely.get_num_coordinates(g) for g in self._by_source.values())

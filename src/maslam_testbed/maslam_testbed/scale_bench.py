@@ -17,10 +17,13 @@ rounds with exact fusion and no coverage stop. Measured:
   counted as new (only pieces newer than the receiver's last version are sent); and
   of the new maps, the rows of the entries the receiver's copy lacked (``entries``:
   what a reply carrying only new entries would need; the rest re-sends entries the
-  receiver holds, refined);
+  receiver holds, refined); ``changed``: of the new maps, the values that differ from
+  the receiver's copy (:func:`changed_bytes`: what a reply of only the changed values
+  would carry); ``cov``: the part of the bytes that is coverage;
 - memory: the bytes of the arrays a robot holds at the end (its EKF, the held maps,
-  the fused map and the fused chains kept for the next update, the coverage
-  vertices), and the peak resident set of the benchmark process;
+  the fused map and the fused chains kept for the next update, the coverage:
+  vertices, or cells with sharing lean), and the peak resident set of the benchmark
+  process;
 - fusion: :func:`~maslam_robot.fusion.fuse` calls per robot turn;
 - coverage: the true fraction of the free area seen by some robot at the end, and the
   overlap (the robots' own fractions summed, minus that: area seen twice or more).
@@ -59,6 +62,8 @@ class CountingPeers(InProcessPeers):
         self.map_bytes = 0
         self.map_bytes_new = 0
         self.entry_bytes_new = 0  # of those, the rows of entries the requester's copy lacks
+        self.changed_bytes = 0  # of the maps, the values that differ from the requester's copy
+        self.coverage_bytes = 0  # the coverage pieces
 
     def request(self, target, request):
         reply = super().request(target, request)
@@ -78,11 +83,34 @@ class CountingPeers(InProcessPeers):
                 had = set() if h is None else set(h.map.ids.tolist())
                 kept = entries.state_dim(sum(1 for e in M.ids.tolist() if e in had))
                 self.entry_bytes_new += 8 * (M.n * M.n - kept * kept + M.n - kept)
+                self.changed_bytes += changed_bytes(M, None if h is None else h.map)
         self.bytes_total += total
+        self.coverage_bytes += total - maps - 8  # (the reply's envelope: 8 bytes)
         self.bytes_new += total - maps + new_maps  # the envelope and coverage, new maps
         self.map_bytes += maps
         self.map_bytes_new += new_maps
         return reply
+
+
+def changed_bytes(M, held) -> int:
+    """Bytes of map ``M`` whose value differs from the copy ``held`` (None: all of it):
+    the elements of x and P of the entries both hold (aligned by id) that differ, and
+    every row and column of the entries ``held`` lacks, with their ids, kinds and
+    shapes. What a reply of only what changed would carry (without its indices)."""
+    if held is None:
+        return M.payload_bytes()
+    index = held.index()
+    common = [(j, index[e]) for j, e in enumerate(M.ids.tolist()) if e in index]
+    pose = list(range(entries.POSE_DIM))
+    cols_M = np.array(pose + [c for j, _ in common for c in entries.entry_columns(j)])
+    cols_h = np.array(pose + [c for _, i in common for c in entries.entry_columns(i)])
+    k = len(cols_M)
+    changed = int(np.count_nonzero(M.x[cols_M] != held.x[cols_h]))
+    P_held = held.P[np.ix_(cols_h, cols_h)]
+    changed += int(np.count_nonzero(M.P[np.ix_(cols_M, cols_M)] != P_held))
+    new = M.m - len(common)
+    changed += M.n * M.n - k * k + M.n - k  # the rows and columns of the new entries
+    return 8 * changed + 8 * new + new + 24 * new
 
 
 def _nbytes(arrays) -> int:
@@ -104,7 +132,7 @@ def robot_memory(core) -> int:
         maps += [result for _, result in steps]
     for M in maps:
         arrays += [M.x, M.P, M.ids, M.kinds, M.shapes]
-    return _nbytes(arrays) + 16 * core.coverage.n_coordinates()
+    return _nbytes(arrays) + core.coverage.nbytes()
 
 
 def run_scale_world(world, seed: int = 0, rounds: int = 40, sharing: str = "full") -> dict:
@@ -154,6 +182,8 @@ def run_scale_world(world, seed: int = 0, rounds: int = 40, sharing: str = "full
         if peers.map_bytes
         else 0.0,
         "new_entry_bytes_per_round_per_robot": float(peers.entry_bytes_new / rounds / n),
+        "changed_bytes_per_round_per_robot": float(peers.changed_bytes / rounds / n),
+        "coverage_bytes_per_round_per_robot": float(peers.coverage_bytes / rounds / n),
         "memory_per_robot_mb": {"mean": float(np.mean(memory)) / 1e6, "max": max(memory) / 1e6},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
         "fused_dim": {"mean": float(np.mean(fused_dims)), "max": int(max(fused_dims))},
@@ -213,6 +243,7 @@ def format_scale_table(result) -> str:
         "exploring robots, exact fusion",
         f"{'sharing':>7} {'robots':>6} {'lmks':>5} {'turn ms: median':>15} {'p99':>7} {'mean':>7} "
         f"{'ratio':>6} {'round/robot':>11} {'kB/round/robot':>14} {'new':>5} {'entries':>7} "
+        f"{'changed':>7} {'cov':>5} "
         f"{'MB/robot':>8} {'fused n':>7} {'fuse/turn':>9} {'seen':>5} {'twice':>5}",
     ]
     for r in result["rows"]:
@@ -227,6 +258,8 @@ def format_scale_table(result) -> str:
             f"{t['mean']:>7.1f} {r['turn_ratio']['mean']:>5.2f}x "
             f"{r['round_ms_per_robot']:>9.1f}ms {total / 1e3:>14.1f} "
             f"{100 * new:>4.0f}% {100 * rows_new:>6.0f}% "
+            f"{100 * r.get('changed_bytes_per_round_per_robot', 0.0) / total:>6.0f}% "
+            f"{100 * r.get('coverage_bytes_per_round_per_robot', 0.0) / total:>4.0f}% "
             f"{r['memory_per_robot_mb']['mean']:>8.1f} {r['fused_dim']['mean']:>7.0f} "
             f"{r['fuse_calls_per_turn']:>9.1f} "
             + (f"{100 * seen:>4.0f}% {100 * twice:>4.0f}%" if seen is not None else "")
@@ -234,7 +267,9 @@ def format_scale_table(result) -> str:
     lines.append(
         "ratio: mean cost per robot turn / the first world's; new: the part of the bytes "
         "the receiver did not hold (maps it held older count whole); entries: the rows of "
-        "entries it did not hold at all; seen: true fraction of the free area seen by some "
+        "entries it did not hold at all; changed: the values of the maps that differ from "
+        "the receiver's copy (new entries whole); cov: the coverage pieces; "
+        "seen: true fraction of the free area seen by some "
         "robot; twice: the robots' own fractions summed minus that; peak RSS "
         f"{max(r['peak_rss_mb'] for r in result['rows']):.0f} MB"
     )
