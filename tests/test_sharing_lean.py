@@ -231,3 +231,28 @@ def test_pieces_of_sources_out_of_range_wait_for_a_later_merge():
     assert cov.merge_received_together([], now=None) == 1  # a round to merge them all
     assert shapely.difference(c.buffer(-0.15), cov.from_source(3)).area < 1e-9
     assert shapely.difference(cov.from_source(2), a.union(b).buffer(0.15)).area < 1e-9
+
+
+def test_a_relayed_map_comes_with_the_map_that_holds_its_anchor():
+    """Lean: robot 4 lacks robot 3's map, whose only tie to what 4 holds is robot 2's
+    sighting of robot 3 in round 20; 4 holds robot 2's map from round 18, before it, and
+    not 10 rounds older than ours: the reply carries 3's map and 2's with it. The
+    default is unchanged (it carries every map new for the asker)."""
+    for sharing, expected in (("lean", [2, 3]), ("full", [2, 3])):
+        core = responder(sharing)
+        e = entries.sighting_id(3, 20, 2)
+        two = map_of(2, 25, 3)
+        three = map_of(3, 24, 3)
+        for M in (two, three):  # the sighting in both maps: 2 measured it, 3 cloned it
+            M.ids = np.append(M.ids, e)
+            M.kinds = np.append(M.kinds, np.uint8(entries.SIGHTING))
+            M.shapes = np.zeros((M.m, 3))
+            M.x, M.P = np.zeros(M.n), np.eye(M.n)
+        core.neighbours = (2, 3, 4)
+        core.exchange.held = {2: HeldMap(two, 2), 3: HeldMap(three, 3)}
+        have = {1: (29, 99), 2: (18, 3)}
+        reply = core.exchange._answer_maps(MapRequest(4, have=have))
+        assert [int(M.robot_id) for M in reply.maps] == expected, sharing
+        if sharing == "lean":  # with 2's map from round 20 on, it is not sent again
+            reply = core.exchange._answer_maps(MapRequest(4, have={1: (29, 99), 2: (20, 4)}))
+            assert [int(M.robot_id) for M in reply.maps] == [3]

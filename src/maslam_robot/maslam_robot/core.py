@@ -45,6 +45,7 @@ from .association import MATCHED, NEW, Associator
 from .consistency import nees
 from .contact import apply_blocked_move, blocked_move
 from .coverage import Coverage, seen_area
+from .coverage_grid import GridCoverage
 from .ekf import EkfSlam
 from .exchange import SHARING_MODES, MapExchange, MapReply, MapRequest, Peers
 from .exploration import ExploreOptions, choose_command
@@ -74,6 +75,7 @@ CONTACT_SIGMA = 1e-3  # m, least uncertainty of a position a bump stopped (conta
 # _in_contact after a bump nothing mapped explains: something unknown is in the way
 UNKNOWN_CONTACT = ("unknown", 0)
 CONTACT_CANDIDATES = 8  # known obstacles in the sampled model, nearest first
+LEAN_COVERAGE_CELL = 0.25  # m, the grid of the coverage with sharing lean (coverage_grid)
 
 
 @dataclass
@@ -228,7 +230,16 @@ class RobotCore:
         # can be wrong, and one anchor cannot be checked: a frame is tied through two
         # pairwise-consistent anchors at least (fusion_check, "One anchor is no tie").
         self.fusion_check = FusionCheck(min_anchors=config.anchors_to_tie)
-        self.fusion = IncrementalFusion(check=self.fusion_check) if config.compass else Se2Fusion()
+        # sharing lean: the chains in the order the held maps arrived (fusion.py)
+        self.fusion = (
+            IncrementalFusion(
+                check=self.fusion_check,
+                stable_order=config.sharing == "lean",
+                lazy_covariance=config.sharing == "lean",
+            )
+            if config.compass
+            else Se2Fusion()
+        )
         self.path_in_own = [self.ekf.x[:3].copy()]
         self.landmarks_own: set = set()
         self.nis: list = []
@@ -241,11 +252,12 @@ class RobotCore:
         self._in_contact: Optional[tuple] = None  # what a bump left us touching
         self._before_predict: Optional[tuple] = None
         self._command_index_before = 0
-        self.coverage = Coverage(
-            self.id,
-            simplify_tolerance=0.1,
-            sliver_width=0.2,
-            local_merge=config.sharing == "lean",
+        # sharing lean: the coverage as grid cells (a change costs its cells, not the
+        # source's whole area: coverage_grid.py); the default keeps the polygons
+        self.coverage: Coverage | GridCoverage = (
+            GridCoverage(self.id, cell=LEAN_COVERAGE_CELL, wire_tolerance=0.1)
+            if config.sharing == "lean"
+            else Coverage(self.id, simplify_tolerance=0.1, sliver_width=0.2)
         )
         # hidden landmark ids: data association and tracks (None with the oracle's ids)
         self.associator: Optional[Associator] = None
@@ -565,13 +577,14 @@ class RobotCore:
         """Known obstacles of map M: (point, radius, half_extent) and 2x2 covariances."""
         obstacles, covs = [], []
         assert M.shapes is not None  # __post_init__ made it an array
+        blocks = M.entry_blocks()  # (the marginals: a lazy fused map forms no full P)
         for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
             if not entries.is_landmark_kind(k):
                 continue
             s = entries.entry_slice(i)
             r, hx, hy = M.shapes[i]
             obstacles.append((M.x[s].copy(), float(r), np.array([hx, hy])))
-            covs.append(M.P[s, s])
+            covs.append(blocks[i])
         return obstacles, (np.array(covs) if covs else np.zeros((0, 2, 2)))
 
     def _add_own_view(self):
@@ -918,10 +931,11 @@ class RobotCore:
         grown by what the heading's uncertainty does over a move of ``step`` m."""
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
+        pose_cov = M.pose_block()
         for other, z in self.robots_in_view:
             obstacles.append((M.x[:2] + z, self.config.robot_radius, np.zeros(2)))
-            covs = np.concatenate([covs, (M.P[:2, :2] + self._robot_offset_cov(other))[None]])
-        P_pose = M.P[:3, :3].copy()
+            covs = np.concatenate([covs, (pose_cov[:2, :2] + self._robot_offset_cov(other))[None]])
+        P_pose = pose_cov.copy()
         P_pose[:2, :2] += step**2 * max(P_pose[2, 2], 0.0) * np.eye(2)
         return M, obstacles, covs, P_pose
 
@@ -974,7 +988,7 @@ class RobotCore:
                 self.explore_options,
             )
         return choose_command(
-            M.x[:3], P_pose, obstacles, covs, self.coverage.union(), self.explore_options
+            M.x[:3], P_pose, obstacles, covs, self.coverage.planning_view(), self.explore_options
         )
 
     def _predict(self, kind, amount):

@@ -28,14 +28,16 @@ Sharing modes (robot parameter ``sharing``, world option ``sharing``; issue 14):
 - ``lean`` (for many robots; results differ): a map goes only to an asker that lacks it
   or holds it at least ``resend_interval`` rounds older (:func:`is_stale_for`; a
   sighting request also gets the responder's own map, which holds the new clone); a
-  map that only grew waits for that. The coverage of a turn's replies is kept until the
-  last reply and merged in one step per source
-  (:meth:`~maslam_robot.coverage.Coverage.merge_received_together`), every piece moved
-  by the one fused map of that point of the turn, so the fused map is built once per
-  turn instead of after every reply that replaced a held map. Pieces whose source is
-  out of radio range (relayed) are held back and merged every ``resend_interval``
-  rounds; a source's whole area is tidied (closed, simplified) only when it has grown
-  by half (``Coverage(local_merge=True)``).
+  map that only grew waits for that, unless it holds the sighting that ties a map the
+  reply carries to the asker's, and the asker's copy is from before that sighting
+  (:func:`with_anchor_holders`). The coverage is grid cells
+  (:class:`~maslam_robot.coverage_grid.GridCoverage`); the coverage of a turn's replies
+  is kept until the last reply and merged in one step per source
+  (:meth:`~maslam_robot.coverage_grid.GridCoverage.merge_received_together`), every
+  piece moved by the one fused map of that point of the turn, so the fused map is built
+  once per turn instead of after every reply that replaced a held map. Pieces whose
+  source is out of radio range (relayed) are held back and merged every
+  ``resend_interval`` rounds.
 
 The ROS adapter (``maslam_robot.ros``) turns these into ``maslam_msgs_py/srv/GetMap``.
 """
@@ -48,13 +50,7 @@ from typing import TYPE_CHECKING, Dict, List, Optional, Protocol, Set, Tuple
 import numpy as np
 
 from . import entries, validate
-from .coverage import (
-    PackedPieces,
-    deserialise_pieces,
-    serialise_pieces,
-    transform_se2,
-    translate,
-)
+from .coverage import PackedPieces
 from .fusion import GaussianMap, fuse
 from .fusion_nocompass import fuse_pair_se2
 
@@ -140,6 +136,30 @@ def is_stale_for(M: GaussianMap, have: dict, resend_interval: int) -> bool:
     ``resend_interval`` rounds older (a map that only grew waits for that)."""
     held = have.get(int(M.robot_id))
     return held is None or M.version - held[0] >= resend_interval
+
+
+def with_anchor_holders(maps: list, candidates: list, have: dict, requester: int) -> list:
+    """``sharing: lean``: ``maps`` (a reply's, in ``candidates``' order) and, for every
+    sighting in one of them, the map of the sighting's other robot when the asker holds
+    that map from before the sighting's round (so without the point that ties the two):
+    without it a relayed map waits up to ``resend_interval`` rounds for a fresh copy of
+    the map that anchors it. Repeated for the maps added; in ``candidates``' order."""
+    by_robot = {int(M.robot_id): M for M in candidates}
+    chosen = {int(M.robot_id) for M in maps}
+    todo = list(maps)
+    while todo:
+        M = todo.pop()
+        for e in M.ids[M.kinds == entries.SIGHTING].tolist():
+            r, round_, observer = entries.sighting_parts(e)
+            other = observer if r == M.robot_id else r
+            H = by_robot.get(other)
+            held = have.get(other)
+            if H is None or other in chosen or other == requester or held is None:
+                continue  # (not held at all: is_stale_for sends it anyway)
+            if held[0] < round_ and bool(np.any(H.ids == e)):
+                chosen.add(other)
+                todo.append(H)
+    return [M for M in candidates if int(M.robot_id) in chosen]
 
 
 class MapExchange:
@@ -333,21 +353,22 @@ class MapExchange:
         if i is None:
             return None
         assert reply.coverage is not None  # the callers checked it
-        try:
-            pieces = deserialise_pieces(reply.coverage)
-        except ValueError as exc:
-            robot.reject(f"coverage from robot {sender}: {exc}")
-            return None
         origin_in_own = M.x[entries.entry_slice(i)]
         frame = None
         if not robot.config.compass:  # frames differ by a rotation too (issue 11)
             frame = getattr(robot.fusion, "frames", {}).get(sender)
-            if frame is None:
+        try:
+            if frame is None and not robot.config.compass:
+                robot.coverage.decode(reply.coverage)  # checked (refused: counted), unused
                 return None
-        return [
-            (source, translate(g, origin_in_own) if frame is None else transform_se2(g, frame[0]))
-            for source, g in pieces
-        ]
+            # translated by the origin, or moved by the SE(2) frame (no compass)
+            return robot.coverage.decode(
+                reply.coverage, origin_in_own if frame is None else None,
+                None if frame is None else frame[0],
+            )  # fmt: skip
+        except ValueError as exc:
+            robot.reject(f"coverage from robot {sender}: {exc}")
+            return None
 
     # ------------------------------------------------------------ answering
     def answer(self, request: MapRequest) -> MapReply:
@@ -391,6 +412,7 @@ class MapExchange:
                     or (M.robot_id == robot.id and request.sighting_round >= 0)
                 )
             ]
+            maps = with_anchor_holders(maps, candidates, request.have, rid)
         elif request.hard or request.sighting_round >= 0:
             maps = [M for M in candidates if M.robot_id != rid]
         else:
@@ -402,6 +424,7 @@ class MapExchange:
         version, pieces = robot.coverage.pieces_for(rid, int(request.coverage_since))
         if not maps and not pieces:
             return MapReply(False, "nothing new")
-        reply = MapReply(True, "", maps, serialise_pieces(pieces) if pieces else None, version)
+        packed = robot.coverage.serialise(pieces) if pieces else None
+        reply = MapReply(True, "", maps, packed, version)
         robot.stats.bytes_sent += reply.payload_bytes()
         return reply

@@ -27,6 +27,7 @@ from shapely.geometry import Polygon
 
 from . import models
 from .coverage import seen_areas
+from .coverage_grid import GridCoverage
 from .geometry import obstacle_arrays
 from .safety import checked_sigmas, clearance, free_distance, position_sigma
 from .visibility import polygonal
@@ -187,9 +188,12 @@ def choose_command(
         n_sigma=o.seen_n_sigma,
         circle_segments=o.candidate_circle_segments,
     )
-    cov = polygonal(coverage_union) if coverage_union is not None else Polygon()
+    grid = coverage_union if isinstance(coverage_union, GridCoverage) else None
+    cov = polygonal(coverage_union) if coverage_union is not None and grid is None else Polygon()
     views_arr = np.array(views, dtype=object)
-    if cov.is_empty:
+    if grid is not None:  # sharing lean: the seen cells (coverage_grid.py)
+        new_area = grid.uncovered_areas(views)
+    elif cov.is_empty:
         new_area = shapely.area(views_arr)
     else:
         # The coverage clipped around each view: differences with far fewer vertices.
@@ -339,7 +343,18 @@ def frontier_field(
     target = target.ravel()
     X, Y = np.meshgrid(cx, cy)
     pts = np.stack([X.ravel(), Y.ravel()], axis=-1)
-    cov = polygonal(coverage_union) if coverage_union is not None else Polygon()
+    if isinstance(coverage_union, GridCoverage) and target.any():  # sharing lean: cells
+        idx = np.flatnonzero(target)
+        eps = 0.15 * cell
+        unc = np.ones(len(idx), dtype=bool)
+        for dx, dy in ((eps, eps), (-eps, eps)):
+            unc &= ~coverage_union.covers_xy(pts[idx, 0] + dx, pts[idx, 1] + dy)
+        target[idx] = unc
+    cov = (
+        polygonal(coverage_union)
+        if coverage_union is not None and not isinstance(coverage_union, GridCoverage)
+        else Polygon()
+    )
     if not cov.is_empty and target.any():
         shapely.prepare(cov)
         idx = np.flatnonzero(target)

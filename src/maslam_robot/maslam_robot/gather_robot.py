@@ -486,7 +486,7 @@ class GatherAgent:
     def _explore(self, pose, P_pose, obstacles, covs) -> tuple:
         info: dict = {}
         cmd = choose_command(
-            pose, P_pose, obstacles, covs, self.core.coverage.union(),
+            pose, P_pose, obstacles, covs, self.core.coverage.planning_view(),
             self.core.explore_options, info=info,
         )  # fmt: skip
         return cmd, info.get("reason", "")

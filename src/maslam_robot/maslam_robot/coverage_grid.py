@@ -1,0 +1,545 @@
+"""Coverage as seen cells of a grid, per source robot (``sharing: lean``, issue 14).
+
+Pure numpy/shapely. The same model and interface as :class:`maslam_robot.coverage.Coverage`
+(what a robot knows is seen, per source, in its own frame; versions and change logs per
+source; never a piece back to its source), with areas held as *cells* of a square grid
+of side ``cell`` m over the own frame instead of polygons. Cell ``(i, j)`` covers
+``[i c, (i + 1) c) x [j c, (j + 1) c)``; an area is rasterised by its cells' centres
+(a cell is seen when its centre lies in the area).
+
+Why: with polygons every change costs the source's whole area (a difference, an
+opening and a union with all it had, and the union of all sources for the decision);
+here a change costs the cells of the piece: look-ups and writes in fixed tiles of
+``TILE x TILE`` cells (a dict of boolean arrays: memory grows with the area seen, not
+with the arena). The decision asks for the uncovered area of its candidate views and
+the frontier for covered points (:meth:`GridCoverage.uncovered_areas`,
+:meth:`GridCoverage.covers_xy`), never for one geometry of everything.
+
+Received pieces are moved into the own frame cell by cell: each seen cell's centre in
+the sender's frame, moved by the estimated origin (``p_own = O_b + p_b``, or the SE(2)
+frame without a compass), falls in one own cell (:meth:`GridCoverage.decode`). Two
+copies of a source's area through two frames differ by the origin estimates' error:
+the difference is strips one cell wide along the boundary; a 2 x 2 opening of the new
+cells of a received piece drops them (:func:`opened`), as the polygons' sliver opening
+does.
+
+Wire format: the same :class:`~maslam_robot.coverage.PackedPieces` (the layout of
+``maslam_msgs_py/msg/Coverage``), every polygon a rectangle: the cells of one row run
+(consecutive cells of a row), as the 5-point closed ring ``(x0, y0), (x1, y0), (x1,
+y1), (x0, y1), (x0, y0)`` in metres. Any other polygon received is rasterised.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry.base import BaseGeometry
+
+from .coverage import PackedPieces
+from .visibility import polygonal
+
+__all__ = ["GridCoverage", "opened", "cells_of", "runs_of", "band_rings"]
+
+TILE = 64  # cells per tile side (a power of two: tile and offset by shift and mask)
+_SHIFT = 6
+MAX_DECODED_CELLS = 4_000_000  # a reply that decodes to more is refused (ValueError)
+
+
+def cells_of(geometry: BaseGeometry, cell: float) -> np.ndarray:
+    """``(n, 2)`` int64 cells whose centres lie in ``geometry`` (own frame), row-major."""
+    g = polygonal(geometry)
+    if g.is_empty:
+        return np.zeros((0, 2), np.int64)
+    x0, y0, x1, y1 = g.bounds
+    i = np.arange(math.floor(x0 / cell - 0.5), math.ceil(x1 / cell - 0.5) + 1, dtype=np.int64)
+    j = np.arange(math.floor(y0 / cell - 0.5), math.ceil(y1 / cell - 0.5) + 1, dtype=np.int64)
+    ii, jj = (a.ravel() for a in np.meshgrid(i, j))
+    shapely.prepare(g)
+    inside = shapely.contains_xy(g, (ii + 0.5) * cell, (jj + 0.5) * cell)
+    return np.stack([ii[inside], jj[inside]], axis=1)
+
+
+def opened(cells: np.ndarray) -> np.ndarray:
+    """The cells of a 2 x 2 morphological opening of ``cells`` (unique ``(n, 2)``): those
+    inside some 2 x 2 block of cells all in the set. Drops strips one cell wide."""
+    if len(cells) == 0:
+        return cells
+    lo = cells.min(axis=0)
+    w, h = (cells.max(axis=0) - lo + 1).tolist()
+    mask = np.zeros((w + 1, h + 1), dtype=bool)
+    mask[cells[:, 0] - lo[0], cells[:, 1] - lo[1]] = True
+    block = mask[:-1, :-1] & mask[1:, :-1] & mask[:-1, 1:] & mask[1:, 1:]  # (w, h)
+    keep = np.zeros_like(mask)
+    keep[:-1, :-1] |= block
+    keep[1:, :-1] |= block
+    keep[:-1, 1:] |= block
+    keep[1:, 1:] |= block
+    return cells[keep[cells[:, 0] - lo[0], cells[:, 1] - lo[1]]]
+
+
+def runs_of(cells: np.ndarray) -> np.ndarray:
+    """Row runs of unique cells: ``(k, 3)`` int64 ``(i_first, j, length)``, by row then i."""
+    if len(cells) == 0:
+        return np.zeros((0, 3), np.int64)
+    c = cells[np.argsort(_keys(cells[:, ::-1]), kind="stable")]  # by row j, then i
+    start = np.ones(len(c), dtype=bool)
+    start[1:] = (c[1:, 1] != c[:-1, 1]) | (c[1:, 0] != c[:-1, 0] + 1)
+    first = np.flatnonzero(start)
+    length = np.diff(np.append(first, len(c)))
+    return np.column_stack([c[first, 0], c[first, 1], length])
+
+
+_OFF = 1 << 30  # cell indices in (-2^30, 2^30): 8 million km at 0.25 m cells
+
+
+def _keys(cells: np.ndarray) -> np.ndarray:
+    """One int64 per cell, ordered by (i, j): sorting and uniqueness on 1-D keys."""
+    return ((cells[:, 0] + _OFF) << 32) | (cells[:, 1] + _OFF)
+
+
+def band_rings(cells: np.ndarray, cell: float) -> list:
+    """Distinct cells as the rings of *band* polygons, in metres: band ``k`` of a block
+    of consecutive rows holds the ``k``-th row run of each row (:func:`runs_of`), its
+    ring through the left ends of the runs at their rows' centre lines upwards and the
+    right ends downwards, closed along the first row's bottom and the last row's top.
+    A band's cross-section at a row's centre line is that row's run exactly, so the
+    cells whose centres the bands contain are ``cells`` again (:func:`cells_of`): 2
+    vertices a row instead of a rectangle's 5 a run."""
+    runs = runs_of(cells)
+    if len(runs) == 0:
+        return []
+    j = runs[:, 1]
+    row_start = np.ones(len(runs), dtype=bool)
+    row_start[1:] = j[1:] != j[:-1]
+    first = np.maximum.accumulate(np.where(row_start, np.arange(len(runs)), 0))
+    rank = np.arange(len(runs)) - first
+    order = np.lexsort((j, rank))
+    r, jj = rank[order], j[order]
+    new_band = np.ones(len(order), dtype=bool)
+    new_band[1:] = (r[1:] != r[:-1]) | (jj[1:] != jj[:-1] + 1)
+    bounds = np.append(np.flatnonzero(new_band), len(order))
+    rings = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        band = runs[order[a:b]]
+        x0, x1 = band[:, 0] * cell, (band[:, 0] + band[:, 2]) * cell
+        yc = (band[:, 1] + 0.5) * cell
+        yb, yt = band[0, 1] * cell, (band[-1, 1] + 1) * cell
+        left = np.column_stack([x0, yc])
+        right = np.column_stack([x1, yc])[::-1]
+        ring = np.concatenate(
+            [[[x0[0], yb]], left, [[x0[-1], yt], [x1[-1], yt]], right, [[x1[0], yb], [x0[0], yb]]]
+        )
+        rings.append(ring)
+    return rings
+
+
+def _polygons(rings: list) -> np.ndarray:
+    """Polygons of closed rings (arrays of points), without holes."""
+    sizes = [len(r) for r in rings]
+    return shapely.polygons(
+        shapely.linearrings(np.concatenate(rings), indices=np.repeat(np.arange(len(rings)), sizes))
+    )
+
+
+def _rasterised(polys: np.ndarray, cell: float) -> tuple:
+    """Cells whose centres lie in each polygon, all at once: ``(cells (n, 2), owner
+    (n,))``, ``owner`` the polygon's index. ValueError beyond MAX_DECODED_CELLS."""
+    b = shapely.bounds(polys)
+    ok = np.isfinite(b).all(axis=1)
+    i0 = np.floor(b[ok, 0] / cell - 0.5).astype(np.int64)
+    j0 = np.floor(b[ok, 1] / cell - 0.5).astype(np.int64)
+    ni = np.ceil(b[ok, 2] / cell - 0.5).astype(np.int64) - i0 + 1
+    nj = np.ceil(b[ok, 3] / cell - 0.5).astype(np.int64) - j0 + 1
+    count = ni * nj
+    if int(count.sum()) > MAX_DECODED_CELLS:
+        raise ValueError("coverage decodes to too many cells")
+    owner = np.repeat(np.flatnonzero(ok), count)
+    k = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
+    ni_o = np.repeat(ni, count)
+    ci = np.repeat(i0, count) + k % ni_o
+    cj = np.repeat(j0, count) + k // ni_o
+    for p in polys[ok]:
+        shapely.prepare(p)
+    inside = shapely.contains_xy(polys[owner], (ci + 0.5) * cell, (cj + 0.5) * cell)
+    return np.stack([ci[inside], cj[inside]], axis=1), owner[inside]
+
+
+def _unique(cells: np.ndarray) -> np.ndarray:
+    """The distinct cells, ordered by (i, j)."""
+    if len(cells) < 2:
+        return cells
+    k = np.unique(_keys(cells))
+    return np.stack([(k >> 32) - _OFF, (k & 0xFFFFFFFF) - _OFF], axis=1)
+
+
+class _Tiles:
+    """A set of cells as boolean tiles ``{(ti, tj): (TILE, TILE) array}``."""
+
+    def __init__(self):
+        self.tiles: Dict[Tuple[int, int], np.ndarray] = {}
+        self.count = 0
+
+    def _groups(self, cells: np.ndarray):
+        """``(tile key, local i, local j, selection)`` for each tile the cells meet."""
+        t = cells >> _SHIFT
+        local = cells & (TILE - 1)
+        first = t[0]
+        if np.all(t == first):  # mostly: a piece within one tile
+            everything = np.ones(len(cells), dtype=bool)
+            yield (int(first[0]), int(first[1])), local[:, 0], local[:, 1], everything
+            return
+        keys = _keys(t)
+        for k in np.unique(keys).tolist():
+            sel = keys == k
+            ti, tj = int(t[sel][0, 0]), int(t[sel][0, 1])
+            yield (ti, tj), local[sel, 0], local[sel, 1], sel
+
+    def contains(self, cells: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(cells), dtype=bool)
+        if len(cells) == 0 or not self.tiles:
+            return out
+        for key, li, lj, sel in self._groups(cells):
+            tile = self.tiles.get(key)
+            if tile is not None:
+                out[sel] = tile[li, lj]
+        return out
+
+    def add(self, cells: np.ndarray) -> None:
+        """Add unique cells none of which is in the set yet."""
+        if len(cells) == 0:
+            return
+        for key, li, lj, _ in self._groups(cells):
+            tile = self.tiles.get(key)
+            if tile is None:
+                tile = self.tiles[key] = np.zeros((TILE, TILE), dtype=bool)
+            tile[li, lj] = True
+        self.count += len(cells)
+
+    def cells(self) -> np.ndarray:
+        out = [np.zeros((0, 2), np.int64)]
+        for (ti, tj), tile in sorted(self.tiles.items()):
+            li, lj = np.nonzero(tile)
+            out.append(np.stack([li + (ti << _SHIFT), lj + (tj << _SHIFT)], axis=1))
+        return np.concatenate(out).astype(np.int64)
+
+    def nbytes(self) -> int:
+        return sum(t.nbytes for t in self.tiles.values())
+
+
+class GridCoverage:
+    """Area one robot knows is seen, per source robot, as grid cells in its own frame.
+
+    The interface of :class:`maslam_robot.coverage.Coverage` (see there for versions,
+    change logs and :meth:`pieces_for`); pieces are ``(n, 2)`` int64 cell arrays here,
+    and :meth:`serialise` / :meth:`decode` turn them into the wire format and back.
+
+    Parameters
+    ----------
+    robot_id : int
+        Own id (source of own views).
+    cell : float
+        m, side of a grid cell.
+    max_chunks : int
+        Per source, the change log is compacted beyond this many chunks.
+    min_cells : int
+        A change adding fewer new cells is dropped.
+    wire_tolerance : float
+        m, Douglas-Peucker tolerance of the band polygons sent (0: exact, the cells
+        come back as they were; more: fewer bytes, cells within it of a band's side
+        may flip).
+    """
+
+    def __init__(
+        self,
+        robot_id: int,
+        cell: float = 0.25,
+        max_chunks: int = 32,
+        min_cells: int = 1,
+        wire_tolerance: float = 0.0,
+    ):
+        if not cell > 0.0 or max_chunks < 2 or min_cells < 1 or not wire_tolerance >= 0.0:
+            raise ValueError("need cell > 0, max_chunks >= 2, min_cells >= 1, wire_tolerance >= 0")
+        self.wire_tolerance = float(wire_tolerance)
+        self.robot_id = int(robot_id)
+        self.cell = float(cell)
+        self.max_chunks = int(max_chunks)
+        self.min_cells = int(min_cells)
+        self.version = 0
+        self._by_source: Dict[int, _Tiles] = {}
+        self._all = _Tiles()  # the union of all sources
+        self._chunks: Dict[int, List[Tuple[int, np.ndarray]]] = {}
+        self._wire: Dict[int, Tuple[np.ndarray, list]] = {}  # id(chunk) -> (chunk, rings)
+        self._received: Dict[int, int] = {}
+        self._held_back: Dict[int, List[np.ndarray]] = {}
+        self._union: Optional[BaseGeometry] = None
+
+    # ---- queries
+    def sources(self) -> List[int]:
+        return sorted(self._by_source)
+
+    def own(self) -> BaseGeometry:
+        return self.from_source(self.robot_id)
+
+    def from_source(self, source_id: int) -> BaseGeometry:
+        t = self._by_source.get(int(source_id))
+        return Polygon() if t is None else self.geometry(t.cells())
+
+    def union(self) -> BaseGeometry:
+        """Everything known seen, as a geometry (cached until the next change): the row
+        runs of seen cells as rectangles, parts that may share edges (so its area and
+        point tests are exact; ``shapely.make_valid`` of it for overlays)."""
+        if self._union is None:
+            self._union = self.geometry(self._all.cells())
+        return self._union
+
+    def planning_view(self) -> "GridCoverage":
+        """What the decision reads (:func:`maslam_robot.exploration.choose_command`)."""
+        return self
+
+    def area(self) -> float:
+        return self._all.count * self.cell * self.cell
+
+    def received_version(self, sender_id: int) -> int:
+        return self._received.get(int(sender_id), -1)
+
+    def nbytes(self) -> int:
+        """Stored size: the tiles of every source and of the union, and the chunk logs."""
+        n = self._all.nbytes() + sum(t.nbytes() for t in self._by_source.values())
+        return int(n + sum(c.nbytes for log in self._chunks.values() for _, c in log))
+
+    def covers_xy(self, x, y) -> np.ndarray:
+        """Whether points (own frame) lie in a seen cell."""
+        x, y = np.asarray(x, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
+        cells = np.stack([np.floor(x / self.cell), np.floor(y / self.cell)], axis=1)
+        return self._all.contains(cells.astype(np.int64))
+
+    def uncovered_areas(self, geometries: Sequence[BaseGeometry]) -> np.ndarray:
+        """m^2 of each geometry's cells not seen yet (the decision's gain)."""
+        out = np.zeros(len(geometries))
+        geoms = np.array([polygonal(g) for g in geometries], dtype=object)
+        if len(geoms) == 0:
+            return out
+        b = shapely.bounds(geoms)  # nan for empty geometries
+        full = np.isfinite(b).all(axis=1)
+        if not full.any():
+            return out
+        c = self.cell
+        lo, hi = np.min(b[full, :2], axis=0), np.max(b[full, 2:], axis=0)
+        # The cells not seen yet in the box around all of them, once; then each
+        # geometry's centres among those.
+        i = np.arange(math.floor(lo[0] / c - 0.5), math.ceil(hi[0] / c - 0.5) + 1)
+        j = np.arange(math.floor(lo[1] / c - 0.5), math.ceil(hi[1] / c - 0.5) + 1)
+        ii, jj = np.meshgrid(i.astype(np.int64), j.astype(np.int64))
+        cells = np.stack([ii.ravel(), jj.ravel()], axis=1)
+        unseen = cells[~self._all.contains(cells)]
+        x, y = (unseen[:, 0] + 0.5) * c, (unseen[:, 1] + 0.5) * c
+        for k in np.flatnonzero(full):
+            near = (x >= b[k, 0]) & (x <= b[k, 2]) & (y >= b[k, 1]) & (y <= b[k, 3])
+            if near.any():
+                g = geoms[k]
+                shapely.prepare(g)
+                out[k] = np.count_nonzero(shapely.contains_xy(g, x[near], y[near])) * c * c
+        return out
+
+    def geometry(self, cells: np.ndarray) -> BaseGeometry:
+        """Unique cells as rectangles of row runs (a MultiPolygon; parts may share edges)."""
+        runs = runs_of(cells)
+        if len(runs) == 0:
+            return Polygon()
+        c = self.cell
+        boxes = shapely.box(
+            runs[:, 0] * c, runs[:, 1] * c, (runs[:, 0] + runs[:, 2]) * c, (runs[:, 1] + 1) * c
+        )
+        return MultiPolygon(list(boxes))
+
+    # ---- changes
+    def add_view(self, source_id: int, geometry: BaseGeometry) -> bool:
+        """Add an area seen by ``source_id`` (own frame). True when cells were added."""
+        return self.add_cells(source_id, cells_of(geometry, self.cell))
+
+    def add_cells(self, source_id: int, cells: np.ndarray, opening: bool = False) -> bool:
+        """Add cells seen by ``source_id``; ``opening``: only the new cells that survive
+        a 2 x 2 opening (:func:`opened`; received pieces). True when cells were added."""
+        source_id = int(source_id)
+        cells = _unique(np.asarray(cells, dtype=np.int64).reshape(-1, 2))
+        tiles = self._by_source.get(source_id)
+        new = cells if tiles is None else cells[~tiles.contains(cells)]
+        if opening and tiles is not None:
+            new = opened(new)
+        if len(new) < self.min_cells:
+            return False
+        if tiles is None:
+            tiles = self._by_source[source_id] = _Tiles()
+        tiles.add(new)
+        self._all.add(new[~self._all.contains(new)])
+        self._union = None
+        self.version += 1
+        log = self._chunks.setdefault(source_id, [])
+        log.append((self.version, new))
+        if len(log) > self.max_chunks:
+            # The older half as one chunk stamped with its newest version: a requester
+            # older than that gets a little more than new, never less.
+            half = len(log) // 2
+            log[:half] = [(log[half - 1][0], np.concatenate([g for _, g in log[:half]]))]
+        return True
+
+    def merge_received(
+        self, source_id: int, cells_in_own: np.ndarray, version: int, sender_id=None
+    ) -> bool:
+        """:meth:`Coverage.merge_received` for a piece of cells (own frame)."""
+        sender_id = int(source_id if sender_id is None else sender_id)
+        self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
+        if int(source_id) == self.robot_id:
+            return False
+        return self.add_cells(source_id, cells_in_own, opening=True)
+
+    def merge_received_together(self, received, now=None) -> int:
+        """:meth:`Coverage.merge_received_together` for pieces of cells: each source's
+        cells from every reply merged in one :meth:`add_cells` (opened)."""
+        for sender_id, version, pieces in received:
+            sender_id = int(sender_id)
+            self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
+            for source_id, cells in pieces:
+                if int(source_id) != self.robot_id:
+                    self._held_back.setdefault(int(source_id), []).append(cells)
+        added = 0
+        for source_id in sorted(self._held_back):
+            if now is not None and source_id not in now:
+                continue
+            cells = np.concatenate(self._held_back.pop(source_id))
+            added += self.add_cells(source_id, cells, opening=True)
+        return added
+
+    def pieces_for(self, requester_id: int, since_version: int) -> Tuple[int, list]:
+        """What is new for ``requester_id`` since ``since_version``: ``(version, [(source,
+        cells)])``, never the requester's own cells (see :meth:`Coverage.pieces_for`);
+        one piece per chunk of the change log (a source's chunks are disjoint), so that
+        each chunk's wire form is built once for every requester (:meth:`serialise`)."""
+        requester_id = int(requester_id)
+        pieces = []
+        for source_id in sorted(self._chunks):
+            if source_id == requester_id:
+                continue
+            pieces += [(source_id, g) for v, g in self._chunks[source_id] if v > since_version]
+        return self.version, pieces
+
+    # ---- wire
+    def serialise(self, pieces) -> PackedPieces:
+        """Pieces of cells as band polygons in metres (:func:`band_rings`), each
+        simplified by ``wire_tolerance`` (the module docstring)."""
+        sources, rings = [], []
+        for source_id, cells in pieces:
+            band = self._rings(cells)
+            rings += band
+            sources += [int(source_id)] * len(band)
+        sizes = np.array([len(r) for r in rings], dtype=np.int64)
+        return PackedPieces(
+            np.array(sources, dtype=np.int64),
+            np.arange(len(rings) + 1, dtype=np.int64),
+            np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            np.concatenate(rings).ravel() if rings else np.zeros(0, np.float64),
+        )
+
+    def _rings(self, cells: np.ndarray) -> list:
+        """The wire rings of distinct cells, kept for a chunk of the change log."""
+        kept = self._wire.get(id(cells))
+        if kept is not None and kept[0] is cells:
+            return kept[1]
+        rings = band_rings(np.asarray(cells, dtype=np.int64).reshape(-1, 2), self.cell)
+        if self.wire_tolerance > 0.0 and rings:
+            polys = shapely.simplify(_polygons(rings), self.wire_tolerance, preserve_topology=True)
+            rings = [np.asarray(p.exterior.coords) for p in polys]
+        if len(self._wire) > 4 * sum(len(log) for log in self._chunks.values()) + 64:
+            live = {id(g) for log in self._chunks.values() for _, g in log}
+            self._wire = {k: v for k, v in self._wire.items() if k in live}
+        self._wire[id(cells)] = (cells, rings)
+        return rings
+
+    def decode(self, packed: PackedPieces, origin_in_own=None, frame=None) -> list:
+        """Received pieces ``[(source, cells in the own frame)]``, sources in order of
+        appearance: every polygon moved by ``origin_in_own`` (or the SE(2) ``frame``,
+        no compass) and rasterised (:func:`cells_of`); a rectangle of whole cells cell
+        by cell instead, each centre moved. ValueError on inconsistent arrays or too
+        many cells."""
+        sources = np.asarray(packed.source_ids, dtype=np.int64).ravel()
+        poly_off = np.asarray(packed.polygon_offsets, dtype=np.int64).ravel()
+        ring_off = np.asarray(packed.ring_offsets, dtype=np.int64).ravel()
+        xy = np.asarray(packed.coords, dtype=np.float64).reshape(-1, 2)
+        if len(sources) == 0:
+            return []
+        if (
+            len(poly_off) != len(sources) + 1
+            or poly_off[0] != 0
+            or np.any(np.diff(poly_off) < 1)
+            or poly_off[-1] != len(ring_off) - 1
+            or ring_off[0] != 0
+            or np.any(np.diff(ring_off) < 4)
+            or ring_off[-1] != len(xy)
+            or not np.all(np.isfinite(xy))
+        ):
+            raise ValueError("inconsistent packed pieces (offsets, sizes or coordinates)")
+        one_ring = np.diff(poly_off) == 1
+        five = np.zeros(len(sources), dtype=bool)
+        starts = ring_off[poly_off[:-1]]
+        five[one_ring] = (ring_off[poly_off[:-1] + 1] - starts)[one_ring] == 5
+        rect = np.zeros(len(sources), dtype=bool)
+        c = self.cell
+        if five.any():
+            p = xy[starts[five][:, None] + np.arange(5)]  # (k, 5, 2)
+            width = (p[:, 1, 0] - p[:, 0, 0]) / c
+            ok = (
+                (p[:, 0, 0] == p[:, 3, 0])
+                & (p[:, 0, 0] == p[:, 4, 0])
+                & (p[:, 1, 0] == p[:, 2, 0])
+                & (p[:, 0, 1] == p[:, 1, 1])
+                & (p[:, 0, 1] == p[:, 4, 1])
+                & (p[:, 2, 1] == p[:, 3, 1])
+                & (width >= 0.5)
+                & (np.abs(width - np.rint(width)) < 1e-6)
+                & (np.abs((p[:, 2, 1] - p[:, 1, 1]) / c - 1.0) < 1e-6)
+            )
+            rect[np.flatnonzero(five)[ok]] = True
+        out: Dict[int, List[np.ndarray]] = {}
+        if rect.any():  # one row run each: its cells' centres moved one by one
+            p = xy[starts[rect][:, None] + np.array([0, 2])]  # (k, 2, 2): corners
+            length = np.rint((p[:, 1, 0] - p[:, 0, 0]) / c).astype(np.int64)
+            if int(length.sum()) > MAX_DECODED_CELLS:
+                raise ValueError("coverage decodes to too many cells")
+            run = np.repeat(np.arange(len(length)), length)
+            along = np.arange(len(run)) - np.repeat(np.cumsum(length) - length, length)
+            centres = np.stack(
+                [p[run, 0, 0] + (along + 0.5) * c, 0.5 * (p[run, 0, 1] + p[run, 1, 1])], axis=1
+            )
+            cells = np.floor(self._moved(centres, origin_in_own, frame) / c).astype(np.int64)
+            owner = sources[rect][run]
+            for s in dict.fromkeys(owner.tolist()):
+                out.setdefault(int(s), []).append(cells[owner == s])
+        rest = np.flatnonzero(~rect)
+        if len(rest):
+            moved = self._moved(xy, origin_in_own, frame)
+            rings = shapely.linearrings(
+                moved, indices=np.repeat(np.arange(len(ring_off) - 1), np.diff(ring_off))
+            )
+            polys = []
+            for k in rest.tolist():
+                r = rings[poly_off[k] : poly_off[k + 1]]
+                polys.append(shapely.polygons(r[0], holes=list(r[1:]) or None))
+            cells, owner = _rasterised(np.array(polys, dtype=object), c)
+            owner = sources[rest][owner]
+            for s in dict.fromkeys(owner.tolist()):
+                out.setdefault(int(s), []).append(cells[owner == s])
+        return [(s, np.concatenate(v)) for s, v in out.items()]
+
+    @staticmethod
+    def _moved(points: np.ndarray, origin_in_own, frame) -> np.ndarray:
+        if frame is not None:
+            tx, ty, theta = (float(v) for v in np.asarray(frame, dtype=float).reshape(3))
+            co, si = math.cos(theta), math.sin(theta)
+            return points @ np.array([[co, si], [-si, co]]) + np.array([tx, ty])
+        if origin_in_own is not None:
+            return points + np.asarray(origin_in_own, dtype=float).reshape(2)
+        return points

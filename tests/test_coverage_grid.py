@@ -1,0 +1,279 @@
+"""The coverage as grid cells (``sharing: lean``, issue 14: coverage_grid.py), against
+brute-force references: cells tested centre by centre, sets of cells, the rectangles
+on the wire decoded cell by cell."""
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import Point, Polygon, box
+
+from maslam_robot.coverage import PackedPieces, serialise_pieces
+from maslam_robot.coverage_grid import GridCoverage, band_rings, cells_of, opened, runs_of
+
+C = 0.25
+
+
+def as_set(cells):
+    return {tuple(c) for c in np.asarray(cells).reshape(-1, 2).tolist()}
+
+
+def brute_cells(g, cell=C):
+    """Every cell of a wide box whose centre lies in g (one point test each)."""
+    x0, y0, x1, y1 = g.bounds
+    out = set()
+    for i in range(int(np.floor(x0 / cell)) - 2, int(np.ceil(x1 / cell)) + 2):
+        for j in range(int(np.floor(y0 / cell)) - 2, int(np.ceil(y1 / cell)) + 2):
+            if g.contains(Point((i + 0.5) * cell, (j + 0.5) * cell)):
+                out.add((i, j))
+    return out
+
+
+def shapes():
+    rng = np.random.default_rng(3)
+    out = [Point(rng.uniform(-5, 5, 2)).buffer(rng.uniform(0.5, 3.0)) for _ in range(4)]
+    out.append(Point(1, 1).buffer(3).difference(box(0, 0, 2, 5)))  # a hole cut in
+    out.append(box(-2.1, 0.3, 1.7, 0.9))
+    return out
+
+
+@pytest.mark.parametrize("k", range(6))
+def test_cells_of_an_area_are_the_cells_whose_centre_it_contains(k):
+    g = shapes()[k]
+    assert as_set(cells_of(g, C)) == brute_cells(g)
+
+
+def test_cells_of_nothing_is_no_cell():
+    assert len(cells_of(Polygon(), C)) == 0
+
+
+def test_the_opening_keeps_every_cell_of_a_full_two_by_two_block_and_only_those():
+    rng = np.random.default_rng(1)
+    cells = np.unique(rng.integers(-6, 6, size=(90, 2)), axis=0)
+    s = as_set(cells)
+    expected = set()
+    for i, j in s:
+        for di in (0, -1):
+            for dj in (0, -1):
+                block = {(i + di + a, j + dj + b) for a in (0, 1) for b in (0, 1)}
+                if block <= s:
+                    expected.add((i, j))
+    assert as_set(opened(cells)) == expected
+    strip = np.array([[i, 0] for i in range(10)])  # one cell wide: dropped
+    assert len(opened(strip)) == 0
+
+
+def test_row_runs_cover_exactly_the_cells():
+    rng = np.random.default_rng(2)
+    cells = np.unique(rng.integers(-8, 8, size=(120, 2)), axis=0)
+    runs = runs_of(cells)
+    back = {(int(i) + a, int(j)) for i, j, n in runs.tolist() for a in range(n)}
+    assert back == as_set(cells) and len(back) == len(cells)
+    # maximal: no two runs of a row touch
+    for (i, j, n), (i2, j2, _) in zip(runs.tolist(), runs[1:].tolist()):
+        assert j2 != j or i2 > i + n
+
+
+def by_source(pieces):
+    """A reply's pieces joined per source (pieces_for gives one per chunk)."""
+    out = {}
+    for source, cells in pieces:
+        out[source] = as_set(cells) | out.get(source, set())
+    return out
+
+
+def grid_with(pieces):
+    g = GridCoverage(1, cell=C)
+    for source, geometry in pieces:
+        g.add_view(source, geometry)
+    return g
+
+
+def test_the_wire_gives_back_the_same_cells_moved_by_the_origin():
+    g = grid_with([(2, shapes()[0]), (3, shapes()[4]), (3, box(8, 8, 9, 12))])
+    version, pieces = g.pieces_for(9, -1)
+    packed = g.serialise(pieces)
+    # band polygons: 2 vertices a row run (and 5 to close), a ring each
+    runs = sum(len(runs_of(c)) for _, c in pieces)
+    assert len(packed.coords) // 2 == 2 * runs + 5 * len(packed.source_ids)
+    receiver = GridCoverage(9, cell=C)
+    for offset in ((0.0, 0.0), (2 * C, -3 * C)):  # whole cells: exactly the same cells
+        got = dict(receiver.decode(packed, np.array(offset)))
+        shift = tuple(np.rint(np.array(offset) / C).astype(int).tolist())
+        for source, cells in by_source(pieces).items():
+            assert as_set(got[source]) == {(i + shift[0], j + shift[1]) for i, j in cells}
+    # a fraction of a cell: each band sampled between its rows' centre lines, so a cell
+    # at a band's side may flip, no other
+    offset = np.array([0.37, -1.91])
+    got = dict(receiver.decode(packed, offset))
+    for source, cells in by_source(pieces).items():
+        cells = np.array(sorted(cells))
+        moved = as_set(np.floor(((cells + 0.5) * C + offset) / C).astype(int))
+        differ = as_set(got[source]) ^ moved
+        edge = {(i + a, j + b) for i, j in moved for a in (-1, 0, 1) for b in (-1, 0, 1)}
+        assert differ <= edge - {
+            c
+            for c in moved
+            if all((c[0] + a, c[1] + b) in moved for a in (-1, 0, 1) for b in (-1, 0, 1))
+        }
+        assert len(differ) < 0.1 * len(moved)
+
+
+def test_band_rings_are_simple_polygons_with_exactly_the_cells():
+    rng = np.random.default_rng(7)
+    cells = np.unique(rng.integers(-10, 10, size=(150, 2)), axis=0)  # ragged rows
+    rings = band_rings(cells, C)
+    polys = [Polygon(r) for r in rings]
+    assert all(p.is_valid for p in polys)
+    back = set().union(*(brute_cells(p) for p in polys))
+    assert back == as_set(cells)
+    assert sum(len(brute_cells(p)) for p in polys) == len(cells)  # bands are disjoint
+
+
+def test_rectangles_of_whole_cells_are_decoded_centre_by_centre():
+    runs = [(0, 0, 3), (5, 0, 1), (1, 1, 4)]
+    rects = [box(i * C, j * C, (i + n) * C, (j + 1) * C) for i, j, n in runs]
+    coords = np.concatenate(
+        [
+            np.array([[b[0], b[1]], [b[2], b[1]], [b[2], b[3]], [b[0], b[3]], [b[0], b[1]]])
+            for b in (r.bounds for r in rects)
+        ]
+    )
+    packed = PackedPieces(np.array([4, 4, 6]), np.arange(4), 5 * np.arange(4), coords.ravel())
+    got = dict(GridCoverage(1, cell=C).decode(packed, np.array([0.3, 0.0])))
+    cells = {4: [(0, 0), (1, 0), (2, 0), (5, 0)], 6: [(1, 1), (2, 1), (3, 1), (4, 1)]}
+    for s, cs in cells.items():
+        expected = {(int(np.floor(((i + 0.5) * C + 0.3) / C)), j) for i, j in cs}
+        assert as_set(got[s]) == expected
+
+
+def test_a_simplified_wire_costs_fewer_bytes_and_moves_only_cells_near_a_side():
+    exact = grid_with([(2, Point(0, 0).buffer(5.0))])
+    lossy = GridCoverage(1, cell=C, wire_tolerance=0.1)
+    pieces = exact.pieces_for(9, -1)[1]
+    a, b = exact.serialise(pieces), lossy.serialise(pieces)
+    assert len(b.coords) < 0.6 * len(a.coords)
+    cells = as_set(pieces[0][1])
+    got = as_set(dict(lossy.decode(b))[2])
+    assert len(got ^ cells) < 0.05 * len(cells)
+    assert got ^ cells <= brute_cells(Point(0, 0).buffer(5.3)) - brute_cells(
+        Point(0, 0).buffer(4.7)
+    )
+
+
+def test_a_frame_turned_moves_every_band_by_it():
+    g = grid_with([(2, shapes()[1])])
+    _, pieces = g.pieces_for(9, -1)
+    frame = np.array([1.3, -0.4, 0.7])
+    ((source, cells),) = GridCoverage(9, cell=C).decode(g.serialise(pieces), frame=frame)
+    # the reference: the bands turned about the sender's origin, then moved
+    bands = shapely.union_all([Polygon(r) for r in band_rings(pieces[0][1], C)])
+    turned = shapely.affinity.rotate(bands, 0.7, origin=(0, 0), use_radians=True)
+    moved = shapely.affinity.translate(turned, 1.3, -0.4)
+    assert source == 2 and as_set(cells) == brute_cells(moved)
+    assert abs(len(cells) - len(pieces[0][1])) < 0.05 * len(cells)
+
+
+def test_polygons_from_a_sender_with_polygon_coverage_are_rasterised():
+    piece = shapes()[5].union(shapes()[0])
+    packed = serialise_pieces([(4, piece)])
+    got = dict(GridCoverage(1, cell=C).decode(packed, np.array([0.5, 0.0])))
+    assert as_set(got[4]) == brute_cells(shapely.affinity.translate(piece, 0.5, 0.0))
+
+
+def test_inconsistent_arrays_are_refused():
+    g = grid_with([(2, shapes()[0])])
+    packed = g.serialise(g.pieces_for(9, -1)[1])
+    bad = PackedPieces(
+        packed.source_ids, packed.polygon_offsets, packed.ring_offsets, packed.coords[:-2]
+    )
+    with pytest.raises(ValueError):
+        GridCoverage(1, cell=C).decode(bad)
+
+
+def test_versions_chunks_and_no_piece_back_to_its_source():
+    g = GridCoverage(1, cell=C)
+    a, b = Point(0, 0).buffer(2.0), Point(1.5, 0).buffer(2.0)
+    assert g.add_view(1, a) and g.version == 1
+    assert not g.add_view(1, a)  # nothing new
+    assert g.add_view(1, b) and g.version == 2
+    assert g.merge_received(2, cells_of(Point(5, 5).buffer(1.0), C), version=7, sender_id=3)
+    assert g.received_version(3) == 7 and g.version == 3
+    _, to_1 = g.pieces_for(1, -1)
+    assert [s for s, _ in to_1] == [2]  # its own never goes back to robot 1
+    _, since_1 = g.pieces_for(5, 1)
+    assert by_source(since_1)[1] == brute_cells(b) - brute_cells(a)
+    whole = by_source(g.pieces_for(5, -1)[1])
+    assert whole[1] == brute_cells(a) | brute_cells(b)
+    assert whole[2] == as_set(cells_of(Point(5, 5).buffer(1.0), C))
+    assert g.area() == pytest.approx(C * C * len(brute_cells(a.union(b)) | whole[2]))
+
+
+def test_a_long_change_log_is_compacted_without_losing_cells():
+    g = GridCoverage(1, cell=C, max_chunks=4)
+    views = [box(k, 0, k + 1, 1) for k in range(12)]
+    for v in views:
+        g.add_view(1, v)
+    assert len(g._chunks[1]) <= 4
+    assert by_source(g.pieces_for(5, -1)[1])[1] == set().union(*map(brute_cells, views))
+    # a requester at version 8 gets at least what came after (a superset at worst)
+    got = by_source(g.pieces_for(5, 8)[1])[1]
+    assert set().union(*map(brute_cells, views[8:])) <= got
+
+
+def test_a_turns_pieces_merged_together_are_the_union_of_their_cells():
+    rng = np.random.default_rng(5)
+    pieces = {
+        s: [Point(rng.uniform(0, 10, 2)).buffer(rng.uniform(1.5, 3.0)) for _ in range(4)]
+        for s in (2, 3)
+    }
+    received = [
+        (sender, 4 + sender, [(s, cells_of(pieces[s][k], C)) for s in (2, 3)])
+        for k, sender in enumerate((2, 3, 4, 5))
+    ]
+    received.append((6, 1, [(1, cells_of(Point(0, 0).buffer(2), C))]))  # ours: ignored
+    g = GridCoverage(1, cell=C)
+    assert g.merge_received_together(received) == 2
+    assert g.version == 2  # one change per source
+    for s in (2, 3):
+        truth = set().union(*(brute_cells(p) for p in pieces[s]))
+        assert by_source(g.pieces_for(9, -1)[1])[s] == truth  # discs: the opening keeps all
+    assert g.from_source(1).is_empty
+    assert {k: g.received_version(k) for k in (2, 3, 4, 5, 6)} == {2: 6, 3: 7, 4: 8, 5: 9, 6: 1}
+    # held back: only the sources in `now` merged, the others at a later call
+    h = GridCoverage(1, cell=C)
+    assert h.merge_received_together(received, now={2}) == 1
+    assert h.from_source(3).is_empty
+    assert h.merge_received_together([]) == 1 and not h.from_source(3).is_empty
+
+
+def test_the_decisions_queries_against_brute_force():
+    g = grid_with([(1, shapes()[0]), (2, shapes()[2]), (3, shapes()[4])])
+    seen = set().union(*(brute_cells(s) for s in (shapes()[0], shapes()[2], shapes()[4])))
+    views = [Point(x, 0.5).buffer(2.5) for x in (-4.0, 0.0, 3.0)] + [Polygon()]
+    got = g.uncovered_areas(views)
+    for v, area in zip(views, got):
+        expected = 0 if v.is_empty else len(brute_cells(v) - seen)
+        assert area == pytest.approx(expected * C * C)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-6, 6, size=(300, 2))
+    expected = [(int(np.floor(x / C)), int(np.floor(y / C))) in seen for x, y in xy]
+    assert g.covers_xy(xy[:, 0], xy[:, 1]).tolist() == expected
+    # the geometry of the union: its area is the cells', its points the seen cells'
+    u = g.union()
+    assert u.area == pytest.approx(len(seen) * C * C)
+    inside = shapely.contains_xy(u, (xy[:, 0] // C + 0.5) * C, (xy[:, 1] // C + 0.5) * C)
+    assert inside.tolist() == expected
+
+
+def test_a_chunks_wire_form_is_built_once_and_the_same_for_every_requester():
+    g = grid_with([(2, shapes()[0]), (2, box(8, 8, 9, 12))])
+    _, pieces = g.pieces_for(9, -1)
+    first = g.serialise(pieces)
+    ids = {id(r) for _, c in pieces for r in g._rings(c)}
+    again = g.serialise(g.pieces_for(5, -1)[1])
+    assert {id(r) for _, c in pieces for r in g._rings(c)} == ids  # kept, not rebuilt
+    for a, b in zip(
+        (first.source_ids, first.ring_offsets, first.coords),
+        (again.source_ids, again.ring_offsets, again.coords),
+    ):
+        assert np.array_equal(a, b)
