@@ -277,3 +277,62 @@ def test_a_chunks_wire_form_is_built_once_and_the_same_for_every_requester():
         (again.source_ids, again.ring_offsets, again.coords),
     ):
         assert np.array_equal(a, b)
+
+
+def brute_contains(g, cell=C):
+    """Cells of g's bounding box whose centre shapely finds inside g."""
+    x0, y0, x1, y1 = g.bounds
+    i = np.arange(int(np.floor(x0 / cell)) - 2, int(np.ceil(x1 / cell)) + 2)
+    j = np.arange(int(np.floor(y0 / cell)) - 2, int(np.ceil(y1 / cell)) + 2)
+    ii, jj = (a.ravel() for a in np.meshgrid(i, j))
+    inside = shapely.contains_xy(g, (ii + 0.5) * cell, (jj + 0.5) * cell)
+    return set(zip(ii[inside].tolist(), jj[inside].tolist()))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_any_polygon_is_decoded_to_the_cells_whose_centres_it_contains(seed):
+    """Polygons with holes and many sides (a polygon-coverage sender's), and simplified
+    bands, moved by random origins and frames: the row-by-row rasterisation of the
+    decoder gives exactly shapely's point-in-polygon cells of the moved polygons."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for _ in range(3):
+        c = rng.uniform(-6, 6, 2)
+        g = Point(c).buffer(rng.uniform(1.0, 3.5), quad_segs=int(rng.integers(2, 9)))
+        hole = Point(c + rng.uniform(-0.5, 0.5, 2)).buffer(rng.uniform(0.2, 0.8))
+        g = g.difference(hole) if rng.random() < 0.6 else g
+        g = g.difference(box(*(c - 0.3), *(c + rng.uniform(0.5, 3.0, 2))))
+        parts.append(g)
+    pieces = [(2, parts[0]), (3, parts[1].union(parts[2]))]
+    packed = serialise_pieces(pieces)
+    lossy = GridCoverage(1, cell=C, wire_tolerance=0.1)
+    band_pieces = [(5, cells_of(parts[0], C)), (6, cells_of(parts[1], C))]
+    packed_bands = lossy.serialise(band_pieces)
+    bands = {
+        s: shapely.union_all([Polygon(r) for r in lossy._rings(cells)]) for s, cells in band_pieces
+    }
+    receiver = GridCoverage(9, cell=C)
+    for origin, frame in (
+        (rng.uniform(-3, 3, 2), None),
+        (np.array([2 * C, -5 * C]), None),  # whole cells
+        (None, np.array([*rng.uniform(-3, 3, 2), rng.uniform(-3, 3)])),
+    ):
+
+        def moved(g):
+            if frame is None:
+                return shapely.affinity.translate(g, *origin)
+            turned = shapely.affinity.rotate(g, frame[2], origin=(0, 0), use_radians=True)
+            return shapely.affinity.translate(turned, frame[0], frame[1])
+
+        got = by_source(receiver.decode(packed, origin, frame))
+        for s, g in pieces:
+            assert got[s] == brute_contains(moved(g)), (s, origin, frame)
+        got = by_source(receiver.decode(packed_bands, origin, frame))
+        for s, g in bands.items():
+            assert got[s] == brute_contains(moved(g)), (s, origin, frame)
+
+
+def test_a_polygon_that_decodes_to_too_many_cells_is_refused():
+    packed = serialise_pieces([(2, box(0, 0, 1000, 1000))])
+    with pytest.raises(ValueError):
+        GridCoverage(1, cell=C).decode(packed)

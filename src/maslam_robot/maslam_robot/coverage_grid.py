@@ -145,27 +145,70 @@ def _polygons(rings: list) -> np.ndarray:
     )
 
 
-def _rasterised(polys: np.ndarray, cell: float) -> tuple:
-    """Cells whose centres lie in each polygon, all at once: ``(cells (n, 2), owner
-    (n,))``, ``owner`` the polygon's index. ValueError beyond MAX_DECODED_CELLS."""
-    b = shapely.bounds(polys)
-    ok = np.isfinite(b).all(axis=1)
-    i0 = np.floor(b[ok, 0] / cell - 0.5).astype(np.int64)
-    j0 = np.floor(b[ok, 1] / cell - 0.5).astype(np.int64)
-    ni = np.ceil(b[ok, 2] / cell - 0.5).astype(np.int64) - i0 + 1
-    nj = np.ceil(b[ok, 3] / cell - 0.5).astype(np.int64) - j0 + 1
-    count = ni * nj
+def _first_centre_at_or_above(v: np.ndarray, cell: float) -> np.ndarray:
+    """The least k with ``(k + 0.5) cell >= v`` (exact in floating point)."""
+    k = np.ceil(v / cell - 0.5).astype(np.int64)
+    k += (k + 0.5) * cell < v
+    k -= (k - 0.5) * cell >= v
+    return k
+
+
+def _first_centre_above(v: np.ndarray, cell: float) -> np.ndarray:
+    """The least k with ``(k + 0.5) cell > v`` (exact in floating point)."""
+    k = np.floor(v / cell - 0.5).astype(np.int64) + 1
+    k += (k + 0.5) * cell <= v
+    k -= (k - 0.5) * cell > v
+    return k
+
+
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> tuple:
+    """``(owner, value)``: for each ``t``, ``starts[t] + 0 .. counts[t] - 1``, owner ``t``."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    value = np.repeat(starts, counts) + (
+        np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+    )
+    return owner, value
+
+
+def _scanline(
+    xy: np.ndarray, ring_off: np.ndarray, poly_off: np.ndarray, polys: np.ndarray, cell: float
+) -> tuple:
+    """Cells whose centres lie strictly inside each polygon ``polys`` (indices into
+    ``poly_off``: its rings ``poly_off[k] .. poly_off[k + 1] - 1``, outer and holes, of
+    points ``xy[ring_off[r] : ring_off[r + 1]]``), by the even-odd rule on every row's
+    centre line: ``(cells (n, 2), owner (n,))``, ``owner`` an index into ``polys``. The
+    cells :func:`shapely.contains_xy` finds for a valid polygon (up to a centre exactly
+    on a horizontal side), at a cost of its sides and rows, not of its bounding box.
+    ValueError beyond MAX_DECODED_CELLS."""
+    polys = np.asarray(polys, dtype=np.int64)
+    ring_owner, rings = _ranges(poly_off[polys], poly_off[polys + 1] - poly_off[polys])
+    n_pts = ring_off[rings + 1] - ring_off[rings]
+    edge_ring, a = _ranges(ring_off[rings], n_pts)  # every point starts a side ...
+    b = a + 1
+    last = b == ring_off[rings + 1][edge_ring]
+    b[last] = ring_off[rings][edge_ring[last]]  # ... the last one back to the first
+    x0, y0, x1, y1 = xy[a, 0], xy[a, 1], xy[b, 0], xy[b, 1]
+    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
+    # rows whose centre line y meets the side, lo <= y < hi (horizontal sides: none)
+    j0 = _first_centre_at_or_above(lo, cell)
+    rows = np.maximum(_first_centre_at_or_above(hi, cell) - j0, 0)
+    if int(rows.sum()) > MAX_DECODED_CELLS:
+        raise ValueError("coverage decodes to too many cells")
+    side, j = _ranges(j0, rows)
+    y = (j + 0.5) * cell
+    x = x0[side] + (y - y0[side]) * (x1[side] - x0[side]) / (y1[side] - y0[side])
+    owner = ring_owner[edge_ring[side]]
+    # every closed ring meets a line an even number of times: after sorting by
+    # (polygon, row, x), the crossings pair up as (enter, leave) at even positions
+    order = np.lexsort((x, j, owner))
+    x, j, owner = x[order], j[order], owner[order]
+    xa, xb, jr, who = x[0::2], x[1::2], j[0::2], owner[0::2]
+    ia = _first_centre_above(xa, cell)
+    count = np.maximum(_first_centre_at_or_above(xb, cell) - ia, 0)
     if int(count.sum()) > MAX_DECODED_CELLS:
         raise ValueError("coverage decodes to too many cells")
-    owner = np.repeat(np.flatnonzero(ok), count)
-    k = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
-    ni_o = np.repeat(ni, count)
-    ci = np.repeat(i0, count) + k % ni_o
-    cj = np.repeat(j0, count) + k // ni_o
-    for p in polys[ok]:
-        shapely.prepare(p)
-    inside = shapely.contains_xy(polys[owner], (ci + 0.5) * cell, (cj + 0.5) * cell)
-    return np.stack([ci[inside], cj[inside]], axis=1), owner[inside]
+    run, ci = _ranges(ia, count)
+    return np.stack([ci, jr[run]], axis=1), who[run]
 
 
 def _unique(cells: np.ndarray) -> np.ndarray:
@@ -462,8 +505,9 @@ class GridCoverage:
     def decode(self, packed: PackedPieces, origin_in_own=None, frame=None) -> list:
         """Received pieces ``[(source, cells in the own frame)]``, sources in order of
         appearance: every polygon moved by ``origin_in_own`` (or the SE(2) ``frame``,
-        no compass) and rasterised (:func:`cells_of`); a rectangle of whole cells cell
-        by cell instead, each centre moved. ValueError on inconsistent arrays or too
+        no compass) and rasterised row by row (:func:`_scanline`: the cells whose
+        centres it contains); a rectangle of whole cells cell by cell instead, each
+        centre moved. ValueError on inconsistent arrays or too
         many cells."""
         sources = np.asarray(packed.source_ids, dtype=np.int64).ravel()
         poly_off = np.asarray(packed.polygon_offsets, dtype=np.int64).ravel()
@@ -519,16 +563,9 @@ class GridCoverage:
             for s in dict.fromkeys(owner.tolist()):
                 out.setdefault(int(s), []).append(cells[owner == s])
         rest = np.flatnonzero(~rect)
-        if len(rest):
+        if len(rest):  # any other polygon: its moved sides rasterised row by row
             moved = self._moved(xy, origin_in_own, frame)
-            rings = shapely.linearrings(
-                moved, indices=np.repeat(np.arange(len(ring_off) - 1), np.diff(ring_off))
-            )
-            polys = []
-            for k in rest.tolist():
-                r = rings[poly_off[k] : poly_off[k + 1]]
-                polys.append(shapely.polygons(r[0], holes=list(r[1:]) or None))
-            cells, owner = _rasterised(np.array(polys, dtype=object), c)
+            cells, owner = _scanline(moved, ring_off, poly_off, rest, c)
             owner = sources[rest][owner]
             for s in dict.fromkeys(owner.tolist()):
                 out.setdefault(int(s), []).append(cells[owner == s])
