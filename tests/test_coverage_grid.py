@@ -336,3 +336,38 @@ def test_a_polygon_that_decodes_to_too_many_cells_is_refused():
     packed = serialise_pieces([(2, box(0, 0, 1000, 1000))])
     with pytest.raises(ValueError):
         GridCoverage(1, cell=C).decode(packed)
+
+
+def test_garbage_on_the_wire_is_refused_or_decoded_never_a_crash():
+    """Random offsets, sizes and coordinates (huge, tiny, self-crossing rings): decode
+    raises ValueError or returns cells of the sources sent, nothing else."""
+    rng = np.random.default_rng(11)
+    g = GridCoverage(1, cell=C)
+    refused = decoded = 0
+    for _ in range(300):
+        n_poly = int(rng.integers(0, 4))
+        rings = rng.integers(1, 3, size=n_poly)
+        sizes = rng.integers(3, 9, size=int(rings.sum()))
+        scale = float(rng.choice([1.0, 50.0, 1e5, 1e9]))
+        coords = rng.normal(0, scale, size=2 * int(sizes.sum()))
+        if rng.random() < 0.1 and len(coords):
+            coords[int(rng.integers(len(coords)))] = np.inf
+        poly_off = np.concatenate([[0], np.cumsum(rings)])
+        ring_off = np.concatenate([[0], np.cumsum(sizes)])
+        if rng.random() < 0.2 and len(ring_off) > 1:
+            ring_off[-1] += int(rng.integers(-2, 3))
+        sources = rng.integers(2, 6, size=n_poly)
+        packed = PackedPieces(sources, poly_off, ring_off, coords)
+        try:
+            out = g.decode(packed, rng.normal(0, 3, 2))
+        except ValueError:
+            refused += 1
+            continue
+        decoded += 1
+        assert {s for s, _ in out} <= set(sources.tolist())
+        for _, cells in out:
+            assert cells.dtype == np.int64 and cells.shape[1] == 2
+    assert refused > 0 and decoded > 0
+    far = box(1e300, 0, 2e300, 1)  # finite, beyond any cell index: refused, not wrapped
+    with pytest.raises(ValueError):
+        g.decode(serialise_pieces([(2, far)]))

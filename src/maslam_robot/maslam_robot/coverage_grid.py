@@ -47,6 +47,7 @@ __all__ = ["GridCoverage", "opened", "cells_of", "runs_of", "band_rings"]
 TILE = 64  # cells per tile side (a power of two: tile and offset by shift and mask)
 _SHIFT = 6
 MAX_DECODED_CELLS = 4_000_000  # a reply that decodes to more is refused (ValueError)
+MAX_COORD = 1e6  # m: a coordinate beyond is refused (ValueError: no overflow in cells)
 
 
 def cells_of(geometry: BaseGeometry, cell: float) -> np.ndarray:
@@ -524,6 +525,7 @@ class GridCoverage:
             or np.any(np.diff(ring_off) < 4)
             or ring_off[-1] != len(xy)
             or not np.all(np.isfinite(xy))
+            or (len(xy) > 0 and float(np.max(np.abs(xy))) > MAX_COORD)
         ):
             raise ValueError("inconsistent packed pieces (offsets, sizes or coordinates)")
         one_ring = np.diff(poly_off) == 1
