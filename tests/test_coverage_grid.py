@@ -371,3 +371,40 @@ def test_garbage_on_the_wire_is_refused_or_decoded_never_a_crash():
     far = box(1e300, 0, 2e300, 1)  # finite, beyond any cell index: refused, not wrapped
     with pytest.raises(ValueError):
         g.decode(serialise_pieces([(2, far)]))
+
+
+def test_the_opening_counts_the_cells_held_already():
+    """A one-cell strip along a source's held cells is kept, an isolated one dropped:
+    against a brute-force opening of the new and held cells together, within the new."""
+    rng = np.random.default_rng(4)
+    held_cells = {(i, j) for i in range(0, 8) for j in range(0, 6)}
+    strip = {(8, j) for j in range(0, 6)}  # along the held block's right side
+    alone = {(20, j) for j in range(0, 6)}  # one cell wide, far from everything
+    specks = {tuple(c) for c in rng.integers(-5, 25, size=(40, 2)).tolist()}
+    new = (strip | alone | specks) - held_cells
+    from maslam_robot.coverage_grid import _Tiles
+
+    held = _Tiles()
+    held.add(np.array(sorted(held_cells), dtype=np.int64))
+    s = new | held_cells
+    expected = {
+        (i, j)
+        for i, j in new
+        if any(
+            {(i + di + a, j + dj + b) for a in (0, 1) for b in (0, 1)} <= s
+            for di in (0, -1)
+            for dj in (0, -1)
+        )
+    }
+    got = as_set(opened(np.array(sorted(new), dtype=np.int64), held))
+    assert got == expected
+    assert strip <= got and not (alone & got)
+    assert as_set(opened(np.array(sorted(new), dtype=np.int64))) & strip == set()  # alone: dropped
+    # through merge_received: the strip extends source 2's area, the isolated one not
+    g = GridCoverage(1, cell=C)
+    g.merge_received(2, np.array(sorted(held_cells)), version=1)
+    g.merge_received(2, np.array(sorted(strip | alone)), version=2)
+    assert by_source(g.pieces_for(9, -1)[1])[2] == held_cells | strip
+    g_old = GridCoverage(1, cell=C, open_against_held=False)
+    g_old.merge_received(2, np.array(sorted(held_cells)), version=1)
+    assert not g_old.merge_received(2, np.array(sorted(strip | alone)), version=2)

@@ -64,22 +64,38 @@ def cells_of(geometry: BaseGeometry, cell: float) -> np.ndarray:
     return np.stack([ii[inside], jj[inside]], axis=1)
 
 
-def opened(cells: np.ndarray) -> np.ndarray:
+def opened(cells: np.ndarray, held=None) -> np.ndarray:
     """The cells of a 2 x 2 morphological opening of ``cells`` (unique ``(n, 2)``): those
-    inside some 2 x 2 block of cells all in the set. Drops strips one cell wide."""
+    inside some 2 x 2 block of cells all in the set. Drops strips one cell wide.
+
+    ``held`` (a :class:`_Tiles`, or None): cells held already that count as in the set
+    for the blocks (never returned): a strip one cell wide along them is kept, an
+    isolated one dropped (the opening of ``cells`` and ``held`` together, within
+    ``cells``)."""
     if len(cells) == 0:
         return cells
-    lo = cells.min(axis=0)
-    w, h = (cells.max(axis=0) - lo + 1).tolist()
-    mask = np.zeros((w + 1, h + 1), dtype=bool)
+    lo = cells.min(axis=0) - 1
+    w, h = (cells.max(axis=0) - lo + 2).tolist()  # one cell of margin on every side
+    mask = np.zeros((w, h), dtype=bool)
     mask[cells[:, 0] - lo[0], cells[:, 1] - lo[1]] = True
-    block = mask[:-1, :-1] & mask[1:, :-1] & mask[:-1, 1:] & mask[1:, 1:]  # (w, h)
+    if held is not None and held.count:
+        # the held cells among the 8 neighbours of each cell (all a block can reach)
+        near = _unique((cells[:, None, :] + _NEIGHBOURS[None, :, :]).reshape(-1, 2))
+        near = near[~mask[near[:, 0] - lo[0], near[:, 1] - lo[1]]]
+        near = near[held.contains(near)]
+        mask[near[:, 0] - lo[0], near[:, 1] - lo[1]] = True
+    block = mask[:-1, :-1] & mask[1:, :-1] & mask[:-1, 1:] & mask[1:, 1:]  # (w - 1, h - 1)
     keep = np.zeros_like(mask)
     keep[:-1, :-1] |= block
     keep[1:, :-1] |= block
     keep[:-1, 1:] |= block
     keep[1:, 1:] |= block
     return cells[keep[cells[:, 0] - lo[0], cells[:, 1] - lo[1]]]
+
+
+_NEIGHBOURS = np.array(
+    [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)], dtype=np.int64
+)
 
 
 def runs_of(cells: np.ndarray) -> np.ndarray:
@@ -295,6 +311,11 @@ class GridCoverage:
         m, Douglas-Peucker tolerance of the band polygons sent (0: exact, the cells
         come back as they were; more: fewer bytes, cells within it of a band's side
         may flip).
+    open_against_held : bool
+        The opening of a received piece's new cells counts the source's cells held
+        already (:func:`opened` with ``held``): a one-cell strip that extends a
+        source's area is kept (False: dropped, and never sent again, so a receiver's
+        copy of a source's area keeps such gaps for good).
     """
 
     def __init__(
@@ -304,10 +325,12 @@ class GridCoverage:
         max_chunks: int = 32,
         min_cells: int = 1,
         wire_tolerance: float = 0.0,
+        open_against_held: bool = True,
     ):
         if not cell > 0.0 or max_chunks < 2 or min_cells < 1 or not wire_tolerance >= 0.0:
             raise ValueError("need cell > 0, max_chunks >= 2, min_cells >= 1, wire_tolerance >= 0")
         self.wire_tolerance = float(wire_tolerance)
+        self.open_against_held = bool(open_against_held)
         self.robot_id = int(robot_id)
         self.cell = float(cell)
         self.max_chunks = int(max_chunks)
@@ -413,7 +436,7 @@ class GridCoverage:
         tiles = self._by_source.get(source_id)
         new = cells if tiles is None else cells[~tiles.contains(cells)]
         if opening and tiles is not None:
-            new = opened(new)
+            new = opened(new, tiles if self.open_against_held else None)
         if len(new) < self.min_cells:
             return False
         if tiles is None:
