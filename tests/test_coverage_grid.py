@@ -401,10 +401,10 @@ def test_the_opening_counts_the_cells_held_already():
     assert strip <= got and not (alone & got)
     assert as_set(opened(np.array(sorted(new), dtype=np.int64))) & strip == set()  # alone: dropped
     # through merge_received: the strip extends source 2's area, the isolated one not
-    g = GridCoverage(1, cell=C)
+    g = GridCoverage(1, cell=C, open_against_held=True)
     g.merge_received(2, np.array(sorted(held_cells)), version=1)
     g.merge_received(2, np.array(sorted(strip | alone)), version=2)
     assert by_source(g.pieces_for(9, -1)[1])[2] == held_cells | strip
-    g_old = GridCoverage(1, cell=C, open_against_held=False)
+    g_old = GridCoverage(1, cell=C)  # (the default)
     g_old.merge_received(2, np.array(sorted(held_cells)), version=1)
     assert not g_old.merge_received(2, np.array(sorted(strip | alone)), version=2)

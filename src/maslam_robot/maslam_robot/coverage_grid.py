@@ -314,8 +314,9 @@ class GridCoverage:
     open_against_held : bool
         The opening of a received piece's new cells counts the source's cells held
         already (:func:`opened` with ``held``): a one-cell strip that extends a
-        source's area is kept (False: dropped, and never sent again, so a receiver's
-        copy of a source's area keeps such gaps for good).
+        source's area is kept. Default False: dropped, and never sent again, so a
+        receiver's copy of a source's area keeps such gaps (True, measured: copies
+        closer to their source, but more bytes and no better exploration; README).
     """
 
     def __init__(
@@ -325,7 +326,7 @@ class GridCoverage:
         max_chunks: int = 32,
         min_cells: int = 1,
         wire_tolerance: float = 0.0,
-        open_against_held: bool = True,
+        open_against_held: bool = False,
     ):
         if not cell > 0.0 or max_chunks < 2 or min_cells < 1 or not wire_tolerance >= 0.0:
             raise ValueError("need cell > 0, max_chunks >= 2, min_cells >= 1, wire_tolerance >= 0")
