@@ -234,3 +234,33 @@ def test_a_lazy_fusion_forms_the_same_covariance_bit_for_bit_when_read():
     copy = lazy.copy()
     assert type(copy) is not LazyCovarianceMap or copy.formed
     np.testing.assert_array_equal(copy.P, eager.P)
+
+
+def test_in_arrival_order_a_copy_of_a_held_map_keeps_its_place_bit_for_bit():
+    """stable_order: a reply over DDS brings a new object of a map version held already
+    (in-process, the same object): the chain order is by robot and version, so the copy
+    keeps its place and the fused map is the same bits either way."""
+    world = World(np.random.default_rng(8))
+    s12, s23, s24 = (world.sighting(b, a) for a, b in ((1, 2), (2, 3), (2, 4)))
+    own = world.robot_map(1, {1, 2, s12})
+    held = {
+        2: world.robot_map(2, {2, 3, s12, s23, s24}),
+        3: world.robot_map(3, {4, 5, s23}),
+        4: world.robot_map(4, {4, 5, 6, s24}),  # landmarks in common with 3: order shows
+    }
+    same, copies = IncrementalFusion(stable_order=True), IncrementalFusion(stable_order=True)
+    for inc in (same, copies):
+        inc.fused(own, list(held.values()))
+    held[3] = world.robot_map(3, {4, 5, 7, s23})  # replaced: to the end of the chain
+    a = same.fused(own, list(held.values()))
+    b = copies.fused(own, list(held.values()))
+    np.testing.assert_array_equal(a.P, b.P)
+    # (robot-id order, 3 before 4, is the same map only up to rounding: not the same bits)
+    c = IncrementalFusion().fused(own, list(held.values()))
+    assert np.max(np.abs(c.P - a.P)) <= 1e-9 and not np.array_equal(c.P, a.P)
+    for _ in range(2):  # then the same versions again, as the objects or as copies
+        a = same.fused(own, list(held.values()))
+        b = copies.fused(own, [M.copy() for M in held.values()])
+        assert b.ids.tolist() == a.ids.tolist()
+        np.testing.assert_array_equal(b.x, a.x)
+        np.testing.assert_array_equal(b.P, a.P)

@@ -564,7 +564,7 @@ class IncrementalFusion:
         self.anchor_kinds = anchor_kinds
         self.stable_order = bool(stable_order)
         self.lazy_covariance = bool(lazy_covariance)
-        self._arrival: dict[int, tuple[GaussianMap, int]] = {}  # id(map) -> (map, call)
+        self._arrival: dict[tuple[int, int], int] = {}  # (robot, version) -> call
         self._calls = 0
         # fusion_check.FusionCheck or None: a step it refuses leaves that map out, whole
         self.check = check
@@ -600,11 +600,13 @@ class IncrementalFusion:
         """The chains' order: robot id, or (``stable_order``) arrival, then robot id."""
         if not self.stable_order:
             return M.robot_id
-        kept = self._arrival.get(id(M))
-        if kept is None or kept[0] is not M:
-            kept = (M, self._calls)
-            self._arrival[id(M)] = kept
-        return (kept[1], M.robot_id)
+        # keyed by robot and version, not by the object: a copy of a held map (a
+        # reply over DDS brings a new object of the same version) keeps its place
+        key = (int(M.robot_id), int(M.version))
+        call = self._arrival.get(key)
+        if call is None:
+            call = self._arrival[key] = self._calls
+        return (call, M.robot_id)
 
     def _fuse(self, F: GaussianMap, M: GaussianMap, lazy: bool = False):
         """:func:`fuse`, or None also when the check refused it (it changed nothing)."""
@@ -678,7 +680,8 @@ class IncrementalFusion:
             del self._chains[rid]  # a frame map that is no longer first of a chain
         held = {id(M) for M in others}
         self._anchor_sets = {k: v for k, v in self._anchor_sets.items() if k in held}
-        self._arrival = {k: v for k, v in self._arrival.items() if k in held}
+        versions = {(int(M.robot_id), int(M.version)) for M in others}
+        self._arrival = {k: v for k, v in self._arrival.items() if k in versions}
         F = own
         used = []  # the held maps in F
 
