@@ -408,3 +408,26 @@ def test_the_opening_counts_the_cells_held_already():
     g_old = GridCoverage(1, cell=C)  # (the default)
     g_old.merge_received(2, np.array(sorted(held_cells)), version=1)
     assert not g_old.merge_received(2, np.array(sorted(strip | alone)), version=2)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_union_is_a_valid_geometry_with_exactly_the_cells_area_and_points(seed):
+    # Row runs of cells sharing edges, holes and touching corners: the union must be a
+    # valid (Multi)Polygon (make_valid of the raw runs dropped area), of the cells' area
+    # and with the seen cells' centres inside, the others outside.
+    rng = np.random.default_rng(seed)
+    g = GridCoverage(1, cell=C)
+    for k in range(6):
+        ring = Point(rng.uniform(-4, 4, 2)).buffer(rng.uniform(1.0, 3.0))
+        g.add_view(1 + k % 3, ring.difference(Point(rng.uniform(-4, 4, 2)).buffer(1.0)))
+    g.add_cells(4, np.array([[40, 40], [41, 41], [42, 40]]))  # cells touching at corners
+    cells = g._all.cells()
+    u = g.union()
+    assert u.is_valid, shapely.is_valid_reason(u)
+    assert u.area == pytest.approx(len(cells) * C * C, rel=1e-9)
+    assert shapely.make_valid(u).area == pytest.approx(u.area, rel=1e-9)
+    lo, hi = cells.min(axis=0) - 2, cells.max(axis=0) + 3
+    ii, jj = np.meshgrid(np.arange(lo[0], hi[0]), np.arange(lo[1], hi[1]))
+    box_cells = np.stack([ii.ravel(), jj.ravel()], axis=1)
+    inside = shapely.contains_xy(u, (box_cells[:, 0] + 0.5) * C, (box_cells[:, 1] + 0.5) * C)
+    assert inside.tolist() == g._all.contains(box_cells).tolist()

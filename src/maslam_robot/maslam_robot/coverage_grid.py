@@ -357,11 +357,14 @@ class GridCoverage:
         return Polygon() if t is None else self.geometry(t.cells())
 
     def union(self) -> BaseGeometry:
-        """Everything known seen, as a geometry (cached until the next change): the row
-        runs of seen cells as rectangles, parts that may share edges (so its area and
-        point tests are exact; ``shapely.make_valid`` of it for overlays)."""
+        """Everything known seen, as a valid (Multi)Polygon (cached until the next
+        change): the union of the row runs of seen cells (:meth:`geometry`), so its area
+        is the cells' and a cell's centre lies in it exactly when the cell is seen. (The
+        runs themselves share edges, an invalid MultiPolygon that ``make_valid`` shrinks;
+        the decision on turned arenas and the summary read this union.)"""
         if self._union is None:
-            self._union = self.geometry(self._all.cells())
+            runs = self.geometry(self._all.cells())
+            self._union = runs if runs.is_empty else polygonal(shapely.union_all(list(runs.geoms)))
         return self._union
 
     def planning_view(self) -> "GridCoverage":
