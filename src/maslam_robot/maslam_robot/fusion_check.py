@@ -324,12 +324,14 @@ class FusionCheck:
             if dof == 0:
                 continue
             assert self.bias_probability is not None
-            self.worst = min(self.worst, float(chi2.sf(stat, dof)))
-            if stat > chi2_quantile(self.bias_probability, dof):
-                return (
-                    f"robot {robot}'s measurements shifted against its positions "
-                    f"(sensor bias): {stat:.4g} over chi2({self.bias_probability:.10g}, {dof})"
-                )
+            why = self.chi2_failure(
+                stat,
+                dof,
+                self.bias_probability,
+                f"robot {robot}'s measurements shifted against its positions (sensor bias):",
+            )
+            if why is not None:
+                return why
         return None
 
     def bias_observable(self, F, M) -> bool:
@@ -343,6 +345,14 @@ class FusionCheck:
             if len({measured[e] for e in common}) < 2:
                 return False
         return True
+
+    def chi2_failure(self, stat: float, dof: int, probability: float, what: str) -> Optional[str]:
+        """``what`` with ``stat`` over ``chi2(probability, dof)`` when ``stat`` exceeds that
+        quantile, else None; the tail probability is kept in ``worst`` either way."""
+        self.worst = min(self.worst, float(chi2.sf(stat, dof)))
+        if stat > chi2_quantile(probability, dof):
+            return f"{what} {stat:.4g} over chi2({probability:.10g}, {dof})"
+        return None
 
     def _refuse(self, M, reason: str) -> None:
         raise FusionRefused(self.record_refused(M, reason))
@@ -358,10 +368,7 @@ class FusionCheck:
         nis, dof = residual_nis(d, factor)
         if dof == 0:
             return None
-        self.worst = min(self.worst, float(chi2.sf(nis, dof)))
-        if nis > chi2_quantile(self.probability, dof):
-            return f"constraint residual NIS {nis:.4g} over chi2({self.probability:.10g}, {dof})"
-        return None
+        return self.chi2_failure(nis, dof, self.probability, "constraint residual NIS")
 
     def anchor_graph(self, F, M) -> tuple[list, Optional[np.ndarray]]:
         """The anchors ``F`` and ``M`` share and their consistency graph (None when there

@@ -114,7 +114,6 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 from scipy.linalg import lstsq, solve_triangular
-from scipy.stats import chi2
 
 from . import entries, se2
 from .fusion import ANCHOR_KINDS, GaussianMap, without_entries
@@ -642,13 +641,10 @@ def _residual_reason(solved: _Solved, check) -> Optional[str]:
     q, dof = solved.problem.residual_chi2(solved.z)
     if dof <= 0:
         return None
-    check.worst = min(check.worst, float(chi2.sf(q, dof)))
-    if q > chi2_quantile(check.probability, dof):
-        return (
-            f"MAP residual {q:.4g} over chi2({check.probability:.10g}, {dof}) "
-            f"(maps of robots {[int(M.robot_id) for M in solved.order]})"
-        )
-    return None
+    why = check.chi2_failure(q, dof, check.probability, "MAP residual")
+    if why is None:
+        return None
+    return f"{why} (maps of robots {[int(M.robot_id) for M in solved.order]})"
 
 
 class Se2Fusion:
