@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 import shapely
@@ -38,6 +38,7 @@ from .visibility import polygonal, visibility_polygons
 
 __all__ = [
     "Coverage",
+    "ReceivedReplies",
     "PackedPieces",
     "Piece",
     "serialise_pieces",
@@ -99,7 +100,43 @@ def transform_se2(piece_in_sender: BaseGeometry, sender_frame_in_own) -> BaseGeo
     return shapely.transform(piece_in_sender, lambda xy: xy @ M + np.array([tx, ty]))
 
 
-class Coverage:
+class ReceivedReplies:
+    """What a coverage keeps of the replies it merged, whatever its pieces are (polygons
+    here, cells in :mod:`maslam_robot.coverage_grid`): each sender's version last merged
+    and, for ``merge_received_together``, the pieces of each source not merged yet."""
+
+    robot_id: int
+
+    def _init_received(self) -> None:
+        self._received: Dict[int, int] = {}  # sender id -> last sender version merged
+        self._held_back: Dict[int, list] = {}  # source id -> pieces not merged yet
+
+    def received_version(self, sender_id: int) -> int:
+        """Sender's version last merged from ``sender_id``
+        (-1: none): the next ``since_version``."""
+        return self._received.get(int(sender_id), -1)
+
+    def _note_received(self, sender_id: int, version: int) -> None:
+        self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
+
+    def _hold_back(self, received) -> None:
+        """Note every sender's version of ``received`` (``(sender_id, version, [(source_id,
+        piece), ...])``) and keep the pieces of other sources than this robot."""
+        for sender_id, version, pieces in received:
+            self._note_received(int(sender_id), version)
+            for source_id, piece in pieces:
+                if int(source_id) != self.robot_id:
+                    self._held_back.setdefault(int(source_id), []).append(piece)
+
+    def _take_held_back(self, now) -> Iterator[Tuple[int, list]]:
+        """``(source, its pieces held back)`` in source order, taken out; ``now``: only
+        those sources (None: all)."""
+        for source_id in sorted(self._held_back):
+            if now is None or source_id in now:
+                yield source_id, self._held_back.pop(source_id)
+
+
+class Coverage(ReceivedReplies):
     """Area one robot knows is seen, per source robot, in the robot's own frame.
 
     Each change gets a new local ``version``; the new part it adds is logged as a
@@ -144,12 +181,10 @@ class Coverage:
         # when it has grown by half since the last time (see add_view); off, every change
         self.local_merge = bool(local_merge)
         self._tidy_size: Dict[int, int] = {}  # source -> vertices after its last tidy-up
-        # merge_received_together: received pieces not merged yet, per source
-        self._held_back: Dict[int, List[BaseGeometry]] = {}
         self.version = 0
         self._by_source: Dict[int, BaseGeometry] = {}
         self._chunks: Dict[int, List[Tuple[int, BaseGeometry]]] = {}
-        self._received: Dict[int, int] = {}  # sender id -> last sender version merged
+        self._init_received()
         self._union: Optional[BaseGeometry] = Polygon()
 
     # ---- queries
@@ -172,11 +207,6 @@ class Coverage:
 
     def area(self) -> float:
         return float(self.union().area)
-
-    def received_version(self, sender_id: int) -> int:
-        """Sender's version last merged from ``sender_id``
-        (-1: none): the next ``since_version``."""
-        return self._received.get(int(sender_id), -1)
 
     def planning_view(self) -> BaseGeometry:
         """What the decision reads (:func:`maslam_robot.exploration.choose_command`): the
@@ -285,8 +315,7 @@ class Coverage:
         source is this robot are ignored: it knows them first hand, the copy only
         carries the error of the relative origins. Returns True when area was added.
         """
-        sender_id = int(source_id if sender_id is None else sender_id)
-        self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
+        self._note_received(int(source_id if sender_id is None else sender_id), version)
         if int(source_id) == self.robot_id:
             return False
         return self.add_view(source_id, geometry_in_own_frame)
@@ -302,19 +331,10 @@ class Coverage:
         :meth:`merge_received`. ``now``: the sources to merge now (None: all); the
         pieces of the others are held back, to be merged with those of a later call
         that takes them. Returns the number of sources that added area."""
-        for sender_id, version, pieces in received:
-            sender_id = int(sender_id)
-            self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
-            for source_id, g in pieces:
-                if int(source_id) != self.robot_id:
-                    self._held_back.setdefault(int(source_id), []).append(g)
+        self._hold_back(received)
         added = 0
-        for source_id in sorted(self._held_back):
-            if now is not None and source_id not in now:
-                continue
-            geoms = [
-                g if g.is_valid else shapely.make_valid(g) for g in self._held_back.pop(source_id)
-            ]
+        for source_id, held in self._take_held_back(now):
+            geoms = [g if g.is_valid else shapely.make_valid(g) for g in held]
             g = geoms[0] if len(geoms) == 1 else _union_all(geoms)
             added += self.add_view(source_id, g)
         return added

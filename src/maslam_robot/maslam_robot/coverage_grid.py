@@ -39,7 +39,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
-from .coverage import PackedPieces
+from .coverage import PackedPieces, ReceivedReplies
 from .visibility import polygonal
 
 __all__ = ["GridCoverage", "opened", "cells_of", "runs_of", "band_rings"]
@@ -290,7 +290,7 @@ class _Tiles:
         return sum(t.nbytes for t in self.tiles.values())
 
 
-class GridCoverage:
+class GridCoverage(ReceivedReplies):
     """Area one robot knows is seen, per source robot, as grid cells in its own frame.
 
     The interface of :class:`maslam_robot.coverage.Coverage` (see there for versions,
@@ -341,8 +341,7 @@ class GridCoverage:
         self._all = _Tiles()  # the union of all sources
         self._chunks: Dict[int, List[Tuple[int, np.ndarray]]] = {}
         self._wire: Dict[int, Tuple[np.ndarray, list]] = {}  # id(chunk) -> (chunk, rings)
-        self._received: Dict[int, int] = {}
-        self._held_back: Dict[int, List[np.ndarray]] = {}
+        self._init_received()
         self._union: Optional[BaseGeometry] = None
 
     # ---- queries
@@ -373,9 +372,6 @@ class GridCoverage:
 
     def area(self) -> float:
         return self._all.count * self.cell * self.cell
-
-    def received_version(self, sender_id: int) -> int:
-        return self._received.get(int(sender_id), -1)
 
     def nbytes(self) -> int:
         """Stored size: the tiles of every source and of the union, and the chunk logs."""
@@ -462,8 +458,7 @@ class GridCoverage:
         self, source_id: int, cells_in_own: np.ndarray, version: int, sender_id=None
     ) -> bool:
         """:meth:`Coverage.merge_received` for a piece of cells (own frame)."""
-        sender_id = int(source_id if sender_id is None else sender_id)
-        self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
+        self._note_received(int(source_id if sender_id is None else sender_id), version)
         if int(source_id) == self.robot_id:
             return False
         return self.add_cells(source_id, cells_in_own, opening=True)
@@ -471,18 +466,10 @@ class GridCoverage:
     def merge_received_together(self, received, now=None) -> int:
         """:meth:`Coverage.merge_received_together` for pieces of cells: each source's
         cells from every reply merged in one :meth:`add_cells` (opened)."""
-        for sender_id, version, pieces in received:
-            sender_id = int(sender_id)
-            self._received[sender_id] = max(self._received.get(sender_id, -1), int(version))
-            for source_id, cells in pieces:
-                if int(source_id) != self.robot_id:
-                    self._held_back.setdefault(int(source_id), []).append(cells)
+        self._hold_back(received)
         added = 0
-        for source_id in sorted(self._held_back):
-            if now is not None and source_id not in now:
-                continue
-            cells = np.concatenate(self._held_back.pop(source_id))
-            added += self.add_cells(source_id, cells, opening=True)
+        for source_id, held in self._take_held_back(now):
+            added += self.add_cells(source_id, np.concatenate(held), opening=True)
         return added
 
     def pieces_for(self, requester_id: int, since_version: int) -> Tuple[int, list]:
