@@ -106,10 +106,8 @@ class GaussianMap:
 
     def entry_blocks(self) -> np.ndarray:
         """``(m, 2, 2)``: the covariance block of every entry (its marginal)."""
-        starts = entries.POSE_DIM + entries.POINT_DIM * np.arange(self.m)
-        rows = starts[:, None, None] + np.arange(2)[None, :, None]
-        cols = starts[:, None, None] + np.arange(2)[None, None, :]
-        return self.P[rows, cols]
+        two = _entry_rows(self.m)
+        return self.P[two[:, :, None], two[:, None, :]]
 
     def pose_block(self) -> np.ndarray:
         """``(3, 3)``: the pose's covariance."""
@@ -130,6 +128,11 @@ class GaussianMap:
     def payload_bytes(self) -> int:
         """Bytes of the arrays this map puts on the wire (x, P, ids, kinds, shapes)."""
         return 8 * (self.n + self.n * self.n + self.m + 3 * self.m) + self.m + 16
+
+
+def _entry_rows(m: int) -> np.ndarray:
+    """``(m, 2)``: the state rows of each of ``m`` entries."""
+    return entries.POSE_DIM + entries.POINT_DIM * np.arange(m)[:, None] + np.arange(2)
 
 
 class LazyCovarianceMap(GaussianMap):
@@ -430,17 +433,15 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None, 
     ids = np.concatenate([F.ids, M.ids[new]])
     kinds = np.concatenate([F.kinds, M.kinds[new]])
     shapes = np.concatenate([F.shapes, M.shapes[new]])
+    ZS = Zs @ _block_diag(S)
     if lazy:
-        ZS = Zs @ _block_diag(S)
 
         def make_P():
             P = P_U + ZS @ Zs.T
             return 0.5 * (P + P.T)
 
         # The marginals: the base's blocks plus each row pair's part of ZS Zs^T.
-        m = len(ids)
-        rows = entries.POSE_DIM + entries.POINT_DIM * np.arange(m)
-        two = rows[:, None] + np.arange(2)
+        two = _entry_rows(len(ids))
         base = P_U[two[:, :, None], two[:, None, :]]
         blocks = base + np.einsum("kiq,kjq->kij", ZS[two], Zs[two])
         blocks = 0.5 * (blocks + blocks.transpose(0, 2, 1))
@@ -450,7 +451,7 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None, 
             F.robot_id, F.version, U, ids, kinds, shapes, make_P, pose, blocks
         )
         return lazy_map, c0
-    P_U += (Zs @ _block_diag(S)) @ Zs.T
+    P_U += ZS @ Zs.T
     P_U = 0.5 * (P_U + P_U.T)
     fused = GaussianMap(F.robot_id, F.version, U, P_U, ids, kinds, shapes)
     return fused, c0
