@@ -103,6 +103,18 @@ class ArenaFrame:
             for c, r, h in obstacles
         ]
 
+    def safety_view_in(
+        self, pose, P_pose, obstacles, covs
+    ) -> tuple[np.ndarray, np.ndarray, list, np.ndarray]:
+        """A planner's inputs (pose, its covariance, obstacles, their 2x2 covariances,
+        ``(k, 2, 2)``, maybe empty) of the own frame, in A."""
+        return (
+            self.pose_in(pose),
+            self.pose_cov_in(P_pose),
+            self.obstacles_in(obstacles),
+            self.covs_in(covs) if len(covs) else covs,
+        )
+
     def geometry_in(self, geometry):
         """A shapely geometry of the own frame in A (None stays None)."""
         if geometry is None:

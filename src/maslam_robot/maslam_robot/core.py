@@ -988,10 +988,7 @@ class RobotCore:
         A = self.arena_frame
         if A.turned:  # the walls are a rectangle in A; a command is the same in any frame
             return choose_command(
-                A.pose_in(M.x[:3]),
-                A.pose_cov_in(P_pose),
-                A.obstacles_in(obstacles),
-                A.covs_in(covs) if len(covs) else covs,
+                *A.safety_view_in(M.x[:3], P_pose, obstacles, covs),
                 A.geometry_in(self.coverage.union()),
                 self.explore_options,
             )

@@ -584,8 +584,7 @@ class FrameMeeting:
         pose, P_pose, obstacles, covs = core.gather._margins()
         A = core.arena_frame
         if A.turned:  # the walls are a rectangle in A; a command is the same in any frame
-            pose, P_pose = A.pose_in(pose), A.pose_cov_in(P_pose)
-            obstacles, covs = A.obstacles_in(obstacles), A.covs_in(covs) if len(covs) else covs
+            pose, P_pose, obstacles, covs = A.safety_view_in(pose, P_pose, obstacles, covs)
         goal, goal_r = self.centre(), MEET_FRACTION * core.config.sensor_range
         if self.arrived is not None or float(np.hypot(*(pose[:2] - goal))) <= goal_r:
             if self.arrived is None:
