@@ -412,13 +412,8 @@ class FusionCheck:
         common, ok = self.anchor_graph(F, M)
         if ok is None or ok.all():
             return []
-        cliques = maximum_cliques(ok)
-        out = [i for i in range(len(common)) if i not in set(cliques[0])]
-        # Outliers that agree with each other are a second explanation of the
-        # translation (a biased sensor splits the anchors into two such groups: its own
-        # measurements and the others' of it), not a gross error of one entry.
-        agree = any(ok[i, j] for n, i in enumerate(out) for j in out[n + 1 :])
-        if len(cliques) == 1 and len(cliques[0]) >= len(out) + self.drop_margin and not agree:
+        out, droppable, cliques = self.outliers(ok)
+        if droppable:
             return [common[i] for i in out]
         reason = self.anchor_reason(F, M)
         assert reason is not None
@@ -426,6 +421,23 @@ class FusionCheck:
             reason += f" (and {len(cliques)} sets of {len(cliques[0])} tie)"
         self._refuse(M, reason)
         return []  # not reached
+
+    def outliers(self, ok: np.ndarray) -> tuple[list, bool, list]:
+        """For the consistency graph ``ok`` of some common entries: ``(out, droppable,
+        cliques)``, the indices outside the largest pairwise-consistent set, whether
+        they may be left out (exactly one such set, outnumbering them by at least
+        ``drop_margin``, and no two of them agreeing with each other; else the fusion
+        is refused whole) and the maximum cliques."""
+        cliques = maximum_cliques(ok)
+        out = [i for i in range(len(ok)) if i not in set(cliques[0])]
+        # Outliers that agree with each other are a second explanation of the
+        # translation (a biased sensor splits the anchors into two such groups: its own
+        # measurements and the others' of it), not a gross error of one entry.
+        agree = any(ok[i, j] for n, i in enumerate(out) for j in out[n + 1 :])
+        droppable = (
+            len(cliques) == 1 and len(cliques[0]) >= len(out) + self.drop_margin and not agree
+        )
+        return out, droppable, cliques
 
     def ties(self, F, M) -> bool:
         """Whether ``F`` and ``M`` share the :attr:`min_anchors` anchors a fusion needs

@@ -117,7 +117,7 @@ from scipy.linalg import lstsq, solve_triangular
 
 from . import entries, se2
 from .fusion import ANCHOR_KINDS, GaussianMap, without_entries
-from .fusion_check import chi2_quantile, maximum_cliques
+from .fusion_check import chi2_quantile
 from .models import wrap_angle
 
 JITTER = 1e-10
@@ -558,16 +558,8 @@ def _pcm(M: GaussianMap, N: GaussianMap, check) -> tuple[list, Optional[str]]:
     ok = distance_consistency(pm, Cm, pn, Cn, check.pcm_probability)
     if ok.all():
         return [], None
-    cliques = maximum_cliques(ok)
-    inside = set(cliques[0])
-    out = [i for i in range(len(common)) if i not in inside]
-    agree = any(ok[i, j] for n, i in enumerate(out) for j in out[n + 1 :])
-    if (
-        check.drop_outliers
-        and len(cliques) == 1
-        and len(cliques[0]) >= len(out) + check.drop_margin
-        and not agree
-    ):
+    out, droppable, cliques = check.outliers(ok)
+    if check.drop_outliers and droppable:
         return [common[i] for i in out], None
     reason = (
         f"distances to robot {N.robot_id}'s map pairwise inconsistent (PCM in SE(2)): "
