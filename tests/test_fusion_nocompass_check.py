@@ -223,9 +223,9 @@ def test_an_error_no_pair_of_maps_sees_is_refused_by_the_residual():
 
 def test_a_wrong_match_planted_in_a_run_is_dropped():
     """courtyard_hidden_no_compass, seed 0: in round 60 robot 1 is made to match one of
-    robot 2's landmarks to one of its own 2-8 m away (the nearest such pair). Its next
-    fused map leaves that entry out (PCM: one outlier against robot 2's seven other
-    common entries) and stays consistent (map NEES inside the 99.9 % bounds); the same
+    robot 2's landmarks to one of its own more than 2 m away (the nearest such pair). Its next
+    fused map leaves that entry out (PCM: one outlier against robot 2's other common
+    entries) and stays consistent (map NEES inside the 99.9 % bounds); the same
     fusion without the check takes it and is far outside them."""
     from conftest import WORLDS
     from maslam_testbed.montecarlo import _evaluate_fused, _label_new_tracks
@@ -262,7 +262,7 @@ def test_a_wrong_match_planted_in_a_run_is_dropped():
             for e1 in confirmed
             if e1 not in held.index()
         )
-        _, e2, e1 = next(p for p in pairs if 2.0 < p[0] < 8.0)
+        _, e2, e1 = next(p for p in pairs if p[0] > 2.0)
         core.map_matcher.alias[e2] = e1  # a wrong match between robots
         core.invalidate_fused()
         got["checked"] = map_nees(core, loop)

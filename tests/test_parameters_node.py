@@ -66,6 +66,8 @@ NEW_VALUES = {
     "exit_after_report": 30.0,
     "landmark_ids": "hidden",
     "size_sigma": 0.1,
+    "clutter_rate": 2.0,
+    "detection_probability": 0.8,
     "tie_anchors": 3,
     "bias_test": True,
     "compass": False,

@@ -69,6 +69,38 @@ landmark that take turns by nearest distance are over-confident. Measured on
 ``loop_hidden`` (20 runs x 500 rounds, landmark ANEES): 53 duplicates and a mean
 ANEES of 1.045 without the exclusion, 2 and 1.017 with it (and 1.049 without it with
 no clutter at all: it was the duplicates, not the false detections).
+
+A false detection or the landmark
+---------------------------------
+The gate alone asks only whether a detection *could* come from landmark ``j``. With
+false detections about (``clutter_rate`` per turn, uniform in the area the sensor sees;
+the robot takes that area to be its last own view, the sensor's disc less what known
+obstacles grown by their uncertainty may hide, :func:`maslam_robot.coverage.seen_area`,
+which is at most the true one, so the density ``lambda_A = clutter_rate / area`` at
+least the true one) the question is which is likelier: "``j``, detected" has density
+``p_D N(nu; 0, S)`` at the detection, "a false detection" has ``lambda`` (``lambda_A``
+in the (dx, dy) of ``dxdy_world`` and ``dxdy_robot``; ``lambda_A r`` per metre and
+radian of ``range_bearing``, as ``dA = r dr db``). This is the likelihood ratio of PDA
+and MHT scoring (Bar-Shalom, Willett and Tian 2011). A pairing is a candidate only where
+the first is at least ``CLUTTER_ODDS`` (10) times the second, as the two errors cost
+differently: a wrong pairing stays in the filter for good, a detection left unused
+costs one measurement. Besides ``chi2(a, 2)``:
+
+    d^2 <= -2 ln(CLUTTER_ODDS lambda 2 pi sqrt(det S) / p_D)   (:meth:`Associator.clutter_gate`)
+
+With a tight ``S`` (sensor noise alone, ``sqrt(det S)`` about 0.001-0.004) the bound is
+10.5-13 and refuses about 0.5 % of the true pairings; it tightens as ``S`` widens, when
+a false detection inside the gate is likely. What it was made for
+(``courtyard_hidden_no_compass``, seeds 50-99; the own pose's NEES, 3 dof): in seed 81
+robot 1 (heading std 0.086 rad) paired a false detection at ``d^2 = 13.55`` (the gate
+13.8; this bound about 4.6) 1.1 m short of a post, and its pose NEES went from 2.7 to
+569; in seed 69 robot 2, 1.4 m uncertain after a long drift, paired one at ``d^2 =
+7.63`` with its first landmark (bound 3.6; 8.2 at equal odds, which let it pass) and
+its NEES went from 9 to 1,780 and 29,852 at the end. With the test their largest NEES
+in 100 rounds are 8.5 and 12.1. Without false detections (``clutter_rate`` 0) no pairing
+is tested and the association is as before, to the bit. A detection refused this way
+is what any detection outside every gate is: a new tentative landmark, or unused next
+to a confirmed one.
 """
 
 from __future__ import annotations
@@ -90,6 +122,10 @@ SEGMENT_ANGLE_TOL = 0.05  # rad: a segment's direction is measured exactly
 EXCLUSION_PROBABILITY = 1.0 - 1e-6  # a confirmed landmark this close blocks a new one
 MAX_NODES = 20000  # JCBB search nodes per turn before it returns the best found
 
+# how many times likelier than a false detection a pairing must be (module docstring,
+# "A false detection or the landmark"): a wrong pairing stays in the filter for good,
+# a detection left unused costs one measurement
+CLUTTER_ODDS = 10.0
 MATCHED = 1  # a detection paired with a known landmark
 NEW = 2  # a detection that started a tentative landmark
 UNUSED = 0  # IC with something, left unpaired by JCBB: not used
@@ -401,6 +437,12 @@ class Associator:
     confirm_hits: int = 3
     tentative_gate_probability: float = 0.999
     exclusion_probability: float = EXCLUSION_PROBABILITY
+    # false detections per turn (0: none expected, no clutter test) and the probability
+    # that a visible landmark is reported (module docstring, "A false detection or the
+    # landmark")
+    clutter_rate: float = 0.0
+    detection_probability: float = 1.0
+    clutter_density: float = 0.0  # per m^2, of the last associate() call
     tracks: dict = field(default_factory=dict)  # entry id -> Track
     next_track: int = 1
     expired: list = field(default_factory=list)  # [(entry id, round)]
@@ -426,9 +468,13 @@ class Associator:
         R: np.ndarray,
         round_: int,
         model: str = DXDY_WORLD,
+        visible_area: float = math.inf,
     ):
         """Decisions for detections ``zs`` (k, 2; the sensor model's space) with shapes
-        (k, 3), against the EKF's tracks (landmark entries this associator made)."""
+        (k, 3), against the EKF's tracks (landmark entries this associator made).
+        ``visible_area``: m^2 the sensor is taken to see this turn, over which the
+        false detections spread (the clutter test's density)."""
+        self.clutter_density = self.clutter_rate / visible_area if self.clutter_rate else 0.0
         k = zs.shape[0]
         lo = entries.track_id(self.robot_id, 1)  # this robot's block of ids
         idx = np.flatnonzero((ekf.ids >= lo) & (ekf.ids < lo + entries.TRACK_BLOCK - 1))
@@ -474,7 +520,10 @@ class Associator:
                     for q in np.flatnonzero(d2 <= self.threshold_exclusion).tolist()
                 )
             )
-            for q in np.flatnonzero(d2 <= self.threshold2).tolist():
+            gate = d2 <= self.threshold2
+            if self.clutter_density > 0.0:
+                gate &= d2 <= self.clutter_gate(det, zs[i], model)
+            for q in np.flatnonzero(gate).tolist():
                 j = int(idx[near[i][q]])
                 track = self.tracks[int(ekf.ids[j])]
                 if not track.confirmed and d2[q] > self.threshold_tentative:
@@ -498,6 +547,20 @@ class Associator:
             else:
                 out.append(Decision(NEW, self.new_track_id()))
         return out
+
+    def clutter_gate(self, det_S: np.ndarray, z: np.ndarray, model: str) -> np.ndarray:
+        """The largest ``d^2`` at which a pairing with innovation covariances of
+        determinant ``det_S`` is at least as likely as a false detection at ``z``:
+        ``p_D N(nu; 0, S) >= lambda(z)`` (module docstring, "A false detection or the
+        landmark"), ``lambda`` the false detections' density in the sensor's space."""
+        density = self.clutter_density
+        if model == RANGE_BEARING:  # uniform in area: r per unit of (range, bearing)
+            density *= max(float(z[0]), 0.0)
+        if density <= 0.0:
+            return np.full(np.shape(det_S), np.inf)
+        scale = CLUTTER_ODDS * density * 2.0 * math.pi * np.sqrt(np.maximum(det_S, 0.0))
+        with np.errstate(divide="ignore"):
+            return -2.0 * np.log(scale / self.detection_probability)
 
     def record(self, decisions, shapes, round_: int) -> None:
         """Book the decisions of one turn (after the EKF update)."""

@@ -108,6 +108,10 @@ class RobotConfig:
     sharing: str = "full"  # or "lean": fewer map resends, coverage per turn (exchange.py)
     landmark_ids: str = "known"  # "hidden": detections carry no id (association.py)
     size_sigma: float = 0.05  # m, std of a measured landmark size (hidden ids)
+    # hidden ids: the sensor's false detections per turn (0: none, no clutter test) and
+    # the probability that it reports a visible landmark (association.py)
+    clutter_rate: float = 0.0
+    detection_probability: float = 1.0
     # pairwise-consistent anchors a fusion needs to tie two frames (fusion_check's
     # min_anchors); 0: 1 with known ids (the paper's three ways), 2 with hidden ones
     tie_anchors: int = 0
@@ -159,6 +163,12 @@ class RobotConfig:
             raise ValueError(f"tie_anchors must be >= 0, got {self.tie_anchors}")
         if not self.size_sigma > 0:
             raise ValueError(f"size_sigma must be > 0, got {self.size_sigma}")
+        if not (self.clutter_rate >= 0.0 and math.isfinite(self.clutter_rate)):
+            raise ValueError(f"clutter_rate must be finite and >= 0, got {self.clutter_rate}")
+        if not 0.0 < self.detection_probability <= 1.0:
+            raise ValueError(
+                f"detection_probability must be in (0, 1], got {self.detection_probability}"
+            )
         SensorNoise(
             self.sensor_range, self.sensor_sigma, self.sensor_model, self.sensor_sigma_bearing
         )  # ValueError: a bad model or its noise
@@ -269,11 +279,18 @@ class RobotCore:
         )
         # hidden landmark ids: data association and tracks (None with the oracle's ids)
         self.associator: Optional[Associator] = None
+        self._view_area = 0.0  # m^2 of the last own view (0: none yet; association)
         self.association_log: list = []  # [round, dx, dy, how, entry id] per detection
         # hidden ids, exact fusion: other robots' landmarks matched to ours (map_matching)
         self.map_matcher: Optional[MapMatcher] = None
         if config.landmark_ids == "hidden":
-            self.associator = Associator(self.id, config.gate_probability, config.size_sigma)
+            self.associator = Associator(
+                self.id,
+                config.gate_probability,
+                config.size_sigma,
+                clutter_rate=config.clutter_rate,
+                detection_probability=config.detection_probability,
+            )
             if config.fusion == "exact":
                 self.map_matcher = MapMatcher(self.id, config.gate_probability, config.size_sigma)
         # The walls are a rectangle in this frame (the own one unless turned: no compass)
@@ -528,7 +545,13 @@ class RobotCore:
         shape = np.array(
             [[float(d.radius), float(d.half_extent_x), float(d.half_extent_y)] for d in anonymous]
         )
-        decisions = self.associator.associate(self.ekf, z, shape, R, self.round, model)
+        # the false detections spread over what the sensor sees: the last own view's
+        # area (the disc less what known obstacles may hide: at most the true area, so
+        # the density at least the true one), the whole disc before the first view
+        visible = self._view_area or math.pi * self.config.sensor_range**2
+        decisions = self.associator.associate(
+            self.ekf, z, shape, R, self.round, model, visible_area=visible
+        )
         for d, decision, zi, si in zip(anonymous, decisions, z, shape):
             self.association_log.append(
                 [self.round, float(d.dx), float(d.dy), decision.how, decision.entry_id]
@@ -623,6 +646,7 @@ class RobotCore:
                 bounds=self.config.arena_in_own,
             )
         self.coverage.add_view(self.id, area)
+        self._view_area = float(area.area)
 
     def _log_refused(self, reason: str) -> None:
         """A fusion the check refused (counted there, as ``fusion_refused``): logged only."""

@@ -241,6 +241,22 @@ ROBOT_PARAMETERS = {
         math.inf,
         rule=_START,
     ),
+    "clutter_rate": ParameterSpec(
+        0.0,
+        "false detections per turn the sensor reports (hidden ids; 0: none, no clutter "
+        "test in the association)",
+        0.0,
+        1e6,
+        rule=_START,
+    ),
+    "detection_probability": ParameterSpec(
+        1.0,
+        "probability that the sensor reports a visible landmark (hidden ids: the "
+        "association's clutter test)",
+        1e-9,
+        1.0,
+        rule=_START,
+    ),
     "tie_anchors": ParameterSpec(
         0,
         "pairwise-consistent anchors a fusion needs to tie two frames (fusion_check); 0: "
@@ -399,6 +415,8 @@ def config_from_params(p: dict) -> RobotConfig:
         sharing=str(v["sharing"]),
         landmark_ids=str(v["landmark_ids"]),
         size_sigma=float(v["size_sigma"]),
+        clutter_rate=float(v["clutter_rate"]),
+        detection_probability=float(v["detection_probability"]),
         tie_anchors=int(v["tie_anchors"]),
         bias_test=bool(v["bias_test"]),
         compass=bool(v["compass"]),

@@ -93,6 +93,10 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
         p["landmark_ids"] = world.landmark_ids
         p["size_sigma"] = float(world.size_sigma)
+        # the sensor's calibration, as a real robot's configuration would state it
+        if spec.faults.clutter > 0.0:
+            p["clutter_rate"] = float(spec.faults.clutter)
+            p["detection_probability"] = float(spec.faults.detection_probability)
     if world.tie_anchors:  # only worlds that set it (else the robot's default)
         p["tie_anchors"] = int(world.tie_anchors)
     if world.bias_test:
