@@ -344,3 +344,66 @@ def test_associator_pairs_in_the_sensor_models_space(model):
     d2 = a.associate(ekf, zs2, np.array([[0.4, 0, 0]] * 4), Rz, 1, model)
     assert [x.how for x in d2] == [MATCHED, MATCHED, NEW, UNUSED]
     assert [x.entry_id for x in d2[:2]] == [x.entry_id for x in d[:2]]
+
+
+# ------------------------------------------------------------------ false detections
+@pytest.mark.parametrize("model", [DXDY_ROBOT, RANGE_BEARING])
+def test_clutter_gate_is_the_likelihood_ratio(model):
+    """``d^2 <= clutter_gate`` exactly where ``p_D N(nu; 0, S)`` (scipy's density) is at
+    least ``CLUTTER_ODDS`` times the false detections' density at the detection (per
+    unit of the sensor's space: ``lambda_A r`` for range and bearing)."""
+    from scipy.stats import multivariate_normal
+
+    from maslam_robot.association import CLUTTER_ODDS
+
+    rng = np.random.default_rng(5)
+    checked = {True: 0, False: 0}
+    for _ in range(400):
+        A = rng.normal(size=(2, 2)) * rng.choice([0.01, 0.1, 0.5])
+        S = A @ A.T + 1e-4 * np.eye(2)
+        nu = rng.normal(size=2) * np.sqrt(np.diag(S)) * rng.uniform(0.2, 3.0)
+        z = np.array([rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
+        a = Associator(1, PROB, 0.05, clutter_rate=float(rng.uniform(0.1, 3.0)))
+        a.detection_probability = float(rng.uniform(0.5, 1.0))
+        a.clutter_density = a.clutter_rate / float(rng.uniform(20.0, 110.0))
+        density = a.clutter_density * (z[0] if model == RANGE_BEARING else 1.0)
+        ratio = a.detection_probability * multivariate_normal.pdf(nu, cov=S) / density
+        if ratio > 0 and abs(np.log(ratio / CLUTTER_ODDS)) < 1e-6:
+            continue  # a tie: either answer is right
+        d2 = float(nu @ np.linalg.solve(S, nu))
+        inside = d2 <= float(a.clutter_gate(np.array([np.linalg.det(S)]), z, model)[0])
+        assert inside == (ratio >= CLUTTER_ODDS)
+        checked[inside] += 1
+    assert min(checked.values()) > 50  # both answers were tested
+
+
+def test_a_false_detection_in_a_wide_gate_is_not_paired():
+    """A robot lost after a long drive (position std over 0.5 m) sees a false detection
+    inside the 0.999 gate of its confirmed post: without false detections expected it is
+    paired; with one a turn over 50 m^2 it is ten times likelier a false detection and
+    left unused (next to a confirmed landmark). The same robot before its drive pairs a
+    true detection at d^2 about 4 either way: a tight gate is as before."""
+    shape = np.array([[0.4, 0.0, 0.0]])
+
+    def decide(clutter_rate, drive, d2_target):
+        a = Associator(1, PROB, 0.05, clutter_rate=clutter_rate, detection_probability=0.9)
+        ekf = EkfSlam(1, MotionNoise(0.05, 0.02))
+        d = a.associate(ekf, np.array([[2.0, 0.0]]), shape, R, 0, visible_area=50.0)
+        ekf.observe([d[0].entry_id], [0], [[2.0, 0.0]], R, shape)
+        a.record(d, shape, 0)
+        a.tracks[d[0].entry_id].confirmed = True
+        for _ in range(drive):  # out and back: the same place, far less certain
+            for step in (3.0, -3.0):
+                ekf.predict_move(step)
+        j = ekf.index(d[0].entry_id)
+        S = relative_covariance(ekf.P, [j]) + R
+        w, V = np.linalg.eigh(S)
+        z = ekf.x[entries.entry_slice(j)] - ekf.x[:2] + np.sqrt(d2_target * w[-1]) * V[:, -1]
+        got = a.associate(ekf, z[None, :], shape, R, 1, visible_area=50.0)[0]
+        return got.how, float(np.sqrt(ekf.P[0, 0]))
+
+    how, sigma = decide(0.0, 40, 10.0)
+    assert sigma > 0.5 and how == MATCHED
+    assert decide(1.0, 40, 10.0)[0] == UNUSED
+    assert decide(1.0, 0, 4.0)[0] == MATCHED
+    assert decide(0.0, 0, 4.0)[0] == MATCHED

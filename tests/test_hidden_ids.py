@@ -305,3 +305,30 @@ def test_dds_run_gives_the_in_process_association(ros_domain, tmp_path):
     assert a["landmarks_known"] == b["landmarks_known"]
     assert a["landmark_rmse"] == pytest.approx(b["landmark_rmse"], rel=1e-9)
     assert a["nees"]["landmarks"] == pytest.approx(b["nees"]["landmarks"], rel=1e-9)
+
+
+def test_a_false_detection_does_not_break_a_drifted_robot():
+    """courtyard_hidden_no_compass, seed 81: in round 50 robot 1 (heading std 0.086 rad)
+    has a false detection inside the 0.999 gate of a post, 1.1 m short of it. Paired
+    (the gate alone, as before the clutter test), its pose NEES went from 2.7 to 569;
+    now the pairing must be ten times likelier than a false detection there and the
+    pose stays inside the 99.95 % bound (3 dof) in every round to 60. The robot is told
+    the world's false-detection rate and detection probability."""
+    from maslam_testbed.metrics import nees_parts
+    from maslam_robot.models import wrap_angle
+
+    w = load_world(WORLDS / "courtyard_hidden_no_compass.yaml")
+    worst = []
+
+    def on_round(r, loop, cores):
+        core = cores[1]
+        assert core.config.clutter_rate == 1.0 and core.config.detection_probability == 0.9
+        _, theta = w.frame_of(1)
+        true = loop.sim.pose(1)
+        t = np.r_[w.to_own_frame(1, true[:2])[0], wrap_angle(float(true[2]) - theta)]
+        e = core.ekf.x[:3] - t
+        e[2] = wrap_angle(e[2])
+        worst.append(nees_parts(e, core.ekf.P[:3, :3])[0])
+
+    run_in_process(w, 81, 61, on_round=on_round, track_coverage=False)
+    assert len(worst) == 61 and max(worst) < chi2.ppf(0.9995, 3)
