@@ -196,6 +196,38 @@ def test_belief_grid_of_a_real_run_matches_brute_force():
     assert spec.origin_x + 0.2 * spec.width > x1 and spec.origin_y + 0.2 * spec.height > y1
 
 
+def test_a_lean_robots_grid_is_drawn_from_its_cells():
+    """Lean sharing's coverage is cells (coverage_grid, 0.25 m): its grid, written from
+    the cells (belief_grid_of_cells), is brute force's of their union at 0.25 m cell for
+    cell (no centre on a side: nothing undecided but obstacle contacts within rounding)
+    and belief_grid's of that union; a grid too large for that resolution falls back to
+    rasterising the union on its coarser cells."""
+    import dataclasses
+
+    from maslam_testbed.runner import run_in_process
+    from maslam_testbed.world import load_world
+
+    world = dataclasses.replace(load_world(WORLDS / "courtyard.yaml"), sharing="lean")
+    _, cores = run_in_process(world, 0, 12)
+    core = cores[2]
+    cov, M = core.coverage, core.fused_map()
+    cells, union = cov.seen_cells(), cov.union()
+    assert cov.cell == 0.25 and len(cells) > 1000
+    spec, drawn = grid.belief_grid_of_cells(M, cells, cov.cell, cov.union)
+    assert spec == grid.belief_grid(M, union, 0.25)[0]
+    np.testing.assert_array_equal(drawn, grid.belief_grid(M, union, 0.25)[1])
+    expected, undecided = brute_force(spec, union, grid.map_obstacles(M))
+    assert not (undecided & (expected != grid.OBSTACLE) & (drawn != grid.OBSTACLE)).any()
+    assert not ((drawn != expected) & ~undecided).any()
+    assert (drawn == grid.FREE).any() and (drawn == grid.OBSTACLE).any()
+    assert np.count_nonzero(drawn != grid.UNKNOWN) >= len(cells)  # every seen cell drawn
+    coarse, drawn = grid.belief_grid_of_cells(M, cells, cov.cell, cov.union, max_cells=1000)
+    assert coarse.resolution == 1.0  # 0.25 doubled twice
+    np.testing.assert_array_equal(drawn, grid.rasterise(coarse, union, grid.map_obstacles(M)))
+    with pytest.raises(ValueError, match="union"):
+        grid.belief_grid_of_cells(M, cells, cov.cell, None, max_cells=1000)
+
+
 def test_true_coverage_cells_become_the_grid():
     """The testbed's grid: its measured cells as they are (seen or not), obstacles from
     the true landmarks, unknown elsewhere."""

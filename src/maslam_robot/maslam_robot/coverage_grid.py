@@ -366,6 +366,10 @@ class GridCoverage(ReceivedReplies):
             self._union = runs if runs.is_empty else polygonal(shapely.union_all(list(runs.geoms)))
         return self._union
 
+    def seen_cells(self) -> np.ndarray:
+        """``(n, 2)`` int64: every seen cell ``(i, j)`` of all sources, once each."""
+        return self._all.cells()
+
     def planning_view(self) -> "GridCoverage":
         """What the decision reads (:func:`maslam_robot.exploration.choose_command`)."""
         return self

@@ -265,3 +265,40 @@ def belief_grid(M, seen: BaseGeometry, resolution: float) -> tuple:
         hi = np.maximum(hi, (np.maximum(obstacles.starts, obstacles.ends) + r).max(axis=0))
     spec = grid_around((lo[0], lo[1], hi[0], hi[1]), resolution)
     return spec, rasterise(spec, seen, obstacles)
+
+
+def belief_grid_of_cells(
+    M, cells: np.ndarray, cell: float, union=None, max_cells: int = MAX_CELLS
+) -> tuple:
+    """:func:`belief_grid` of a coverage held as seen cells (``cells``: unique ``(n, 2)``
+    integer ``(i, j)``, cell ``(i, j)`` the square ``[i c, (i + 1) c] x [j c, (j + 1) c]``
+    of the frame, :class:`maslam_robot.coverage_grid.GridCoverage`), at the cells' own
+    resolution ``cell``: the same grid as ``belief_grid(M, union of the cells, cell)``
+    (the lattices coincide and no centre lies on a cell's side), written from the cells
+    directly instead of scanning the union's rings. A grid coarsened above
+    :data:`MAX_CELLS` has its centres on the cells' corners: then ``union()`` (a
+    callable giving the cells' union) is rasterised as :func:`belief_grid` does
+    (``max_cells``: :func:`grid_around`'s)."""
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    c = float(cell)
+    obstacles = map_obstacles(M)
+    x, y = float(M.x[0]), float(M.x[1])
+    lo = np.array([x, y])
+    hi = lo.copy()
+    if len(cells):
+        lo = np.minimum(lo, cells.min(axis=0) * c)
+        hi = np.maximum(hi, (cells.max(axis=0) + 1) * c)
+    if len(obstacles.radii):
+        r = obstacles.radii[:, None]
+        lo = np.minimum(lo, (np.minimum(obstacles.starts, obstacles.ends) - r).min(axis=0))
+        hi = np.maximum(hi, (np.maximum(obstacles.starts, obstacles.ends) + r).max(axis=0))
+    spec = grid_around((lo[0], lo[1], hi[0], hi[1]), c, max_cells)
+    if spec.resolution != c:
+        if union is None:
+            raise ValueError("a coarsened grid needs the cells' union")
+        return spec, rasterise(spec, union(), obstacles)
+    out = np.full((spec.height, spec.width), UNKNOWN, dtype=np.int8)
+    i0, j0 = round(spec.origin_x / c), round(spec.origin_y / c)
+    out[cells[:, 1] - j0, cells[:, 0] - i0] = FREE
+    _mark_obstacles(out, spec, obstacles)
+    return spec, out
