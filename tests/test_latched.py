@@ -15,6 +15,7 @@ import rclpy
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from shapely.geometry import Point
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from maslam_msgs_py.msg import Detection, MapState
@@ -222,6 +223,112 @@ def test_a_late_subscriber_gets_a_robots_latest_outputs_at_once(contexts):
     assert got == [(t.parent, t.child, t.x) for t in expected]
     assert got[0][:2] == ("robot2/map", "robot2/base_link")
     assert_published_as_documented(late.node, "/tf", robot)
+
+
+def test_nothing_is_drawn_from_the_fused_map_for_nobody(contexts, monkeypatch):
+    """With nobody subscribed a turn publishes only the own state and covariance: the
+    node asks for no fused map (no fusion, no full covariance, no grid for nobody). A
+    subscriber that matches later gets the skipped outputs of the last turn at once
+    (its stamp); once subscribed, every turn's. Lean sharing: the coverage grid is the
+    grid coverage's own 0.25 m cells."""
+    run = contexts("run")
+    robot = run.add(
+        SlamRobotNode(
+            context=run.context,
+            namespace="/robot2",
+            parameter_overrides=[
+                Parameter("robot_id", value=2),
+                Parameter("command_kinds", value=["move", "turn"]),
+                Parameter("command_amounts", value=[0.5, 0.3]),
+                Parameter("repeat", value=True),
+                Parameter("sharing", value="lean"),
+            ],
+        )
+    )
+    asked = []  # the round of every fused map asked for
+    original = robot.core.fused_map
+    monkeypatch.setattr(
+        robot.core, "fused_map", lambda: asked.append(robot.core.round) or original()
+    )
+    # a scripted robot adds no views of its own: one seen area, for a grid to draw
+    robot.core.coverage.add_view(2, Point(0.3, -0.2).buffer(2.0))
+    run.thread.start()
+    turn = run.node.create_client(TakeTurn, "/robot2/take_turn")
+    take_turn(robot, turn, 0)
+    take_turn(robot, turn, 1)
+    assert asked == []  # a single robot's core fuses nothing itself
+
+    late = contexts("late")
+    topics = {n: (f"/robot2/{n}", ROBOT_OUTPUTS[n]) for n in ("state", "fused_state", "coverage")}
+    latched = subscribe(late.node, topics, LATE)
+    late.thread.start()
+    assert wait_until(lambda: all(latched.values())), {k: len(v) for k, v in latched.items()}
+    time.sleep(1.0)
+    assert {k: len(v) for k, v in latched.items()} == {k: 1 for k in topics}
+    assert set(asked) == {1} and len(asked) <= 2  # per matched publisher at most
+    stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for v in latched.values() for m in v}
+    assert len(stamps) == 1  # all of turn 1
+    with robot.lock:
+        fused, cells = original(), robot.core.coverage.seen_cells()
+    assert map_from_msg(latched["fused_state"][0]).version == 1
+    grid_msg = latched["coverage"][0]
+    assert grid_msg.info.resolution == 0.25
+    spec, expected = grid.belief_grid_of_cells(fused, cells, 0.25)
+    assert (grid_msg.info.width, grid_msg.info.height) == (spec.width, spec.height)
+    assert grid_msg.info.origin.position.x == spec.origin_x
+    np.testing.assert_array_equal(np.asarray(grid_msg.data, dtype=np.int8), expected.reshape(-1))
+    assert (expected == grid.FREE).any()
+
+    take_turn(robot, turn, 2)  # subscribed now: built and sent every turn
+    assert wait_until(lambda: all(len(v) == 2 for v in latched.values()))
+    assert asked[-1] == 2
+    assert map_from_msg(latched["fused_state"][1]).version == 2
+
+
+def test_outputs_interval_throttles_the_heavy_outputs(contexts):
+    """outputs_interval 3: fused_state, map_markers and coverage on rounds 0 and 3 of
+    0-4, the own state, pose and /tf every turn; a subscriber joining at round 4 gets the
+    latest published, round 3's."""
+    run = contexts("run")
+    robot = run.add(
+        SlamRobotNode(
+            context=run.context,
+            namespace="/robot2",
+            parameter_overrides=[
+                Parameter("robot_id", value=2),
+                Parameter("command_kinds", value=["move", "turn"]),
+                Parameter("command_amounts", value=[0.5, 0.3]),
+                Parameter("repeat", value=True),
+                Parameter("outputs_interval", value=3),
+            ],
+        )
+    )
+    watch = contexts("watch")
+    topics = {name: (f"/robot2/{name}", t) for name, t in ROBOT_OUTPUTS.items()}
+    got = subscribe(watch.node, topics, LATE)
+    tf = subscribe(watch.node, {"tf": ("/tf", TFMessage)}, qos.TF)
+    watch.thread.start()
+    run.thread.start()
+    turn = run.node.create_client(TakeTurn, "/robot2/take_turn")
+    assert wait_until(lambda: robot.pub_fused.get_subscription_count() == 1)
+    assert wait_until(lambda: robot.pub_tf.get_subscription_count() >= 1)
+    for r in range(5):
+        take_turn(robot, turn, r)
+        assert wait_until(lambda: len(got["state"]) == r + 1 and len(tf["tf"]) == r + 1)
+    time.sleep(1.0)
+    versions = {n: [map_from_msg(m).version for m in got[n]] for n in ("state", "fused_state")}
+    assert versions == {"state": [0, 1, 2, 3, 4], "fused_state": [0, 3]}
+    counts = {n: len(v) for n, v in got.items()}
+    assert counts == {
+        "state": 5, "covariance": 5, "pose": 5, "fused_state": 2, "map_markers": 2, "coverage": 2
+    }  # fmt: skip
+    late = contexts("late")
+    latest = subscribe(late.node, {"fused_state": topics["fused_state"]}, LATE)
+    late.thread.start()
+    assert wait_until(lambda: latest["fused_state"])
+    time.sleep(0.5)
+    assert [map_from_msg(m).version for m in latest["fused_state"]] == [3]
+    assert len(got["fused_state"]) == 2  # nothing sent again
 
 
 def test_a_late_subscriber_gets_the_testbeds_truth_at_once(contexts, tmp_path):

@@ -58,6 +58,7 @@ NEW_VALUES = {
     "drop_reply_probability": 0.25,
     "drop_seed": 9,
     "turn_delay": 0.01,
+    "outputs_interval": 5,
     "safety_sigmas": 2.0,
     "concurrent_exchange": True,
     "sharing": "lean",
@@ -90,6 +91,7 @@ APPLIED = {
     "drop_reply_probability": lambda n: n.core.config.drop_reply_probability,
     "exchange_timeout": lambda n: n.peers.timeout,
     "turn_delay": lambda n: n.turn_delay,
+    "outputs_interval": lambda n: n.outputs_interval,
 }
 
 

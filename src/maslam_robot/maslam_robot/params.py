@@ -181,6 +181,16 @@ ROBOT_PARAMETERS = {
         LIVE,
         _NEXT_TURN,
     ),
+    "outputs_interval": ParameterSpec(
+        1,
+        "rounds between two publications of fused_state, map_markers and coverage (the "
+        "fused map's heavy outputs; the others every turn): on rounds that are multiples "
+        "of it; a subscriber that matches in between gets the latest at once",
+        1,
+        INT_MAX,
+        LIVE,
+        _NEXT_TURN,
+    ),
     "safety_sigmas": ParameterSpec(
         3.0,
         "collision margins in standard deviations (pose incl. heading over one step, "

@@ -9,10 +9,12 @@ One process per robot, namespace ``/robot<id>``, all names relative:
   this robot's frame; accepted, or refused with the reason
   (:meth:`maslam_robot.gather_robot.GatherAgent.post`).
 - clients ``/robot<j>/get_map`` for the robots in radio range.
-- topics out, each turn, transient local (:mod:`.qos`: a subscriber that joins between
-  turns gets the latest at once): ``map_markers`` (visualization_msgs/MarkerArray, frame
-  ``robot<id>/map``), ``covariance`` (std_msgs/Float64MultiArray, labelled rows/cols),
-  ``pose`` (geometry_msgs/PoseWithCovarianceStamped), ``state`` and ``fused_state``
+- topics out after each turn, transient local (:mod:`.qos`: a subscriber that joins
+  between turns gets the latest at once; those drawn from the fused map only when
+  subscribed, some every ``outputs_interval`` rounds: ``publish_outputs``):
+  ``map_markers`` (visualization_msgs/MarkerArray, frame ``robot<id>/map``),
+  ``covariance`` (std_msgs/Float64MultiArray, labelled rows/cols), ``pose``
+  (geometry_msgs/PoseWithCovarianceStamped), ``state`` and ``fused_state``
   (maslam_msgs_py/MapState: own-sensor EKF and fused map), ``coverage``
   (nav_msgs/OccupancyGrid of what it believes it has seen, :mod:`maslam_robot.grid`);
   and ``/tf`` (tf2_msgs/TFMessage: its pose, its estimates of the frames of the robots it
@@ -46,6 +48,7 @@ from typing import Optional
 import numpy as np
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
@@ -61,6 +64,7 @@ from maslam_msgs_py.srv import GetMap, GetReport, PostTask, TakeTurn
 from .. import entries, frames, grid
 from ..auth import KeyFileError, MessageGuard, read_key_file
 from ..core import RobotCore
+from ..coverage_grid import GridCoverage
 from ..exchange import MapReply, MapRequest
 from ..params import ROBOT_PARAMETERS, config_from_params, config_with
 from ..validate import InputError
@@ -83,6 +87,11 @@ CHI2_2DOF_95 = 5.991464547107979
 HANDSHAKE_ROUND = -1
 PING_ROUND = -2
 COVERAGE_RESOLUTION = 0.2  # m: the courtyard's 40 x 30 m in 200 x 150 cells, 30 kB
+# Outputs drawn from the fused map (forming it, and under lean sharing its full
+# covariance, and the coverage grid): built only for a subscriber (README "The graph").
+FUSED_OUTPUTS = frozenset({"fused_state", "pose", "map_markers", "coverage"})
+# published every outputs_interval rounds (the rest every turn)
+THROTTLED_OUTPUTS = frozenset({"fused_state", "map_markers", "coverage"})
 
 
 def parse_peers(text: str, own_id: int) -> list:
@@ -209,6 +218,7 @@ class SlamRobotNode(Node):
         self.client_group = ReentrantCallbackGroup()
         self.peers = RosPeers(self, float(params["exchange_timeout"]))
         self.turn_delay = float(params["turn_delay"])
+        self.outputs_interval = int(params["outputs_interval"])
         self.peer_ids = parse_peers(str(params["peers"]), self.robot_id)
         self.handshake_timeout = float(params["handshake_timeout"])
         self.exit_after_report = float(params["exit_after_report"])
@@ -217,17 +227,31 @@ class SlamRobotNode(Node):
             self.peers._client(rid)
 
         topic_qos = qos.ROBOT_TOPIC_QOS
-        self.pub_markers = self.create_publisher(
-            MarkerArray, "map_markers", topic_qos["map_markers"]
-        )
+        # Held while outputs are published; a fused output skipped for want of a
+        # subscriber is "behind" until the next turn's, or until a subscriber matches.
+        self.outputs_lock = threading.Lock()
+        self.behind: set = set()
+        self.output_stamp = None  # the stamp of the last turn's outputs
+
+        def fused_output(msg_type, name):
+            events = PublisherEventCallbacks(matched=lambda info: self.on_matched(info))
+            return self.create_publisher(msg_type, name, topic_qos[name], event_callbacks=events)
+
+        self.pub_markers = fused_output(MarkerArray, "map_markers")
         self.pub_cov = self.create_publisher(
             Float64MultiArray, "covariance", topic_qos["covariance"]
         )
-        self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, "pose", topic_qos["pose"])
+        self.pub_pose = fused_output(PoseWithCovarianceStamped, "pose")
         self.pub_state = self.create_publisher(MapState, "state", topic_qos["state"])
-        self.pub_fused = self.create_publisher(MapState, "fused_state", topic_qos["fused_state"])
-        self.pub_coverage = self.create_publisher(OccupancyGrid, "coverage", topic_qos["coverage"])
+        self.pub_fused = fused_output(MapState, "fused_state")
+        self.pub_coverage = fused_output(OccupancyGrid, "coverage")
         self.pub_tf = self.create_publisher(TFMessage, "/tf", qos.GLOBAL_TOPIC_QOS["/tf"])
+        self.fused_publishers = {
+            "fused_state": self.pub_fused,
+            "pose": self.pub_pose,
+            "map_markers": self.pub_markers,
+            "coverage": self.pub_coverage,
+        }
         self.create_service(
             TakeTurn, "take_turn", self.on_take_turn, callback_group=self.turn_group
         )
@@ -259,6 +283,8 @@ class SlamRobotNode(Node):
                 self.peers.timeout = float(changes["exchange_timeout"])
             if "turn_delay" in changes:
                 self.turn_delay = float(changes["turn_delay"])
+            if "outputs_interval" in changes:
+                self.outputs_interval = int(changes["outputs_interval"])
         self.get_logger().info(f"parameters changed: {changes}")
         return SetParametersResult(successful=True)
 
@@ -313,7 +339,7 @@ class SlamRobotNode(Node):
         response.ok = True
         response.command.kind = int(kind)
         response.command.amount = float(amount)
-        self.publish_outputs()
+        self.publish_outputs(request.round)
         if self.turn_delay > 0.0:  # fault injection: a slow robot (outside the lock)
             time.sleep(self.turn_delay)
         return response
@@ -408,29 +434,91 @@ class SlamRobotNode(Node):
             and (time.monotonic() - at >= self.exit_after_report)
         )
 
-    def publish_outputs(self):
-        with self.lock:
-            own = self.core.own_map()
-            fused = self.core.fused_map()
-            seen = self.core.coverage.union()
-            headings = frames.estimated_headings(self.core)
-        stamp = self.get_clock().now().to_msg()
-        self.pub_state.publish(map_to_msg(own, MapState, stamp, self.frame_id))
-        self.pub_fused.publish(map_to_msg(fused, MapState, stamp, self.frame_id))
-        self.pub_cov.publish(covariance_msg(own))
-        self.pub_pose.publish(pose_msg(fused, stamp, self.frame_id))
-        self.pub_markers.publish(markers_msg(fused, stamp, self.frame_id))
-        self.pub_tf.publish(tf_message(frames.robot_transforms(fused, headings), stamp))
-        try:
-            self.pub_coverage.publish(coverage_msg(fused, seen, stamp, self.frame_id))
-        except Exception as exc:  # a view for tools must never fail a turn
-            self.get_logger().error(f"coverage grid not published: {exc!r}")
+    def publish_outputs(self, round_: Optional[int] = None):
+        """The outputs of turn ``round_`` (README "The graph"). ``state`` and
+        ``covariance`` (the own map: small) always; ``/tf`` (volatile) and the outputs
+        drawn from the fused map (:data:`FUSED_OUTPUTS`) only when a subscription is
+        matched, so nothing fuses, forms a covariance or draws a grid for nobody, and
+        :data:`THROTTLED_OUTPUTS` only on rounds that are multiples of
+        ``outputs_interval``. A latched output skipped for want of a subscriber is
+        "behind": ``round_`` None (:meth:`on_matched`) sends those that have a
+        subscriber now, stamped as the last turn's, so a late subscriber still gets the
+        latest at once."""
+        with self.outputs_lock:
+            if round_ is None:
+                stamp = self.output_stamp
+                if stamp is None:
+                    return
+                names = {
+                    n for n in self.behind if self.fused_publishers[n].get_subscription_count()
+                }
+                self.behind -= names
+                send_tf = False
+            else:
+                stamp = self.output_stamp = self.get_clock().now().to_msg()
+                due = FUSED_OUTPUTS
+                if round_ % self.outputs_interval:
+                    due = FUSED_OUTPUTS - THROTTLED_OUTPUTS
+                names = {n for n in due if self.fused_publishers[n].get_subscription_count()}
+                # a throttled output not due keeps its state; a due one skipped is behind
+                self.behind = (self.behind - due) | (due - names)
+                send_tf = self.pub_tf.get_subscription_count() > 0
+            with self.lock:
+                own = None if round_ is None else self.core.own_map()
+                fused = self.core.fused_map() if names or send_tf else None
+                headings = frames.estimated_headings(self.core) if send_tf else None
+                seen = self._seen_for_grid() if "coverage" in names else None
+            if own is not None:
+                self.pub_state.publish(map_to_msg(own, MapState, stamp, self.frame_id))
+                self.pub_cov.publish(covariance_msg(own))
+            if fused is None:
+                return
+            if "fused_state" in names:
+                self.pub_fused.publish(map_to_msg(fused, MapState, stamp, self.frame_id))
+            if "pose" in names:
+                self.pub_pose.publish(pose_msg(fused, stamp, self.frame_id))
+            if "map_markers" in names:
+                self.pub_markers.publish(markers_msg(fused, stamp, self.frame_id))
+            if send_tf:
+                self.pub_tf.publish(tf_message(frames.robot_transforms(fused, headings), stamp))
+            if "coverage" in names:
+                try:
+                    self.pub_coverage.publish(coverage_msg(fused, seen, stamp, self.frame_id))
+                except Exception as exc:  # a view for tools must never fail a turn
+                    self.get_logger().error(f"coverage grid not published: {exc!r}")
+
+    def _seen_for_grid(self):
+        """What :func:`coverage_msg` draws (under the core's lock): the seen cells of a
+        grid coverage (lean sharing), else the union of the coverage's polygons."""
+        cov = self.core.coverage
+        if isinstance(cov, GridCoverage):
+            return SeenCells(cov.seen_cells(), cov.cell, cov.union)
+        return cov.union()
+
+    def on_matched(self, info) -> None:
+        """A subscription matched one of the fused outputs: send those skipped at the
+        last turn (a late subscriber of a latched output gets the latest at once)."""
+        if info.current_count_change > 0 and self.behind:
+            self.publish_outputs()
+
+
+class SeenCells:
+    """A grid coverage's seen cells (``cells``, ``cell`` m) for :func:`coverage_msg`;
+    ``union``: their union, called only for a grid too large for that resolution."""
+
+    def __init__(self, cells, cell: float, union):
+        self.cells, self.cell, self.union = cells, float(cell), union
 
 
 def coverage_msg(M, seen, stamp, frame_id) -> OccupancyGrid:
-    """What the robot believes it has seen (``seen``, its coverage layers' union) and the
-    landmarks of its fused map ``M``, on the lattice of its own frame."""
-    spec, cells = grid.belief_grid(M, seen, COVERAGE_RESOLUTION)
+    """What the robot believes it has seen and the landmarks of its fused map ``M``, on
+    the lattice of its own frame: ``seen`` its coverage layers' union, on
+    :data:`COVERAGE_RESOLUTION` cells; or (lean sharing) :class:`SeenCells`, the grid
+    coverage's own cells (:func:`maslam_robot.grid.belief_grid_of_cells`)."""
+    if isinstance(seen, SeenCells):
+        spec, cells = grid.belief_grid_of_cells(M, seen.cells, seen.cell, seen.union)
+    else:
+        spec, cells = grid.belief_grid(M, seen, COVERAGE_RESOLUTION)
     return occupancy_grid_msg(spec, cells, stamp, frame_id)
 
 
