@@ -9,6 +9,7 @@ against the fusion without the refused map, bit for bit.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 
 import numpy as np
@@ -22,6 +23,7 @@ from maslam_robot.fusion import IncrementalFusion, fuse
 from maslam_robot.fusion_check import (
     BIAS_PROBABILITY,
     FusionCheck,
+    chi2_tail,
     FusionRefused,
     maximum_clique,
     maximum_cliques,
@@ -244,6 +246,74 @@ def test_an_outlier_anchor_is_dropped_and_the_rest_fused_as_without_it():
     assert "[102]" in check.dropped_reasons()[0] and "robot 2" in check.dropped_reasons()[0]
     fuse(Ma, Mb, check=check)  # the same map version again: counted once
     assert check.dropped_count() == 1
+
+
+class EveryTime(FusionCheck):
+    """A check that builds every anchor graph it is asked for (no one_fusion scope)."""
+
+    def one_fusion(self):
+        return contextlib.nullcontext()
+
+
+@pytest.mark.parametrize(
+    "shifts, min_anchors",
+    [
+        ({}, 1),
+        ({}, 2),
+        ({102: np.array([8.0, -3.0])}, 1),  # an outlier dropped
+        ({102: np.array([8.0, -3.0])}, 2),
+        ({101: np.array([8.0, -3.0]), 102: np.array([8.0, -3.0])}, 1),  # refused whole
+    ],
+)
+def test_one_fusion_builds_each_anchor_graph_once_and_changes_nothing(
+    monkeypatch, shifts, min_anchors
+):
+    """In one fuse call the consistency graph of a pair of maps is built once (the
+    outliers, the tie and the check read the same): the fused map, the refusals, the
+    dropped anchors and the worst tail probability are bit for bit a check's that builds
+    it every time it is asked, and no map is held after the call."""
+    built = []
+    original = FusionCheck._anchor_graph
+
+    def counted(self, F, M):
+        built.append((type(self).__name__, id(F), id(M)))
+        return original(self, F, M)
+
+    monkeypatch.setattr(FusionCheck, "_anchor_graph", counted)
+    out = {}
+    for cls in (FusionCheck, EveryTime):
+        rng = np.random.default_rng(21)
+        Ma, Mb = fiducials_scene(rng, shifts)
+        check = cls(min_anchors=min_anchors)
+        try:
+            result = fuse(Ma, Mb, check=check)
+        except FusionRefused as exc:
+            result = str(exc)
+        out[cls] = (result, check.reasons(), check.dropped_reasons(), check.worst)
+        assert getattr(check, "_graphs", None) is None
+    (a, *rest_a), (b, *rest_b) = out[FusionCheck], out[EveryTime]
+    assert rest_a == rest_b
+    if isinstance(a, str) or a is None:
+        assert a == b
+    else:
+        assert a[1] == b[1]
+        for name in ("x", "P", "ids", "kinds", "shapes"):
+            np.testing.assert_array_equal(getattr(a[0], name), getattr(b[0], name))
+    once = [k for k in built if k[0] == "FusionCheck"]
+    every = [k for k in built if k[0] == "EveryTime"]
+    assert len(once) == len(set(once)) == len(set(every)) <= len(every)
+    if not shifts:  # nothing dropped: the outliers and the check ask for the same pair
+        assert len(every) > len(once)
+
+
+def test_chi2_tail_is_chi2_sf_bit_for_bit():
+    rng = np.random.default_rng(3)
+    stats = [0.0, -1e-12, -3.0, 1e-300, 1e6, np.inf, np.nan]
+    for dof in (1, 2, 3, 7, 40, 399, np.int64(5)):
+        for x in stats + list(rng.uniform(0.0, 3.0 * dof, 50)) + list(rng.exponential(dof, 50)):
+            want, got = float(chi2.sf(x, dof)), chi2_tail(float(x), dof)
+            assert got == want or (np.isnan(got) and np.isnan(want)), (x, dof)
+    assert np.isnan(chi2_tail(1.0, 0)) == np.isnan(float(chi2.sf(1.0, 0)))
 
 
 def test_outliers_that_agree_with_each_other_refuse_the_map_whole():

@@ -330,12 +330,22 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None, 
     and may raise to refuse the fusion. If it has ``anchor_outliers(F, M)`` (the
     anchors outside the largest pairwise-consistent set), those entries of ``M`` are
     marginalised out first, the rest is fused and checked as usual, and
-    ``check.record_dropped`` is told once the fusion passed.
+    ``check.record_dropped`` is told once the fusion passed. A check with
+    ``one_fusion()`` (a context manager) has the call run inside it.
 
     ``lazy``: the fused map is a :class:`LazyCovarianceMap`: its marginals at once, in
     O(n_U q^2) for the q columns of the update, its full covariance (the same matrix)
     when first read.
     """
+    scope = getattr(check, "one_fusion", None)
+    if scope is None:
+        return _fuse_maps(F, M, anchor_kinds, check, lazy)
+    with scope():
+        return _fuse_maps(F, M, anchor_kinds, check, lazy)
+
+
+def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
+    """The body of :func:`fuse`."""
     f_index = F.index()
     dropped: list = []
     outliers = getattr(check, "anchor_outliers", None)

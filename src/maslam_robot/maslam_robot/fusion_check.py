@@ -109,11 +109,13 @@ posts metres apart, a sensor biased by several sigma, a sighting of the wrong ro
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+from scipy import special
 from scipy.stats import chi2
 
 from . import entries
@@ -133,6 +135,16 @@ class FusionRefused(ValueError):
 @functools.lru_cache(maxsize=None)
 def chi2_quantile(probability: float, dof: int) -> float:
     return float(chi2.ppf(probability, dof))
+
+
+def chi2_tail(stat: float, dof: int) -> float:
+    """``chi2.sf(stat, dof)``, the same value, without scipy.stats' argument handling
+    (40x faster): its ``_sf`` is ``special.chdtrc(dof, stat)``, and below the support
+    (``stat < 0``) it gives 1; any other ``dof`` than a positive integer goes to
+    ``chi2.sf`` itself."""
+    if not (isinstance(dof, (int, np.integer)) and dof > 0):
+        return float(chi2.sf(stat, dof))
+    return 1.0 if stat < 0.0 else float(special.chdtrc(dof, stat))
 
 
 def residual_nis(d: np.ndarray, factor: np.ndarray) -> tuple[float, int]:
@@ -349,7 +361,7 @@ class FusionCheck:
     def chi2_failure(self, stat: float, dof: int, probability: float, what: str) -> Optional[str]:
         """``what`` with ``stat`` over ``chi2(probability, dof)`` when ``stat`` exceeds that
         quantile, else None; the tail probability is kept in ``worst`` either way."""
-        self.worst = min(self.worst, float(chi2.sf(stat, dof)))
+        self.worst = min(self.worst, chi2_tail(stat, dof))
         if stat > chi2_quantile(probability, dof):
             return f"{what} {stat:.4g} over chi2({probability:.10g}, {dof})"
         return None
@@ -370,9 +382,29 @@ class FusionCheck:
             return None
         return self.chi2_failure(nis, dof, self.probability, "constraint residual NIS")
 
+    @contextlib.contextmanager
+    def one_fusion(self):
+        """The scope of one :func:`maslam_robot.fusion.fuse` call: it reads its maps and
+        changes none, so :meth:`anchor_graph` of a pair of them (the outliers, the tie,
+        the check of the same ``F`` and ``M``) is computed once in it, the same result."""
+        self._graphs: Optional[dict] = {}
+        try:
+            yield
+        finally:
+            self._graphs = None
+
     def anchor_graph(self, F, M) -> tuple[list, Optional[np.ndarray]]:
         """The anchors ``F`` and ``M`` share and their consistency graph (None when there
-        are fewer than two)."""
+        are fewer than two); within :meth:`one_fusion`, once per pair of maps."""
+        graphs = getattr(self, "_graphs", None)
+        if graphs is None:
+            return self._anchor_graph(F, M)
+        kept = graphs.get((id(F), id(M)))  # the maps are held: their ids stay theirs
+        if kept is None:
+            kept = graphs[(id(F), id(M))] = (F, M, self._anchor_graph(F, M))
+        return kept[2]
+
+    def _anchor_graph(self, F, M) -> tuple[list, Optional[np.ndarray]]:
         f_index, m_index = F.index(), M.index()
         common = [
             e
