@@ -48,7 +48,8 @@ over-confident.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from types import MappingProxyType
+from typing import Mapping, Optional
 
 import numpy as np
 
@@ -92,8 +93,18 @@ class GaussianMap:
     def n(self) -> int:
         return entries.state_dim(len(self.ids))
 
-    def index(self) -> dict:
-        return {int(e): i for i, e in enumerate(self.ids)}
+    def index(self) -> Mapping[int, int]:
+        """``{entry id: position}``, read-only. Kept while ``ids`` is the same array
+        holding the same values (compared byte for byte: an array changed in place, or
+        another one assigned, is indexed anew), so always what a new index would be."""
+        ids = self.ids
+        if not isinstance(ids, np.ndarray):
+            return MappingProxyType({int(e): i for i, e in enumerate(ids)})
+        kept = self.__dict__.get("_index")
+        if kept is None or kept[0] is not ids or kept[1] != ids.tobytes():
+            kept = (ids, ids.tobytes(), {int(e): i for i, e in enumerate(ids)})
+            self.__dict__["_index"] = kept  # (a plain dict: copies and pickles of the map)
+        return MappingProxyType(kept[2])
 
     def point(self, entry_id: int) -> np.ndarray:
         i = self.index()[int(entry_id)]
