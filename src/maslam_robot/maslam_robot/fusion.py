@@ -252,7 +252,9 @@ def choose_anchor(F: GaussianMap, M: GaussianMap, allowed=ANCHOR_KINDS, f_index=
     ``f_index``: ``F.index()`` when the caller has it already."""
     f_index = F.index() if f_index is None else f_index
     best = None
-    for j, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+    # only entries of an allowed kind can anchor (a few among the landmarks)
+    candidates = np.flatnonzero(np.isin(M.kinds, allowed)).tolist()
+    for j, e, k in zip(candidates, M.ids[candidates].tolist(), M.kinds[candidates].tolist()):
         i = f_index.get(e)
         if i is None or k not in allowed or F.kinds[i] != k:
             continue
