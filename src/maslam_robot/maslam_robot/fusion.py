@@ -412,9 +412,14 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
     U = np.empty(nU)
     U[:nF] = F.x
     U[nF:] = (y[yn].reshape(nn, 2) - y[b0] + F.x[a0]).ravel()
-    P_U = np.zeros((nU, nU))
-    P_U[:nF, :nF] = F.P
-    P_U[nF:, nF:] = P_y[np.ix_(yn, yn)]
+    F_P = F.P
+
+    def base_covariance() -> np.ndarray:  # blockdiag(P_F, P_y[new, new])
+        P_U = np.zeros((nU, nU))
+        P_U[:nF, :nF] = F_P
+        P_U[nF:, nF:] = P_y[np.ix_(yn, yn)]
+        return P_U
+
     G = np.concatenate([F_a0, -P_y[np.ix_(yn, b0)]])
     L = np.zeros((nU, 2))
     L[nF:] = np.tile(np.eye(2), (nn, 1))
@@ -460,20 +465,26 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
     if lazy:
 
         def make_P():
-            P = P_U + ZS @ Zs.T
+            P = base_covariance() + ZS @ Zs.T
             return 0.5 * (P + P.T)
 
-        # The marginals: the base's blocks plus each row pair's part of ZS Zs^T.
+        # The marginals: the base's blocks (P_F's of F's entries, P_y's of the new ones:
+        # read off them, the base itself is formed only with P) plus each row pair's
+        # part of ZS Zs^T.
         two = _entry_rows(len(ids))
-        base = P_U[two[:, :, None], two[:, None, :]]
+        two_f, two_y = _entry_rows(F.m), yn.reshape(nn, 2)
+        base = np.empty((len(ids), 2, 2))
+        base[: F.m] = F_P[two_f[:, :, None], two_f[:, None, :]]
+        base[F.m :] = P_y[two_y[:, :, None], two_y[:, None, :]]
         blocks = base + np.einsum("kiq,kjq->kij", ZS[two], Zs[two])
         blocks = 0.5 * (blocks + blocks.transpose(0, 2, 1))
-        pose = P_U[:3, :3] + ZS[:3] @ Zs[:3].T
+        pose = F_P[:3, :3] + ZS[:3] @ Zs[:3].T
         pose = 0.5 * (pose + pose.T)
         lazy_map = LazyCovarianceMap(
             F.robot_id, F.version, U, ids, kinds, shapes, make_P, pose, blocks
         )
         return lazy_map, c0
+    P_U = base_covariance()
     P_U += ZS @ Zs.T
     P_U = 0.5 * (P_U + P_U.T)
     fused = GaussianMap(F.robot_id, F.version, U, P_U, ids, kinds, shapes)
