@@ -315,3 +315,31 @@ def test_validate_map_rejects_bad_maps():
     bad.ids[1] = -bad.ids[1]
     with pytest.raises(MapError, match="must be > 0"):
         validate_map(bad)
+
+
+def test_a_maps_index_is_always_what_a_new_one_would_be():
+    """GaussianMap.index is kept between calls, yet after an in-place change of the ids,
+    another ids array, a copy or a pickle it equals the index built from scratch; it
+    cannot be changed through what it returns."""
+    import pickle
+
+    def fresh(M):
+        return {int(e): i for i, e in enumerate(np.asarray(M.ids).tolist())}
+
+    m = 40
+    M = GaussianMap(1, 0, np.zeros(3 + 2 * m), np.eye(3 + 2 * m), np.arange(1, m + 1), [0] * m)
+    first = M.index()
+    assert dict(first) == fresh(M) and M.index() == first
+    M.ids[7] = 999  # in place
+    assert M.index().get(999) == 7 and 8 not in M.index() and dict(M.index()) == fresh(M)
+    M.ids = np.arange(100, 100 + m)  # another array
+    assert dict(M.index()) == fresh(M)
+    M.ids = list(range(5, 5 + m))  # not an array at all
+    assert dict(M.index()) == fresh(M)
+    M.ids = np.arange(1, m + 1)
+    M.index()
+    for other in (copy.deepcopy(M), pickle.loads(pickle.dumps(M)), M.copy()):
+        other.ids[0] = -3
+        assert dict(other.index()) == fresh(other) and M.index()[1] == 0
+    with pytest.raises(TypeError):
+        M.index()[12345] = 0  # type: ignore[index]
