@@ -47,6 +47,7 @@ over-confident.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping, Optional
@@ -105,6 +106,12 @@ class GaussianMap:
             kept = (ids, ids.tobytes(), {int(e): i for i, e in enumerate(ids)})
             self.__dict__["_index"] = kept  # (a plain dict: copies and pickles of the map)
         return MappingProxyType(kept[2])
+
+    def __getstate__(self):
+        """Copies and pickles without the kept index (a cache: built again when asked)."""
+        state = dict(self.__dict__)
+        state.pop("_index", None)
+        return state
 
     def point(self, entry_id: int) -> np.ndarray:
         i = self.index()[int(entry_id)]
@@ -253,7 +260,11 @@ def choose_anchor(F: GaussianMap, M: GaussianMap, allowed=ANCHOR_KINDS, f_index=
     f_index = F.index() if f_index is None else f_index
     best = None
     # only entries of an allowed kind can anchor (a few among the landmarks)
-    candidates = np.flatnonzero(np.isin(M.kinds, allowed)).tolist()
+    kinds = np.asarray(M.kinds)
+    if kinds.dtype == np.uint8:
+        candidates = np.flatnonzero(_kind_table(tuple(allowed))[kinds]).tolist()
+    else:
+        candidates = np.flatnonzero(np.isin(kinds, list(allowed))).tolist()
     for j, e, k in zip(candidates, M.ids[candidates].tolist(), M.kinds[candidates].tolist()):
         i = f_index.get(e)
         if i is None or k not in allowed or F.kinds[i] != k:
@@ -265,6 +276,15 @@ def choose_anchor(F: GaussianMap, M: GaussianMap, allowed=ANCHOR_KINDS, f_index=
         if best is None or key < best[0]:
             best = (key, e, k)
     return None if best is None else (best[1], best[2])
+
+
+@functools.lru_cache(maxsize=None)
+def _kind_table(kinds: tuple) -> np.ndarray:
+    """``table[k]``: whether entry kind ``k`` (uint8) is one of ``kinds``."""
+    table = np.zeros(256, dtype=bool)
+    table[[k for k in kinds if 0 <= k < 256]] = True
+    table.flags.writeable = False
+    return table
 
 
 def _columns(starts) -> np.ndarray:
