@@ -867,3 +867,62 @@ def test_choose_command_thirty_turns_among_thirty_obstacles():
     first = seen_area(np.zeros(2), 3.0, obs, sig, bounds).area
     print(f"\nchoose_command median {1e3 * np.median(times):.1f} ms; {moves} moves")
     assert moves >= 10 and cov.union().area > 2.0 * first
+
+
+def test_obstacle_arrays_of_tuples_equal_the_checked_loop_bit_for_bit():
+    """A list of well-formed obstacle tuples is converted all at once: the same arrays,
+    bit for bit, as obstacle by obstacle (written out here); a bad one anywhere still
+    gets the loop's refusal naming it."""
+
+    def one_by_one(obstacles):
+        starts = np.array([np.asarray(p, float) - np.asarray(h, float) for p, _, h in obstacles])
+        ends = np.array([np.asarray(p, float) + np.asarray(h, float) for p, _, h in obstacles])
+        return starts, ends, np.array([float(r) for _, r, _ in obstacles])
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 7, 60):
+        obs = random_obstacles(rng, n, spread=30.0)
+        obs[0] = ([1, 2], 0.25, (0.5, -0.5))  # lists, tuples and ints are obstacles too
+        for got, want in zip(obstacle_arrays(obs), one_by_one(obs)):
+            assert got.dtype == want.dtype and got.shape == want.shape
+            np.testing.assert_array_equal(got, want)
+        grown = obstacle_arrays(obs, grow=0.1)
+        np.testing.assert_array_equal(grown.radii, one_by_one(obs)[2] + 0.1)
+    good = random_obstacles(rng, 3)
+    for bad, match in (
+        ((np.array([np.nan, 0.0]), 0.1, np.zeros(2)), "obstacle 2 point must be finite"),
+        ((np.zeros(2), -0.1, np.zeros(2)), "obstacle 2 radius must be finite and >= 0"),
+        ((np.zeros(3), 0.1, np.zeros(2)), "obstacle 2 point must be a 2-vector"),
+        ((np.zeros(2), 0.1, np.array([np.inf, 0.0])), "obstacle 2 half_extent must be finite"),
+        ((np.zeros(2), 0.1), "obstacle 2 must be"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            obstacle_arrays(good[:2] + [bad] + good[2:])
+
+
+def test_a_cores_obstacles_are_its_fused_maps_landmarks():
+    """RobotCore._obstacles against the map read entry by entry: every landmark (plain
+    or unique) and nothing else, its point, radius and half extent, its 2 x 2 block."""
+    from maslam_testbed.runner import run_in_process
+    from maslam_testbed.world import load_world
+
+    from conftest import WORLDS
+    from maslam_robot import entries
+
+    _, cores = run_in_process(load_world(WORLDS / "courtyard.yaml"), 0, 15)
+    for core in cores.values():
+        M = core.fused_map()
+        obstacles, covs = core._obstacles(M)
+        want = [
+            (i, e) for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist()))
+            if k in (entries.LANDMARK, entries.UNIQUE_LANDMARK)
+        ]  # fmt: skip
+        assert len(want) == len(obstacles) == len(covs) > 0
+        for (i, _), (p, r, h), c in zip(want, obstacles, covs):
+            s = entries.entry_slice(i)
+            np.testing.assert_array_equal(p, M.x[s])
+            assert isinstance(r, float) and r == M.shapes[i, 0]
+            np.testing.assert_array_equal(h, M.shapes[i, 1:3])
+            np.testing.assert_array_equal(c, M.P[s, s])
+        obstacles[0][0][0] += 1.0  # an obstacle's arrays are its own
+        assert M.x[entries.entry_slice(want[0][0])][0] != obstacles[0][0][0]

@@ -583,17 +583,15 @@ class RobotCore:
 
     def _obstacles(self, M: GaussianMap):
         """Known obstacles of map M: (point, radius, half_extent) and 2x2 covariances."""
-        obstacles, covs = [], []
         assert M.shapes is not None  # __post_init__ made it an array
         blocks = M.entry_blocks()  # (the marginals: a lazy fused map forms no full P)
-        for i, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
-            if not entries.is_landmark_kind(k):
-                continue
-            s = entries.entry_slice(i)
-            r, hx, hy = M.shapes[i]
-            obstacles.append((M.x[s].copy(), float(r), np.array([hx, hy])))
-            covs.append(blocks[i])
-        return obstacles, (np.array(covs) if covs else np.zeros((0, 2, 2)))
+        kinds = np.asarray(M.kinds)
+        rows = np.flatnonzero((kinds == entries.LANDMARK) | (kinds == entries.UNIQUE_LANDMARK))
+        # picked rows are copies: each obstacle's point and half extent its own 2-vector
+        points = M.x[entries.POSE_DIM :].reshape(-1, entries.POINT_DIM)[rows]
+        shapes = np.asarray(M.shapes, dtype=float)[rows]
+        obstacles = list(zip(points, shapes[:, 0].tolist(), shapes[:, 1:3].copy()))
+        return obstacles, (np.array(blocks[rows]) if len(rows) else np.zeros((0, 2, 2)))
 
     def _add_own_view(self):
         """Seen area this turn (paper 3.4): sensor disc minus what known obstacles,

@@ -32,7 +32,7 @@ Conventions
 from __future__ import annotations
 
 import math
-from typing import Iterable, NamedTuple, Sequence
+from typing import Iterable, NamedTuple, Optional, Sequence
 
 import numpy as np
 import shapely
@@ -81,6 +81,9 @@ def obstacle_arrays(obstacles, grow=None) -> Capsules:
             raise ValueError("obstacle radii must be >= 0")
         return _grown(Capsules(starts, ends, radii), grow)
     n = len(obstacles)
+    fast = _obstacle_tuples_as_arrays(obstacles)
+    if fast is not None:
+        return _grown(fast, grow)
     starts = np.zeros((n, 2))
     ends = np.zeros((n, 2))
     radii = np.zeros(n)
@@ -100,6 +103,29 @@ def obstacle_arrays(obstacles, grow=None) -> Capsules:
         ends[i] = point + half_extent
         radii[i] = radius
     return _grown(Capsules(starts, ends, radii), grow)
+
+
+def _obstacle_tuples_as_arrays(obstacles) -> Optional[Capsules]:
+    """:func:`obstacle_arrays` of a sequence of ``(point_xy, radius, half_extent_xy)``
+    converted all at once (the same values: the same subtractions and additions, element
+    for element), or None when any is not a well-formed obstacle (then the loop checks
+    each in turn and says which)."""
+    n = len(obstacles)
+    if n == 0 or not all(isinstance(o, tuple) and len(o) == 3 for o in obstacles):
+        return None
+    try:
+        points = np.array([o[0] for o in obstacles], dtype=float)
+        radii = np.array([o[1] for o in obstacles], dtype=float)
+        half = np.array([o[2] for o in obstacles], dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if points.shape != (n, 2) or half.shape != (n, 2) or radii.shape != (n,):
+        return None
+    if not (np.isfinite(points).all() and np.isfinite(half).all()):
+        return None
+    if not (np.isfinite(radii).all() and (radii >= 0.0).all()):
+        return None
+    return Capsules(points - half, points + half, radii)
 
 
 def _grown(capsules: Capsules, grow) -> Capsules:
