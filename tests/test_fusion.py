@@ -343,3 +343,48 @@ def test_a_maps_index_is_always_what_a_new_one_would_be():
         assert dict(other.index()) == fresh(other) and M.index()[1] == 0
     with pytest.raises(TypeError):
         M.index()[12345] = 0  # type: ignore[index]
+
+
+def test_choose_anchor_is_the_per_entry_rule():
+    """choose_anchor against its rule written entry by entry: among the entries both maps
+    hold with one allowed kind, the least (kind priority, trace of both 2 x 2 blocks by
+    np.trace, id); None without one. Random maps, ties of the spread included."""
+    from maslam_robot.fusion import ANCHOR_KINDS, choose_anchor
+
+    priority = {entries.ORIGIN: 0, entries.SIGHTING: 1, entries.UNIQUE_LANDMARK: 2}
+
+    def rule(F, M, allowed):
+        best = None
+        fi = {int(e): i for i, e in enumerate(F.ids)}
+        for j, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+            i = fi.get(e)
+            if i is None or k not in allowed or int(F.kinds[i]) != k:
+                continue
+            sf, sm = entries.entry_slice(i), entries.entry_slice(j)
+            key = (priority[k], float(np.trace(F.P[sf, sf]) + np.trace(M.P[sm, sm])), e)
+            if best is None or key < best[0]:
+                best = (key, e, k)
+        return None if best is None else (best[1], best[2])
+
+    rng = np.random.default_rng(11)
+    kinds_of = {}
+    found = 0
+    for trial in range(300):
+        m = int(rng.integers(1, 30))
+        pool = rng.choice(np.arange(1, 60), size=m, replace=False)
+        maps = []
+        for _ in range(2):
+            ids = rng.choice(pool, size=int(rng.integers(1, m + 1)), replace=False)
+            ks = [kinds_of.setdefault(int(e), int(rng.choice([0, 1, 2, 3]))) for e in ids]
+            n = 3 + 2 * len(ids)
+            A = rng.normal(size=(n, n))
+            P = A @ A.T if trial % 3 else np.eye(n)  # identity: every spread ties
+            kinds = [entries.ORIGIN, entries.SIGHTING, entries.UNIQUE_LANDMARK, entries.LANDMARK]
+            M = GaussianMap(1, 0, np.zeros(n), P, ids, [kinds[k] for k in ks])  # (unchecked)
+            maps.append(M)
+        F, M = maps
+        for allowed in (ANCHOR_KINDS, (entries.SIGHTING,), ()):
+            got = choose_anchor(F, M, allowed)
+            assert got == rule(F, M, allowed)
+            found += got is not None
+    assert found > 100

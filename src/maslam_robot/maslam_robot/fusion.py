@@ -265,17 +265,26 @@ def choose_anchor(F: GaussianMap, M: GaussianMap, allowed=ANCHOR_KINDS, f_index=
         candidates = np.flatnonzero(_kind_table(tuple(allowed))[kinds]).tolist()
     else:
         candidates = np.flatnonzero(np.isin(kinds, list(allowed))).tolist()
+    hits = []  # (position in M, position in F, id, kind) of the common anchors
     for j, e, k in zip(candidates, M.ids[candidates].tolist(), M.kinds[candidates].tolist()):
         i = f_index.get(e)
         if i is None or k not in allowed or F.kinds[i] != k:
             continue
-        s_f = entries.entry_slice(i)
-        s_m = entries.entry_slice(j)
-        spread = float(np.trace(F.P[s_f, s_f]) + np.trace(M.P[s_m, s_m]))
+        hits.append((j, i, e, k))
+    if not hits:
+        return None
+    # spread: the traces of both 2 x 2 blocks, each its two variances added (as np.trace
+    # adds them), then the two added; for all common anchors at once
+    starts = np.array([(entries.entry_start(i), entries.entry_start(j)) for j, i, _, _ in hits])
+    f_diag, m_diag = np.diagonal(F.P), np.diagonal(M.P)
+    f_trace = f_diag[starts[:, 0]] + f_diag[starts[:, 0] + 1]
+    m_trace = m_diag[starts[:, 1]] + m_diag[starts[:, 1] + 1]
+    for (_, _, e, k), spread in zip(hits, (f_trace + m_trace).tolist()):
         key = (_ANCHOR_PRIORITY[k], spread, e)
         if best is None or key < best[0]:
             best = (key, e, k)
-    return None if best is None else (best[1], best[2])
+    assert best is not None
+    return best[1], best[2]
 
 
 @functools.lru_cache(maxsize=None)
