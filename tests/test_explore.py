@@ -926,3 +926,12 @@ def test_a_cores_obstacles_are_its_fused_maps_landmarks():
             np.testing.assert_array_equal(c, M.P[s, s])
         obstacles[0][0][0] += 1.0  # an obstacle's arrays are its own
         assert M.x[entries.entry_slice(want[0][0])][0] != obstacles[0][0][0]
+
+
+def test_position_sigma_of_many_blocks_is_each_blocks_bit_for_bit():
+    """(n, 2, 2) at once gives each block's own value (the turn's obstacle sigmas)."""
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 3, 17, 200):
+        A = rng.normal(size=(n, 2, 2)) * rng.choice([1e-6, 1.0, 1e3], size=(n, 1, 1))
+        C = A @ A.transpose(0, 2, 1)
+        assert position_sigma(C).tolist() == [float(position_sigma(c)) for c in C]

@@ -600,7 +600,7 @@ class RobotCore:
             return  # scripted robots do not explore; skip the geometry
         M = self.fused_map()
         obstacles, covs = self._obstacles(M)
-        sigmas = [float(position_sigma(c)) for c in covs]
+        sigmas = position_sigma(covs).tolist()  # elementwise: each block's own value
         A = self.arena_frame
         if A.turned:  # the walls are a rectangle in A: see there, and turn back
             area = A.geometry_out(
