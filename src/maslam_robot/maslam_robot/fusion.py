@@ -47,8 +47,10 @@ over-confident.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
-from typing import Optional
+from types import MappingProxyType
+from typing import Mapping, Optional
 
 import numpy as np
 
@@ -92,8 +94,24 @@ class GaussianMap:
     def n(self) -> int:
         return entries.state_dim(len(self.ids))
 
-    def index(self) -> dict:
-        return {int(e): i for i, e in enumerate(self.ids)}
+    def index(self) -> Mapping[int, int]:
+        """``{entry id: position}``, read-only. Kept while ``ids`` is the same array
+        holding the same values (compared byte for byte: an array changed in place, or
+        another one assigned, is indexed anew), so always what a new index would be."""
+        ids = self.ids
+        if not isinstance(ids, np.ndarray):
+            return MappingProxyType({int(e): i for i, e in enumerate(ids)})
+        kept = self.__dict__.get("_index")
+        if kept is None or kept[0] is not ids or kept[1] != ids.tobytes():
+            kept = (ids, ids.tobytes(), {int(e): i for i, e in enumerate(ids)})
+            self.__dict__["_index"] = kept  # (a plain dict: copies and pickles of the map)
+        return MappingProxyType(kept[2])
+
+    def __getstate__(self):
+        """Copies and pickles without the kept index (a cache: built again when asked)."""
+        state = dict(self.__dict__)
+        state.pop("_index", None)
+        return state
 
     def point(self, entry_id: int) -> np.ndarray:
         i = self.index()[int(entry_id)]
@@ -241,17 +259,41 @@ def choose_anchor(F: GaussianMap, M: GaussianMap, allowed=ANCHOR_KINDS, f_index=
     ``f_index``: ``F.index()`` when the caller has it already."""
     f_index = F.index() if f_index is None else f_index
     best = None
-    for j, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
+    # only entries of an allowed kind can anchor (a few among the landmarks)
+    kinds = np.asarray(M.kinds)
+    if kinds.dtype == np.uint8:
+        candidates = np.flatnonzero(_kind_table(tuple(allowed))[kinds]).tolist()
+    else:
+        candidates = np.flatnonzero(np.isin(kinds, list(allowed))).tolist()
+    hits = []  # (position in M, position in F, id, kind) of the common anchors
+    for j, e, k in zip(candidates, M.ids[candidates].tolist(), M.kinds[candidates].tolist()):
         i = f_index.get(e)
         if i is None or k not in allowed or F.kinds[i] != k:
             continue
-        s_f = entries.entry_slice(i)
-        s_m = entries.entry_slice(j)
-        spread = float(np.trace(F.P[s_f, s_f]) + np.trace(M.P[s_m, s_m]))
+        hits.append((j, i, e, k))
+    if not hits:
+        return None
+    # spread: the traces of both 2 x 2 blocks, each its two variances added (as np.trace
+    # adds them), then the two added; for all common anchors at once
+    starts = np.array([(entries.entry_start(i), entries.entry_start(j)) for j, i, _, _ in hits])
+    f_diag, m_diag = np.diagonal(F.P), np.diagonal(M.P)
+    f_trace = f_diag[starts[:, 0]] + f_diag[starts[:, 0] + 1]
+    m_trace = m_diag[starts[:, 1]] + m_diag[starts[:, 1] + 1]
+    for (_, _, e, k), spread in zip(hits, (f_trace + m_trace).tolist()):
         key = (_ANCHOR_PRIORITY[k], spread, e)
         if best is None or key < best[0]:
             best = (key, e, k)
-    return None if best is None else (best[1], best[2])
+    assert best is not None
+    return best[1], best[2]
+
+
+@functools.lru_cache(maxsize=None)
+def _kind_table(kinds: tuple) -> np.ndarray:
+    """``table[k]``: whether entry kind ``k`` (uint8) is one of ``kinds``."""
+    table = np.zeros(256, dtype=bool)
+    table[[k for k in kinds if 0 <= k < 256]] = True
+    table.flags.writeable = False
+    return table
 
 
 def _columns(starts) -> np.ndarray:
@@ -330,12 +372,22 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None, 
     and may raise to refuse the fusion. If it has ``anchor_outliers(F, M)`` (the
     anchors outside the largest pairwise-consistent set), those entries of ``M`` are
     marginalised out first, the rest is fused and checked as usual, and
-    ``check.record_dropped`` is told once the fusion passed.
+    ``check.record_dropped`` is told once the fusion passed. A check with
+    ``one_fusion()`` (a context manager) has the call run inside it.
 
     ``lazy``: the fused map is a :class:`LazyCovarianceMap`: its marginals at once, in
     O(n_U q^2) for the q columns of the update, its full covariance (the same matrix)
     when first read.
     """
+    scope = getattr(check, "one_fusion", None)
+    if scope is None:
+        return _fuse_maps(F, M, anchor_kinds, check, lazy)
+    with scope():
+        return _fuse_maps(F, M, anchor_kinds, check, lazy)
+
+
+def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
+    """The body of :func:`fuse`."""
     f_index = F.index()
     dropped: list = []
     outliers = getattr(check, "anchor_outliers", None)
@@ -389,9 +441,14 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None, 
     U = np.empty(nU)
     U[:nF] = F.x
     U[nF:] = (y[yn].reshape(nn, 2) - y[b0] + F.x[a0]).ravel()
-    P_U = np.zeros((nU, nU))
-    P_U[:nF, :nF] = F.P
-    P_U[nF:, nF:] = P_y[np.ix_(yn, yn)]
+    F_P = F.P
+
+    def base_covariance() -> np.ndarray:  # blockdiag(P_F, P_y[new, new])
+        P_U = np.zeros((nU, nU))
+        P_U[:nF, :nF] = F_P
+        P_U[nF:, nF:] = P_y[np.ix_(yn, yn)]
+        return P_U
+
     G = np.concatenate([F_a0, -P_y[np.ix_(yn, b0)]])
     L = np.zeros((nU, 2))
     L[nF:] = np.tile(np.eye(2), (nn, 1))
@@ -437,20 +494,26 @@ def fuse(F: GaussianMap, M: GaussianMap, anchor_kinds=ANCHOR_KINDS, check=None, 
     if lazy:
 
         def make_P():
-            P = P_U + ZS @ Zs.T
+            P = base_covariance() + ZS @ Zs.T
             return 0.5 * (P + P.T)
 
-        # The marginals: the base's blocks plus each row pair's part of ZS Zs^T.
+        # The marginals: the base's blocks (P_F's of F's entries, P_y's of the new ones:
+        # read off them, the base itself is formed only with P) plus each row pair's
+        # part of ZS Zs^T.
         two = _entry_rows(len(ids))
-        base = P_U[two[:, :, None], two[:, None, :]]
+        two_f, two_y = _entry_rows(F.m), yn.reshape(nn, 2)
+        base = np.empty((len(ids), 2, 2))
+        base[: F.m] = F_P[two_f[:, :, None], two_f[:, None, :]]
+        base[F.m :] = P_y[two_y[:, :, None], two_y[:, None, :]]
         blocks = base + np.einsum("kiq,kjq->kij", ZS[two], Zs[two])
         blocks = 0.5 * (blocks + blocks.transpose(0, 2, 1))
-        pose = P_U[:3, :3] + ZS[:3] @ Zs[:3].T
+        pose = F_P[:3, :3] + ZS[:3] @ Zs[:3].T
         pose = 0.5 * (pose + pose.T)
         lazy_map = LazyCovarianceMap(
             F.robot_id, F.version, U, ids, kinds, shapes, make_P, pose, blocks
         )
         return lazy_map, c0
+    P_U = base_covariance()
     P_U += ZS @ Zs.T
     P_U = 0.5 * (P_U + P_U.T)
     fused = GaussianMap(F.robot_id, F.version, U, P_U, ids, kinds, shapes)
