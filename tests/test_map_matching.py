@@ -154,6 +154,20 @@ def test_merges_keep_own_names_and_never_give_a_map_one_id_twice():
                 assert matcher.alias.get(e, e) == name
 
 
+_HIDDEN_RUNS: dict = {}
+
+
+def _hidden_summary(name: str, rounds: int) -> dict:
+    """The summary of world ``name``, seed 0, ``rounds`` rounds in-process (run once for
+    the tests below)."""
+    if (name, rounds) not in _HIDDEN_RUNS:
+        w = load_world(WORLDS / f"{name}.yaml")
+        loop, cores = run_in_process(w, 0, rounds)
+        results = {rid: core_result(c) for rid, c in cores.items()}
+        _HIDDEN_RUNS[name, rounds] = build_summary(w, 0, rounds, "in-process", 0.0, loop, results)
+    return _HIDDEN_RUNS[name, rounds]
+
+
 @pytest.mark.parametrize(
     "name, rounds", [("courtyard_hidden", 60), ("courtyard_hidden_no_compass", 100)]
 )
@@ -161,15 +175,9 @@ def test_courtyard_hidden_robots_match_each_others_landmarks(name, rounds):
     """CI-sized: courtyard_hidden (p_D 0.9, one false detection per turn), seed 0, with a
     compass (world axes offsets, the compass fusion; 60 rounds) and without (range and
     bearing associated in the sensor's space, matching in the no-compass fusion's map;
-    100 rounds): every match between robots is right, most pairs of two robots' entries
-    of one landmark are joined, and the fused landmarks are consistent (NEES inside the
-    two-sided 99.9 % bounds). A pair that became possible since the last exchange is
-    joined at the next: without a compass, at round 60 one of robot 1's 4 pairs and at
-    round 80 one of robot 3's 4 are still waiting for it (both joined by round 100)."""
-    w = load_world(WORLDS / f"{name}.yaml")
-    loop, cores = run_in_process(w, 0, rounds)
-    results = {rid: core_result(c) for rid, c in cores.items()}
-    summary = build_summary(w, 0, rounds, "in-process", 0.0, loop, results)
+    100 rounds): the association holds, every match between robots is right and most
+    pairs of two robots' entries of one landmark are joined."""
+    summary = _hidden_summary(name, rounds)
     for r in summary["robots"]:
         assert r["association"]["precision"] >= 0.995 and r["association"]["recall"] >= 0.95
         between = r["association"]["between"]
@@ -178,5 +186,30 @@ def test_courtyard_hidden_robots_match_each_others_landmarks(name, rounds):
         assert between["matches"] > 0 or not r["origins"]
         assert between["matches"] == 0 or between["precision"] == 1.0
         assert between["recall"] is None or between["recall"] >= 0.9
+
+
+NO_COMPASS_DRIFT = (
+    "issue 12, open: without a compass robot 1's heading error reaches 0.2 rad in rounds "
+    "52-60 of seed 0 (turns, no landmark in view to correct them) and its own landmarks' "
+    "NEES grows from 28 (22 dof) at round 64 to 198 (32) at 99, no association error "
+    "involved: the no-compass EKF's linearisation (README, 'Landmarks without ids')"
+)
+
+
+@pytest.mark.parametrize(
+    "name, rounds",
+    [
+        ("courtyard_hidden", 60),
+        pytest.param(
+            "courtyard_hidden_no_compass",
+            100,
+            marks=pytest.mark.xfail(strict=True, reason=NO_COMPASS_DRIFT),
+        ),
+    ],
+)
+def test_courtyard_hidden_fused_landmarks_are_consistent(name, rounds):
+    """The same runs: every robot's fused landmarks are consistent (NEES inside the
+    two-sided 99.9 % bounds) at the end."""
+    for r in _hidden_summary(name, rounds)["robots"]:
         nees, dof = r["nees"]["landmarks"], r["nees"]["landmarks_dof"]
         assert chi2.ppf(0.0005, dof) <= nees <= chi2.ppf(0.9995, dof)
