@@ -89,8 +89,10 @@ costs one measurement. Besides ``chi2(a, 2)``:
     d^2 <= -2 ln(CLUTTER_ODDS lambda 2 pi sqrt(det S) / p_D)   (:meth:`Associator.clutter_gate`)
 
 With a tight ``S`` (sensor noise alone, ``sqrt(det S)`` about 0.001-0.004) the bound is
-10.5-13 and refuses about 0.5 % of the true pairings; it tightens as ``S`` widens, when
-a false detection inside the gate is likely. What it was made for
+about 10.5-13, near the gate, and refuses a few true pairings in a thousand (measured:
+recall 0.1-0.4 points lower on ``courtyard_hidden``, ``loop_hidden`` and
+``courtyard_hidden_no_compass``); it tightens as ``S`` widens, when a false detection
+inside the gate is likely. What it was made for
 (``courtyard_hidden_no_compass``, seeds 50-99; the own pose's NEES, 3 dof): in seed 81
 robot 1 (heading std 0.086 rad) paired a false detection at ``d^2 = 13.55`` (the gate
 13.8; this bound about 4.6) 1.1 m short of a post, and its pose NEES went from 2.7 to
