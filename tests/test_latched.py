@@ -146,9 +146,10 @@ def assert_published_as_documented(node, topic, owner):
     assert readme_qos()[readme_name] == qos.describe(expected), topic
 
 
-def test_a_late_subscriber_gets_a_robots_latest_outputs_at_once(contexts):
-    run = contexts("run")
-    robot = run.add(
+def scripted_robot2(run, *extra):
+    """Robot 2 in ``run``'s context, scripted (move 0.5, turn 0.3, repeated), with the
+    ``extra`` parameters."""
+    return run.add(
         SlamRobotNode(
             context=run.context,
             namespace="/robot2",
@@ -157,9 +158,15 @@ def test_a_late_subscriber_gets_a_robots_latest_outputs_at_once(contexts):
                 Parameter("command_kinds", value=["move", "turn"]),
                 Parameter("command_amounts", value=[0.5, 0.3]),
                 Parameter("repeat", value=True),
+                *extra,
             ],
         )
     )
+
+
+def test_a_late_subscriber_gets_a_robots_latest_outputs_at_once(contexts):
+    run = contexts("run")
+    robot = scripted_robot2(run)
     run.thread.start()
     turn = run.node.create_client(TakeTurn, "/robot2/take_turn")
     take_turn(robot, turn, 0)
@@ -232,19 +239,7 @@ def test_nothing_is_drawn_from_the_fused_map_for_nobody(contexts, monkeypatch):
     (its stamp); once subscribed, every turn's. Lean sharing: the coverage grid is the
     grid coverage's own 0.25 m cells."""
     run = contexts("run")
-    robot = run.add(
-        SlamRobotNode(
-            context=run.context,
-            namespace="/robot2",
-            parameter_overrides=[
-                Parameter("robot_id", value=2),
-                Parameter("command_kinds", value=["move", "turn"]),
-                Parameter("command_amounts", value=[0.5, 0.3]),
-                Parameter("repeat", value=True),
-                Parameter("sharing", value="lean"),
-            ],
-        )
-    )
+    robot = scripted_robot2(run, Parameter("sharing", value="lean"))
     asked = []  # the round of every fused map asked for
     original = robot.core.fused_map
     monkeypatch.setattr(
@@ -290,19 +285,7 @@ def test_outputs_interval_throttles_the_heavy_outputs(contexts):
     0-4, the own state, pose and /tf every turn; a subscriber joining at round 4 gets the
     latest published, round 3's."""
     run = contexts("run")
-    robot = run.add(
-        SlamRobotNode(
-            context=run.context,
-            namespace="/robot2",
-            parameter_overrides=[
-                Parameter("robot_id", value=2),
-                Parameter("command_kinds", value=["move", "turn"]),
-                Parameter("command_amounts", value=[0.5, 0.3]),
-                Parameter("repeat", value=True),
-                Parameter("outputs_interval", value=3),
-            ],
-        )
-    )
+    robot = scripted_robot2(run, Parameter("outputs_interval", value=3))
     watch = contexts("watch")
     topics = {name: (f"/robot2/{name}", t) for name, t in ROBOT_OUTPUTS.items()}
     got = subscribe(watch.node, topics, LATE)
