@@ -365,13 +365,14 @@ def test_clutter_gate_is_the_likelihood_ratio(model):
         z = np.array([rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
         a = Associator(1, PROB, 0.05, clutter_rate=float(rng.uniform(0.1, 3.0)))
         a.detection_probability = float(rng.uniform(0.5, 1.0))
-        a.clutter_density = a.clutter_rate / float(rng.uniform(20.0, 110.0))
-        density = a.clutter_density * (z[0] if model == RANGE_BEARING else 1.0)
+        area_density = a.clutter_rate / float(rng.uniform(20.0, 110.0))
+        density = area_density * (z[0] if model == RANGE_BEARING else 1.0)
         ratio = a.detection_probability * multivariate_normal.pdf(nu, cov=S) / density
         if ratio > 0 and abs(np.log(ratio / CLUTTER_ODDS)) < 1e-6:
             continue  # a tie: either answer is right
         d2 = float(nu @ np.linalg.solve(S, nu))
-        inside = d2 <= float(a.clutter_gate(np.array([np.linalg.det(S)]), z, model)[0])
+        det = np.array([np.linalg.det(S)])
+        inside = d2 <= float(a.clutter_gate(det, z, model, area_density)[0])
         assert inside == (ratio >= CLUTTER_ODDS)
         checked[inside] += 1
     assert min(checked.values()) > 50  # both answers were tested

@@ -444,7 +444,6 @@ class Associator:
     # landmark")
     clutter_rate: float = 0.0
     detection_probability: float = 1.0
-    clutter_density: float = 0.0  # per m^2, of the last associate() call
     tracks: dict = field(default_factory=dict)  # entry id -> Track
     next_track: int = 1
     expired: list = field(default_factory=list)  # [(entry id, round)]
@@ -476,7 +475,7 @@ class Associator:
         (k, 3), against the EKF's tracks (landmark entries this associator made).
         ``visible_area``: m^2 the sensor is taken to see this turn, over which the
         false detections spread (the clutter test's density)."""
-        self.clutter_density = self.clutter_rate / visible_area if self.clutter_rate else 0.0
+        density = self.clutter_rate / visible_area  # false detections per m^2
         k = zs.shape[0]
         lo = entries.track_id(self.robot_id, 1)  # this robot's block of ids
         idx = np.flatnonzero((ekf.ids >= lo) & (ekf.ids < lo + entries.TRACK_BLOCK - 1))
@@ -523,8 +522,8 @@ class Associator:
                 )
             )
             gate = d2 <= self.threshold2
-            if self.clutter_density > 0.0:
-                gate &= d2 <= self.clutter_gate(det, zs[i], model)
+            if density > 0.0:
+                gate &= d2 <= self.clutter_gate(det, zs[i], model, density)
             for q in np.flatnonzero(gate).tolist():
                 j = int(idx[near[i][q]])
                 track = self.tracks[int(ekf.ids[j])]
@@ -550,12 +549,16 @@ class Associator:
                 out.append(Decision(NEW, self.new_track_id()))
         return out
 
-    def clutter_gate(self, det_S: np.ndarray, z: np.ndarray, model: str) -> np.ndarray:
+    def clutter_gate(
+        self, det_S: np.ndarray, z: np.ndarray, model: str, area_density: float
+    ) -> np.ndarray:
         """The largest ``d^2`` at which a pairing with innovation covariances of
-        determinant ``det_S`` is at least as likely as a false detection at ``z``:
-        ``p_D N(nu; 0, S) >= lambda(z)`` (module docstring, "A false detection or the
-        landmark"), ``lambda`` the false detections' density in the sensor's space."""
-        density = self.clutter_density
+        determinant ``det_S`` is at least ``CLUTTER_ODDS`` times as likely as a false
+        detection at ``z``: ``p_D N(nu; 0, S) >= CLUTTER_ODDS lambda(z)`` (module
+        docstring, "A false detection or the landmark"), ``lambda`` the false
+        detections' density in the sensor's space, ``area_density`` (per m^2) in the
+        plane."""
+        density = area_density
         if model == RANGE_BEARING:  # uniform in area: r per unit of (range, bearing)
             density *= max(float(z[0]), 0.0)
         if density <= 0.0:
