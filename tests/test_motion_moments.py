@@ -129,3 +129,89 @@ def test_small_heading_variance_gives_the_product_term():
     s2, f = 1e-4, 3.0
     _, Q = models.move_moments(0.0, f, f * f * (1 + 0.05**2), s2)
     assert Q[1, 1] == pytest.approx((0.05 * f) ** 2 * s2, rel=0.01)
+
+
+# ---------------------------------------------------------------- the mode (no compass)
+def test_mode_without_heading_uncertainty_is_the_linearisation():
+    g, Q = models.move_mode_moments(0.7, 2.0, 4.0 * (1 + 0.05**2), 0.0)
+    assert g == 2.0
+    np.testing.assert_allclose(Q, MOTION.Q_move(0.7, 2.0), atol=1e-15)
+
+
+def test_mode_keeps_the_product_term_and_is_psd():
+    """The lateral noise is the product term (s_f f)^2 s^2 exactly, the moments' to
+    leading order; Q is PSD for any heading variance (the moments' Q with the mode's
+    distance would not be: its lateral part goes negative once s^2 > s_f^2)."""
+    s2, f = 1e-4, 3.0
+    _, Q = models.move_mode_moments(0.0, f, f * f * (1 + 0.05**2), s2)
+    assert Q[1, 1] == pytest.approx((0.05 * f) ** 2 * s2, rel=1e-12)
+    _, Q_moments = models.move_moments(0.0, f, f * f * (1 + 0.05**2), s2)
+    assert Q[1, 1] == pytest.approx(Q_moments[1, 1], rel=0.01)
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        phi, f, s2 = rng.uniform(-math.pi, math.pi), rng.uniform(0, 5), rng.uniform(0, 1)
+        _, Q = models.move_mode_moments(phi, f, f * f * (1 + 0.05**2), s2)
+        assert np.linalg.eigvalsh(Q).min() >= -1e-15 and np.allclose(Q, Q.T)
+        assert np.all(Q[2, :] == 0.0)
+
+
+def test_mode_turn_then_straight_has_no_false_zero_variance_direction():
+    """The moments' reason to be (the turn by pi, then 5 m) holds at the mode too: its
+    least-variance direction has the sampled variance, the covariance is the sampled one
+    to second order in the heading's std (0.063 rad after the turn)."""
+    x = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 2.0])
+    P = np.zeros((7, 7))
+    P[5, 5] = P[6, 6] = 0.01
+    ekf = EkfSlam(1, MOTION, heading=0.0, move_prediction=models.MOVE_MODE)
+    ekf.set_state(x, P, [entries.origin_id(1), 7], [entries.ORIGIN, entries.LANDMARK])
+    ekf.predict_turn(math.pi)
+    ekf.predict_move(5.0)
+    assert ekf.x[0] == pytest.approx(-5.0, abs=1e-12)  # the mode: the full 5 m
+    rng = np.random.default_rng(3)
+    X = rng.multivariate_normal(x, P, size=N, method="eigh")
+    X[:, 2] += math.pi * (1.0 + MOTION.turn * rng.standard_normal(N))
+    f = 5.0 * (1.0 + MOTION.forward * rng.standard_normal(N))
+    X[:, 0] += f * np.cos(X[:, 2])
+    X[:, 1] += f * np.sin(X[:, 2])
+    assert 0.9 < smallest_direction_ratio(ekf.P, X) < 1.1
+    Cp, C = ekf.P[:3, :3], np.cov(X[:, :3].T)
+    sampling = 5.0 * np.sqrt((np.outer(np.diag(Cp), np.diag(Cp)) + Cp**2) / N)
+    assert np.all(np.abs(C - Cp) <= sampling + 0.01 * np.abs(Cp)), (C - Cp) / sampling
+
+
+@pytest.mark.parametrize("prediction", [models.MOVE_MOMENTS, models.MOVE_MODE])
+def test_what_the_sensor_sees_after_a_move_is_not_shortened(prediction):
+    """Why the mode without a compass: in the robot's own axes a move is f straight
+    ahead whatever the map-frame heading, so a landmark's (dx, dy) changes by (-f, 0) on
+    average; sampled here through the testbed's motion model from a prior with a 0.2 rad
+    heading std. The mode predicts exactly that change; the moments predict
+    (-f exp(-s^2 / 2), 0), a bias of 2 % of the step here, the same sign every step,
+    while a landmark placed from the robot (the inverse sensor model) is not shortened:
+    the map's shape along the path is biased."""
+    x, P = prior(0.4, 0.2)
+    ekf = EkfSlam(
+        1, MOTION, heading=0.4, sensor_model=models.DXDY_ROBOT, move_prediction=prediction
+    )
+    ekf.set_state(x, P, [entries.origin_id(1), 7], [entries.ORIGIN, entries.LANDMARK])
+    h_before, _, _ = models.predict_measurements(models.DXDY_ROBOT, ekf.x[:3], ekf.x[5:7])
+    ekf.predict_move(2.0)
+    h_after, _, _ = models.predict_measurements(models.DXDY_ROBOT, ekf.x[:3], ekf.x[5:7])
+    predicted_change = (h_after - h_before)[0]
+    # the truth: prior samples moved by the testbed's motion model, seen in their own axes
+    X = sampled(x, P, 0.0, seed=13)  # the prior samples, not moved
+    Y = sampled(x, P, 2.0, seed=13)  # the same samples (same seed), moved 2 m
+    change = np.stack(
+        [
+            models.predict_measurements(models.DXDY_ROBOT, Y[i, :3], Y[i, 5:7])[0][0]
+            - models.predict_measurements(models.DXDY_ROBOT, X[i, :3], X[i, 5:7])[0][0]
+            for i in range(0, N, 10)
+        ]
+    )
+    se = change.std(axis=0) / math.sqrt(change.shape[0])
+    np.testing.assert_allclose(change.mean(axis=0), [-2.0, 0.0], atol=5 * se.max() + 1e-12)
+    shrink = 2.0 * (1.0 - math.exp(-0.5 * P[2, 2]))
+    if prediction == models.MOVE_MODE:
+        np.testing.assert_allclose(predicted_change, [-2.0, 0.0], atol=1e-12)
+    else:
+        np.testing.assert_allclose(predicted_change, [-2.0 + shrink, 0.0], atol=1e-12)
+        assert shrink > 20 * se.max()  # the bias is far outside the truth's sampling error

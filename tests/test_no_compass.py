@@ -172,6 +172,29 @@ def test_first_estimates_is_a_world_option_that_reaches_every_filter():
     assert not np.array_equal(x_key, x_plain)
 
 
+def test_move_prediction_is_a_world_option_that_reaches_every_filter():
+    """``move_prediction: mode`` in a world file is the robots' parameter: the run equals
+    the one given it as an override, to the bit, differs from the default's (moments),
+    and the filter's move is the mode's (the full distance); a bad value is refused."""
+    w = loop_world(0.3, False)
+    assert world_from_dict(w).move_prediction == "moments"  # the default
+    w["move_prediction"] = "median"
+    assert "moments, mode" in world_error(w, "move_prediction")
+    plain = world_from_dict(loop_world(0.3, False))
+    keyed = world_from_dict({**loop_world(0.3, False), "move_prediction": "mode"})
+
+    def run(world, overrides=None):
+        _, cores = run_in_process(world, 2, 40, overrides, track_coverage=False)
+        return cores[1].ekf.x.copy(), cores[1].ekf.P.copy(), cores[1].ekf.move_prediction
+
+    x_key, P_key, on_key = run(keyed)
+    x_flag, P_flag, on_flag = run(plain, {"move_prediction": "mode"})
+    x_plain, _, on_plain = run(plain)
+    assert on_key == on_flag == "mode" and on_plain == "moments"
+    assert np.array_equal(x_key, x_flag) and np.array_equal(P_key, P_flag)
+    assert not np.array_equal(x_key, x_plain)
+
+
 def test_meet_for_frames_is_a_no_compass_option():
     w = loop_world(0.0, False)
     assert not world_from_dict(w).meet_for_frames  # the default: off

@@ -75,6 +75,7 @@ NEW_VALUES = {
     "sensor_model": "range_bearing",
     "sensor_sigma_bearing": 0.02,
     "first_estimates": True,
+    "move_prediction": "mode",
     "gather_strategy": "managed",
     "gather_release": True,
     "meet_for_frames": True,

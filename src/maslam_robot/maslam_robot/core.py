@@ -124,6 +124,7 @@ class RobotConfig:
     sensor_model: str = DXDY_WORLD
     sensor_sigma_bearing: float = 0.0
     first_estimates: bool = False  # FEJ in the filter (nonlinear sensor models only)
+    move_prediction: str = "moments"  # a move's mean: its moments, or the mode (models.py)
     # gathering (gather_robot.py): inert until a task is posted
     gather_strategy: str = "go_straight"
     gather_release: bool = False  # robots leave a task their state shows done
@@ -222,6 +223,7 @@ class RobotCore:
             gate_probability=config.gate_probability,
             sensor_model=config.sensor_model,
             first_estimates=config.first_estimates,
+            move_prediction=config.move_prediction,
         )
         self.round = -1
         self.neighbours: tuple = ()

@@ -33,6 +33,8 @@ Motion (commands of models.py: either MOVE f or TURN theta, never both)
                          Q = Q_turn(th), or for a move the exact moments for a Gaussian
                          heading (models.move_moments: the mean and A use the distance
                          f exp(-P_phiphi / 2), Q includes the distance x heading term)
+                         or, with move_prediction "mode", the mean and A at the distance f
+                         and only the noise's product term (models.move_mode_moments)
 
 Only the pose rows and columns of P change, so a prediction is O(n).
 
@@ -262,6 +264,10 @@ class EkfSlam:
     first_estimates : bool
         First-estimates Jacobians (FEJ) for the nonlinear sensor models (ignored for
         dxdy_world, where no Jacobian depends on the estimate but the motion's).
+    move_prediction : str
+        ``models.MOVE_MOMENTS`` (default): a move's exact first two moments for a
+        Gaussian heading; ``models.MOVE_MODE``: its mean at the estimate's motion, the
+        noise with the product term (:func:`models.move_mode_moments`; without a compass).
     """
 
     def __init__(
@@ -272,6 +278,7 @@ class EkfSlam:
         gate_probability: float = 0.999,
         sensor_model: str = models.DXDY_WORLD,
         first_estimates: bool = False,
+        move_prediction: str = models.MOVE_MOMENTS,
     ):
         if not (0.0 < gate_probability <= 1.0):
             raise ValueError(f"gate_probability must be in (0, 1], got {gate_probability}")
@@ -284,6 +291,14 @@ class EkfSlam:
         self._first_points: dict[int, np.ndarray] = {}  # entry id -> its first estimate
         self._pose_prior_xy = np.zeros(2)  # position right after the last prediction
         self._pose_prior_prev = np.zeros(2)  # ... and after the one before
+        if move_prediction not in models.MOVE_PREDICTIONS:
+            raise ValueError(f"move_prediction must be one of {models.MOVE_PREDICTIONS}")
+        # a move's mean and Jacobian: the exact moments (default) or the mode (models.py)
+        self.move_prediction = move_prediction
+        self._move_moments = {
+            models.MOVE_MOMENTS: models.move_moments,
+            models.MOVE_MODE: models.move_mode_moments,
+        }[move_prediction]
         self.motion_noise = motion_noise
         self.gate_probability = float(gate_probability)
         self._gate_cache: dict[int, float] = {}
@@ -362,7 +377,7 @@ class EkfSlam:
         second moment; m, m^2): :func:`models.move_moments`. Only the pose rows/cols
         change, O(n)."""
         phi_prior = float(self.x[2])
-        g, Q = models.move_moments(
+        g, Q = self._move_moments(
             phi_prior, distance_mean, distance_second_moment, float(self.P[2, 2])
         )
         A = models.move_jacobian(phi_prior, g)

@@ -35,6 +35,11 @@ Notation (paper sections 3.1, 3.2, errata in shared/notes/paper-notes.md):
   (the part of the displacement uncorrelated with the state). For small ``s`` the
   lateral variance is ``(f^2 + (s_f f)^2) s^2``: the linearised ``f^2 s^2`` plus the
   product term ``(s_f f)^2 s^2``. With ``s = 0`` it is exactly ``Q_move``.
+- Or at the mode (``move_prediction: mode``, :func:`move_mode_moments`): the mean and
+  Jacobian at the distance ``mu`` and the noise's product term only. Without a compass
+  the moments' mean, shorter by ``1 - c`` every step than what the robot's own axes
+  see, biases the map's shape (the inverse sensor model does not shorten); the mode
+  does not.
 - Sensor (:class:`SensorNoise`, ``model``): an object at ``p_o`` seen from a robot at
   pose ``(p_r, phi)``, ``d = p_o - p_r`` (frame axes), ``R(phi)`` the rotation by phi:
 
@@ -149,6 +154,37 @@ def move_moments(
     Q[1, 1] = m2 * 0.5 * (1.0 - c4 * cos2) - mu2c2 * sin_p * sin_p - s2 * g * g * cos_p * cos_p
     Q[0, 1] = Q[1, 0] = m2 * 0.5 * c4 * sin2 - mu2c2 * cos_p * sin_p + s2 * g * g * sin_p * cos_p
     return g, Q
+
+
+MOVE_MOMENTS = "moments"
+MOVE_MODE = "mode"
+MOVE_PREDICTIONS = (MOVE_MOMENTS, MOVE_MODE)
+
+
+def move_mode_moments(
+    heading: float, distance_mean: float, distance_second_moment: float, heading_var: float
+) -> tuple[float, np.ndarray]:
+    """A move predicted at the mode (``move_prediction: mode``): the mean is the motion of
+    the estimate, ``g = mu`` (not shrunk by ``exp(-s^2 / 2)``), and ``A`` is the usual
+    Jacobian at ``mu``; the noise keeps the product of the distance and heading errors.
+
+    With ``D = mu + e`` and ``Phi = phi + d``, to first order in each error but keeping
+    their product, ``D w(Phi) = mu w0 + mu d w0' + e w0 + e d w0'`` (``w0' = (-sin phi,
+    cos phi)``); the last two terms are uncorrelated with the state (``e`` independent of
+    it, ``E[e d z] = 0``), so ``Q = s_D^2 (w0 w0^T + s^2 w0' w0'^T)``, ``s_D^2 = m2 - mu^2``:
+    positive semi-definite, and after a large turn the same lateral product term as
+    :func:`move_moments`. Why the mode: without a compass the heading's variance grows to
+    0.01 rad^2 and more, and the moments' mean shortens every step by ``1 - c`` (0.5 %)
+    while a landmark placed from the robot (the inverse sensor model, at the estimate) is
+    not shortened, so the map's shape along the path is biased and its NEES grows
+    (README "Landmarks without ids", no compass). Returns ``(g, Q)`` as move_moments."""
+    s2 = max(float(heading_var), 0.0)
+    var_d = max(float(distance_second_moment) - float(distance_mean) ** 2, 0.0)
+    w0 = np.array([math.cos(heading), math.sin(heading)])
+    w1 = np.array([-w0[1], w0[0]])
+    Q = np.zeros((3, 3))
+    Q[:2, :2] = var_d * (np.outer(w0, w0) + s2 * np.outer(w1, w1))
+    return float(distance_mean), Q
 
 
 def move_jacobian(heading: float, distance: float) -> np.ndarray:

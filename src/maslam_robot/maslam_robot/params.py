@@ -91,6 +91,12 @@ ROBOT_PARAMETERS = {
         "first-estimates Jacobians in the filter (nonlinear sensor models only)",
         rule=_START,
     ),
+    "move_prediction": ParameterSpec(
+        "moments",
+        "a move's predicted mean: moments (exact for a Gaussian heading, default) or mode "
+        "(the estimate's motion, for a robot without a compass)",
+        rule=_START,
+    ),
     "robot_radius": ParameterSpec(0.2, "m, the robot's radius", 0.0, math.inf, rule=_START),
     "command_kinds": ParameterSpec(
         ["none"], "scripted commands, move or turn each; ['none'] = explore", rule=_SCRIPT
@@ -433,6 +439,7 @@ def config_from_params(p: dict) -> RobotConfig:
         sensor_model=str(v["sensor_model"]),
         sensor_sigma_bearing=float(v["sensor_sigma_bearing"]),
         first_estimates=bool(v["first_estimates"]),
+        move_prediction=str(v["move_prediction"]),
         gather_strategy=str(v["gather_strategy"]),
         gather_release=bool(v["gather_release"]),
         team=tuple(int(r) for r in v["team"] if int(r) > 0),

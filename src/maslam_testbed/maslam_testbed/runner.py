@@ -103,6 +103,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["bias_test"] = True
     if world.first_estimates:
         p["first_estimates"] = True
+    if world.move_prediction != "moments":
+        p["move_prediction"] = world.move_prediction
     if not world.compass or spec.sensor.model != "dxdy_world":
         p["compass"] = bool(world.compass)
         p["sensor_model"] = spec.sensor.model

@@ -51,6 +51,9 @@ World file schema (every key is checked; unknown keys are errors)::
                                           # of the other robot (fusion_check.py)
     first_estimates: false                # optional: first-estimates Jacobians in every
                                           # robot's filter (a robot-frame sensor model only)
+    move_prediction: moments              # optional: a move's predicted mean in every filter:
+                                          # moments (exact for a Gaussian heading, default)
+                                          # or mode (the estimate's motion; no compass)
     faults:                               # optional sensor faults (maslam_testbed.faults)
       detection_probability: 0.9          # in (0, 1], default 1
       clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
@@ -89,6 +92,7 @@ from maslam_robot.entries import MAX_ROBOT_ID
 from maslam_robot.models import (
     DXDY_WORLD,
     MOVE,
+    MOVE_PREDICTIONS,
     RANGE_BEARING,
     SENSOR_MODELS,
     TURN,
@@ -248,6 +252,7 @@ class World:
     tie_anchors: int = 0
     bias_test: bool = False  # fusions tested for a biased sensor (maslam_robot.fusion_check)
     first_estimates: bool = False  # FEJ in every robot's filter (maslam_robot.ekf)
+    move_prediction: str = "moments"  # a move's predicted mean (maslam_robot.models)
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
@@ -401,6 +406,13 @@ class WorldFileReader:
             self.fail(field, f"must be true or false, got {_type_name(value)} {value!r}")
         return value
 
+    def choice(self, top: dict, key: str, choices: tuple) -> str:
+        """``top[key]``, one of ``choices`` (the first is the default when absent)."""
+        value = top.get(key, choices[0])
+        if value not in choices:
+            self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
     def sequence(self, value, field: str) -> list:
         if not isinstance(value, list):
             self.fail(field, f"must be a list, got {_type_name(value)}")
@@ -418,6 +430,7 @@ class WorldFileReader:
                 "tie_anchors",
                 "bias_test",
                 "first_estimates",
+                "move_prediction",
                 "faults",
                 "compass",
                 "tasks",
@@ -430,9 +443,7 @@ class WorldFileReader:
         safe_scripts = (
             self.boolean(top["safe_scripts"], "safe_scripts") if "safe_scripts" in top else False
         )
-        sharing = top.get("sharing", "full")
-        if sharing not in SHARING_MODES:
-            self.fail("sharing", f"must be one of {', '.join(SHARING_MODES)}, got {sharing!r}")
+        sharing = self.choice(top, "sharing", SHARING_MODES)
         meet_for_frames = (
             self.boolean(top["meet_for_frames"], "meet_for_frames")
             if "meet_for_frames" in top
@@ -463,6 +474,8 @@ class WorldFileReader:
             if "first_estimates" in top
             else False
         )
+
+        move_prediction = self.choice(top, "move_prediction", MOVE_PREDICTIONS)
 
         landmarks = []
         seen: dict[int, int] = {}
@@ -535,6 +548,7 @@ class WorldFileReader:
             tie_anchors=tie_anchors,
             bias_test=bias_test,
             first_estimates=first_estimates,
+            move_prediction=move_prediction,
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
