@@ -188,28 +188,16 @@ def test_courtyard_hidden_robots_match_each_others_landmarks(name, rounds):
         assert between["recall"] is None or between["recall"] >= 0.9
 
 
-NO_COMPASS_DRIFT = (
-    "issue 12, open: without a compass robot 1's heading error reaches 0.2 rad in rounds "
-    "52-60 of seed 0 (turns, no landmark in view to correct them) and its own landmarks' "
-    "NEES grows from 28 (22 dof) at round 64 to 198 (32) at 99, no association error "
-    "involved: the no-compass EKF's linearisation (README, 'Landmarks without ids')"
-)
-
-
 @pytest.mark.parametrize(
     "name, rounds",
-    [
-        ("courtyard_hidden", 60),
-        pytest.param(
-            "courtyard_hidden_no_compass",
-            100,
-            marks=pytest.mark.xfail(strict=True, reason=NO_COMPASS_DRIFT),
-        ),
-    ],
+    [("courtyard_hidden", 60), ("courtyard_hidden_no_compass", 100)],
 )
 def test_courtyard_hidden_fused_landmarks_are_consistent(name, rounds):
     """The same runs: every robot's fused landmarks are consistent (NEES inside the
-    two-sided 99.9 % bounds) at the end."""
+    two-sided 99.9 % bounds) at the end. Without a compass this needs the move predicted
+    at the mode (the world's ``move_prediction: mode``): with the moments robot 1's
+    heading error of 0.2 rad in rounds 52-60 of seed 0 left its own landmarks' NEES at
+    198 for 32 dof at round 99 (README, "Landmarks without ids")."""
     for r in _hidden_summary(name, rounds)["robots"]:
         nees, dof = r["nees"]["landmarks"], r["nees"]["landmarks_dof"]
         assert chi2.ppf(0.0005, dof) <= nees <= chi2.ppf(0.9995, dof)

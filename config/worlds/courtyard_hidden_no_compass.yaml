@@ -9,7 +9,11 @@
 # robots' paths may never cross: in seed 4 no robot ever sights another in 100 rounds and
 # no frame is ever tied; issue 12, session 8). first_estimates: FEJ in every filter, as
 # courtyard_no_compass_turned (with it robot 3's pose, over-confident before, passes).
+# move_prediction: mode, a move predicted at the estimate's motion, not shortened by the
+# heading's variance (models.move_mode_moments; issue 12, session 10: robot 2's
+# landmarks and map, over-confident on seeds 0-49 before, pass at M = 50 x 100).
 name: courtyard_hidden_no_compass
+move_prediction: mode
 compass: false
 meet_for_frames: true
 first_estimates: true
