@@ -109,6 +109,24 @@ def parse_peers(text: str, own_id: int) -> list:
     return sorted(set(ids))
 
 
+class PendingClients(ReentrantCallbackGroup):
+    """The callback group of the robots' ``get_map`` clients: a client is waited on only
+    while a request of its own is pending.
+
+    Every client of a service receives every reply of that service (rmw_fastrtps drops
+    the replies to other clients only when they are taken), and each robot holds a
+    client of every peer's ``get_map``: in the wait set all the time, each reply woke the
+    executor of every other robot (19 of them with 20 robots), which then took and
+    dropped it. Left out while nothing is pending, a client's foreign replies wait in its
+    reader (bounded by the services' history depth) and are dropped by the next take;
+    :meth:`RosPeers.request_all` wakes the executor after sending, so the wait set is
+    rebuilt with the clients that now wait for an answer."""
+
+    def can_execute(self, entity) -> bool:
+        pending = getattr(entity, "_pending_requests", None)
+        return pending is None or len(pending) > 0
+
+
 class RosPeers:
     """Reach other robots' ``get_map`` services; a silent peer costs at most ``timeout``.
 
@@ -169,6 +187,9 @@ class RosPeers:
             done = threading.Event()
             future.add_done_callback(lambda _f, done=done: done.set())
             sent.append((target, client, msg, future, done))
+        executor = self.node.executor
+        if executor is not None and any(sent):  # wait for the clients with a pending request
+            executor.wake()
         replies = []
         for call in sent:
             if call is None:
@@ -215,7 +236,7 @@ class SlamRobotNode(Node):
         self.lock = threading.Lock()
         self.turn_group = MutuallyExclusiveCallbackGroup()
         self.serve_group = MutuallyExclusiveCallbackGroup()
-        self.client_group = ReentrantCallbackGroup()
+        self.client_group = PendingClients()
         self.peers = RosPeers(self, float(params["exchange_timeout"]))
         self.turn_delay = float(params["turn_delay"])
         self.outputs_interval = int(params["outputs_interval"])
