@@ -374,6 +374,22 @@ def test_a_late_subscriber_gets_the_testbeds_truth_at_once(contexts, tmp_path):
         seen = np.count_nonzero(testbed.loop.coverage.seen[1])
         assert 0 < free <= seen and free >= 0.95 * seen
         assert np.count_nonzero(cells == grid.OBSTACLE) > 0
+
+        # the next round's truth: the landmarks' markers (built once, restamped) carry
+        # its stamp, as the robots' do, and still the world's landmarks
+        time.sleep(0.01)
+        testbed.publish_truth()
+        assert wait_until(lambda: len(latched["truth"]) == 2)
+        again = latched["truth"][1]
+        stamps = {(mk.header.stamp.sec, mk.header.stamp.nanosec) for mk in again.markers}
+        first = truth.markers[0].header.stamp
+        assert len(stamps) == 1 and stamps != {(first.sec, first.nanosec)}
+        marks = {mk.id: mk for mk in again.markers if mk.ns == "landmarks"}
+        assert sorted(marks) == sorted(int(lm.id) for lm in world.landmarks)
+        for lm in world.landmarks:
+            mk = marks[int(lm.id)]
+            assert (mk.pose.position.x, mk.pose.position.y) == tuple(map(float, lm.point))
+            assert mk.scale.x == (2 * float(lm.radius) if lm.radius > 0 else 0.1)
     finally:
         testbed.calls.shutdown(timeout_sec=0.0)
         testbed.destroy_node()

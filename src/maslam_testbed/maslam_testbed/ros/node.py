@@ -37,6 +37,7 @@ import json
 import math
 import sys
 import time
+from typing import Optional
 
 import numpy as np
 import rclpy
@@ -180,6 +181,7 @@ class TestbedNode(Node):
         if not self.guard.authenticated:
             self.get_logger().warning("no key_file: messages are neither signed nor checked")
         # (not ``self.executor``: rclpy's Node property of that name keeps a weak reference)
+        self._landmark_markers: Optional[list] = None  # landmark_markers()
         self.calls = SingleThreadedExecutor(context=self.context)
         self.calls.add_node(self)
         assert self.loop.gather is not None
@@ -332,21 +334,31 @@ class TestbedNode(Node):
             return None  # as a missed turn: the truth never takes a bad command
         return kind, amount
 
+    def landmark_markers(self) -> list:
+        """The true landmarks' markers, built once (they never move): 574 markers cost
+        about 90 ms to build, every round, against 1 ms to restamp."""
+        if self._landmark_markers is None:
+            self._landmark_markers = []
+            for lm in self.world.landmarks:
+                mk = Marker()
+                mk.header.frame_id = "world"
+                mk.ns, mk.id, mk.action = "landmarks", int(lm.id), Marker.ADD
+                mk.pose.position.x, mk.pose.position.y = float(lm.point[0]), float(lm.point[1])
+                mk.pose.orientation.w = 1.0
+                mk.type = Marker.CYLINDER
+                size = 2 * float(lm.radius) if lm.radius > 0 else 0.1
+                mk.scale.x = mk.scale.y = size
+                mk.scale.z = 0.3
+                mk.color.r = mk.color.g = mk.color.b = 0.4
+                mk.color.a = 1.0
+                self._landmark_markers.append(mk)
+        return self._landmark_markers
+
     def publish_truth(self):
         out = MarkerArray()
         stamp = self.get_clock().now().to_msg()
-        for lm in self.world.landmarks:
-            mk = Marker()
-            mk.header.stamp, mk.header.frame_id = stamp, "world"
-            mk.ns, mk.id, mk.action = "landmarks", int(lm.id), Marker.ADD
-            mk.pose.position.x, mk.pose.position.y = float(lm.point[0]), float(lm.point[1])
-            mk.pose.orientation.w = 1.0
-            mk.type = Marker.CYLINDER
-            size = 2 * float(lm.radius) if lm.radius > 0 else 0.1
-            mk.scale.x = mk.scale.y = size
-            mk.scale.z = 0.3
-            mk.color.r = mk.color.g = mk.color.b = 0.4
-            mk.color.a = 1.0
+        for mk in self.landmark_markers():
+            mk.header.stamp = stamp
             out.markers.append(mk)
         for spec in self.world.robots:
             x, y, phi = self.loop.sim.pose(spec.id)
