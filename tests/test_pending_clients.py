@@ -1,16 +1,14 @@
-"""The robots' get_map clients are waited on only while a request of theirs is pending
-(``maslam_robot.ros.node.PendingClients``): every client of a service receives every
-reply of that service, so before this an idle robot's executor woke for, took and dropped
-each reply that another robot was sent. Checked on one executor in this process (own
-domain), spun by ``spin()`` (it blocks until an entity or a guard condition wakes it):
+"""The robots' get_map clients are never waited on by their node's executor
+(``maslam_robot.ros.node.PeerClients``); the asking thread waits for its replies itself
+(``wait_for_replies``). Every client of a service receives every reply of that service:
+before this, an idle robot's executor woke for, took and dropped each reply that another
+robot was sent. Checked on executors in this process (own domain), spun by ``spin()``:
 
-- an idle robot takes none of the replies sent to another robot's requests, and its
-  client is out of the wait set until it asks;
+- an idle robot takes none of the replies sent to another robot's requests (no executor
+  takes any get_map reply), and its client is not in the executor's wait set;
 - asked after more foreign replies than its reader keeps (depth 10), it gets the answer
-  to its own request (robot 2's refusal names the asker);
-- a request is answered while the executor blocks with no timeout: the wake after
-  sending rebuilds the wait set with the client (without it the call would wait for its
-  timeout, 30 s, and return None).
+  to its own request (robot 2's refusal names the asker), and nothing stays pending;
+- a robot alone on its executor gets its replies while that executor blocks in spin().
 """
 
 import threading
@@ -69,26 +67,23 @@ def test_an_idle_robot_takes_no_reply_sent_to_another(graph):
     busy_client = busy.peers._client(2)
     assert busy_client.wait_for_service(timeout_sec=30.0)
     assert idle_client.wait_for_service(timeout_sec=30.0)
-    assert not executor.can_execute(idle_client)  # nothing pending: not waited on
+    assert not executor.can_execute(idle_client) and not executor.can_execute(busy_client)
 
     # robot 2 has taken no turn, so it refuses each asker by name: a reply tells whose
     replies = [ask(busy, 2, MapRequest(1, hard=True)) for _ in range(15)]
     assert all(r is not None and r.reason == "robot 1 is not in radio range" for r in replies)
-    assert idle_client not in taken  # 15 replies of its service, none taken by it
-    assert taken.count(busy_client) >= 15
+    assert taken == []  # 15 replies of its service: taken by the asker's thread alone
     assert busy.peers.pending() == 0 and idle.peers.pending() == 0
 
     # its reader holds the foreign replies (at most its depth); its own is still its own
     own = ask(idle, 2, MapRequest(3, hard=True))
     assert own is not None and own.reason == "robot 3 is not in radio range"
-    assert idle_client in taken
-    assert idle.peers.pending() == 0
-    assert not executor.can_execute(idle_client)
+    assert taken == [] and idle.peers.pending() == 0
 
 
-def test_a_request_wakes_the_askers_executor(graph):
-    """The asker on an executor of its own, nothing else on it: only the wake after
-    sending puts its client in the wait set (else it would wait its 30 s timeout)."""
+def test_a_robot_alone_on_its_executor_gets_its_replies(graph):
+    """The asker on an executor of its own, nothing else on it, blocked in spin()
+    (a reply left to that executor would never come: None after the 30 s timeout)."""
     from rclpy.executors import MultiThreadedExecutor
 
     context, add, thread = graph

@@ -43,6 +43,7 @@ import signal
 import sys
 import threading
 import time
+from contextlib import ExitStack
 from typing import Optional
 
 import numpy as np
@@ -50,7 +51,9 @@ import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.utilities import timeout_sec_to_nsec
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid
@@ -109,22 +112,67 @@ def parse_peers(text: str, own_id: int) -> list:
     return sorted(set(ids))
 
 
-class PendingClients(ReentrantCallbackGroup):
-    """The callback group of the robots' ``get_map`` clients: a client is waited on only
-    while a request of its own is pending.
+def wait_for_replies(calls, deadline: float, context) -> None:
+    """Take the replies of ``calls`` ``[(client, future), ...]`` (futures of
+    ``call_async``) in this thread until each future is done or ``deadline``
+    (monotonic s) has passed; the clients' other replies (to other robots' requests, or
+    late ones) are taken and dropped. For clients no executor waits on
+    (:class:`PeerClients`): the wait set is rclpy's own, as ``rclpy.wait_for_message``
+    builds it."""
+    clients = list({id(c): c for c, _ in calls}.values())
+    futures = [f for _, f in calls]
+    while not all(f.done() for f in futures) and context.ok():
+        left = deadline - time.monotonic()
+        if left <= 0.0:
+            return
+        with ExitStack() as stack:
+            for c in clients:
+                stack.enter_context(c.handle)
+            stack.enter_context(context.handle)
+            wait_set = _rclpy.WaitSet(0, 0, 0, len(clients), 0, 0, context.handle)
+            wait_set.clear_entities()
+            for c in clients:
+                wait_set.add_client(c.handle)
+            wait_set.wait(timeout_sec_to_nsec(left))
+            ready = wait_set.get_ready_entities("client")
+        for c in clients:
+            if c.handle.pointer in ready:
+                take_replies(c)
+
+
+def take_replies(client) -> None:
+    """Every reply ``client`` holds: each answering one of its pending requests settles
+    that request's future (here: its done callbacks run in this thread), others are
+    dropped."""
+    while True:
+        with client.handle:
+            header, response = client.handle.take_response(client.srv_type.Response)
+        if header is None:
+            return
+        try:
+            future = client.get_pending_request(header.request_id.sequence_number)
+        except KeyError:  # withdrawn (late), or another client's
+            continue
+        if not future.done():
+            future.set_result(response)
+
+
+class PeerClients(ReentrantCallbackGroup):
+    """The callback group of the robots' ``get_map`` clients: never waited on by the
+    node's executor; :meth:`RosPeers.request_all` waits for their replies itself.
 
     Every client of a service receives every reply of that service (rmw_fastrtps drops
     the replies to other clients only when they are taken), and each robot holds a
-    client of every peer's ``get_map``: in the wait set all the time, each reply woke the
-    executor of every other robot (19 of them with 20 robots), which then took and
-    dropped it. Left out while nothing is pending, a client's foreign replies wait in its
-    reader (bounded by the services' history depth) and are dropped by the next take;
-    :meth:`RosPeers.request_all` wakes the executor after sending, so the wait set is
-    rebuilt with the clients that now wait for an answer."""
+    client of every peer's ``get_map``: in the executor's wait set, each reply woke the
+    executor of every other robot (19 of them with 20 robots), which took and dropped
+    it. Out of it, a client's foreign replies wait in its reader (at most the services'
+    history depth, 10) and are dropped by its next take. And the asker's own reply no
+    longer crosses four threads (the executor's thread wakes, a worker takes it, the
+    done callback is queued as a task, the executor's thread wakes again, a worker runs
+    it, the turn's thread wakes): the turn's thread waits on its clients and takes it."""
 
     def can_execute(self, entity) -> bool:
-        pending = getattr(entity, "_pending_requests", None)
-        return pending is None or len(pending) > 0
+        return False
 
 
 class RosPeers:
@@ -137,6 +185,7 @@ class RosPeers:
         self.node = node
         self.timeout = timeout
         self.clients: dict = {}
+        self.lock = threading.Lock()
 
     def _client(self, robot_id: int):
         if robot_id not in self.clients:
@@ -172,37 +221,31 @@ class RosPeers:
         """The replies to ``asked`` ``[(target, request), ...]``, in that order, None for
         each not answered within ``timeout``: every request is sent before any reply is
         waited for, so an exchange with k neighbours costs one round trip, not k."""
-        deadline = time.monotonic() + self.timeout
-        sent = []
-        for target, request in asked:
-            client = self._client(target)
-            if not client.service_is_ready() and not client.wait_for_service(
-                timeout_sec=max(0.0, deadline - time.monotonic())
-            ):
-                sent.append(None)
-                continue
-            msg = request_to_msg(request, GetMap)
-            self.node.guard.sign_request("GetMap", msg)
-            future = client.call_async(msg)
-            done = threading.Event()
-            future.add_done_callback(lambda _f, done=done: done.set())
-            sent.append((target, client, msg, future, done))
-        executor = self.node.executor
-        if executor is not None and any(sent):  # wait for the clients with a pending request
-            executor.wake()
-        replies = []
-        for call in sent:
-            if call is None:
-                replies.append(None)
-                continue
-            target, client, msg, future, done = call
-            answered = done.wait(max(0.0, deadline - time.monotonic()))
-            # Withdrawn when late; when answered, rclpy would drop it from the client's
-            # table only in a done callback of its own, later: drop it now, so that the
-            # table holds nothing but leaked requests.
-            client.remove_pending_request(future)
-            replies.append(self._reply(target, msg, future.result()) if answered else None)
-        return replies
+        with self.lock:  # one waiter takes from the clients (else it could miss a reply)
+            deadline = time.monotonic() + self.timeout
+            sent = []
+            for target, request in asked:
+                client = self._client(target)
+                if not client.service_is_ready() and not client.wait_for_service(
+                    timeout_sec=max(0.0, deadline - time.monotonic())
+                ):
+                    sent.append(None)
+                    continue
+                msg = request_to_msg(request, GetMap)
+                self.node.guard.sign_request("GetMap", msg)
+                sent.append((target, client, msg, client.call_async(msg)))
+            calls = [call for call in sent if call is not None]
+            wait_for_replies([(c, f) for _, c, _, f in calls], deadline, self.node.context)
+            replies = []
+            for call in sent:
+                if call is None:
+                    replies.append(None)
+                    continue
+                target, client, msg, future = call
+                client.remove_pending_request(future)  # withdrawn when late
+                answered = future.done()
+                replies.append(self._reply(target, msg, future.result()) if answered else None)
+            return replies
 
     def _reply(self, target: int, msg, response) -> MapReply:
         refusal = self.node.guard.check_reply("GetMap", f"robot{target}", response, msg.mac)
@@ -236,7 +279,7 @@ class SlamRobotNode(Node):
         self.lock = threading.Lock()
         self.turn_group = MutuallyExclusiveCallbackGroup()
         self.serve_group = MutuallyExclusiveCallbackGroup()
-        self.client_group = PendingClients()
+        self.client_group = PeerClients()
         self.peers = RosPeers(self, float(params["exchange_timeout"]))
         self.turn_delay = float(params["turn_delay"])
         self.outputs_interval = int(params["outputs_interval"])
