@@ -7,7 +7,8 @@ robot was sent. Checked on executors in this process (own domain), spun by ``spi
 - an idle robot takes none of the replies sent to another robot's requests (no executor
   takes any get_map reply), and its client is not in the executor's wait set;
 - asked after more foreign replies than its reader keeps (depth 10), it gets the answer
-  to its own request (robot 2's refusal names the asker), and nothing stays pending;
+  to its own request (robot 2's refusal names the asker) in at most two wakes, and
+  nothing stays pending;
 - a robot alone on its executor gets its replies while that executor blocks in spin().
 """
 
@@ -56,7 +57,9 @@ def ask(node, target, request):
     return out[0]
 
 
-def test_an_idle_robot_takes_no_reply_sent_to_another(graph):
+def test_an_idle_robot_takes_no_reply_sent_to_another(graph, monkeypatch):
+    from maslam_robot.ros import node as robot_node
+
     context, add, thread = graph
     busy, server, idle = (add(robot(context, rid)) for rid in (1, 2, 3))
     executor = busy.executor
@@ -75,8 +78,14 @@ def test_an_idle_robot_takes_no_reply_sent_to_another(graph):
     assert taken == []  # 15 replies of its service: taken by the asker's thread alone
     assert busy.peers.pending() == 0 and idle.peers.pending() == 0
 
-    # its reader holds the foreign replies (at most its depth); its own is still its own
+    # its reader holds the foreign replies (at most its depth); its own is still its own,
+    # and one wake takes them all (a take of a foreign reply returns nothing, as one of an
+    # empty reader does: taking once a wake, it woke 11 times here)
+    wakes = []
+    take = robot_node.take_replies
+    monkeypatch.setattr(robot_node, "take_replies", lambda c: (wakes.append(c), take(c)))
     own = ask(idle, 2, MapRequest(3, hard=True))
+    assert 1 <= len(wakes) <= 2
     assert own is not None and own.reason == "robot 3 is not in radio range"
     assert taken == [] and idle.peers.pending() == 0
 

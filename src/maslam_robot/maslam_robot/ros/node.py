@@ -53,6 +53,7 @@ from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.qos import qos_profile_services_default
 from rclpy.utilities import timeout_sec_to_nsec
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -141,17 +142,19 @@ def wait_for_replies(calls, deadline: float, context) -> None:
 
 
 def take_replies(client) -> None:
-    """Every reply ``client`` holds: each answering one of its pending requests settles
+    """The replies ``client`` holds: each answering one of its pending requests settles
     that request's future (here: its done callbacks run in this thread), others are
-    dropped."""
-    while True:
+    dropped. A take that meets another client's reply drops it and returns nothing, as
+    one of an empty reader does: so take as often as the reader can hold replies (the
+    services' history depth) and one more, rather than wait again for each."""
+    for _ in range(qos_profile_services_default.depth + 1):
         with client.handle:
             header, response = client.handle.take_response(client.srv_type.Response)
         if header is None:
-            return
+            continue
         try:
             future = client.get_pending_request(header.request_id.sequence_number)
-        except KeyError:  # withdrawn (late), or another client's
+        except KeyError:  # withdrawn (late)
             continue
         if not future.done():
             future.set_result(response)
