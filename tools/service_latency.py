@@ -55,6 +55,8 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 import numpy as np
 
+from maslam_testbed.ros.launcher import child_env
+
 SERVER_ID = 2
 CLIENT_ID = 1
 TEAM = 20  # robots in scale20: each node has a client for each of the other 19
@@ -178,8 +180,9 @@ def serve_robot(reply, args) -> None:
 
 
 # ------------------------------------------------------------------ callers
-def call_minimal(args):
-    """Per call (send, server start, server end, reply held) monotonic times."""
+def call_plain(args, wait):
+    """Per call (send, server start, server end, reply held) monotonic times of a plain
+    rclpy node's client; ``wait(executor, client, future)`` waits for each reply."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -204,7 +207,7 @@ def call_minimal(args):
             t_send = time.monotonic()
             msg = request_to_msg(MapRequest(CLIENT_ID, hard=True), GetMap)
             future = client.call_async(msg)
-            executor.spin_until_future_complete(future, timeout_sec=10.0)
+            wait(executor, client, future)
             reply = reply_from_msg(future.result())
             t_back = time.monotonic()
             if k >= args.warmup:
@@ -214,6 +217,19 @@ def call_minimal(args):
         node.destroy_node()
         rclpy.shutdown()
     return times
+
+
+def wait_minimal(executor, client, future) -> None:
+    """rclpy's own wait: ``spin_until_future_complete``."""
+    executor.spin_until_future_complete(future, timeout_sec=10.0)
+
+
+def wait_like_testbed(executor, client, future) -> None:
+    """The testbed's ``_call``: ``spin_once(timeout_sec=left)`` until done."""
+    deadline = time.monotonic() + 10.0
+    while not future.done():
+        executor.spin_once(timeout_sec=deadline - time.monotonic())
+    client.remove_pending_request(future)
 
 
 def call_robot(args):
@@ -266,47 +282,6 @@ def call_robot(args):
     return times
 
 
-def call_testbed(args):
-    """The testbed's ``_call``: call_async, then ``spin_once(timeout_sec=left)`` until done."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-
-    from maslam_msgs_py.srv import GetMap
-    from maslam_robot.exchange import MapRequest
-    from maslam_robot.ros.conversions import reply_from_msg, request_to_msg
-
-    rclpy.init()
-    node = Node("caller")
-    client = node.create_client(GetMap, f"/robot{SERVER_ID}/get_map")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    if not client.wait_for_service(timeout_sec=30.0):
-        raise SystemExit("server not found")
-    times = []
-    try:
-        for k in range(args.warmup + args.calls + 1):
-            mark(k, args)
-            if k == args.warmup + args.calls:
-                break
-            t_send = time.monotonic()
-            msg = request_to_msg(MapRequest(CLIENT_ID, hard=True), GetMap)
-            future = client.call_async(msg)
-            deadline = time.monotonic() + 10.0
-            while not future.done():
-                executor.spin_once(timeout_sec=deadline - time.monotonic())
-            client.remove_pending_request(future)
-            reply = reply_from_msg(future.result())
-            t_back = time.monotonic()
-            if k >= args.warmup:
-                a, b = map(float, reply.reason.split())
-                times.append((t_send, a, b, t_back))
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
-    return times
-
-
 def listen(args) -> None:
     """An idle robot (robot ``args.listener_id``) spun as ``slam_robot`` is: like every
     robot of a team it holds a get_map client of every other robot, the server's too."""
@@ -325,9 +300,9 @@ def listen(args) -> None:
 
 SERVERS = {"minimal": serve_minimal, "robot": serve_robot}
 CALLERS = {
-    "minimal": call_minimal,
+    "minimal": lambda args: call_plain(args, wait_minimal),
     "robot": call_robot,
-    "testbed": call_testbed,
+    "testbed": lambda args: call_plain(args, wait_like_testbed),
 }
 
 
@@ -340,7 +315,7 @@ def measure(config: str, args, listeners=()):
     """The calls' times (rows of send, server start, server end, reply held) and the CPU
     seconds ``listeners`` used while the calls were made (after the warm-up)."""
     server, caller = split(config)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain))
+    env = child_env(args.domain)
     cmd = [sys.executable, os.path.abspath(__file__), "--role", "server", "--server", server]
     cmd += ["--maps", str(args.maps), "--entries", str(args.entries)]
     proc = subprocess.Popen(cmd, env=env)
@@ -387,7 +362,7 @@ def cpu_seconds(pid: int) -> float:
 
 
 def start_listeners(count: int, domain: int) -> list:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    env = child_env(domain)
     cmd = [sys.executable, os.path.abspath(__file__), "--role", "listener", "--listener-id"]
     procs = [subprocess.Popen(cmd + [str(3 + k)], env=env) for k in range(count)]
     # started and discovered (their CPU use settled) before the server starts
