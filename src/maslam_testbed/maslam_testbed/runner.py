@@ -17,7 +17,7 @@ from typing import Optional, Protocol, Sequence
 
 from maslam_robot import entries
 from maslam_robot.core import RobotCore
-from maslam_robot.models import NONE, Detection
+from maslam_robot.models import MOVE_MOMENTS, NONE, Detection
 from maslam_robot.arena_frame import ArenaFrame, quarter_remainder
 from maslam_robot.params import commands_to_params, config_from_params, route_to_params
 
@@ -103,7 +103,7 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["bias_test"] = True
     if world.first_estimates:
         p["first_estimates"] = True
-    if world.move_prediction != "moments":
+    if world.move_prediction != MOVE_MOMENTS:
         p["move_prediction"] = world.move_prediction
     if not world.compass or spec.sensor.model != "dxdy_world":
         p["compass"] = bool(world.compass)

@@ -92,6 +92,7 @@ from maslam_robot.entries import MAX_ROBOT_ID
 from maslam_robot.models import (
     DXDY_WORLD,
     MOVE,
+    MOVE_MOMENTS,
     MOVE_PREDICTIONS,
     RANGE_BEARING,
     SENSOR_MODELS,
@@ -252,7 +253,7 @@ class World:
     tie_anchors: int = 0
     bias_test: bool = False  # fusions tested for a biased sensor (maslam_robot.fusion_check)
     first_estimates: bool = False  # FEJ in every robot's filter (maslam_robot.ekf)
-    move_prediction: str = "moments"  # a move's predicted mean (maslam_robot.models)
+    move_prediction: str = MOVE_MOMENTS  # a move's predicted mean (maslam_robot.models)
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
@@ -596,11 +597,7 @@ class WorldFileReader:
 
     def id_options(self, top) -> tuple:
         """``(landmark_ids, size_sigma, faults)`` of the world (defaults: the paper's)."""
-        landmark_ids = top.get("landmark_ids", "known")
-        if landmark_ids not in LANDMARK_IDS:
-            self.fail(
-                "landmark_ids", f"must be one of {', '.join(LANDMARK_IDS)}, got {landmark_ids!r}"
-            )
+        landmark_ids = self.choice(top, "landmark_ids", LANDMARK_IDS)
         size_sigma = 0.05
         if "size_sigma" in top:
             if landmark_ids != "hidden":
