@@ -31,6 +31,8 @@ RECORDED_TYPES = (
     "tf2_msgs/msg/TFMessage",
 )
 
+RECORDER_NODE = "recorder"  # the recorder's node name: the testbed waits for its matches
+
 # What each robot and the testbed publish (names of the README's graph table).
 ROBOT_TOPICS = {
     "detections": "maslam_msgs_py/msg/Detections",

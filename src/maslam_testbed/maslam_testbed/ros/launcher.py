@@ -34,6 +34,8 @@ import yaml
 
 from maslam_robot import auth
 
+from ..recording import RECORDER_NODE
+
 TOP = pathlib.Path(os.environ.get("MASLAM_TOP", pathlib.Path.cwd()))
 
 
@@ -183,11 +185,13 @@ def write_params(
     coverage_stop: float = 1.0,
     per_robot: dict | None = None,
     run_id: str | None = None,
+    await_subscriber: str = "",
 ):
     """Parameter files of a run in ``out/params`` (mode 0700, every file 0600):
     ``robots.yaml``, ``testbed.yaml`` and ``run.key``, the run's new HMAC key, which
     both name (``key_file``) with the run id (``run_id``, new unless given).
-    ``per_robot[id]`` overrides one robot's parameters."""
+    ``per_robot[id]`` overrides one robot's parameters; ``await_subscriber`` names a node
+    (the recorder) the testbed's first round waits for."""
     from ..runner import robot_parameters
 
     pdir = out / "params"
@@ -216,6 +220,7 @@ def write_params(
                 "out_dir": str(out.resolve()),
                 "progress": bool(progress),
                 "coverage_stop": float(coverage_stop),
+                "await_subscriber": str(await_subscriber),
                 **run,
             }
         }
@@ -353,14 +358,24 @@ def run_dds(
     not) also serves every message over the Foxglove WebSocket protocol until it stops."""
     env = child_env(domain)
     out.mkdir(parents=True, exist_ok=True)
+    recording = record or live is not None
     pdir = write_params(
-        out, world, overrides, seed, rounds, progress, coverage_stop, per_robot=per_robot
+        out,
+        world,
+        overrides,
+        seed,
+        rounds,
+        progress,
+        coverage_stop,
+        per_robot=per_robot,
+        # the testbed's topics too: their first round waits until the recorder matches them
+        await_subscriber=RECORDER_NODE if recording else "",
     )
     testbed_exe = executable("maslam_testbed", "testbed")
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     recorder, mcap_path = None, out / "run.mcap"
-    if record or live is not None:
+    if recording:
         recorder = start_recorder(
             executable("maslam_testbed", "recorder"),
             mcap_path if record else None,

@@ -113,6 +113,12 @@ TESTBED_PARAMETERS = {
         rule=_AT_START,
     ),
     "progress": ParameterSpec(True, "draw a progress bar on stderr", rule=_AT_START),
+    "await_subscriber": ParameterSpec(
+        "",
+        "node name (a recorder's); the first round waits, up to startup_timeout s, until it "
+        "is subscribed to every topic the testbed publishes and each is matched",
+        rule=_AT_START,
+    ),
     "coverage_stop": ParameterSpec(
         1.0,
         "stop once the true free area is covered to this fraction (1: never)",
@@ -242,6 +248,36 @@ class TestbedNode(Node):
                     self.get_logger().info(f"robot {rid} handshake: {why}; again")
             self.calls.spin_once(timeout_sec=0.1)
         return missing
+
+    def testbed_publishers(self) -> list:
+        """Every publisher of a per-round topic (``/tf_static`` is latched: not among them)."""
+        return [
+            *self.pub_detections.values(),
+            *self.pub_neighbours.values(),
+            self.pub_truth,
+            self.pub_coverage,
+            self.pub_tf,
+        ]
+
+    def wait_for_subscriber(self, node_name: str, timeout: float) -> list:
+        """Wait until node ``node_name`` is subscribed to each of our per-round topics and
+        every subscription the graph lists there is matched by our publisher (a message
+        published before the match is lost to that subscriber: a recorder started before
+        us missed round 0 of the testbed's topics in one run of ten); the topics still
+        unmatched when ``timeout`` s have passed."""
+        deadline = time.monotonic() + timeout
+        waiting = self.testbed_publishers()
+        while True:
+            waiting = [pub for pub in waiting if not self._matched_by(pub, node_name)]
+            if not waiting or time.monotonic() >= deadline:
+                return [pub.topic_name for pub in waiting]
+            self.calls.spin_once(timeout_sec=0.05)
+
+    def _matched_by(self, publisher, node_name: str) -> bool:
+        infos = self.get_subscriptions_info_by_topic(publisher.topic_name)
+        return any(i.node_name == node_name for i in infos) and (
+            publisher.get_subscription_count() >= len(infos)
+        )
 
     def _call(self, client, request, timeout):
         """The reply to ``request`` within ``timeout`` s, else None (withdrawn).
@@ -417,6 +453,13 @@ class TestbedNode(Node):
         missing = self.wait_for_robots()
         if missing:
             self.get_logger().error(f"robots {missing} never came up; running without them")
+        subscriber = str(self.params["await_subscriber"])
+        if subscriber:
+            unmatched = self.wait_for_subscriber(subscriber, float(self.params["startup_timeout"]))
+            if unmatched:
+                self.get_logger().error(
+                    f"{subscriber} is not matched on {unmatched}; it may miss their first messages"
+                )
         rounds = int(self.params["rounds"])
         progress = Progress(rounds, enabled=bool(self.params["progress"]))
         t0 = time.monotonic()

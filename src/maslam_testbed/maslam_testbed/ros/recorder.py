@@ -56,6 +56,7 @@ from maslam_robot.ros.qos import recorder_qos
 
 from ..recording import (
     RECORDED_TYPES,
+    RECORDER_NODE,
     RUN_TOPIC,
     concatenated_definition,
     expected_topics,
@@ -89,7 +90,7 @@ class _NoFile:
 
 class RecorderNode(Node):
     def __init__(self, **kwargs):
-        super().__init__("recorder", **kwargs)
+        super().__init__(RECORDER_NODE, **kwargs)
         self.declare_parameter("output", "run.mcap")
         self.declare_parameter("expected_robots", Parameter.Type.INTEGER_ARRAY)
         self.declare_parameter("live_port", -1)
