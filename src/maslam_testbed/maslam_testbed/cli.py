@@ -402,8 +402,16 @@ def cmd_demo(args):
     return cmd_run(run_args)
 
 
+# The suite's files spread over every core (pytest-xdist), each file on one worker so its
+# module fixtures (a run shared by its tests) are made once; most of a DDS test's time is
+# waiting on other processes, so two workers overlap well on two cores. ``-n 0`` after
+# ``./maslam test`` runs it in one process (the later option wins).
+PARALLEL_TESTS = ["-n", "auto", "--dist", "loadfile"]
+
+
 def cmd_test(args):
-    cmd = [sys.executable, "-m", "pytest", str(TOP / "tests"), "-q"] + list(args.pytest_args)
+    cmd = [sys.executable, "-m", "pytest", str(TOP / "tests"), "-q", *PARALLEL_TESTS]
+    cmd += list(args.pytest_args)
     return subprocess.call(cmd, cwd=TOP)
 
 
