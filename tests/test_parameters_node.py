@@ -76,6 +76,7 @@ NEW_VALUES = {
     "sensor_sigma_bearing": 0.02,
     "first_estimates": True,
     "move_prediction": "mode",
+    "tentative_update": "own",
     "gather_strategy": "managed",
     "gather_release": True,
     "meet_for_frames": True,

@@ -59,6 +59,25 @@ the landmarks false ones had started (wrong pairings, fused: the landmark ANEES 
 over its bound); consecutive hits, 2. A tentative landmark that expires having been
 detected once was never used in an update, so dropping it gives exactly the state
 without it.
+Tentative landmarks' updates
+----------------------------
+Most tentative landmarks are false detections, and a second false detection inside the
+gate of the first one's landmark at the next turn (a few in a thousand, as above) is a
+wrong pairing even though the landmark expires: the update moved the pose and, through
+its correlations, the whole map by an offset the filter took for a measurement. On
+``courtyard_hidden_no_compass`` (seeds 50-99, 100 rounds) nearly every wrong pairing was
+of that kind (13 of 14, in 13 runs), and those runs held the over-confidence: robot 1's
+map inside its 95 % bounds on 0.94 of the steps without them, 0.60 with them.
+``tentative_update: own`` (a world key and robot parameter; default ``full``) makes the
+update of a pairing with a tentative landmark that this hit does not confirm a Schmidt
+update (Schmidt 1966, the "consider" Kalman filter; :meth:`ekf.EkfSlam._fuse`): the gain
+is zero outside the landmark's own columns and its covariance is Joseph's for that gain,
+exact for any gain, so the rest of the state keeps its estimate and covariance and the
+cross-covariances stay exact. A landmark that then expires leaves the state as if its
+detections had never been made; one that is confirmed has lost to the rest of the state
+only what its tentative hits would have told it (the hit that confirms it, and every later
+one, update the whole state).
+
 A detection left unpaired by JCBB although IC with some landmark is used neither way
 (``unused``): it may be a second look at something mapped, or a false detection next
 to it; creating a landmark for it would risk a duplicate. So is a detection that passes
@@ -128,6 +147,12 @@ MAX_NODES = 20000  # JCBB search nodes per turn before it returns the best found
 # "A false detection or the landmark"): a wrong pairing stays in the filter for good,
 # a detection left unused costs one measurement
 CLUTTER_ODDS = 10.0
+# What a detection paired with a tentative landmark updates (module docstring,
+# "Tentative landmarks' updates"): the whole state (full, the EKF's update) or the
+# landmark alone (own, a Schmidt update) until the hit that confirms it
+TENTATIVE_FULL = "full"
+TENTATIVE_OWN = "own"
+TENTATIVE_UPDATES = (TENTATIVE_FULL, TENTATIVE_OWN)
 MATCHED = 1  # a detection paired with a known landmark
 NEW = 2  # a detection that started a tentative landmark
 UNUSED = 0  # IC with something, left unpaired by JCBB: not used
@@ -579,6 +604,15 @@ class Associator:
                 t.last_hit = round_
                 if t.hits >= self.confirm_hits:
                     t.confirmed = True
+
+    def own_update(self, decision) -> bool:
+        """A pairing whose update stays on its landmark: one with a tentative landmark
+        that this hit does not confirm (``TENTATIVE_OWN``; decisions before
+        :meth:`record`)."""
+        if decision.how != MATCHED:
+            return False
+        t = self.tracks[decision.entry_id]
+        return not t.confirmed and t.hits + 1 < self.confirm_hits
 
     def mean_shape(self, entry_id: int, shape) -> tuple:
         """The shape with its size replaced by the track's mean measured size."""

@@ -41,7 +41,7 @@ import numpy as np
 
 from . import entries, validate
 from .arena_frame import ArenaFrame
-from .association import MATCHED, NEW, Associator
+from .association import MATCHED, NEW, TENTATIVE_FULL, TENTATIVE_OWN, TENTATIVE_UPDATES, Associator
 from .consistency import nees
 from .contact import apply_blocked_move, blocked_move
 from .coverage import Coverage, seen_area
@@ -112,6 +112,8 @@ class RobotConfig:
     # the probability that it reports a visible landmark (association.py)
     clutter_rate: float = 0.0
     detection_probability: float = 1.0
+    # hidden ids: what a tentative landmark's detections update (association.py)
+    tentative_update: str = TENTATIVE_FULL
     # pairwise-consistent anchors a fusion needs to tie two frames (fusion_check's
     # min_anchors); 0: 1 with known ids (the paper's three ways), 2 with hidden ones
     tie_anchors: int = 0
@@ -285,6 +287,8 @@ class RobotCore:
         self.association_log: list = []  # [round, dx, dy, how, entry id] per detection
         # hidden ids, exact fusion: other robots' landmarks matched to ours (map_matching)
         self.map_matcher: Optional[MapMatcher] = None
+        if config.tentative_update not in TENTATIVE_UPDATES:
+            raise ValueError(f"tentative_update must be one of {TENTATIVE_UPDATES}")
         if config.landmark_ids == "hidden":
             self.associator = Associator(
                 self.id,
@@ -497,10 +501,17 @@ class RobotCore:
             zs.append(z)
             Rs.append(R)
             shapes.append((float(d.radius), float(d.half_extent_x), float(d.half_extent_y)))
+        n_known = len(ids)
         decisions = self._associate(anonymous, ids, kinds, zs, Rs, shapes, R)
+        own_only = None
+        if self.associator is not None and self.config.tentative_update == TENTATIVE_OWN:
+            paired = [d for d in decisions if d.how in (MATCHED, NEW)]
+            own_only = [False] * n_known + [self.associator.own_update(d) for d in paired]
         if ids:
             before = self.ekf.gated_out
-            self.ekf.observe(ids, kinds, np.array(zs), np.array(Rs), np.array(shapes))
+            self.ekf.observe(
+                ids, kinds, np.array(zs), np.array(Rs), np.array(shapes), own_only=own_only
+            )
             self.stats.gated_out += self.ekf.gated_out - before
             self.stats.updates += 1
             self.last_nis = [float(v) for v in self.ekf.last_nis]

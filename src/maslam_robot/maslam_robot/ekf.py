@@ -130,7 +130,7 @@ measurements), ``last_innovation`` and ``last_S`` (of the fused batch),
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 import scipy.linalg
@@ -414,12 +414,15 @@ class EkfSlam:
         self.P[:POSE_DIM, :POSE_DIM] += self.motion_noise.Q_turn(angle)
 
     # ---------------------------------------------------------------- update
-    def update(self, ids, zs, Rs) -> np.ndarray:
+    def update(self, ids, zs, Rs, own_only=None) -> np.ndarray:
         """Fuse detections of KNOWN entries: z_i = p_i - (x_r, y_r) + v_i, v_i ~ N(0, R_i).
 
         ids (k,), zs (k, 2) offsets in world-aligned axes, Rs (k, 2, 2) or one (2, 2).
         Each is gated alone, the passing ones are fused in one batched update.
         Returns the boolean mask of the accepted ones.  KeyError for unknown ids.
+
+        ``own_only`` (k,) bool: those detections update only their own entry (a
+        Schmidt update, :meth:`_fuse`'s ``gain_cols``), after the others' batch.
         """
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         k = ids.shape[0]
@@ -434,8 +437,32 @@ class EkfSlam:
             raise KeyError(
                 f"update of an unknown entry {err.args[0]}; use observe() or augment_points()"
             ) from None
+        own = np.zeros(k, dtype=bool) if own_only is None else np.asarray(own_only, dtype=bool)
+        if not own.any():
+            return self._update_batch(ids, idx, zs, Rs, False)
+        # Two batches, one after the other: their innovations are independent, so the
+        # NIS of the turn is the sum (last_S block diagonal).
+        accepted = np.zeros(k, dtype=bool)
+        nis, innovations, covariances = [], [], []
+        for part, local in ((~own, False), (own, True)):
+            if part.any():
+                accepted[part] = self._update_batch(
+                    ids[part], idx[part], zs[part], Rs[part], local
+                )
+                nis += self.last_nis
+                innovations.append(self.last_innovation)
+                covariances.append(self.last_S)
+                self._reset_diagnostics()
+        self.last_nis = nis
+        self.last_innovation = np.concatenate(innovations)
+        self.last_S = scipy.linalg.block_diag(*covariances)
+        return accepted
+
+    def _update_batch(self, ids, idx, zs, Rs, local: bool) -> np.ndarray:
+        """:meth:`update` of one batch; ``local``: each detection's gain on its entry only."""
         if self.sensor_model != models.DXDY_WORLD:
-            return self._update_nonlinear(ids, idx, zs, Rs)
+            return self._update_nonlinear(ids, idx, zs, Rs, local)
+        k = ids.shape[0]
 
         # Gate each measurement alone (vectorised 2x2 blocks):
         # S_i = P_jj - P_jr - P_rj + P_rr + R_i, nu_i = z_i - (p_j - p_r).
@@ -473,13 +500,14 @@ class EkfSlam:
         R[a, :, a, :] = Rs[accepted]
         R = R.reshape(POINT_DIM * k_acc, POINT_DIM * k_acc)
         nu_acc = nu[accepted].reshape(-1)
-        S, _ = self._fuse(state_cols, Hs, nu_acc, R)
+        gain = entry_cols(unique_idx) if local else None
+        S, _ = self._fuse(state_cols, Hs, nu_acc, R, gain)
         self.last_nis: list = [float(v) for v in d2[accepted]]
         self.last_innovation = nu_acc
         self.last_S = S
         return accepted
 
-    def _update_nonlinear(self, ids, idx, zs, Rs) -> np.ndarray:
+    def _update_nonlinear(self, ids, idx, zs, Rs, local: bool = False) -> np.ndarray:
         """:meth:`update` for a nonlinear sensor model: z_i = h(pose, p_i) + v_i, each
         gated alone (S_i on the 5 columns pose + p_i), the accepted ones fused in one
         batched update on the pose and their entries' columns, O(n^2 k)."""
@@ -513,7 +541,8 @@ class EkfSlam:
         R[a, :, a, :] = Rs[accepted]
         R = R.reshape(POINT_DIM * k_acc, POINT_DIM * k_acc)
         nu_acc = nu[accepted].reshape(-1)
-        S, _ = self._fuse(state_cols, Hs, nu_acc, R)
+        gain = entry_cols(unique_idx) if local else None
+        S, _ = self._fuse(state_cols, Hs, nu_acc, R, gain)
         self.last_nis = [float(v) for v in d2[accepted]]
         self.last_innovation = nu_acc
         self.last_S = S
@@ -559,18 +588,34 @@ class EkfSlam:
         self.last_S = S
         return True
 
-    def _fuse(self, cols: np.ndarray, Hs: np.ndarray, nu: np.ndarray, R: np.ndarray):
+    def _fuse(
+        self,
+        cols: np.ndarray,
+        Hs: np.ndarray,
+        nu: np.ndarray,
+        R: np.ndarray,
+        gain_cols: Optional[np.ndarray] = None,
+    ):
         """THE in-place update: x += K nu, P -= K S K^T for H = Hs on ``cols``.
 
         Returns (S, nu^T S^-1 nu).
 
         O(n^2 m) time, O(n m) extra memory (see the module docstring).
+
+        ``gain_cols``: a Schmidt ("consider") update, the gain zero outside those
+        columns ``u``: ``K_u = (P H^T)_u S^-1``, and the covariance of that gain for
+        any ``K`` (Joseph's form expanded), ``P - K H P - P H^T K^T + K S K^T``, which
+        changes only the rows and columns ``u``: the rest of the state keeps its
+        estimate and covariance, and the cross-covariances stay exact, so dropping the
+        columns ``u`` later leaves the state as if the measurement never was. O(n m).
         """
         P = self.P
         HP = Hs @ P[cols, :]  # = Hs @ P[:, cols]^T by symmetry; rows are contiguous
         S = HP[:, cols] @ Hs.T + R
         S = 0.5 * (S + S.T)
         C = np.linalg.cholesky(S)  # LinAlgError if S is not positive definite
+        if gain_cols is not None:
+            return self._fuse_schmidt(np.asarray(gain_cols, dtype=np.intp), HP, S, C, nu)
         # W = (H P)^T C^-T, solved in place on the F-contiguous view HP.T (n x m), which is
         # also the layout dgemm takes without a copy.  K = W C^-1.
         W = _dtrsm(1.0, C, HP.T, side=1, lower=1, trans_a=1, overwrite_b=1)
@@ -582,6 +627,19 @@ class EkfSlam:
         self.x[2] = models.wrap_angle(
             float(self.x[2])
         )  # the heading moves through its correlations
+        self.updates += 1
+        return S, float(e @ e)
+
+    def _fuse_schmidt(self, u: np.ndarray, HP: np.ndarray, S, C, nu: np.ndarray):
+        """:meth:`_fuse` with the gain on the columns ``u`` only (its docstring)."""
+        P = self.P
+        K_u = scipy.linalg.cho_solve((C, True), HP[:, u]).T  # (|u|, m): (P H^T)_u S^-1
+        self.x[u] += K_u @ nu
+        KHP = K_u @ HP  # rows u of K H P
+        P[u, :] -= KHP
+        P[:, u] -= KHP.T
+        P[np.ix_(u, u)] += K_u @ S @ K_u.T
+        e = scipy.linalg.solve_triangular(C, nu, lower=True)
         self.updates += 1
         return S, float(e @ e)
 
@@ -679,7 +737,7 @@ class EkfSlam:
                 self._first_points[e] = pts[i].copy()
 
     # -------------------------------------------------------------- observe
-    def observe(self, ids, kinds, zs, Rs, shapes=None) -> ObserveResult:
+    def observe(self, ids, kinds, zs, Rs, shapes=None, own_only=None) -> ObserveResult:
         """Detections of known and new entries: update the known ones (batched, gated),
         then augment the new ones from the posterior.
 
@@ -697,7 +755,8 @@ class EkfSlam:
         if len(set(ids.tolist())) != k:
             raise ValueError(f"observe: duplicate ids in one call: {ids.tolist()}")
         known = np.array([int(e) in self._index for e in ids], dtype=bool)
-        accepted = self.update(ids[known], zs[known], Rs[known])
+        own = None if own_only is None else np.asarray(own_only, dtype=bool).reshape(-1)[known]
+        accepted = self.update(ids[known], zs[known], Rs[known], own)
         new = ~known
         self._augment(ids[new], kinds[new], zs[new], Rs[new], shapes[new], self.sensor_model)
         known_ids = ids[known]

@@ -91,6 +91,12 @@ ROBOT_PARAMETERS = {
         "first-estimates Jacobians in the filter (nonlinear sensor models only)",
         rule=_START,
     ),
+    "tentative_update": ParameterSpec(
+        "full",
+        "hidden ids: what a tentative landmark's detections update: full (the whole state, "
+        "default) or own (the landmark alone, until the hit that confirms it)",
+        rule=_START,
+    ),
     "move_prediction": ParameterSpec(
         "moments",
         "a move's predicted mean: moments (exact for a Gaussian heading, default) or mode "
@@ -440,6 +446,7 @@ def config_from_params(p: dict) -> RobotConfig:
         sensor_sigma_bearing=float(v["sensor_sigma_bearing"]),
         first_estimates=bool(v["first_estimates"]),
         move_prediction=str(v["move_prediction"]),
+        tentative_update=str(v["tentative_update"]),
         gather_strategy=str(v["gather_strategy"]),
         gather_release=bool(v["gather_release"]),
         team=tuple(int(r) for r in v["team"] if int(r) > 0),

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Optional, Protocol, Sequence
 
 from maslam_robot import entries
+from maslam_robot.association import TENTATIVE_FULL
 from maslam_robot.core import RobotCore
 from maslam_robot.models import MOVE_MOMENTS, NONE, Detection
 from maslam_robot.arena_frame import ArenaFrame, quarter_remainder
@@ -105,6 +106,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["first_estimates"] = True
     if world.move_prediction != MOVE_MOMENTS:
         p["move_prediction"] = world.move_prediction
+    if world.tentative_update != TENTATIVE_FULL:
+        p["tentative_update"] = world.tentative_update
     if not world.compass or spec.sensor.model != "dxdy_world":
         p["compass"] = bool(world.compass)
         p["sensor_model"] = spec.sensor.model

@@ -54,6 +54,9 @@ World file schema (every key is checked; unknown keys are errors)::
     move_prediction: moments              # optional: a move's predicted mean in every filter:
                                           # moments (exact for a Gaussian heading, default)
                                           # or mode (the estimate's motion; no compass)
+    tentative_update: full                # optional (hidden only): what a detection paired
+                                          # with a tentative landmark updates: full (the
+                                          # whole state, default) or own (the landmark alone)
     faults:                               # optional sensor faults (maslam_testbed.faults)
       detection_probability: 0.9          # in (0, 1], default 1
       clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
@@ -88,6 +91,7 @@ import numpy as np
 import shapely
 import yaml
 
+from maslam_robot.association import TENTATIVE_FULL, TENTATIVE_UPDATES
 from maslam_robot.entries import MAX_ROBOT_ID
 from maslam_robot.models import (
     DXDY_WORLD,
@@ -254,6 +258,8 @@ class World:
     bias_test: bool = False  # fusions tested for a biased sensor (maslam_robot.fusion_check)
     first_estimates: bool = False  # FEJ in every robot's filter (maslam_robot.ekf)
     move_prediction: str = MOVE_MOMENTS  # a move's predicted mean (maslam_robot.models)
+    # what a tentative landmark's detections update (maslam_robot.association; hidden ids)
+    tentative_update: str = TENTATIVE_FULL
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
@@ -432,6 +438,7 @@ class WorldFileReader:
                 "bias_test",
                 "first_estimates",
                 "move_prediction",
+                "tentative_update",
                 "faults",
                 "compass",
                 "tasks",
@@ -477,6 +484,9 @@ class WorldFileReader:
         )
 
         move_prediction = self.choice(top, "move_prediction", MOVE_PREDICTIONS)
+        tentative_update = self.choice(top, "tentative_update", TENTATIVE_UPDATES)
+        if tentative_update != TENTATIVE_FULL and landmark_ids != "hidden":
+            self.fail("tentative_update", "needs landmark_ids: hidden (tentative landmarks)")
 
         landmarks = []
         seen: dict[int, int] = {}
@@ -550,6 +560,7 @@ class WorldFileReader:
             bias_test=bias_test,
             first_estimates=first_estimates,
             move_prediction=move_prediction,
+            tentative_update=tentative_update,
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
