@@ -270,6 +270,11 @@ class EkfSlam:
         noise with the product term (:func:`models.move_mode_moments`; without a compass).
     """
 
+    # diagnostics of the last update (the module docstring)
+    last_nis: list
+    last_innovation: np.ndarray
+    last_S: np.ndarray
+
     def __init__(
         self,
         robot_id: int,
@@ -443,7 +448,9 @@ class EkfSlam:
         # Two batches, one after the other: their innovations are independent, so the
         # NIS of the turn is the sum (last_S block diagonal).
         accepted = np.zeros(k, dtype=bool)
-        nis, innovations, covariances = [], [], []
+        nis: list = []
+        innovations: list = []
+        covariances: list = []
         for part, local in ((~own, False), (own, True)):
             if part.any():
                 accepted[part] = self._update_batch(
@@ -502,7 +509,7 @@ class EkfSlam:
         nu_acc = nu[accepted].reshape(-1)
         gain = entry_cols(unique_idx) if local else None
         S, _ = self._fuse(state_cols, Hs, nu_acc, R, gain)
-        self.last_nis: list = [float(v) for v in d2[accepted]]
+        self.last_nis = [float(v) for v in d2[accepted]]
         self.last_innovation = nu_acc
         self.last_S = S
         return accepted
