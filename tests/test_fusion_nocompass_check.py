@@ -222,12 +222,15 @@ def test_an_error_no_pair_of_maps_sees_is_refused_by_the_residual():
 
 
 def test_a_wrong_match_planted_in_a_run_is_dropped():
-    """courtyard_hidden_no_compass, seed 0: in round 60 robot 1 is made to match one of
-    robot 2's landmarks to one of its own more than 2 m away (the nearest such pair). Its next
-    fused map leaves that entry out (PCM: one outlier against robot 2's other common
-    entries) and stays consistent (map NEES inside the 99.9 % bounds); the same
-    fusion without the check takes it and is far outside them."""
+    """courtyard_hidden_no_compass, seed 0: in the first round from 60 on in which robot 1
+    has matched two of robot 2's landmarks to its own (PCM needs a consistent majority
+    to tell the outlier), robot 1 is made to match one more of robot 2's landmarks to
+    one of its own more than 2 m away (the nearest such pair). Its next fused map leaves
+    that entry out (PCM: one outlier against robot 2's other common entries) and stays
+    consistent (map NEES inside the 99.9 % bounds); the same fusion without the check
+    takes it and is far outside them."""
     from conftest import WORLDS
+    from maslam_testbed.association_metrics import track_robot
     from maslam_testbed.montecarlo import _evaluate_fused, _label_new_tracks
     from maslam_testbed.runner import run_in_process
     from maslam_testbed.world import load_world
@@ -243,9 +246,10 @@ def test_a_wrong_match_planted_in_a_run_is_dropped():
 
     def on_round(r, loop, cores):
         _label_new_tracks(labels, seen, loop, cores)
-        if r != 60:
-            return
         core = cores[1]
+        common = [a for a in core.map_matcher.alias if track_robot(a) == 2]
+        if r < 60 or "e1" in got or len(common) < 2:
+            return
         own, F = core.own_map(), core.fused_map()
         held = core.map_matcher.renamed(core.held[2].map)
         confirmed = [
@@ -275,7 +279,8 @@ def test_a_wrong_match_planted_in_a_run_is_dropped():
         core.invalidate_fused()
         got["e1"] = e1
 
-    run_in_process(w, 0, 61, on_round=on_round, track_coverage=False)
+    run_in_process(w, 0, 100, on_round=on_round, track_coverage=False)
+    assert "e1" in got, "robot 1 never matched two of robot 2's landmarks"
     nees, dof = got["checked"]
     assert chi2.ppf(0.0005, dof) <= nees <= chi2.ppf(0.9995, dof)
     assert got["refused"] == 0 and len(got["dropped"]) == 1 and str(got["e1"]) in got["dropped"][0]

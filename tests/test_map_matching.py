@@ -178,12 +178,16 @@ def test_courtyard_hidden_robots_match_each_others_landmarks(name, rounds):
     100 rounds): the association holds, every match between robots is right and most
     pairs of two robots' entries of one landmark are joined."""
     summary = _hidden_summary(name, rounds)
+    assert sum(r["association"]["between"]["matches"] for r in summary["robots"]) > 0
     for r in summary["robots"]:
         assert r["association"]["precision"] >= 0.995 and r["association"]["recall"] >= 0.95
         between = r["association"]["between"]
         # a frame is tied through two anchors (tie_anchors): in courtyard_hidden, seed 0,
-        # robot 1 shares only the unique wall with the others until round 80
-        assert between["matches"] > 0 or not r["origins"]
+        # robot 1 shares only the unique wall with the others until round 80. A robot that
+        # holds the others' origins matches their landmarks if its fused map holds a
+        # landmark of theirs that it mapped too (courtyard_hidden_no_compass, seed 0:
+        # robot 2 holds both origins and shares no landmark)
+        assert between["matches"] > 0 or not (r["origins"] and between["pairs_possible"])
         assert between["matches"] == 0 or between["precision"] == 1.0
         assert between["recall"] is None or between["recall"] >= 0.9
 

@@ -12,8 +12,13 @@
 # move_prediction: mode, a move predicted at the estimate's motion, not shortened by the
 # heading's variance (models.move_mode_moments; issue 12, session 10: robot 2's
 # landmarks and map, over-confident on seeds 0-49 before, pass at M = 50 x 100).
+# tentative_update: own, a detection paired with a tentative landmark updates only it
+# until the hit that confirms it (association.py; issue 12, session 11: a false
+# detection paired with a false detection's landmark no longer moves the map; robots 1
+# and 3, over-confident on seeds 50-99 before, pass at M = 50 x 100).
 name: courtyard_hidden_no_compass
 move_prediction: mode
+tentative_update: own
 compass: false
 meet_for_frames: true
 first_estimates: true
