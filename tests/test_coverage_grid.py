@@ -431,3 +431,39 @@ def test_the_union_is_a_valid_geometry_with_exactly_the_cells_area_and_points(se
     box_cells = np.stack([ii.ravel(), jj.ravel()], axis=1)
     inside = shapely.contains_xy(u, (box_cells[:, 0] + 0.5) * C, (box_cells[:, 1] + 0.5) * C)
     assert inside.tolist() == g._all.contains(box_cells).tolist()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_cells_split_by_source_as_a_pass_a_source_splits_them(seed):
+    """_split_by (decode's split of the cells by source) against the pass a source it
+    replaces: the same sources in order of first appearance, the same cells in order."""
+    from maslam_robot.coverage_grid import _split_by
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(0, 400))
+    owner = rng.choice(rng.integers(1, 30, 6), n) if n else np.zeros(0, np.int64)
+    cells = rng.integers(-500, 500, (n, 2))
+    reference = [(int(s), cells[owner == s]) for s in dict.fromkeys(owner.tolist())]
+    got = _split_by(owner, cells)
+    assert [s for s, _ in got] == [s for s, _ in reference]
+    for (_, a), (_, b) in zip(got, reference):
+        assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_tiles_hold_exactly_the_cells_added_across_many_tiles(seed):
+    """_Tiles over pieces that cross many tiles (grouped by one sort): contains is
+    membership in the set of the cells added, cell by cell, negative indices too."""
+    from maslam_robot.coverage_grid import _Tiles, _unique
+
+    rng = np.random.default_rng(seed)
+    tiles, held = _Tiles(), set()
+    for _ in range(6):
+        piece = _unique(rng.integers(-300, 300, (int(rng.integers(1, 500)), 2)))
+        new = piece[~tiles.contains(piece)]
+        tiles.add(new)
+        held |= as_set(new)
+        probe = rng.integers(-310, 310, (700, 2))
+        assert tiles.contains(probe).tolist() == [tuple(c) in held for c in probe.tolist()]
+    assert tiles.count == len(held)
+    assert as_set(tiles.cells()) == held

@@ -388,3 +388,15 @@ def test_choose_anchor_is_the_per_entry_rule():
             assert got == rule(F, M, allowed)
             found += got is not None
     assert found > 100
+
+
+def test_symmetrised_is_the_mean_of_a_matrix_and_its_transpose_bit_for_bit():
+    from maslam_robot.fusion import _symmetrised
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 7, 40):
+        P = rng.normal(size=(n, n))
+        S = _symmetrised(P)
+        assert np.array_equal(S, 0.5 * (P + P.T))
+        assert np.array_equal(S, S.T)
+        assert not np.shares_memory(S, P)

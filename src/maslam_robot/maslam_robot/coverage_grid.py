@@ -228,6 +228,17 @@ def _scanline(
     return np.stack([ci, jr[run]], axis=1), who[run]
 
 
+def _split_by(owner: np.ndarray, cells: np.ndarray) -> list:
+    """``[(s, cells[owner == s])]`` for every value ``s`` of ``owner`` in order of first
+    appearance, each part in the cells' order (one stable sort, not a pass a value)."""
+    if len(owner) == 0:
+        return []
+    order = np.argsort(owner, kind="stable")
+    values, first, counts = np.unique(owner, return_index=True, return_counts=True)
+    parts = np.split(cells[order], np.cumsum(counts)[:-1])
+    return [(int(values[k]), parts[k]) for k in np.argsort(first, kind="stable").tolist()]
+
+
 def _unique(cells: np.ndarray) -> np.ndarray:
     """The distinct cells, ordered by (i, j)."""
     if len(cells) < 2:
@@ -252,11 +263,14 @@ class _Tiles:
             everything = np.ones(len(cells), dtype=bool)
             yield (int(first[0]), int(first[1])), local[:, 0], local[:, 1], everything
             return
-        keys = _keys(t)
-        for k in np.unique(keys).tolist():
-            sel = keys == k
-            ti, tj = int(t[sel][0, 0]), int(t[sel][0, 1])
-            yield (ti, tj), local[sel, 0], local[sel, 1], sel
+        # the cells grouped by tile in one stable sort (tiles in key order, as
+        # np.unique gives them); the selection is the group's indices
+        order = np.argsort(_keys(t), kind="stable")
+        ts = t[order]
+        cut = np.flatnonzero((ts[1:, 0] != ts[:-1, 0]) | (ts[1:, 1] != ts[:-1, 1])) + 1
+        for a, b in zip([0] + cut.tolist(), cut.tolist() + [len(order)]):
+            sel = order[a:b]
+            yield (int(ts[a, 0]), int(ts[a, 1])), local[sel, 0], local[sel, 1], sel
 
     def contains(self, cells: np.ndarray) -> np.ndarray:
         out = np.zeros(len(cells), dtype=bool)
@@ -579,16 +593,14 @@ class GridCoverage(ReceivedReplies):
                 [p[run, 0, 0] + (along + 0.5) * c, 0.5 * (p[run, 0, 1] + p[run, 1, 1])], axis=1
             )
             cells = np.floor(self._moved(centres, origin_in_own, frame) / c).astype(np.int64)
-            owner = sources[rect][run]
-            for s in dict.fromkeys(owner.tolist()):
-                out.setdefault(int(s), []).append(cells[owner == s])
+            for s, part in _split_by(sources[rect][run], cells):
+                out.setdefault(s, []).append(part)
         rest = np.flatnonzero(~rect)
         if len(rest):  # any other polygon: its moved sides rasterised row by row
             moved = self._moved(xy, origin_in_own, frame)
             cells, owner = _scanline(moved, ring_off, poly_off, rest, c)
-            owner = sources[rest][owner]
-            for s in dict.fromkeys(owner.tolist()):
-                out.setdefault(int(s), []).append(cells[owner == s])
+            for s, part in _split_by(sources[rest][owner], cells):
+                out.setdefault(s, []).append(part)
         return [(s, np.concatenate(v)) for s, v in out.items()]
 
     @staticmethod

@@ -444,8 +444,10 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
     F_P = F.P
 
     def base_covariance() -> np.ndarray:  # blockdiag(P_F, P_y[new, new])
-        P_U = np.zeros((nU, nU))
+        P_U = np.empty((nU, nU))  # every element written once (no zeroing of all first)
         P_U[:nF, :nF] = F_P
+        P_U[:nF, nF:] = 0.0
+        P_U[nF:, :nF] = 0.0
         P_U[nF:, nF:] = P_y[np.ix_(yn, yn)]
         return P_U
 
@@ -494,8 +496,9 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
     if lazy:
 
         def make_P():
-            P = base_covariance() + ZS @ Zs.T
-            return 0.5 * (P + P.T)
+            P = base_covariance()
+            P += ZS @ Zs.T
+            return _symmetrised(P)
 
         # The marginals: the base's blocks (P_F's of F's entries, P_y's of the new ones:
         # read off them, the base itself is formed only with P) plus each row pair's
@@ -515,9 +518,16 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
         return lazy_map, c0
     P_U = base_covariance()
     P_U += ZS @ Zs.T
-    P_U = 0.5 * (P_U + P_U.T)
+    P_U = _symmetrised(P_U)
     fused = GaussianMap(F.robot_id, F.version, U, P_U, ids, kinds, shapes)
     return fused, c0
+
+
+def _symmetrised(P: np.ndarray) -> np.ndarray:
+    """``0.5 * (P + P^T)``, the same values, with one temporary array fewer."""
+    S = P + P.T
+    S *= 0.5
+    return S
 
 
 def _in_passes(items, join) -> list:
