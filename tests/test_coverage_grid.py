@@ -467,3 +467,68 @@ def test_tiles_hold_exactly_the_cells_added_across_many_tiles(seed):
         assert tiles.contains(probe).tolist() == [tuple(c) in held for c in probe.tolist()]
     assert tiles.count == len(held)
     assert as_set(tiles.cells()) == held
+
+
+def _band_rings_band_by_band(cells, cell):
+    """band_rings built one band at a time (its former loop): the reference."""
+    runs = runs_of(cells)
+    if len(runs) == 0:
+        return []
+    j = runs[:, 1]
+    row_start = np.ones(len(runs), dtype=bool)
+    row_start[1:] = j[1:] != j[:-1]
+    first = np.maximum.accumulate(np.where(row_start, np.arange(len(runs)), 0))
+    rank = np.arange(len(runs)) - first
+    order = np.lexsort((j, rank))
+    r, jj = rank[order], j[order]
+    new_band = np.ones(len(order), dtype=bool)
+    new_band[1:] = (r[1:] != r[:-1]) | (jj[1:] != jj[:-1] + 1)
+    bounds = np.append(np.flatnonzero(new_band), len(order))
+    rings = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        band = runs[order[a:b]]
+        x0, x1 = band[:, 0] * cell, (band[:, 0] + band[:, 2]) * cell
+        yc = (band[:, 1] + 0.5) * cell
+        yb, yt = band[0, 1] * cell, (band[-1, 1] + 1) * cell
+        left = np.column_stack([x0, yc])
+        right = np.column_stack([x1, yc])[::-1]
+        rings.append(
+            np.concatenate(
+                [[[x0[0], yb]], left, [[x0[-1], yt], [x1[-1], yt]], right]
+                + [[[x1[0], yb], [x0[0], yb]]]
+            )
+        )
+    return rings
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_band_rings_all_at_once_are_the_band_by_band_rings_bit_for_bit(seed):
+    from maslam_robot.coverage_grid import _unique
+
+    rng = np.random.default_rng(seed)
+    shape = shapes()[seed % len(shapes())]
+    cells = [cells_of(shape, C)]
+    cells.append(rng.integers(-40, 40, (int(rng.integers(1, 300)), 2)))  # scattered
+    for k in range(2):
+        got = band_rings(_unique(cells[k]), C)
+        want = _band_rings_band_by_band(_unique(cells[k]), C)
+        assert len(got) == len(want) > 0
+        for g, w in zip(got, want):
+            assert g.shape == w.shape and g.dtype == w.dtype
+            assert np.array_equal(g, w)
+    assert band_rings(np.zeros((0, 2), np.int64), C) == []
+
+
+def test_exteriors_read_at_once_are_each_polygons_exterior():
+    from maslam_robot.coverage_grid import _exteriors, _polygons, _unique
+
+    rng = np.random.default_rng(9)
+    rings = band_rings(_unique(rng.integers(-30, 30, (400, 2))), C)
+    polys = shapely.simplify(_polygons(rings), 0.1, preserve_topology=True)
+    holed = np.array([Point(0, 0).buffer(3).difference(box(-1, -1, 1, 1)), box(0, 0, 1, 1)])
+    for group in (polys, holed):
+        got = _exteriors(group)
+        want = [np.asarray(p.exterior.coords) for p in group]
+        assert len(got) == len(want)
+        for g, w in zip(got, want):
+            assert g.dtype == w.dtype and np.array_equal(g, w)

@@ -139,19 +139,28 @@ def band_rings(cells: np.ndarray, cell: float) -> list:
     new_band = np.ones(len(order), dtype=bool)
     new_band[1:] = (r[1:] != r[:-1]) | (jj[1:] != jj[:-1] + 1)
     bounds = np.append(np.flatnonzero(new_band), len(order))
-    rings = []
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        band = runs[order[a:b]]
-        x0, x1 = band[:, 0] * cell, (band[:, 0] + band[:, 2]) * cell
-        yc = (band[:, 1] + 0.5) * cell
-        yb, yt = band[0, 1] * cell, (band[-1, 1] + 1) * cell
-        left = np.column_stack([x0, yc])
-        right = np.column_stack([x1, yc])[::-1]
-        ring = np.concatenate(
-            [[[x0[0], yb]], left, [[x0[-1], yt], [x1[-1], yt]], right, [[x1[0], yb], [x0[0], yb]]]
-        )
-        rings.append(ring)
-    return rings
+    # Every band at once: band k holds the runs band_runs[a_k:b_k] (L_k of them) and
+    # its ring 2 L_k + 5 points: (x0[a], yb), the left ends upwards, (x0[b-1], yt),
+    # (x1[b-1], yt), the right ends downwards, (x1[a], yb), (x0[a], yb).
+    band_runs = runs[order]
+    x0, x1 = band_runs[:, 0] * cell, (band_runs[:, 0] + band_runs[:, 2]) * cell
+    yc = (band_runs[:, 1] + 0.5) * cell
+    a, b = bounds[:-1], bounds[1:]
+    size = b - a
+    yb, yt = band_runs[a, 1] * cell, (band_runs[b - 1, 1] + 1) * cell
+    start = np.concatenate([[0], np.cumsum(2 * size + 5)])
+    out = np.empty((int(start[-1]), 2))
+    s0 = start[:-1]
+    band, t = _ranges(np.zeros(len(size), dtype=np.int64), size)  # run t of each band
+    up, down = a[band] + t, b[band] - 1 - t
+    out[s0] = np.stack([x0[a], yb], axis=1)
+    out[s0[band] + 1 + t] = np.stack([x0[up], yc[up]], axis=1)
+    out[s0 + 1 + size] = np.stack([x0[b - 1], yt], axis=1)
+    out[s0 + 2 + size] = np.stack([x1[b - 1], yt], axis=1)
+    out[s0[band] + 3 + size[band] + t] = np.stack([x1[down], yc[down]], axis=1)
+    out[s0 + 3 + 2 * size] = np.stack([x1[a], yb], axis=1)
+    out[s0 + 4 + 2 * size] = np.stack([x0[a], yb], axis=1)
+    return np.split(out, start[1:-1])
 
 
 def _polygons(rings: list) -> np.ndarray:
@@ -160,6 +169,15 @@ def _polygons(rings: list) -> np.ndarray:
     return shapely.polygons(
         shapely.linearrings(np.concatenate(rings), indices=np.repeat(np.arange(len(rings)), sizes))
     )
+
+
+def _exteriors(polys: np.ndarray) -> list:
+    """``[np.asarray(p.exterior.coords) for p in polys]``, read in one call when every
+    polygon is a single non-empty ring (the coordinates of all, split)."""
+    counts = shapely.get_num_coordinates(polys)
+    if np.any(counts == 0) or np.any(shapely.get_num_interior_rings(polys) > 0):
+        return [np.asarray(p.exterior.coords) for p in polys]
+    return np.split(shapely.get_coordinates(polys), np.cumsum(counts)[:-1])
 
 
 def _first_centre_at_or_above(v: np.ndarray, cell: float) -> np.ndarray:
@@ -528,7 +546,7 @@ class GridCoverage(ReceivedReplies):
         rings = band_rings(np.asarray(cells, dtype=np.int64).reshape(-1, 2), self.cell)
         if self.wire_tolerance > 0.0 and rings:
             polys = shapely.simplify(_polygons(rings), self.wire_tolerance, preserve_topology=True)
-            rings = [np.asarray(p.exterior.coords) for p in polys]
+            rings = _exteriors(polys)
         if len(self._wire) > 4 * sum(len(log) for log in self._chunks.values()) + 64:
             live = {id(g) for log in self._chunks.values() for _, g in log}
             self._wire = {k: v for k, v in self._wire.items() if k in live}
