@@ -96,6 +96,8 @@ class OutOfRange(InputError):
 # ------------------------------------------------------------------ scalars
 def integer(value, name: str, lo: int, hi: int) -> int:
     """``value`` as a python int in ``[lo, hi]`` (ints and numpy ints, never bools)."""
+    if type(value) is int and lo <= value <= hi:  # the common case, checked at once
+        return value
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
         raise InputError(f"{name} must be an integer, got {type(value).__name__}")
     v = int(value)
