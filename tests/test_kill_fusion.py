@@ -618,3 +618,16 @@ def test_incremental_copy_or_pickle_starts_empty(clone):
     assert got.ids.tolist() == want.ids.tolist()
     ref, _ = fuse_all(maps[1], others, anchor_kinds=kinds)
     assert_same_map(got, ref)
+
+
+def test_of_two_entries_of_two_kinds_the_first_in_the_other_map_is_named():
+    F, M = scene()
+    f_index = F.index()
+    common = [j for j, e in enumerate(M.ids.tolist()) if e in f_index and e > 0]
+    assert len(common) >= 2
+    k = M.kinds.copy()
+    k[common[-1]] = k[common[0]] = ULM  # both plain in F, unique in M
+    M.kinds = k
+    first = int(M.ids[common[0]])
+    with pytest.raises(MapError, match=f"^entry {first} is a landmark here but a unique_landmark"):
+        fuse(F, M)

@@ -406,20 +406,21 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
     c0 = anchor[0]
     nF = F.n
     # Which of b's entries we know (common) and which are new to us.
-    common_f, common_m, new = [], [], []
-    for j, (e, k) in enumerate(zip(M.ids.tolist(), M.kinds.tolist())):
-        i = f_index.get(e)
-        if i is None:
-            new.append(j)
-        else:
-            if F.kinds[i] != k:
-                raise MapError(
-                    f"entry {e} is a {entries.KIND_NAMES[int(F.kinds[i])]} here "
-                    f"but a {entries.KIND_NAMES[k]} in robot {M.robot_id}'s map"
-                )
-            if e != c0:
-                common_f.append(i)
-                common_m.append(j)
+    m_ids = M.ids.tolist()
+    at_f = np.array([f_index.get(e, -1) for e in m_ids], dtype=np.intp)  # -1: new to F
+    known = at_f >= 0
+    new = np.flatnonzero(~known)
+    clash = np.flatnonzero(known)
+    clash = clash[F.kinds[at_f[clash]] != M.kinds[clash]]
+    if len(clash):  # the first entry (in M's order) whose kinds differ
+        j = int(clash[0])
+        i, e, k = int(at_f[j]), m_ids[j], int(M.kinds[j])
+        raise MapError(
+            f"entry {e} is a {entries.KIND_NAMES[int(F.kinds[i])]} here "
+            f"but a {entries.KIND_NAMES[k]} in robot {M.robot_id}'s map"
+        )
+    common_m = np.flatnonzero(known & (M.ids != c0))  # b's common entries but c0 ...
+    common_f = at_f[common_m]  # ... and where F holds them
     j0 = M.index()[c0]
     i0 = f_index[c0]
     a0 = _columns([entries.entry_start(i0)])  # c0 in F's state
@@ -427,12 +428,13 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
     y = M.x[3:]
     P_y = M.P[3:, 3:]
     nn, nc = len(new), len(common_f)
-    yn = _columns(2 * np.asarray(new, dtype=np.intp))  # b's new entries in y
-    yc = _columns(2 * np.asarray(common_m, dtype=np.intp))  # b's common ones
-    fc = _columns([entries.entry_start(i) for i in common_f])  # ... and in F
+    yn = _columns(2 * new)  # b's new entries in y
+    yc = _columns(2 * common_m)  # b's common ones
+    fc = _columns(entries.POSE_DIM + entries.POINT_DIM * common_f)  # ... and in F
     nU = nF + 2 * nn
-    F_a0 = F.P[:, a0]
-    P00 = P_y[np.ix_(b0, b0)]
+    F_P = F.P
+    F_a0 = F_P[:, a0]
+    P00 = P_y[b0[:, None], b0]
     # U = [F.x; F_c0 + y_rel_new] with y_rel = y_j - y_c0 (b's entries seen from the
     # anchor). Its covariance is blockdiag(P_F, P_y[new, new]) plus
     # G L^T + L G^T + L (P_F[c0, c0] + P_y[c0, c0]) L^T, where L (nU x 2) repeats I_2
@@ -441,38 +443,46 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
     U = np.empty(nU)
     U[:nF] = F.x
     U[nF:] = (y[yn].reshape(nn, 2) - y[b0] + F.x[a0]).ravel()
-    F_P = F.P
 
     def base_covariance() -> np.ndarray:  # blockdiag(P_F, P_y[new, new])
         P_U = np.empty((nU, nU))  # every element written once (no zeroing of all first)
         P_U[:nF, :nF] = F_P
         P_U[:nF, nF:] = 0.0
         P_U[nF:, :nF] = 0.0
-        P_U[nF:, nF:] = P_y[np.ix_(yn, yn)]
+        P_U[nF:, nF:] = P_y[yn[:, None], yn]
         return P_U
 
-    G = np.concatenate([F_a0, -P_y[np.ix_(yn, b0)]])
+    c_n = P_y[yn[:, None], b0]  # Cov(y_new, y_c0)
+    G = np.concatenate([F_a0, -c_n])
     L = np.zeros((nU, 2))
-    L[nF:] = np.tile(np.eye(2), (nn, 1))
+    L[nF:].reshape(nn, 2, 2)[...] = np.eye(2)  # I_2 on every new entry's rows
     Z = [G, L]
-    S = [np.block([[np.zeros((2, 2)), np.eye(2)], [np.eye(2), F.P[np.ix_(a0, a0)] + P00]])]
+    S0 = np.zeros((4, 4))  # [[0, I], [I, P_F[c0, c0] + P_y[c0, c0]]]
+    S0[0, 2] = S0[1, 3] = S0[2, 0] = S0[3, 1] = 1.0
+    S0[2:, 2:] = F_P[a0[:, None], a0] + P00
+    S = [S0]
     if nc:
         # d_c = (F_c - F_c0) - (y_c - y_c0); K = Cov(F.x, F_c - F_c0); Q = Cov(y_rel).
-        K = F.P[:, fc]
+        # (The subtractions broadcast what np.tile would repeat: the same operations,
+        # in the same order, on the same values.)
+        K = F_P[:, fc]
         K.reshape(nF, nc, 2)[...] -= F_a0[:, None, :]
-        c_c = P_y[np.ix_(yc, b0)]  # Cov(y_c, y_c0)
-        Q_cc = P_y[np.ix_(yc, yc)] - np.tile(c_c, (1, nc)) - np.tile(c_c.T, (nc, 1))
-        Q_cc += np.tile(P00, (nc, nc))
-        c_n = P_y[np.ix_(yn, b0)]
-        Q_nc = P_y[np.ix_(yn, yc)] - np.tile(c_n, (1, nc)) - np.tile(c_c.T, (nn, 1))
-        Q_nc += np.tile(P00, (nn, nc))
+        c_c = P_y[yc[:, None], b0]  # Cov(y_c, y_c0)
+        Q_cc = P_y[yc[:, None], yc]
+        Q_cc.reshape(2 * nc, nc, 2)[...] -= c_c[:, None, :]
+        Q_cc.reshape(nc, 2, 2 * nc)[...] -= c_c.T[None]
+        Q_cc.reshape(nc, 2, nc, 2)[...] += P00[None, :, None, :]
+        Q_nc = P_y[yn[:, None], yc]
+        Q_nc.reshape(2 * nn, nc, 2)[...] -= c_n[:, None, :]
+        Q_nc.reshape(nn, 2, 2 * nc)[...] -= c_c.T[None]
+        Q_nc.reshape(nn, 2, nc, 2)[...] += P00[None, :, None, :]
         d = (F.x[fc].reshape(nc, 2) - F.x[a0]).ravel() - (y[yc].reshape(nc, 2) - y[b0]).ravel()
         P_dd = K[fc]
         P_dd.reshape(nc, 2, nc, 2)[...] -= K[a0].reshape(2, nc, 2)[None]
         P_dd += Q_cc
         P_Ud = np.empty((nU, 2 * nc))
         P_Ud[:nF] = K
-        P_Ud[nF:] = np.tile(K[a0], (nn, 1)) - Q_nc
+        P_Ud[nF:].reshape(nn, 2, 2 * nc)[...] = K[a0][None] - Q_nc.reshape(nn, 2, 2 * nc)
         # Gain through a square-root factor of P_dd = V w V^T, on its support: a
         # direction of d with zero variance is a constraint both maps already satisfy
         # exactly (e.g. a point both copied from the same source), and carries nothing.

@@ -153,6 +153,12 @@ def residual_nis(d: np.ndarray, factor: np.ndarray) -> tuple[float, int]:
     return float(q @ q), int(factor.shape[1])
 
 
+def _entry_columns_of(positions: list) -> np.ndarray:
+    """:func:`entries.entry_columns` of every entry at ``positions``, concatenated."""
+    starts = entries.POSE_DIM + entries.POINT_DIM * np.asarray(positions, dtype=np.intp)
+    return (starts[:, None] + np.arange(entries.POINT_DIM)).ravel()
+
+
 def pairwise_consistency(t: np.ndarray, C: np.ndarray, probability: float) -> np.ndarray:
     """Consistency graph of anchors: ``t`` (s, 2) their translations, ``C`` (2s, 2s) the
     covariance of the stacked ``t``. Returns a boolean (s, s) matrix, True on the
@@ -406,19 +412,21 @@ class FusionCheck:
 
     def _anchor_graph(self, F, M) -> tuple[list, Optional[np.ndarray]]:
         f_index, m_index = F.index(), M.index()
+        f_kinds = F.kinds.tolist()
         common = [
             e
             for e, k in zip(M.ids.tolist(), M.kinds.tolist())
             if k in (entries.ORIGIN, entries.SIGHTING, entries.UNIQUE_LANDMARK)
             and e in f_index
-            and int(F.kinds[f_index[e]]) == k
+            and f_kinds[f_index[e]] == k
         ]
         if len(common) < 2:
             return common, None
-        fc = np.concatenate([entries.entry_columns(f_index[e]) for e in common])
-        mc = np.concatenate([entries.entry_columns(m_index[e]) for e in common])
+        # the entry_columns of each common entry, in F and in M
+        fc = _entry_columns_of([f_index[e] for e in common])
+        mc = _entry_columns_of([m_index[e] for e in common])
         t = (F.x[fc] - M.x[mc]).reshape(-1, 2)
-        C = F.P[np.ix_(fc, fc)] + M.P[np.ix_(mc, mc)]
+        C = F.P[fc[:, None], fc] + M.P[mc[:, None], mc]
         return common, pairwise_consistency(t, C, self.pcm_probability)
 
     def anchor_reason(self, F, M) -> Optional[str]:
