@@ -158,8 +158,8 @@ def band_rings(cells: np.ndarray, cell: float) -> list:
     out[s0 + 1 + size] = np.stack([x0[b - 1], yt], axis=1)
     out[s0 + 2 + size] = np.stack([x1[b - 1], yt], axis=1)
     out[s0[band] + 3 + size[band] + t] = np.stack([x1[down], yc[down]], axis=1)
-    out[s0 + 3 + 2 * size] = np.stack([x1[a], yb], axis=1)
-    out[s0 + 4 + 2 * size] = np.stack([x0[a], yb], axis=1)
+    out[s0 + 2 * size + 3] = np.stack([x1[a], yb], axis=1)
+    out[s0 + 2 * size + 4] = np.stack([x0[a], yb], axis=1)
     return np.split(out, start[1:-1])
 
 
