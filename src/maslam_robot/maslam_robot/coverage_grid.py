@@ -139,19 +139,28 @@ def band_rings(cells: np.ndarray, cell: float) -> list:
     new_band = np.ones(len(order), dtype=bool)
     new_band[1:] = (r[1:] != r[:-1]) | (jj[1:] != jj[:-1] + 1)
     bounds = np.append(np.flatnonzero(new_band), len(order))
-    rings = []
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        band = runs[order[a:b]]
-        x0, x1 = band[:, 0] * cell, (band[:, 0] + band[:, 2]) * cell
-        yc = (band[:, 1] + 0.5) * cell
-        yb, yt = band[0, 1] * cell, (band[-1, 1] + 1) * cell
-        left = np.column_stack([x0, yc])
-        right = np.column_stack([x1, yc])[::-1]
-        ring = np.concatenate(
-            [[[x0[0], yb]], left, [[x0[-1], yt], [x1[-1], yt]], right, [[x1[0], yb], [x0[0], yb]]]
-        )
-        rings.append(ring)
-    return rings
+    # Every band at once: band k holds the runs band_runs[a_k:b_k] (L_k of them) and
+    # its ring 2 L_k + 5 points: (x0[a], yb), the left ends upwards, (x0[b-1], yt),
+    # (x1[b-1], yt), the right ends downwards, (x1[a], yb), (x0[a], yb).
+    band_runs = runs[order]
+    x0, x1 = band_runs[:, 0] * cell, (band_runs[:, 0] + band_runs[:, 2]) * cell
+    yc = (band_runs[:, 1] + 0.5) * cell
+    a, b = bounds[:-1], bounds[1:]
+    size = b - a
+    yb, yt = band_runs[a, 1] * cell, (band_runs[b - 1, 1] + 1) * cell
+    start = np.concatenate([[0], np.cumsum(2 * size + 5)])
+    out = np.empty((int(start[-1]), 2))
+    s0 = start[:-1]
+    band, t = _ranges(np.zeros(len(size), dtype=np.int64), size)  # run t of each band
+    up, down = a[band] + t, b[band] - 1 - t
+    out[s0] = np.stack([x0[a], yb], axis=1)
+    out[s0[band] + 1 + t] = np.stack([x0[up], yc[up]], axis=1)
+    out[s0 + 1 + size] = np.stack([x0[b - 1], yt], axis=1)
+    out[s0 + 2 + size] = np.stack([x1[b - 1], yt], axis=1)
+    out[s0[band] + 3 + size[band] + t] = np.stack([x1[down], yc[down]], axis=1)
+    out[s0 + 2 * size + 3] = np.stack([x1[a], yb], axis=1)
+    out[s0 + 2 * size + 4] = np.stack([x0[a], yb], axis=1)
+    return np.split(out, start[1:-1])
 
 
 def _polygons(rings: list) -> np.ndarray:
@@ -160,6 +169,15 @@ def _polygons(rings: list) -> np.ndarray:
     return shapely.polygons(
         shapely.linearrings(np.concatenate(rings), indices=np.repeat(np.arange(len(rings)), sizes))
     )
+
+
+def _exteriors(polys: np.ndarray) -> list:
+    """``[np.asarray(p.exterior.coords) for p in polys]``, read in one call when every
+    polygon is a single non-empty ring (the coordinates of all, split)."""
+    counts = shapely.get_num_coordinates(polys)
+    if np.any(counts == 0) or np.any(shapely.get_num_interior_rings(polys) > 0):
+        return [np.asarray(p.exterior.coords) for p in polys]
+    return np.split(shapely.get_coordinates(polys), np.cumsum(counts)[:-1])
 
 
 def _first_centre_at_or_above(v: np.ndarray, cell: float) -> np.ndarray:
@@ -228,6 +246,17 @@ def _scanline(
     return np.stack([ci, jr[run]], axis=1), who[run]
 
 
+def _split_by(owner: np.ndarray, cells: np.ndarray) -> list:
+    """``[(s, cells[owner == s])]`` for every value ``s`` of ``owner`` in order of first
+    appearance, each part in the cells' order (one stable sort, not a pass a value)."""
+    if len(owner) == 0:
+        return []
+    order = np.argsort(owner, kind="stable")
+    values, first, counts = np.unique(owner, return_index=True, return_counts=True)
+    parts = np.split(cells[order], np.cumsum(counts)[:-1])
+    return [(int(values[k]), parts[k]) for k in np.argsort(first, kind="stable").tolist()]
+
+
 def _unique(cells: np.ndarray) -> np.ndarray:
     """The distinct cells, ordered by (i, j)."""
     if len(cells) < 2:
@@ -252,11 +281,14 @@ class _Tiles:
             everything = np.ones(len(cells), dtype=bool)
             yield (int(first[0]), int(first[1])), local[:, 0], local[:, 1], everything
             return
-        keys = _keys(t)
-        for k in np.unique(keys).tolist():
-            sel = keys == k
-            ti, tj = int(t[sel][0, 0]), int(t[sel][0, 1])
-            yield (ti, tj), local[sel, 0], local[sel, 1], sel
+        # the cells grouped by tile in one stable sort (tiles in key order, as
+        # np.unique gives them); the selection is the group's indices
+        order = np.argsort(_keys(t), kind="stable")
+        ts = t[order]
+        cut = np.flatnonzero((ts[1:, 0] != ts[:-1, 0]) | (ts[1:, 1] != ts[:-1, 1])) + 1
+        for a, b in zip([0] + cut.tolist(), cut.tolist() + [len(order)]):
+            sel = order[a:b]
+            yield (int(ts[a, 0]), int(ts[a, 1])), local[sel, 0], local[sel, 1], sel
 
     def contains(self, cells: np.ndarray) -> np.ndarray:
         out = np.zeros(len(cells), dtype=bool)
@@ -514,7 +546,7 @@ class GridCoverage(ReceivedReplies):
         rings = band_rings(np.asarray(cells, dtype=np.int64).reshape(-1, 2), self.cell)
         if self.wire_tolerance > 0.0 and rings:
             polys = shapely.simplify(_polygons(rings), self.wire_tolerance, preserve_topology=True)
-            rings = [np.asarray(p.exterior.coords) for p in polys]
+            rings = _exteriors(polys)
         if len(self._wire) > 4 * sum(len(log) for log in self._chunks.values()) + 64:
             live = {id(g) for log in self._chunks.values() for _, g in log}
             self._wire = {k: v for k, v in self._wire.items() if k in live}
@@ -579,16 +611,14 @@ class GridCoverage(ReceivedReplies):
                 [p[run, 0, 0] + (along + 0.5) * c, 0.5 * (p[run, 0, 1] + p[run, 1, 1])], axis=1
             )
             cells = np.floor(self._moved(centres, origin_in_own, frame) / c).astype(np.int64)
-            owner = sources[rect][run]
-            for s in dict.fromkeys(owner.tolist()):
-                out.setdefault(int(s), []).append(cells[owner == s])
+            for s, part in _split_by(sources[rect][run], cells):
+                out.setdefault(s, []).append(part)
         rest = np.flatnonzero(~rect)
         if len(rest):  # any other polygon: its moved sides rasterised row by row
             moved = self._moved(xy, origin_in_own, frame)
             cells, owner = _scanline(moved, ring_off, poly_off, rest, c)
-            owner = sources[rest][owner]
-            for s in dict.fromkeys(owner.tolist()):
-                out.setdefault(int(s), []).append(cells[owner == s])
+            for s, part in _split_by(sources[rest][owner], cells):
+                out.setdefault(s, []).append(part)
         return [(s, np.concatenate(v)) for s, v in out.items()]
 
     @staticmethod
