@@ -66,8 +66,11 @@ gate of the first one's landmark at the next turn (a few in a thousand, as above
 wrong pairing even though the landmark expires: the update moved the pose and, through
 its correlations, the whole map by an offset the filter took for a measurement. On
 ``courtyard_hidden_no_compass`` (seeds 50-99, 100 rounds) nearly every wrong pairing was
-of that kind (13 of 14, in 13 runs), and those runs held the over-confidence: robot 1's
-map inside its 95 % bounds on 0.94 of the steps without them, 0.60 with them.
+of that kind (13 of 14, in 13 runs), and those runs held much of the over-confidence:
+robot 1's map inside its 95 % bounds on 0.94 of the steps without them, 0.60 with them.
+The gain of the option below is spread wider than those runs (README, "Landmarks without
+ids"): it also keeps the second detection of every new landmark from moving the pose
+through a landmark placed by one linearised detection.
 ``tentative_update: own`` (a world key and robot parameter; default ``full``) makes the
 update of a pairing with a tentative landmark that this hit does not confirm a Schmidt
 update (Schmidt 1966, the "consider" Kalman filter; :meth:`ekf.EkfSlam._fuse`): the gain
