@@ -621,14 +621,15 @@ class EkfSlam:
         S = HP[:, cols] @ Hs.T + R
         S = 0.5 * (S + S.T)
         C = np.linalg.cholesky(S)  # LinAlgError if S is not positive definite
-        if gain_cols is not None:
-            return self._fuse_schmidt(np.asarray(gain_cols, dtype=np.intp), HP, S, C, nu)
-        # W = (H P)^T C^-T, solved in place on the F-contiguous view HP.T (n x m), which is
-        # also the layout dgemm takes without a copy.  K = W C^-1.
-        W = _dtrsm(1.0, C, HP.T, side=1, lower=1, trans_a=1, overwrite_b=1)
         e, info = _dtrtrs(C, nu, lower=1)  # whitened innovation C^-1 nu
         if info != 0:  # pragma: no cover  (C from a successful Cholesky is non-singular)
             raise np.linalg.LinAlgError(f"dtrtrs failed with info {info}")
+        if gain_cols is not None:
+            self._fuse_schmidt(np.asarray(gain_cols, dtype=np.intp), HP, S, C, nu)
+            return S, float(e @ e)
+        # W = (H P)^T C^-T, solved in place on the F-contiguous view HP.T (n x m), which is
+        # also the layout dgemm takes without a copy.  K = W C^-1.
+        W = _dtrsm(1.0, C, HP.T, side=1, lower=1, trans_a=1, overwrite_b=1)
         self.x += W @ e
         _subtract_gram_inplace(P, W.T)
         self.x[2] = models.wrap_angle(
@@ -637,7 +638,7 @@ class EkfSlam:
         self.updates += 1
         return S, float(e @ e)
 
-    def _fuse_schmidt(self, u: np.ndarray, HP: np.ndarray, S, C, nu: np.ndarray):
+    def _fuse_schmidt(self, u: np.ndarray, HP: np.ndarray, S, C, nu: np.ndarray) -> None:
         """:meth:`_fuse` with the gain on the columns ``u`` only (its docstring)."""
         P = self.P
         K_u = scipy.linalg.cho_solve((C, True), HP[:, u]).T  # (|u|, m): (P H^T)_u S^-1
@@ -646,9 +647,7 @@ class EkfSlam:
         P[u, :] -= KHP
         P[:, u] -= KHP.T
         P[np.ix_(u, u)] += K_u @ S @ K_u.T
-        e = scipy.linalg.solve_triangular(C, nu, lower=True)
         self.updates += 1
-        return S, float(e @ e)
 
     # -------------------------------------------------------------- augment
     def augment_points(self, ids, kinds, zs, Rs, shapes=None) -> None:
