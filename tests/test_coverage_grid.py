@@ -8,7 +8,14 @@ import shapely
 from shapely.geometry import Point, Polygon, box
 
 from maslam_robot.coverage import PackedPieces, serialise_pieces
-from maslam_robot.coverage_grid import GridCoverage, band_rings, cells_of, opened, runs_of
+from maslam_robot.coverage_grid import (
+    GridCoverage,
+    band_rings,
+    bands_of,
+    cells_of,
+    opened,
+    runs_of,
+)
 
 C = 0.25
 
@@ -470,23 +477,12 @@ def test_tiles_hold_exactly_the_cells_added_across_many_tiles(seed):
 
 
 def _band_rings_band_by_band(cells, cell):
-    """band_rings built one band at a time (its former loop): the reference."""
-    runs = runs_of(cells)
-    if len(runs) == 0:
-        return []
-    j = runs[:, 1]
-    row_start = np.ones(len(runs), dtype=bool)
-    row_start[1:] = j[1:] != j[:-1]
-    first = np.maximum.accumulate(np.where(row_start, np.arange(len(runs)), 0))
-    rank = np.arange(len(runs)) - first
-    order = np.lexsort((j, rank))
-    r, jj = rank[order], j[order]
-    new_band = np.ones(len(order), dtype=bool)
-    new_band[1:] = (r[1:] != r[:-1]) | (jj[1:] != jj[:-1] + 1)
-    bounds = np.append(np.flatnonzero(new_band), len(order))
+    """band_rings' rings built one band at a time (its former loop), from the same
+    bands (bands_of): the reference of the rings' assembly."""
+    band_runs, bounds = bands_of(cells)
     rings = []
     for a, b in zip(bounds[:-1], bounds[1:]):
-        band = runs[order[a:b]]
+        band = band_runs[a:b]
         x0, x1 = band[:, 0] * cell, (band[:, 0] + band[:, 2]) * cell
         yc = (band[:, 1] + 0.5) * cell
         yb, yt = band[0, 1] * cell, (band[-1, 1] + 1) * cell

@@ -118,17 +118,13 @@ def _keys(cells: np.ndarray) -> np.ndarray:
     return ((cells[:, 0] + _OFF) << 32) | (cells[:, 1] + _OFF)
 
 
-def band_rings(cells: np.ndarray, cell: float) -> list:
-    """Distinct cells as the rings of *band* polygons, in metres: band ``k`` of a block
-    of consecutive rows holds the ``k``-th row run of each row (:func:`runs_of`), its
-    ring through the left ends of the runs at their rows' centre lines upwards and the
-    right ends downwards, closed along the first row's bottom and the last row's top.
-    A band's cross-section at a row's centre line is that row's run exactly, so the
-    cells whose centres the bands contain are ``cells`` again (:func:`cells_of`): 2
-    vertices a row instead of a rectangle's 5 a run."""
+def bands_of(cells: np.ndarray) -> tuple:
+    """The row runs of distinct cells (:func:`runs_of`) grouped into bands, ``(band_runs,
+    bounds)``: band ``k`` is ``band_runs[bounds[k]:bounds[k + 1]]``, the ``k``-th run of
+    each row of a block of consecutive rows, bottom row first (:func:`band_rings`)."""
     runs = runs_of(cells)
     if len(runs) == 0:
-        return []
+        return runs, np.zeros(1, dtype=np.intp)
     j = runs[:, 1]
     row_start = np.ones(len(runs), dtype=bool)
     row_start[1:] = j[1:] != j[:-1]
@@ -138,11 +134,23 @@ def band_rings(cells: np.ndarray, cell: float) -> list:
     r, jj = rank[order], j[order]
     new_band = np.ones(len(order), dtype=bool)
     new_band[1:] = (r[1:] != r[:-1]) | (jj[1:] != jj[:-1] + 1)
-    bounds = np.append(np.flatnonzero(new_band), len(order))
+    return runs[order], np.append(np.flatnonzero(new_band), len(order))
+
+
+def band_rings(cells: np.ndarray, cell: float) -> list:
+    """Distinct cells as the rings of *band* polygons, in metres: band ``k`` of a block
+    of consecutive rows holds the ``k``-th row run of each row (:func:`runs_of`), its
+    ring through the left ends of the runs at their rows' centre lines upwards and the
+    right ends downwards, closed along the first row's bottom and the last row's top.
+    A band's cross-section at a row's centre line is that row's run exactly, so the
+    cells whose centres the bands contain are ``cells`` again (:func:`cells_of`): 2
+    vertices a row instead of a rectangle's 5 a run."""
+    band_runs, bounds = bands_of(cells)
+    if len(band_runs) == 0:
+        return []
     # Every band at once: band k holds the runs band_runs[a_k:b_k] (L_k of them) and
     # its ring 2 L_k + 5 points: (x0[a], yb), the left ends upwards, (x0[b-1], yt),
     # (x1[b-1], yt), the right ends downwards, (x1[a], yb), (x0[a], yb).
-    band_runs = runs[order]
     x0, x1 = band_runs[:, 0] * cell, (band_runs[:, 0] + band_runs[:, 2]) * cell
     yc = (band_runs[:, 1] + 0.5) * cell
     a, b = bounds[:-1], bounds[1:]
