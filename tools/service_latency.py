@@ -165,18 +165,24 @@ def spin_like_slam_robot(executor, stop) -> None:
         executor.spin_once(timeout_sec=1.0)
 
 
-def serve_robot(reply, args) -> None:
+def run_robot(robot_id: int, reply=None) -> None:
+    """Robot ``robot_id`` (answering with ``reply``, if given) spun as ``slam_robot`` spins
+    it, until interrupted."""
     import rclpy
     from rclpy.executors import MultiThreadedExecutor
 
     rclpy.init()
-    node = robot_node(SERVER_ID, reply)
+    node = robot_node(robot_id, reply)
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
     try:
         spin_like_slam_robot(executor, lambda: False)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
+
+
+def serve_robot(reply, args) -> None:
+    run_robot(SERVER_ID, reply)
 
 
 # ------------------------------------------------------------------ callers
@@ -285,17 +291,7 @@ def call_robot(args):
 def listen(args) -> None:
     """An idle robot (robot ``args.listener_id``) spun as ``slam_robot`` is: like every
     robot of a team it holds a get_map client of every other robot, the server's too."""
-    import rclpy
-    from rclpy.executors import MultiThreadedExecutor
-
-    rclpy.init()
-    node = robot_node(args.listener_id)
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        spin_like_slam_robot(executor, lambda: False)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
+    run_robot(args.listener_id)
 
 
 SERVERS = {"minimal": serve_minimal, "robot": serve_robot}
