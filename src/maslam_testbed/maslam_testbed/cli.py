@@ -250,14 +250,28 @@ def cmd_run(args):
 
 
 def cmd_montecarlo(args):
-    from .montecarlo import run_montecarlo
+    from .montecarlo import read_reference, run_montecarlo
 
+    reference = None
+    if args.reference is not None:  # read first: a bad file costs no runs
+        try:
+            reference = (args.reference, read_reference(args.reference))
+        except ValueError as exc:
+            print(f"maslam montecarlo: {exc}", file=sys.stderr)
+            return 2
     world = load(args.world, args.oracle_ids)
     overrides = fusion_overrides(args)
     if getattr(args, "first_estimates", False):
         overrides["first_estimates"] = True
     result = run_montecarlo(
-        world, args.runs, args.rounds, args.seed, pathlib.Path(args.out), overrides, jobs=args.jobs
+        world,
+        args.runs,
+        args.rounds,
+        args.seed,
+        pathlib.Path(args.out),
+        overrides,
+        jobs=args.jobs,
+        reference=reference,
     )
     print(result["text"])
     return 0
@@ -530,6 +544,12 @@ def build_parser():
         "--first-estimates",
         action="store_true",
         help="first-estimates Jacobians in every robot's filter (nonlinear sensor models)",
+    )
+    m.add_argument(
+        "--reference",
+        metavar="DIR",
+        help="an earlier Monte Carlo's output (its consistency.json): print each robot's "
+        "mean landmark RMSE as a ratio to that one's, with its standard error",
     )
     m.set_defaults(func=cmd_montecarlo)
 

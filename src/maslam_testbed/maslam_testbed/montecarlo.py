@@ -17,6 +17,19 @@ step is evaluated on a copy that has already settled the bump.
 The ANEES (sum NEES / sum dof) is compared with the two-sided 95 % chi-square interval
 for that many dof (:mod:`maslam_robot.consistency`). ``over`` is the fraction of rounds
 at or below the upper bound: the "never over-confident" criterion.
+
+Errors: each robot's final landmark RMSE (its fused map at the last round) is kept per
+run (``landmark_rmse_runs``, by seed) with the mean over the runs and that mean's
+standard error ``s / sqrt(M)``. An exploring run's path depends on its estimates, so two
+worlds on the same seeds soon follow different paths: their per-run errors are treated
+as two independent samples. The ratio of two mean RMSEs ``R = a / b`` (``--reference``,
+:func:`rmse_ratio`) has the delta-method standard error
+
+    se(R) = R sqrt(se(a)^2 / a^2 + se(b)^2 / b^2)
+
+(first order in the relative errors; ``tests/test_montecarlo_reference.py`` checks it
+against a bootstrap), so a target such as "within 1.2 times the reference" can be read
+against the noise of M runs.
 """
 
 from __future__ import annotations
@@ -62,6 +75,63 @@ def _mean_origin_errors(finals: list) -> dict:
             "rad": float(np.mean(rad)) if rad else None,
             "runs": len(errs),
         }
+    return out
+
+
+def mean_and_se(values) -> tuple:
+    """Mean of ``values`` and its standard error ``s / sqrt(n)`` (``s`` with ``n - 1``);
+    the error is nan for fewer than two values, both nan for none."""
+    v = np.asarray([float(x) for x in values], dtype=float)
+    if not v.size:
+        return math.nan, math.nan
+    se = float(np.std(v, ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan
+    return float(np.mean(v)), se
+
+
+def rmse_ratio(runs, reference_runs) -> dict:
+    """The ratio of two mean RMSEs (per-run values; None entries skipped) and its
+    delta-method standard error (module docstring), two independent samples."""
+    a = [float(x) for x in runs if x is not None]
+    b = [float(x) for x in reference_runs if x is not None]
+    mean_a, se_a = mean_and_se(a)
+    mean_b, se_b = mean_and_se(b)
+    if not (a and b) or mean_b <= 0.0:
+        return {"ratio": None, "se": None, "runs": len(a), "reference_runs": len(b)}
+    ratio = mean_a / mean_b
+    se = ratio * math.sqrt((se_a / mean_a) ** 2 + (se_b / mean_b) ** 2) if mean_a > 0 else 0.0
+    return {
+        "ratio": ratio,
+        "se": None if math.isnan(se) else se,
+        "mean": mean_a,
+        "reference_mean": mean_b,
+        "runs": len(a),
+        "reference_runs": len(b),
+    }
+
+
+def read_reference(path) -> dict:
+    """Per-robot per-run RMSEs of an earlier Monte Carlo (its directory or its
+    consistency.json): ``{"robot1": [rmse or None, ...], ...}``. ValueError (with the
+    reason) if the file is missing, unreadable or has no per-run errors."""
+    path = pathlib.Path(path)
+    if path.is_dir():
+        path = path / "consistency.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--reference {path}: cannot read a consistency.json ({exc})") from None
+    final = data.get("final") if isinstance(data, dict) else None
+    if not isinstance(final, dict) or not final:
+        raise ValueError(f"--reference {path}: no per-robot results ('final')")
+    out = {}
+    for robot, f in final.items():
+        runs = f.get("landmark_rmse_runs") if isinstance(f, dict) else None
+        if not isinstance(runs, dict):
+            raise ValueError(
+                f"--reference {path}: {robot} has no per-run errors (landmark_rmse_runs): "
+                "written before they were kept; run that Monte Carlo again"
+            )
+        out[robot] = list(runs.values())
     return out
 
 
@@ -233,7 +303,11 @@ def run_montecarlo(
     progress: bool = True,
     plot: bool = True,
     jobs: int = 1,
+    reference: Optional[tuple] = None,
 ) -> dict:
+    """``reference``: ``(label, per-robot per-run RMSEs)`` of an earlier Monte Carlo
+    (:func:`read_reference`): each robot's mean RMSE is compared with it
+    (:func:`rmse_ratio`, ``result["reference"]``)."""
     out.mkdir(parents=True, exist_ok=True)
     robot_ids = [spec.id for spec in world.robots]
     # records[name][run] = list over rounds of (nees, dof) or None
@@ -293,8 +367,13 @@ def run_montecarlo(
             k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")
         }
         rmse = [e["landmark_rmse"] for e in final_errors[rid] if e["landmark_rmse"] is not None]
+        rmse_se = mean_and_se(rmse)[1]
         result["final"][f"robot{rid}"] = {
             "mean_landmark_rmse": float(np.mean(rmse)) if rmse else None,
+            "landmark_rmse_se": None if math.isnan(rmse_se) else rmse_se,
+            "landmark_rmse_runs": {
+                str(s): e["landmark_rmse"] for s, e in zip(seeds, final_errors[rid])
+            },
             "mean_pose_error_xy": float(np.mean([e["pose_xy"] for e in final_errors[rid]])),
             "collisions": int(sum(e["collisions"] for e in final_errors[rid])),
             # clean-run counters, summed over the runs (0 in a run without faults)
@@ -312,6 +391,14 @@ def run_montecarlo(
         }
     if hidden:
         _finish_association(result, association)
+    if reference is not None:
+        label, per_robot = reference
+        result["reference"] = {"from": str(label), "robots": {}}
+        for key, f in result["final"].items():
+            if key in per_robot:
+                result["reference"]["robots"][key] = rmse_ratio(
+                    f["landmark_rmse_runs"].values(), per_robot[key]
+                )
     (out / "consistency.json").write_text(json.dumps(result, indent=1))
     if plot:
         plot_consistency(out / "consistency.png", series_all, result)
@@ -405,6 +492,23 @@ def format_result(result: dict) -> str:
                     f"({a['between_pairs_joined']} of {a['between_pairs_possible']} pairs "
                     "of two robots' entries of one landmark joined in the final maps)"
                 )
+    ref = result.get("reference", {"robots": {}})
+    for key, f in result["final"].items():
+        if f.get("mean_landmark_rmse") is None:
+            continue
+        se = f.get("landmark_rmse_se")
+        line = f"{key}: final landmark RMSE {f['mean_landmark_rmse']:.4f} m" + (
+            f" +- {se:.4f} (standard error of the mean)" if se is not None else ""
+        )
+        r = ref["robots"].get(key)
+        if r is not None and r["ratio"] is not None:
+            line += (
+                f", {r['ratio']:.2f}"
+                + (f" +- {r['se']:.2f}" if r["se"] is not None else "")
+                + f" x the reference's {r['reference_mean']:.4f} m ({r['reference_runs']} runs"
+                f" of {ref['from']})"
+            )
+        lines.append(line)
     for key, s in result["summary"].items():
         if not s["steps"]:
             continue
