@@ -372,3 +372,95 @@ def test_key_files_are_private_and_checked(tmp_path):
     os.symlink(path, link)
     with pytest.raises(OSError):  # never written through a planted link
         auth.write_key_file(link, KEY)
+
+
+# ---------------------------------------------- the encoder against a plain reading
+def _reference_feed(out: list, value) -> None:
+    """The table of the module docstring read one value at a time, written plainly (the
+    encoder before it buffered small pieces and cached each class's sorted fields)."""
+    if value is None:
+        out.append(b"n")
+    elif isinstance(value, (bool, np.bool_)):
+        out.append(b"b\x01" if value else b"b\x00")
+    elif isinstance(value, (int, np.integer)):
+        out.append(b"i" + int(value).to_bytes(16, "little", signed=True))
+    elif isinstance(value, (float, np.floating)):
+        out.append(b"f" + struct.pack("<d", float(value)))
+    elif isinstance(value, str):
+        out.append(s_(value))
+    elif hasattr(value, "get_fields_and_field_types") or isinstance(value, dict):
+        if isinstance(value, dict):
+            fields = {str(k): v for k, v in value.items()}
+        else:
+            fields = {n: getattr(value, n) for n in value.get_fields_and_field_types()}
+        out.append(b"M" + u64(len(fields)))
+        for name in sorted(fields):
+            out.append(s_(name))
+            _reference_feed(out, fields[name])
+    else:
+        if isinstance(value, (array.array, bytes, np.ndarray)):
+            a = np.asarray(memoryview(value) if not isinstance(value, np.ndarray) else value)
+            a = a.reshape(-1)
+        elif isinstance(value, list) and value and all(type(v) is bool for v in value):
+            a = np.array(value, dtype=bool)
+        elif isinstance(value, list) and value and all(type(v) is int for v in value):
+            a = np.array(value, dtype=np.int64)
+        elif isinstance(value, list) and value and all(type(v) is float for v in value):
+            a = np.array(value, dtype=np.float64)
+        else:
+            out.append(b"L" + u64(len(value)))
+            for v in value:
+                _reference_feed(out, v)
+            return
+        if a.size == 0:
+            out.append(b"L" + u64(0))
+            return
+        tag, dtype = {"f": (b"F", "<f8"), "b": (b"B", "u1")}.get(a.dtype.kind, (b"I", "<i8"))
+        out.append(tag + u64(a.size) + np.ascontiguousarray(a, dtype=dtype).tobytes())
+
+
+def _reference_bytes(label, message, bound_to=b""):
+    out = [auth.MAGIC]
+    _reference_feed(out, label)
+    _reference_feed(out, bytes(bound_to))
+    if isinstance(message, dict):
+        fields = {str(k): v for k, v in message.items() if str(k) != "mac"}
+    else:
+        fields = {n: getattr(message, n) for n in message.get_fields_and_field_types()}
+        fields.pop("mac")
+    _reference_feed(out, fields)
+    return b"".join(out)
+
+
+@settings(max_examples=300, deadline=None)
+@given(values)
+def test_the_encoder_gives_the_plain_readings_bytes(v):
+    if not _fits(v):
+        return
+    for message in ({"v": v, "mac": b"x"}, {"a": [v, {"b": v}], 3: v}):
+        assert auth.canonical_bytes("m", message) == _reference_bytes("m", message)
+
+
+def test_real_messages_big_and_small_give_the_plain_readings_bytes():
+    """A TakeTurn request, and a GetMap reply holding two maps, one of them with a
+    covariance larger than the encoder's buffer (handed to the hash in place): the same
+    bytes as the plain reading, and the mac HMAC-SHA256 over them."""
+    req = take_turn_request()
+    assert auth.canonical_bytes("TakeTurn.Request", req) == _reference_bytes(
+        "TakeTurn.Request", req
+    )
+    reply = GetMap.Response()
+    rng = np.random.default_rng(3)
+    for n in (5, 203):  # 203 x 203 float64: 330 kB
+        m = MapState()
+        m.robot_id, m.version = 2, n
+        m.x = array.array("d", rng.standard_normal(n))
+        m.covariance = array.array("d", rng.standard_normal(n * n))
+        m.ids = array.array("q", range(1, (n - 3) // 2 + 1))
+        reply.maps.append(m)
+    bound = bytes(range(32))
+    data = auth.canonical_bytes("GetMap.Response", reply, bound)
+    assert data == _reference_bytes("GetMap.Response", reply, bound)
+    assert len(data) > 330_000
+    expected = hmac.new(KEY, data, hashlib.sha256).digest()
+    assert auth.sign(KEY, "GetMap.Response", reply, bound) == expected

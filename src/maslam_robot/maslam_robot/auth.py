@@ -67,7 +67,7 @@ import stat
 import struct
 import threading
 from dataclasses import dataclass
-from typing import Any, Dict, Optional, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -106,15 +106,6 @@ def _u64(n: int) -> bytes:
     return int(n).to_bytes(8, "little")
 
 
-def _fields(value) -> Optional[Dict[str, Any]]:
-    """A message's fields ``{name: value}`` (ROS message or mapping), else None."""
-    if hasattr(value, "get_fields_and_field_types"):
-        return {name: getattr(value, name) for name in value.get_fields_and_field_types()}
-    if isinstance(value, dict):
-        return {str(k): v for k, v in value.items()}
-    return None
-
-
 def _number_block(value) -> Optional[np.ndarray]:
     """``value`` as a flat numpy array of int64, float64 or bool when it is a block of
     numbers (see the module docstring), else None."""
@@ -144,56 +135,132 @@ def _number_block(value) -> Optional[np.ndarray]:
     return a
 
 
-def _feed(sink, value) -> None:
-    """Write the canonical bytes of ``value`` to ``sink.update`` (see the module docstring)."""
-    if value is None:
-        sink.update(b"n")
-    elif isinstance(value, (bool, np.bool_)):
-        sink.update(b"b\x01" if value else b"b\x00")
-    elif isinstance(value, (int, np.integer)):
+_FLUSH_BYTES = 1 << 16  # a block this large goes to the hash in place, not copied
+_TAG_NONE, _TAG_TRUE, _TAG_FALSE = b"n", b"b\x01", b"b\x00"
+_PACK_FLOAT = struct.Struct("<d").pack
+_MESSAGE_FIELDS: Dict[type, Optional[Tuple[Tuple[str, bytes], ...]]] = {}
+
+
+def _str_bytes(value: str) -> bytes:
+    data = value.encode("utf-8")
+    return b"s" + _u64(len(data)) + data
+
+
+def _message_fields(cls) -> Optional[Tuple[Tuple[str, bytes], ...]]:
+    """A ROS message class's fields in sorted order, each with its name's bytes (cached
+    per class: the fields are declared by the class), or None for any other type."""
+    try:
+        return _MESSAGE_FIELDS[cls]
+    except KeyError:
+        pass
+    get = getattr(cls, "get_fields_and_field_types", None)
+    names = None if get is None else tuple(sorted(get()))
+    out = None if names is None else tuple((n, _str_bytes(n)) for n in names)
+    _MESSAGE_FIELDS[cls] = out
+    return out
+
+
+def _dict_items(value: dict) -> list:
+    """A mapping's fields as (name, name bytes, value), names as str, in sorted order."""
+    fields = {str(k): v for k, v in value.items()}
+    return [(k, _str_bytes(k), fields[k]) for k in sorted(fields)]
+
+
+class _Encoder:
+    """Writes the canonical bytes (module docstring) to ``sink.update``: small pieces
+    gathered in a buffer, large number blocks handed over in place. The same bytes as
+    the table's plain reading, a value at a time (``tests/test_auth.py``)."""
+
+    def __init__(self, sink):
+        self.sink = sink
+        self.buf = bytearray()
+
+    def flush(self) -> None:
+        if self.buf:
+            self.sink.update(bytes(self.buf))
+            self.buf = bytearray()
+
+    def fields(self, items) -> None:
+        """``items``: (name, name bytes, value) in sorted order of the names."""
+        self.buf += b"M" + _u64(len(items))
+        for _, name_bytes, v in items:
+            self.buf += name_bytes
+            self.value(v)
+
+    def value(self, value) -> None:
+        t = type(value)
+        buf = self.buf
+        if t is float:
+            buf += b"f" + _PACK_FLOAT(value)
+        elif t is int:
+            self._int(value)
+        elif t is bool:
+            buf += _TAG_TRUE if value else _TAG_FALSE
+        elif t is str:
+            buf += _str_bytes(value)
+        elif value is None:
+            buf += _TAG_NONE
+        else:
+            fields = _message_fields(t)
+            if fields is not None:
+                self.fields([(n, b, getattr(value, n)) for n, b in fields])
+            else:
+                self._other(value)
+
+    def _int(self, value) -> None:
         try:
-            sink.update(b"i" + int(value).to_bytes(16, "little", signed=True))
+            self.buf += b"i" + int(value).to_bytes(16, "little", signed=True)
         except OverflowError:
             raise ValueError(f"integer {value} does not fit in 128 bits")
-    elif isinstance(value, (float, np.floating)):
-        sink.update(b"f" + struct.pack("<d", float(value)))
-    elif isinstance(value, str):
-        data = value.encode("utf-8")
-        sink.update(b"s" + _u64(len(data)) + data)
-    else:
-        fields = _fields(value)
-        if fields is not None:
-            sink.update(b"M" + _u64(len(fields)))
-            for name in sorted(fields):
-                _feed(sink, name)
-                _feed(sink, fields[name])
-            return
-        block = _number_block(value)
-        if block is not None:
-            if block.size == 0:
-                sink.update(b"L" + _u64(0))
+
+    def _other(self, value) -> None:
+        if isinstance(value, (bool, np.bool_)):
+            self.buf += _TAG_TRUE if value else _TAG_FALSE
+        elif isinstance(value, (int, np.integer)):
+            self._int(value)
+        elif isinstance(value, (float, np.floating)):
+            self.buf += b"f" + _PACK_FLOAT(float(value))
+        elif isinstance(value, str):
+            self.buf += _str_bytes(value)
+        elif isinstance(value, dict):
+            self.fields(_dict_items(value))
+        else:
+            block = _number_block(value)
+            if block is not None:
+                if block.size == 0:
+                    self.buf += b"L" + _u64(0)
+                    return
+                tag, dtype = _BLOCK_TAGS[block.dtype.kind]
+                flat = np.ascontiguousarray(block, dtype=dtype)
+                self.buf += tag + _u64(block.size)
+                if flat.nbytes >= _FLUSH_BYTES:
+                    self.flush()
+                    self.sink.update(flat.data)
+                else:
+                    self.buf += flat.data
                 return
-            tag, dtype = _BLOCK_TAGS[block.dtype.kind]
-            flat = np.ascontiguousarray(block, dtype=dtype)
-            sink.update(tag + _u64(block.size))
-            sink.update(flat.data)
-            return
-        if isinstance(value, (list, tuple)):
-            sink.update(b"L" + _u64(len(value)))
-            for v in value:
-                _feed(sink, v)
-            return
-        raise TypeError(f"cannot sign a value of type {type(value).__name__}")
+            if isinstance(value, (list, tuple)):
+                self.buf += b"L" + _u64(len(value))
+                for v in value:
+                    self.value(v)
+                return
+            raise TypeError(f"cannot sign a value of type {type(value).__name__}")
 
 
 def _feed_message(sink, label: str, message, bound_to: bytes) -> None:
-    fields = _fields(message)
-    if fields is None:
+    cls_fields = _message_fields(type(message))
+    if cls_fields is not None:
+        items = [(n, b, getattr(message, n)) for n, b in cls_fields if n not in EXCLUDED_FIELDS]
+    elif isinstance(message, dict):
+        items = [i for i in _dict_items(message) if i[0] not in EXCLUDED_FIELDS]
+    else:
         raise TypeError(f"{label}: not a message: {type(message).__name__}")
-    sink.update(MAGIC)
-    _feed(sink, label)
-    _feed(sink, bytes(bound_to))
-    _feed(sink, {k: v for k, v in fields.items() if k not in EXCLUDED_FIELDS})
+    enc = _Encoder(sink)
+    enc.buf += MAGIC
+    enc.value(label)
+    enc.value(bytes(bound_to))
+    enc.fields(items)
+    enc.flush()
 
 
 def canonical_bytes(label: str, message, bound_to: bytes = b"") -> bytes:
