@@ -330,6 +330,8 @@ def test_a_late_subscriber_gets_the_testbeds_truth_at_once(contexts, tmp_path):
         # after a round; the testbed's own executor (run.executor) serves the discovery
         testbed.loop.coverage.add_view(1, testbed.loop.sim.true_visibility(1))
         testbed.publish_truth()  # (DDS delivers and discovers without an executor)
+        # nobody subscribed: nothing built, the latched two behind (sent on a match)
+        assert testbed.truth_behind == {"truth", "coverage"}
 
         late = contexts("late")
         topics = {
@@ -339,7 +341,15 @@ def test_a_late_subscriber_gets_the_testbeds_truth_at_once(contexts, tmp_path):
         latched = subscribe(late.node, topics, LATE)
         static = subscribe(late.node, {"tf_static": ("/tf_static", TFMessage)}, qos.TF_STATIC)
         late.thread.start()
-        assert wait_until(lambda: all(latched.values()) and static["tf_static"])
+
+        def spun_and_delivered():
+            # the testbed's run loop spins its executor in every call it makes: the
+            # match event runs there and sends what is behind
+            testbed.calls.spin_once(timeout_sec=0.05)
+            return all(latched.values()) and static["tf_static"]
+
+        assert wait_until(spun_and_delivered)
+        assert not testbed.truth_behind
         for topic in ("/testbed/ground_truth", "/testbed/coverage", "/tf_static", "/tf"):
             assert_published_as_documented(late.node, topic, testbed)
         for topic in ("/robot1/detections", "/robot1/neighbours"):

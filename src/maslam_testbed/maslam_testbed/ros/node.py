@@ -8,9 +8,11 @@ Names (the testbed node is ``/testbed``; robots live under ``/robot<id>``):
 - topics out ``/robot<id>/detections`` (maslam_msgs_py/Detections),
   ``/robot<id>/neighbours`` (maslam_msgs_py/Neighbours): what it hands each robot in its
   turn, for ROS tools; after every round, transient local (a late subscriber gets the
-  latest at once): ``/testbed/ground_truth`` (visualization_msgs/MarkerArray, frame
-  ``world``) and ``/testbed/coverage`` (nav_msgs/OccupancyGrid, frame ``world``: the cells
-  of the true coverage, all robots together, :mod:`maslam_testbed.true_coverage`);
+  latest at once; built only while a subscription is matched, else sent when one
+  matches, :meth:`TestbedNode.publish_truth`): ``/testbed/ground_truth``
+  (visualization_msgs/MarkerArray, frame ``world``) and ``/testbed/coverage``
+  (nav_msgs/OccupancyGrid, frame ``world``: the cells of the true coverage, all robots
+  together, :mod:`maslam_testbed.true_coverage`);
   ``/tf`` with the true poses (``world -> true/robot<id>/base_link``) and, once at start,
   ``/tf_static`` with the true starts (``world -> true/robot<id>/map``), a tree of its
   own beside the robots' estimated one (:mod:`maslam_robot.frames`).
@@ -41,6 +43,7 @@ from typing import Optional
 
 import numpy as np
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -165,11 +168,21 @@ class TestbedNode(Node):
                 Neighbours, f"{ns}/neighbours", qos.ROBOT_TOPIC_QOS["neighbours"]
             )
         topic_qos = qos.GLOBAL_TOPIC_QOS
+        self.truth_behind: set = set()  # latched truth outputs skipped for want of a reader
+        matched = PublisherEventCallbacks(matched=lambda info: self.on_truth_matched(info))
         self.pub_truth = self.create_publisher(
-            MarkerArray, "~/ground_truth", topic_qos["/testbed/ground_truth"]
+            MarkerArray,
+            "~/ground_truth",
+            topic_qos["/testbed/ground_truth"],
+            event_callbacks=matched,
         )
         self.pub_coverage = self.create_publisher(
-            OccupancyGrid, "~/coverage", topic_qos["/testbed/coverage"]
+            OccupancyGrid,
+            "~/coverage",
+            topic_qos["/testbed/coverage"],
+            event_callbacks=PublisherEventCallbacks(
+                matched=lambda info: self.on_truth_matched(info)
+            ),
         )
         self.pub_tf = self.create_publisher(TFMessage, "/tf", topic_qos["/tf"])
         self.pub_tf_static = self.create_publisher(
@@ -390,9 +403,43 @@ class TestbedNode(Node):
                 self._landmark_markers.append(mk)
         return self._landmark_markers
 
-    def publish_truth(self):
-        out = MarkerArray()
+    def publish_truth(self, names=None):
+        """The truth after a round: the markers (``truth``), ``/tf`` and the true coverage
+        (``coverage``), each only while a subscription is matched: building the coverage
+        grid and the markers of 574 landmarks took about 90 ms a round of a 20-robot
+        world for nobody. A latched one skipped is *behind*, sent when a subscription
+        matches (:meth:`on_truth_matched`: the truth of that moment, stamped then).
+        ``names``: only those (the behind ones)."""
         stamp = self.get_clock().now().to_msg()
+        due = {"truth", "tf", "coverage"} if names is None else set(names)
+        if self.loop.coverage is None:
+            due.discard("coverage")
+        wanted = {
+            n
+            for n, pub in (
+                ("truth", self.pub_truth),
+                ("tf", self.pub_tf),
+                ("coverage", self.pub_coverage),
+            )
+            if n in due and pub.get_subscription_count() > 0
+        }
+        self.truth_behind = (self.truth_behind - due) | (due - wanted - {"tf"})
+        if "truth" in wanted:
+            self.pub_truth.publish(self.truth_markers(stamp))
+        if "tf" in wanted:
+            poses = {spec.id: self.loop.sim.pose(spec.id) for spec in self.world.robots}
+            self.pub_tf.publish(tf_message(frames.true_pose_transforms(poses), stamp))
+        if "coverage" in wanted:
+            self.pub_coverage.publish(self.coverage_msg(stamp))
+
+    def on_truth_matched(self, info) -> None:
+        """A subscription matched a latched truth output: send those skipped at once."""
+        if info.current_count_change > 0 and self.truth_behind:
+            self.publish_truth(sorted(self.truth_behind))
+
+    def truth_markers(self, stamp) -> MarkerArray:
+        """The true landmarks (built once, restamped) and the robots' true poses."""
+        out = MarkerArray()
         for mk in self.landmark_markers():
             mk.header.stamp = stamp
             out.markers.append(mk)
@@ -406,11 +453,7 @@ class TestbedNode(Node):
             mk.scale.x, mk.scale.y, mk.scale.z = 0.5, 0.1, 0.1
             mk.color.r, mk.color.a = 1.0, 1.0
             out.markers.append(mk)
-        self.pub_truth.publish(out)
-        poses = {spec.id: self.loop.sim.pose(spec.id) for spec in self.world.robots}
-        self.pub_tf.publish(tf_message(frames.true_pose_transforms(poses), stamp))
-        if self.loop.coverage is not None:
-            self.pub_coverage.publish(self.coverage_msg(stamp))
+        return out
 
     def coverage_msg(self, stamp) -> OccupancyGrid:
         """The true coverage of all robots on the cells the testbed measures it on, with
