@@ -72,6 +72,8 @@ class Context:
         """Destroy every node (its DDS endpoints) before the context: a node left alive
         keeps its latched messages in the domain for the next test that gets it."""
         self.executor.shutdown()  # (forgets its nodes, destroys none)
+        if self.thread.is_alive():  # its spin returns once woken: no wait set after rcl shutdown
+            self.thread.join(timeout=WAIT)
         for n in self.nodes:
             n.destroy_node()
         rclpy.shutdown(context=self.context)
