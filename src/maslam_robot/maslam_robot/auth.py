@@ -178,7 +178,7 @@ class _Encoder:
     def flush(self) -> None:
         if self.buf:
             self.sink.update(bytes(self.buf))
-            self.buf = bytearray()
+            self.buf.clear()  # the same buffer: an alias of it stays the live one
 
     def fields(self, items) -> None:
         """``items``: (name, name bytes, value) in sorted order of the names."""

@@ -367,9 +367,9 @@ def run_montecarlo(
             k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")
         }
         rmse = [e["landmark_rmse"] for e in final_errors[rid] if e["landmark_rmse"] is not None]
-        rmse_se = mean_and_se(rmse)[1]
+        rmse_mean, rmse_se = mean_and_se(rmse)
         result["final"][f"robot{rid}"] = {
-            "mean_landmark_rmse": float(np.mean(rmse)) if rmse else None,
+            "mean_landmark_rmse": rmse_mean if rmse else None,
             "landmark_rmse_se": None if math.isnan(rmse_se) else rmse_se,
             "landmark_rmse_runs": {
                 str(s): e["landmark_rmse"] for s, e in zip(seeds, final_errors[rid])
@@ -482,8 +482,7 @@ def format_result(result: dict) -> str:
                 f"{key}: association precision {_pct(a['precision'])}, recall "
                 f"{_pct(a['recall'])} ({a['pairings']} pairings, {a['possible']} possible), "
                 f"{a['created_from_clutter']} landmarks started from clutter, "
-                f"{a['clutter_confirmed']} of them confirmed; mean landmark RMSE "
-                f"{f['mean_landmark_rmse']:.4f} m"
+                f"{a['clutter_confirmed']} of them confirmed"
             )
             if "between_matches" in a:
                 lines.append(

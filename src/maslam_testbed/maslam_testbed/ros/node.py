@@ -169,21 +169,17 @@ class TestbedNode(Node):
             )
         topic_qos = qos.GLOBAL_TOPIC_QOS
         self.truth_behind: set = set()  # latched truth outputs skipped for want of a reader
-        matched = PublisherEventCallbacks(matched=lambda info: self.on_truth_matched(info))
-        self.pub_truth = self.create_publisher(
-            MarkerArray,
-            "~/ground_truth",
-            topic_qos["/testbed/ground_truth"],
-            event_callbacks=matched,
-        )
-        self.pub_coverage = self.create_publisher(
-            OccupancyGrid,
-            "~/coverage",
-            topic_qos["/testbed/coverage"],
-            event_callbacks=PublisherEventCallbacks(
-                matched=lambda info: self.on_truth_matched(info)
-            ),
-        )
+
+        def latched_truth(msg_type, name, topic):
+            return self.create_publisher(
+                msg_type,
+                name,
+                topic_qos[topic],
+                event_callbacks=PublisherEventCallbacks(matched=self.on_truth_matched),
+            )
+
+        self.pub_truth = latched_truth(MarkerArray, "~/ground_truth", "/testbed/ground_truth")
+        self.pub_coverage = latched_truth(OccupancyGrid, "~/coverage", "/testbed/coverage")
         self.pub_tf = self.create_publisher(TFMessage, "/tf", topic_qos["/tf"])
         self.pub_tf_static = self.create_publisher(
             TFMessage, "/tf_static", topic_qos["/tf_static"]
