@@ -528,3 +528,27 @@ def test_exteriors_read_at_once_are_each_polygons_exterior():
         assert len(got) == len(want)
         for g, w in zip(got, want):
             assert g.dtype == w.dtype and np.array_equal(g, w)
+
+
+def test_received_and_added_cells_are_counted_against_sets_of_cells():
+    """The benchmark's counts (scale_bench: ``cov new``): every cell decoded from a
+    reply, and of them the cells a merge added (new for the source, after the opening),
+    against sets of cells; a piece received again adds nothing the second time."""
+    sender, receiver = GridCoverage(2, cell=C), GridCoverage(1, cell=C)
+    a, b = Point(1, 1).buffer(2.0), Point(3, 1).buffer(2.0)  # b overlaps a
+    sender.add_view(2, a)
+    first = sender.serialise(sender.pieces_for(1, -1)[1])
+    sender.add_view(2, b)
+    second = sender.serialise(sender.pieces_for(1, -1)[1])  # a's chunk again, and b's
+    origin = (10.0, -4.0)  # whole cells: the cells move exactly
+    moved_a = brute_cells(shapely.affinity.translate(a, *origin))
+    moved_ab = brute_cells(shapely.affinity.translate(a.union(b), *origin))
+    receiver.merge_received_together([(2, 1, receiver.decode(first, np.array(origin)))])
+    assert receiver.received_cells == len(moved_a)
+    assert receiver.received_cells_added == len(moved_a)  # a disc: the opening keeps all
+    assert by_source(receiver.pieces_for(9, -1)[1])[2] == moved_a
+    receiver.merge_received_together([(2, 2, receiver.decode(second, np.array(origin)))])
+    assert receiver.received_cells == len(moved_a) + len(moved_ab)
+    held = by_source(receiver.pieces_for(9, -1)[1])[2]
+    assert moved_a < held <= moved_ab
+    assert receiver.received_cells_added == len(held)  # a's cells were not added again

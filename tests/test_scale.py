@@ -90,6 +90,16 @@ def test_scale_world_counts_agree_with_the_robots_own_counters():
     received = sum(c.stats.bytes_received for c in cores.values())
     assert row["bytes_per_round_per_robot"] == received / 8 / 3
     assert 0.0 <= row["new_bytes_per_round_per_robot"] <= row["bytes_per_round_per_robot"]
+    # lean: the coverage bytes counted new in the part of the cells the merges added
+    pair = small_world(2)  # (3 robots know no origin of another yet at round 8)
+    lean = run_scale_world(pair, seed=0, rounds=8, sharing="lean")
+    _, lean_cores = run_in_process(
+        pair, 0, 8, {"fusion": "exact", "sharing": "lean"}, track_coverage=False
+    )
+    got = sum(c.coverage.received_cells for c in lean_cores.values())
+    added = sum(c.coverage.received_cells_added for c in lean_cores.values())
+    assert 0 < added < got
+    assert lean["coverage_new_fraction"] == added / got
     for c in cores.values():  # memory: at least the EKF and every held map
         floor = c.ekf.P.nbytes + sum(h.map.P.nbytes for h in c.held.values())
         assert robot_memory(c) >= floor
@@ -109,6 +119,12 @@ def test_scale_bench_ratios_and_table():
         assert first["turn_ratio"]["mean"] == 1.0
         assert last["turn_ratio"]["mean"] == last["turn_ms"]["mean"] / first["turn_ms"]["mean"]
         assert 0.0 < last["world_coverage"] <= 1.0 and last["coverage_overlap"] >= 0.0
+    # cov new: the coverage cells the lean robots added, of those they received (their
+    # own counters); polygon coverage (full) keeps no such counts: all of it new
+    for r in result["rows"]:
+        assert 0.0 <= r["coverage_new_fraction"] <= 1.0
+        assert r["sharing"] == "lean" or r["coverage_new_fraction"] == 1.0
+    assert result["rows"][1]["coverage_new_fraction"] < 1.0  # 2 robots, lean: received some
     text = format_scale_table(result)
     assert len(result["targets"]) == 6
     for name, ok in result["targets"].items():

@@ -377,6 +377,10 @@ class GridCoverage(ReceivedReplies):
         self.max_chunks = int(max_chunks)
         self.min_cells = int(min_cells)
         self.version = 0
+        # Benchmarks (scale_bench): cells of received pieces decoded, and of them the
+        # cells that a merge added (new for their source, after the opening).
+        self.received_cells = 0
+        self.received_cells_added = 0
         self._by_source: Dict[int, _Tiles] = {}
         self._all = _Tiles()  # the union of all sources
         self._chunks: Dict[int, List[Tuple[int, np.ndarray]]] = {}
@@ -483,6 +487,8 @@ class GridCoverage(ReceivedReplies):
             new = opened(new, tiles if self.open_against_held else None)
         if len(new) < self.min_cells:
             return False
+        if opening:
+            self.received_cells_added += len(new)
         if tiles is None:
             tiles = self._by_source[source_id] = _Tiles()
         tiles.add(new)
@@ -627,7 +633,9 @@ class GridCoverage(ReceivedReplies):
             cells, owner = _scanline(moved, ring_off, poly_off, rest, c)
             for s, part in _split_by(sources[rest][owner], cells):
                 out.setdefault(s, []).append(part)
-        return [(s, np.concatenate(v)) for s, v in out.items()]
+        pieces = [(s, np.concatenate(v)) for s, v in out.items()]
+        self.received_cells += sum(len(g) for _, g in pieces)
+        return pieces
 
     @staticmethod
     def _moved(points: np.ndarray, origin_in_own, frame) -> np.ndarray:

@@ -14,7 +14,11 @@ rounds with exact fusion and no coverage stop. Measured:
 - bytes: map-reply payload (:meth:`MapReply.payload_bytes`) received per round per
   robot, and how much of it was new to the receiver: maps it did not hold or held at
   an older version (a copy it holds already is discarded on arrival), coverage pieces
-  counted as new (only pieces newer than the receiver's last version are sent); and
+  counted new in the part of their cells that the receiver's merges added (``cov
+  new``: cells decoded from the replies against cells added, new for their source after
+  the opening, ``received_cells`` and ``received_cells_added`` of
+  :class:`~maslam_robot.coverage_grid.GridCoverage`; the bytes taken as proportional to
+  the cells; with polygon coverage, sharing full, all of them); and
   of the new maps, the rows of the entries the receiver's copy lacked (``entries``:
   what a reply carrying only new entries would need; the rest re-sends entries the
   receiver holds, refined); ``changed``: of the new maps, the values that differ from
@@ -92,6 +96,17 @@ class CountingPeers(InProcessPeers):
         return reply
 
 
+def coverage_new_fraction(cores) -> float:
+    """Of the coverage cells the robots decoded from replies, the part their merges
+    added (new for their source, after the opening); 1.0 without such counts (polygon
+    coverage, sharing full) or without any cell received."""
+    received = added = 0
+    for core in cores:
+        received += getattr(core.coverage, "received_cells", 0)
+        added += getattr(core.coverage, "received_cells_added", 0)
+    return added / received if received else 1.0
+
+
 def changed_bytes(M, held) -> int:
     """Bytes of map ``M`` whose value differs from the copy ``held`` (None: all of it):
     the elements of x and P of the entries both hold (aligned by id) that differ, and
@@ -158,6 +173,8 @@ def run_scale_world(world, seed: int = 0, rounds: int = 40, sharing: str = "full
     n = len(world.robots)
     t_ms = 1e3 * np.array(turn_s)
     received = sum(c.stats.bytes_received for c in cores.values())
+    cov_new = coverage_new_fraction(cores.values())
+    bytes_new = peers.bytes_new - (1.0 - cov_new) * peers.coverage_bytes
     memory = [robot_memory(c) for c in cores.values()]
     fused_dims = [c.fused_map().n for c in cores.values()]
     row = {
@@ -177,7 +194,8 @@ def run_scale_world(world, seed: int = 0, rounds: int = 40, sharing: str = "full
         },
         "round_ms_per_robot": float(1e3 * np.mean(round_s) / n),
         "bytes_per_round_per_robot": float(received / rounds / n),
-        "new_bytes_per_round_per_robot": float(peers.bytes_new / rounds / n),
+        "new_bytes_per_round_per_robot": float(bytes_new / rounds / n),
+        "coverage_new_fraction": cov_new,
         "map_bytes_new_fraction": float(peers.map_bytes_new / peers.map_bytes)
         if peers.map_bytes
         else 0.0,
@@ -243,7 +261,7 @@ def format_scale_table(result) -> str:
         "exploring robots, exact fusion",
         f"{'sharing':>7} {'robots':>6} {'lmks':>5} {'turn ms: median':>15} {'p99':>7} {'mean':>7} "
         f"{'ratio':>6} {'round/robot':>11} {'kB/round/robot':>14} {'new':>5} {'entries':>7} "
-        f"{'changed':>7} {'cov':>5} "
+        f"{'changed':>7} {'cov':>5} {'cov new':>7} "
         f"{'MB/robot':>8} {'fused n':>7} {'fuse/turn':>9} {'seen':>5} {'twice':>5}",
     ]
     for r in result["rows"]:
@@ -260,15 +278,18 @@ def format_scale_table(result) -> str:
             f"{100 * new:>4.0f}% {100 * rows_new:>6.0f}% "
             f"{100 * r.get('changed_bytes_per_round_per_robot', 0.0) / total:>6.0f}% "
             f"{100 * r.get('coverage_bytes_per_round_per_robot', 0.0) / total:>4.0f}% "
+            f"{100 * r.get('coverage_new_fraction', 1.0):>6.0f}% "
             f"{r['memory_per_robot_mb']['mean']:>8.1f} {r['fused_dim']['mean']:>7.0f} "
             f"{r['fuse_calls_per_turn']:>9.1f} "
             + (f"{100 * seen:>4.0f}% {100 * twice:>4.0f}%" if seen is not None else "")
         )
     lines.append(
         "ratio: mean cost per robot turn / the first world's; new: the part of the bytes "
-        "the receiver did not hold (maps it held older count whole); entries: the rows of "
+        "the receiver did not hold (maps it held older count whole, coverage by its cov "
+        "new); entries: the rows of "
         "entries it did not hold at all; changed: the values of the maps that differ from "
-        "the receiver's copy (new entries whole); cov: the coverage pieces; "
+        "the receiver's copy (new entries whole); cov: the coverage pieces; cov new: of "
+        "the coverage cells received, those the receiver added; "
         "seen: true fraction of the free area seen by some "
         "robot; twice: the robots' own fractions summed minus that; peak RSS "
         f"{max(r['peak_rss_mb'] for r in result['rows']):.0f} MB"
