@@ -221,6 +221,14 @@ def test_request_accepted_and_copied():
     big = {r_: (0, validate.MAX_MAP_ENTRIES) for r_ in range(3, 13)}
     assert check_req(req(have=big)).have == big
     assert check_req(req(have={3: (validate.MAX_ROUND, 1)})).have == {3: (validate.MAX_ROUND, 1)}
+    # the coverage views held (sharing lean): copied as ints; none when not given
+    assert check_req(req()).coverage_views == {}
+    views = check_req(req(coverage_views={np.int64(3): np.int64(7), 2: 0})).coverage_views
+    assert views == {3: 7, 2: 0} and all(
+        type(k) is int and type(v) is int for k, v in views.items()
+    )
+    many = {r_: 1 for r_ in range(3, 3 + validate.MAX_HAVE + 1)}
+    refused(check_req, req(coverage_views=many), match="coverage_views lists")
 
 
 @pytest.mark.parametrize(
@@ -242,6 +250,11 @@ def test_request_accepted_and_copied():
         (dict(have={3: (1, validate.MAX_MAP_ENTRIES + 1)}), r"have\[3\] entry count"),
         (dict(coverage_since=-2), "coverage_since -2 not in"),
         (dict(coverage_since=1.0), "coverage_since must be an integer"),
+        (dict(coverage_views=[(3, 1)]), "coverage_views must be a mapping, got list"),
+        (dict(coverage_views={0: 1}), "coverage_views: robot id 0 not in"),
+        (dict(coverage_views={3: -1}), r"coverage_views\[3\] -1 not in"),
+        (dict(coverage_views={3: 1.5}), r"coverage_views\[3\] must be an integer"),
+        (dict(coverage_views={3: 2**63}), r"coverage_views\[3\] .* not in"),
     ],
 )
 def test_request_refusals(change, reason):
@@ -424,6 +437,8 @@ def test_coverage_accepts_sound_pieces():
     c[c == 3.0] = validate.MAX_COORD
     validate.coverage(with_(p, coords=c), 1)
     validate.coverage(with_(p, coords=p.coords.astype(np.float32)), 1)
+    validate.coverage(with_(p, source_views=np.array([-1], dtype=np.int64)), 1)
+    validate.coverage(with_(p, source_views=np.array([5], dtype=np.int32)), 1)
 
 
 def test_coverage_refusals():
@@ -452,6 +467,10 @@ def test_coverage_refusals():
         (dict(coords=far), "coverage coordinate not finite or beyond 1e\\+06 m"),
         (dict(coords=nan), "coverage coordinate not finite"),
         (dict(coords=open_ring), "coverage ring not closed"),
+        (dict(source_views=np.array([1])), "source_views is neither empty nor one per polygon"),
+        (dict(source_views=np.array([1.0, 2.0])), "source_views is not a 1-D integer array"),
+        (dict(source_views=np.array([[1, 2]])), "source_views is not a 1-D integer array"),
+        (dict(source_views=np.array([3, -2])), r"coverage source view not in \[-1, 2\^62\]"),
     ]
     for change, reason in cases:
         refused(validate.coverage, with_(p, **change), 1, match=reason)

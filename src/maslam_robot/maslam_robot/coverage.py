@@ -24,7 +24,7 @@ Model
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -369,12 +369,16 @@ class PackedPieces:
     - ``polygon_offsets``: int64, n_polygons + 1: polygon k is rings
       ``polygon_offsets[k] : polygon_offsets[k+1]``, exterior first, then holes.
     - ``source_ids``: int64, n_polygons: the source robot of each polygon.
+    - ``source_views``: int64, empty or n_polygons: the newest of its source's views the
+      polygon's piece holds (-1: not known; grid coverage, ``sharing: lean``:
+      :mod:`maslam_robot.coverage_grid`, "Views"); empty from polygon coverage.
     """
 
     source_ids: np.ndarray
     polygon_offsets: np.ndarray
     ring_offsets: np.ndarray
     coords: np.ndarray
+    source_views: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def serialise_pieces(pieces: Sequence[Piece]) -> PackedPieces:

@@ -23,10 +23,26 @@ the difference is strips one cell wide along the boundary; a 2 x 2 opening of th
 cells of a received piece drops them (:func:`opened`), as the polygons' sliver opening
 does.
 
+Views (what a reply leaves out): each source numbers its own views (0, 1, ...: every
+:meth:`GridCoverage.add_view` that added cells), and every chunk of a change log carries
+the newest view of its source it was made from (``view_of``; a merge of received pieces
+gets the newest view among them, a compacted chunk the newest of its chunks; -1 when a
+piece came without one). A request tells, per source, the newest view the requester
+holds (:meth:`GridCoverage.views_held`, raised by :meth:`GridCoverage.note_views` for
+every reply whose pieces it keeps), and the reply leaves out each chunk whose view it
+holds (:meth:`GridCoverage.pieces_for`). Why nothing is lost: a robot takes in every
+chunk of a sender after the version it holds, in order, so what it holds of a source
+is all of the source's views up to the newest (by induction over the robots it heard
+them from; a chunk left out is made of views it holds, so of cells it holds, but for
+the one-cell strips the opening drops). Without it the same views reached a robot
+through every relay: with 20 robots 76 % of the coverage cells received were held
+already (README, "Scale").
+
 Wire format: the same :class:`~maslam_robot.coverage.PackedPieces` (the layout of
 ``maslam_msgs_py/msg/Coverage``), every polygon a rectangle: the cells of one row run
 (consecutive cells of a row), as the 5-point closed ring ``(x0, y0), (x1, y0), (x1,
-y1), (x0, y1), (x0, y0)`` in metres. Any other polygon received is rasterised.
+y1), (x0, y1), (x0, y0)`` in metres, with ``source_views`` per polygon (its chunk's
+view). Any other polygon received is rasterised.
 """
 
 from __future__ import annotations
@@ -385,6 +401,11 @@ class GridCoverage(ReceivedReplies):
         self._all = _Tiles()  # the union of all sources
         self._chunks: Dict[int, List[Tuple[int, np.ndarray]]] = {}
         self._wire: Dict[int, Tuple[np.ndarray, list]] = {}  # id(chunk) -> (chunk, rings)
+        # Views (module docstring, "Views"): per source the newest of its views held, and
+        # each chunk's view (the newest view of its source held when it was made).
+        self._views: Dict[int, int] = {}
+        self._view_of: Dict[int, Tuple[np.ndarray, int]] = {}  # id(chunk) -> (chunk, view)
+        self._pending_views: Dict[int, int] = {}  # source -> newest view not merged yet
         self._init_received()
         self._union: Optional[BaseGeometry] = None
 
@@ -473,12 +494,21 @@ class GridCoverage(ReceivedReplies):
 
     # ---- changes
     def add_view(self, source_id: int, geometry: BaseGeometry) -> bool:
-        """Add an area seen by ``source_id`` (own frame). True when cells were added."""
-        return self.add_cells(source_id, cells_of(geometry, self.cell))
+        """Add an area seen by ``source_id`` (own frame). True when cells were added:
+        then it is the source's next view (numbered from 0)."""
+        source_id = int(source_id)
+        view = self._views.get(source_id, -1) + 1
+        added = self.add_cells(source_id, cells_of(geometry, self.cell), view=view)
+        if added:
+            self._views[source_id] = view
+        return added
 
-    def add_cells(self, source_id: int, cells: np.ndarray, opening: bool = False) -> bool:
+    def add_cells(
+        self, source_id: int, cells: np.ndarray, opening: bool = False, view: int = -1
+    ) -> bool:
         """Add cells seen by ``source_id``; ``opening``: only the new cells that survive
-        a 2 x 2 opening (:func:`opened`; received pieces). True when cells were added."""
+        a 2 x 2 opening (:func:`opened`; received pieces); ``view``: the newest of the
+        source's views they hold (-1: not known), the chunk's. True when cells were added."""
         source_id = int(source_id)
         cells = _unique(np.asarray(cells, dtype=np.int64).reshape(-1, 2))
         tiles = self._by_source.get(source_id)
@@ -497,12 +527,51 @@ class GridCoverage(ReceivedReplies):
         self.version += 1
         log = self._chunks.setdefault(source_id, [])
         log.append((self.version, new))
+        self._view_of[id(new)] = (new, int(view))
         if len(log) > self.max_chunks:
-            # The older half as one chunk stamped with its newest version: a requester
-            # older than that gets a little more than new, never less.
+            # The older half as one chunk stamped with its newest version (a requester
+            # older than that gets a little more than new, never less) and the newest
+            # view of its chunks.
             half = len(log) // 2
-            log[:half] = [(log[half - 1][0], np.concatenate([g for _, g in log[:half]]))]
+            merged = np.concatenate([g for _, g in log[:half]])
+            views = [self.view_of(g) for _, g in log[:half]]
+            self._view_of[id(merged)] = (merged, -1 if min(views) < 0 else max(views))
+            for _, g in log[:half]:
+                self._view_of.pop(id(g), None)
+            log[:half] = [(log[half - 1][0], merged)]
         return True
+
+    def view_of(self, chunk: np.ndarray) -> int:
+        """The view of a chunk of the change log (-1: not one of them)."""
+        kept = self._view_of.get(id(chunk))
+        return kept[1] if kept is not None and kept[0] is chunk else -1
+
+    def views_held(self) -> Dict[int, int]:
+        """``{source: the newest of its views held}`` (what a request tells, so that a
+        reply leaves out the chunks made of views held already); never this robot's own."""
+        return {s: v for s, v in self._views.items() if s != self.robot_id}
+
+    def own_views(self) -> int:
+        """How many views of its own this robot made (numbered 0 .. own_views() - 1)."""
+        return self._views.get(self.robot_id, -1) + 1
+
+    def note_views(self, packed: PackedPieces) -> None:
+        """Take in the views of a reply's pieces that are kept (merged now or held back),
+        before they are merged: a source's newest view held is raised to the newest
+        among them, and the chunk their merge makes gets it. A piece without a view (a
+        sender that keeps none, or a chunk of one that did not know it) makes that
+        chunk's view unknown (always sent on)."""
+        sources = np.asarray(packed.source_ids, dtype=np.int64).ravel().tolist()
+        views = np.asarray(packed.source_views, dtype=np.int64).ravel().tolist()
+        if len(views) != len(sources):  # (validate.coverage: none, or one per polygon)
+            views = [-1] * len(sources)
+        for s, v in zip(sources, views):
+            if s == self.robot_id:
+                continue
+            pending = self._pending_views.get(s, v)
+            self._pending_views[s] = -1 if min(v, pending) < 0 else max(v, pending)
+            if v > self._views.get(s, -1):
+                self._views[s] = v
 
     def merge_received(
         self, source_id: int, cells_in_own: np.ndarray, version: int, sender_id=None
@@ -519,37 +588,50 @@ class GridCoverage(ReceivedReplies):
         self._hold_back(received)
         added = 0
         for source_id, held in self._take_held_back(now):
-            added += self.add_cells(source_id, np.concatenate(held), opening=True)
+            view = self._pending_views.pop(source_id, -1)
+            added += self.add_cells(source_id, np.concatenate(held), opening=True, view=view)
         return added
 
-    def pieces_for(self, requester_id: int, since_version: int) -> Tuple[int, list]:
+    def pieces_for(
+        self, requester_id: int, since_version: int, views_held: Optional[dict] = None
+    ) -> Tuple[int, list]:
         """What is new for ``requester_id`` since ``since_version``: ``(version, [(source,
         cells)])``, never the requester's own cells (see :meth:`Coverage.pieces_for`);
         one piece per chunk of the change log (a source's chunks are disjoint), so that
-        each chunk's wire form is built once for every requester (:meth:`serialise`)."""
+        each chunk's wire form is built once for every requester (:meth:`serialise`).
+        ``views_held``: the requester's :meth:`views_held`; a chunk whose view it holds
+        is left out (module docstring, "Views")."""
         requester_id = int(requester_id)
+        held = views_held or {}
         pieces = []
         for source_id in sorted(self._chunks):
             if source_id == requester_id:
                 continue
-            pieces += [(source_id, g) for v, g in self._chunks[source_id] if v > since_version]
+            have = held.get(source_id, -1)
+            pieces += [
+                (source_id, g)
+                for v, g in self._chunks[source_id]
+                if v > since_version and not 0 <= self.view_of(g) <= have
+            ]
         return self.version, pieces
 
     # ---- wire
     def serialise(self, pieces) -> PackedPieces:
         """Pieces of cells as band polygons in metres (:func:`band_rings`), each
         simplified by ``wire_tolerance`` (the module docstring)."""
-        sources, rings = [], []
+        sources, rings, views = [], [], []
         for source_id, cells in pieces:
             band = self._rings(cells)
             rings += band
             sources += [int(source_id)] * len(band)
+            views += [self.view_of(cells)] * len(band)
         sizes = np.array([len(r) for r in rings], dtype=np.int64)
         return PackedPieces(
             np.array(sources, dtype=np.int64),
             np.arange(len(rings) + 1, dtype=np.int64),
             np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
             np.concatenate(rings).ravel() if rings else np.zeros(0, np.float64),
+            np.array(views, dtype=np.int64),
         )
 
     def _rings(self, cells: np.ndarray) -> list:

@@ -50,6 +50,7 @@ from typing import TYPE_CHECKING, Dict, List, Optional, Protocol, Set, Tuple
 import numpy as np
 
 from . import entries, validate
+from .coverage_grid import GridCoverage
 from .coverage import PackedPieces
 from .fusion import GaussianMap, fuse
 from .fusion_nocompass import fuse_pair_se2
@@ -69,6 +70,8 @@ class MapRequest:
     have: Dict[int, Tuple[int, int]] = field(default_factory=dict)  # robot -> (version, entries)
     coverage_since: int = -1  # responder's coverage version the requester holds
     gather: str = ""  # the requester's gathering state (gather_robot.py); "" without a task
+    # sharing lean: {source: the newest of its coverage views the requester holds}
+    coverage_views: Dict[int, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -91,6 +94,7 @@ class MapReply:
                     + len(c.ring_offsets)
                     + len(c.polygon_offsets)
                     + len(c.source_ids)
+                    + len(c.source_views)
                 )
                 + 8
             )
@@ -174,6 +178,10 @@ class MapExchange:
         self.lean = config.sharing == "lean"
         # sharing lean: this turn's replies with coverage, merged after the last one
         self._coverage_pending: List[Tuple[int, MapReply]] = []
+        # sharing lean: the views of this turn's replies with coverage, not merged yet,
+        # told in the turn's later requests as held (coverage_grid.py, "Views")
+        self._views_pending: Dict[int, int] = {}
+        self._coverage_kept: Set[int] = set()  # senders whose last coverage was kept
 
     def have(self) -> dict:
         """What we hold, as a request says it: ``{robot: (version, entries)}``."""
@@ -195,6 +203,7 @@ class MapExchange:
         reply arrived first, and the in-process and DDS modes still agree."""
         robot = self.robot
         others = [other for other in robot.neighbours if other != robot.id]
+        self._views_pending = {}
         if robot.config.concurrent_exchange:
             asked = [(other, self._request(other, sightings)) for other in others]
             for (other, _), reply in zip(asked, request_all(peers, asked)):
@@ -217,7 +226,13 @@ class MapExchange:
         received = []
         for sender, reply in pending:
             moved = self._moved_pieces(sender, reply)
-            if moved is not None:
+            if moved is None:
+                self._coverage_kept.discard(sender)
+            else:
+                self._coverage_kept.add(sender)
+                assert reply.coverage is not None  # (only replies with coverage wait here)
+                if isinstance(robot.coverage, GridCoverage):  # kept: merged now or held back
+                    robot.coverage.note_views(reply.coverage)
                 received.append((sender, reply.coverage_version, moved))
         # The pieces of robots out of radio range (relayed: seen elsewhere, or earlier)
         # are merged every resend_interval rounds, those of the neighbours every turn.
@@ -240,7 +255,32 @@ class MapExchange:
             have=self.have(),
             coverage_since=robot.coverage.received_version(other),
             gather=robot.gather.outgoing(),
+            coverage_views=self._views_told(),
         )
+
+    def _views_told(self) -> Dict[int, int]:
+        """The coverage views a request tells as held: those merged or held back, and
+        those of this turn's replies still to merge from senders whose last coverage was
+        kept (merged or held back). (Should such a reply's pieces be left for later
+        after all, its sender's origin not in the fused map, it is asked again from its
+        version: what a later reply of the turn left out because of it comes again.)"""
+        coverage = self.robot.coverage
+        if not isinstance(coverage, GridCoverage):
+            return {}
+        told = coverage.views_held()
+        for s, v in self._views_pending.items():
+            if v > told.get(s, -1):
+                told[s] = v
+        return told
+
+    def _note_pending_views(self, packed: PackedPieces) -> None:
+        sources = np.asarray(packed.source_ids, dtype=np.int64).ravel().tolist()
+        views = np.asarray(packed.source_views, dtype=np.int64).ravel().tolist()
+        if len(views) != len(sources):
+            return
+        for s, v in zip(sources, views):
+            if s != self.robot.id and v > self._views_pending.get(s, -1):
+                self._views_pending[s] = v
 
     def _take(self, other: int, reply: Optional[MapReply], sightings: dict) -> None:
         robot, stats = self.robot, self.robot.stats
@@ -333,6 +373,8 @@ class MapExchange:
             else:
                 if self.lean:
                     self._coverage_pending.append((sender, reply))
+                    if sender in self._coverage_kept:
+                        self._note_pending_views(reply.coverage)
                 else:
                     self._receive_coverage(sender, reply)
 
@@ -421,7 +463,12 @@ class MapExchange:
                 for M in candidates
                 if M.robot_id != rid and is_new_for(M, request.have, robot.config.resend_interval)
             ]
-        version, pieces = robot.coverage.pieces_for(rid, int(request.coverage_since))
+        if isinstance(robot.coverage, GridCoverage):  # without views the requester holds
+            version, pieces = robot.coverage.pieces_for(
+                rid, int(request.coverage_since), request.coverage_views
+            )
+        else:
+            version, pieces = robot.coverage.pieces_for(rid, int(request.coverage_since))
         if not maps and not pieces:
             return MapReply(False, "nothing new")
         packed = robot.coverage.serialise(pieces) if pieces else None

@@ -34,7 +34,8 @@ What is refused (and how much of the input goes with it):
   ``sighting_round`` not ``-1`` nor a round within one of the current one;
   ``have`` not a mapping of robot ids (not the requester's own) to
   ``(version >= 0, entry count >= 1)`` integer pairs, or too long; ``coverage_since``
-  not an integer ``>= -1``.
+  not an integer ``>= -1``; ``coverage_views`` not a mapping of robot ids to integers
+  ``>= 0``, or too long.
 - **a reply** (refused whole): sender not a robot in radio range; ``answered`` not a
   bool; an unanswered reply carrying maps; ``maps`` not a list of maps; more than
   ``MAX_MAPS`` maps.
@@ -51,7 +52,8 @@ What is refused (and how much of the input goes with it):
 - **coverage in a reply** (the coverage dropped and counted, the maps are used): arrays
   not integer/float 1-D, offsets not starting at 0, not increasing, not matching the
   sizes, a ring of fewer than 4 points or not closed, a coordinate not finite or beyond
-  ``MAX_COORD``, a source id not a robot id, version not an integer ``>= 0``, more than
+  ``MAX_COORD``, a source id not a robot id, ``source_views`` neither empty nor one
+  integer ``>= -1`` per polygon, version not an integer ``>= 0``, more than
   ``MAX_COVERAGE_POINTS`` points. Geometrically invalid polygons (a hole outside its
   shell, a bow tie) pass: ``explore.deserialise_pieces`` repairs them, and refuses
   (counted as rejected) what it cannot merge.
@@ -281,7 +283,16 @@ def request(req, own_id: int, in_range, current_round: int):
         count = integer(value[1], f"have[{r}] entry count", 1, MAX_MAP_ENTRIES)
         have[r] = (version, count)
     since = integer(fields[4], "coverage_since", -1, 2**62)
-    return MapRequest(rid, hard, sr, have, since)
+    views_raw = getattr(req, "coverage_views", {})
+    if not isinstance(views_raw, Mapping):
+        raise InputError(f"coverage_views must be a mapping, got {type(views_raw).__name__}")
+    if len(views_raw) > MAX_HAVE:
+        raise InputError(f"coverage_views lists {len(views_raw)} robots, at most {MAX_HAVE}")
+    views = {}
+    for key, value in views_raw.items():
+        s = integer(key, "coverage_views: robot id", 1, MAX_ROBOT_ID)
+        views[s] = integer(value, f"coverage_views[{s}]", 0, 2**62)
+    return MapRequest(rid, hard, sr, have, since, coverage_views=views)
 
 
 # ------------------------------------------------------------------ replies
@@ -377,6 +388,17 @@ def coverage(packed, version) -> None:
         if not isinstance(a, np.ndarray) or a.ndim != 1 or not np.issubdtype(a.dtype, dtype):
             raise InputError(f"coverage {name} is not a 1-D {dtype.__name__} array")
     sources, poly_off, ring_off, coords = arrays
+    views = getattr(packed, "source_views", np.zeros(0, np.int64))
+    if (
+        not isinstance(views, np.ndarray)
+        or views.ndim != 1
+        or not (views.size == 0 or np.issubdtype(views.dtype, np.integer))
+    ):
+        raise InputError("coverage source_views is not a 1-D integer array")
+    if views.size not in (0, sources.size):
+        raise InputError("coverage source_views is neither empty nor one per polygon")
+    if views.size and (np.any(views < -1) or np.any(views > 2**62)):
+        raise InputError("coverage source view not in [-1, 2^62]")
     if coords.size > 2 * MAX_COVERAGE_POINTS or ring_off.size > MAX_COVERAGE_POINTS:
         raise InputError("coverage too large")
     if coords.size % 2:

@@ -93,6 +93,9 @@ def request_to_msg(req: MapRequest, srv_cls):
     msg.have_versions = to_int64_array([req.have[r][0] for r in rids])
     msg.have_entry_counts = to_int64_array([req.have[r][1] for r in rids])
     msg.coverage_since = int(req.coverage_since)
+    sources = sorted(req.coverage_views)
+    msg.coverage_view_sources = to_int64_array(sources)
+    msg.coverage_views = to_int64_array([req.coverage_views[s] for s in sources])
     msg.gather = str(req.gather)
     return msg
 
@@ -106,6 +109,11 @@ def request_from_msg(msg) -> MapRequest:
     if np.unique(rids).size != rids.size:
         raise ValueError("have_robot_ids lists a robot twice")
     have = {int(r): (int(v), int(c)) for r, v, c in zip(rids, versions, counts)}
+    view_sources, views = from_int64(msg.coverage_view_sources), from_int64(msg.coverage_views)
+    if view_sources.size != views.size:
+        raise ValueError("coverage_view_sources and coverage_views lengths differ")
+    if np.unique(view_sources).size != view_sources.size:
+        raise ValueError("coverage_view_sources lists a robot twice")
     return MapRequest(
         int(msg.requester_id),
         bool(msg.hard),
@@ -113,6 +121,7 @@ def request_from_msg(msg) -> MapRequest:
         have,
         int(msg.coverage_since),
         str(msg.gather),
+        {int(s): int(v) for s, v in zip(view_sources, views)},
     )
 
 
@@ -128,6 +137,7 @@ def reply_to_msg(reply: MapReply, srv_cls, map_cls, stamp=None):
         msg.coverage.polygon_offsets = to_int64_array(c.polygon_offsets)
         msg.coverage.ring_offsets = to_int64_array(c.ring_offsets)
         msg.coverage.coords = to_float64_array(c.coords)
+        msg.coverage.source_views = to_int64_array(c.source_views)
     msg.gather = str(reply.gather)
     return msg
 
@@ -139,6 +149,7 @@ def reply_from_msg(msg) -> MapReply:
         from_int64(c.polygon_offsets),
         from_int64(c.ring_offsets),
         from_float64(c.coords),
+        from_int64(c.source_views),
     )
     if packed.source_ids.size == 0:
         packed = None
