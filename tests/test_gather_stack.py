@@ -71,6 +71,25 @@ def test_posted_tasks_refused_with_a_reason_and_nothing_changes():
     assert "already known" in core.gather.post(1, 1.0, 1.0, 2, 1.0)
 
 
+def test_a_request_tells_the_responder_the_requesters_task():
+    """The gathering state a map request carries reaches the responder, as a reply's
+    reaches the requester (the request's check dropped it before: only replies spread a
+    task, and a responder learned nothing from being asked)."""
+    world = dataclasses.replace(load_world(GATHER / "test_gather.yaml"), tasks=())
+    _, cores = run_in_process(world, 0, 4)
+    asker, responder = cores[1], cores[2]
+    start = np.asarray(world.robot_by_id(1).start)
+    assert asker.gather.post(1, 4.0 - start[0], 3.0 - start[1], 2, 1.0) == ""
+    assert not responder.gather.active
+    asker.neighbours, responder.neighbours = (2,), (1,)
+    request = asker.exchange._request(2, {})
+    assert request.gather  # the asker's state, with the task
+    reply = responder.handle_request(request)
+    assert responder.gather.active and responder.gather.learned_from == {1: 1}
+    assert reply.gather  # and the responder now passes it on
+    assert responder.gather.messages_received == 1
+
+
 @pytest.mark.parametrize(
     "task, field, words",
     [

@@ -221,6 +221,9 @@ def test_request_accepted_and_copied():
     big = {r_: (0, validate.MAX_MAP_ENTRIES) for r_ in range(3, 13)}
     assert check_req(req(have=big)).have == big
     assert check_req(req(have={3: (validate.MAX_ROUND, 1)})).have == {3: (validate.MAX_ROUND, 1)}
+    # the gathering state is passed on as it is (gather_robot checks its content)
+    assert check_req(req(gather='{"from": 2}')).gather == '{"from": 2}'
+    assert check_req(req()).gather == ""
     # the coverage views held (sharing lean): copied as ints; none when not given
     assert check_req(req()).coverage_views == {}
     views = check_req(req(coverage_views={np.int64(3): np.int64(7), 2: 0})).coverage_views
@@ -255,6 +258,8 @@ def test_request_accepted_and_copied():
         (dict(coverage_views={3: -1}), r"coverage_views\[3\] -1 not in"),
         (dict(coverage_views={3: 1.5}), r"coverage_views\[3\] must be an integer"),
         (dict(coverage_views={3: 2**63}), r"coverage_views\[3\] .* not in"),
+        (dict(gather=b"{}"), "gather must be a string, got bytes"),
+        (dict(gather="x" * (validate.MAX_GATHER_CHARS + 1)), "gather has 1000001 characters"),
     ],
 )
 def test_request_refusals(change, reason):

@@ -35,7 +35,8 @@ What is refused (and how much of the input goes with it):
   ``have`` not a mapping of robot ids (not the requester's own) to
   ``(version >= 0, entry count >= 1)`` integer pairs, or too long; ``coverage_since``
   not an integer ``>= -1``; ``coverage_views`` not a mapping of robot ids to integers
-  ``>= 0``, or too long.
+  ``>= 0``, or too long; ``gather`` not a string, or too long (its content is checked
+  by :meth:`maslam_robot.gather_robot.GatherAgent.incoming`).
 - **a reply** (refused whole): sender not a robot in radio range; ``answered`` not a
   bool; an unanswered reply carrying maps; ``maps`` not a list of maps; more than
   ``MAX_MAPS`` maps.
@@ -82,6 +83,7 @@ MAX_COORD = 1e6  # m, any point of a map or of coverage
 MAX_VARIANCE = 1e12  # m^2 (or rad^2), any element of a covariance
 MAX_SIZE = 1e4  # m, radius and half extents
 MAX_COVERAGE_POINTS = 10**6
+MAX_GATHER_CHARS = 10**6  # a request's gathering state (JSON; gather_robot checks it)
 RANGE_SIGMAS = 10.0  # a detection may lie this many sensor sigmas beyond the range
 
 
@@ -292,7 +294,12 @@ def request(req, own_id: int, in_range, current_round: int):
     for key, value in views_raw.items():
         s = integer(key, "coverage_views: robot id", 1, MAX_ROBOT_ID)
         views[s] = integer(value, f"coverage_views[{s}]", 0, 2**62)
-    return MapRequest(rid, hard, sr, have, since, coverage_views=views)
+    gather = getattr(req, "gather", "")
+    if not isinstance(gather, str):
+        raise InputError(f"gather must be a string, got {type(gather).__name__}")
+    if len(gather) > MAX_GATHER_CHARS:
+        raise InputError(f"gather has {len(gather)} characters, at most {MAX_GATHER_CHARS}")
+    return MapRequest(rid, hard, sr, have, since, gather, views)
 
 
 # ------------------------------------------------------------------ replies
