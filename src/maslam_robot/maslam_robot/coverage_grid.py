@@ -58,7 +58,7 @@ from shapely.geometry.base import BaseGeometry
 from .coverage import PackedPieces, ReceivedReplies
 from .visibility import polygonal
 
-__all__ = ["GridCoverage", "opened", "cells_of", "runs_of", "band_rings"]
+__all__ = ["GridCoverage", "opened", "cells_of", "runs_of", "band_rings", "views_by_source"]
 
 TILE = 64  # cells per tile side (a power of two: tile and offset by shift and mask)
 _SHIFT = 6
@@ -185,6 +185,21 @@ def band_rings(cells: np.ndarray, cell: float) -> list:
     out[s0 + 2 * size + 3] = np.stack([x1[a], yb], axis=1)
     out[s0 + 2 * size + 4] = np.stack([x0[a], yb], axis=1)
     return np.split(out, start[1:-1])
+
+
+def views_by_source(packed: PackedPieces) -> Dict[int, int]:
+    """``{source: the newest view of its pieces}`` in packed pieces, -1 for a source one
+    of whose polygons has no view known (or for all, when ``source_views`` is not one
+    per polygon: a sender that keeps none)."""
+    sources = np.asarray(packed.source_ids, dtype=np.int64).ravel().tolist()
+    views = np.asarray(packed.source_views, dtype=np.int64).ravel().tolist()
+    if len(views) != len(sources):
+        views = [-1] * len(sources)
+    out: Dict[int, int] = {}
+    for s, v in zip(sources, views):
+        old = out.get(s, v)
+        out[s] = -1 if min(v, old) < 0 else max(v, old)
+    return out
 
 
 def _polygons(rings: list) -> np.ndarray:
@@ -560,12 +575,8 @@ class GridCoverage(ReceivedReplies):
         before they are merged: a source's newest view held is raised to the newest
         among them, and the chunk their merge makes gets it. A piece without a view (a
         sender that keeps none, or a chunk of one that did not know it) makes that
-        chunk's view unknown (always sent on)."""
-        sources = np.asarray(packed.source_ids, dtype=np.int64).ravel().tolist()
-        views = np.asarray(packed.source_views, dtype=np.int64).ravel().tolist()
-        if len(views) != len(sources):  # (validate.coverage: none, or one per polygon)
-            views = [-1] * len(sources)
-        for s, v in zip(sources, views):
+        chunk's view unknown (always sent on) and raises nothing."""
+        for s, v in views_by_source(packed).items():
             if s == self.robot_id:
                 continue
             pending = self._pending_views.get(s, v)

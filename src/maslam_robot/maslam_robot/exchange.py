@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Dict, List, Optional, Protocol, Set, Tuple
 import numpy as np
 
 from . import entries, validate
-from .coverage_grid import GridCoverage
+from .coverage_grid import GridCoverage, views_by_source
 from .coverage import PackedPieces
 from .fusion import GaussianMap, fuse
 from .fusion_nocompass import fuse_pair_se2
@@ -274,11 +274,7 @@ class MapExchange:
         return told
 
     def _note_pending_views(self, packed: PackedPieces) -> None:
-        sources = np.asarray(packed.source_ids, dtype=np.int64).ravel().tolist()
-        views = np.asarray(packed.source_views, dtype=np.int64).ravel().tolist()
-        if len(views) != len(sources):
-            return
-        for s, v in zip(sources, views):
+        for s, v in views_by_source(packed).items():
             if s != self.robot.id and v > self._views_pending.get(s, -1):
                 self._views_pending[s] = v
 

@@ -254,6 +254,15 @@ def neighbours(raw, own_id: int):
 
 
 # ------------------------------------------------------------------ requests
+def _by_robot(raw, name: str, what: str) -> list:
+    """``[(robot id, value)]`` of a mapping keyed by robot id (at most ``MAX_HAVE``)."""
+    if not isinstance(raw, Mapping):
+        raise InputError(f"{name} must be a mapping, got {type(raw).__name__}")
+    if len(raw) > MAX_HAVE:
+        raise InputError(f"{name} lists {len(raw)} {what}, at most {MAX_HAVE} allowed")
+    return [(integer(key, f"{name}: robot id", 1, MAX_ROBOT_ID), v) for key, v in raw.items()]
+
+
 def request(req, own_id: int, in_range, current_round: int):
     """Checked copy of a map request, or :class:`InputError`."""
     from .exchange import MapRequest
@@ -269,14 +278,8 @@ def request(req, own_id: int, in_range, current_round: int):
     sr = integer(fields[2], "sighting_round", -1, MAX_ROUND)
     if sr >= 0 and abs(sr - current_round) > 1:
         raise InputError(f"sighting round {sr} is not now (round {current_round})")
-    have_raw = fields[3]
-    if not isinstance(have_raw, Mapping):
-        raise InputError(f"have must be a mapping, got {type(have_raw).__name__}")
-    if len(have_raw) > MAX_HAVE:
-        raise InputError(f"have lists {len(have_raw)} maps, at most {MAX_HAVE} allowed")
     have = {}
-    for key, value in have_raw.items():
-        r = integer(key, "have: robot id", 1, MAX_ROBOT_ID)
+    for r, value in _by_robot(fields[3], "have", "maps"):
         if r == rid:
             raise InputError(f"have lists the requester's own map ({r})")
         if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
@@ -285,15 +288,10 @@ def request(req, own_id: int, in_range, current_round: int):
         count = integer(value[1], f"have[{r}] entry count", 1, MAX_MAP_ENTRIES)
         have[r] = (version, count)
     since = integer(fields[4], "coverage_since", -1, 2**62)
-    views_raw = getattr(req, "coverage_views", {})
-    if not isinstance(views_raw, Mapping):
-        raise InputError(f"coverage_views must be a mapping, got {type(views_raw).__name__}")
-    if len(views_raw) > MAX_HAVE:
-        raise InputError(f"coverage_views lists {len(views_raw)} robots, at most {MAX_HAVE}")
-    views = {}
-    for key, value in views_raw.items():
-        s = integer(key, "coverage_views: robot id", 1, MAX_ROBOT_ID)
-        views[s] = integer(value, f"coverage_views[{s}]", 0, 2**62)
+    views = {
+        s: integer(value, f"coverage_views[{s}]", 0, 2**62)
+        for s, value in _by_robot(getattr(req, "coverage_views", {}), "coverage_views", "robots")
+    }
     gather = getattr(req, "gather", "")
     if not isinstance(gather, str):
         raise InputError(f"gather must be a string, got {type(gather).__name__}")
