@@ -100,6 +100,12 @@ def test_scale_world_counts_agree_with_the_robots_own_counters():
     added = sum(c.coverage.received_cells_added for c in lean_cores.values())
     assert 0 < added < got
     assert lean["coverage_new_fraction"] == added / got
+    # ... and in each robot's report (summary.json), only with lean sharing
+    for rid, c in lean_cores.items():
+        ex = core_result(c)["stats"]["exchanges"]
+        assert ex["coverage_cells_received"] == c.coverage.received_cells
+        assert ex["coverage_cells_added"] == c.coverage.received_cells_added
+    assert "coverage_cells_received" not in core_result(cores[1])["stats"]["exchanges"]
     for c in cores.values():  # memory: at least the EKF and every held map
         floor = c.ekf.P.nbytes + sum(h.map.P.nbytes for h in c.held.values())
         assert robot_memory(c) >= floor

@@ -1083,6 +1083,7 @@ class RobotCore:
                 "unapplied_undone": s.unapplied_undone,
                 "unapplied_kept": s.unapplied_kept,
                 "bytes_received": s.bytes_received,
+                **self._coverage_cells_report(),
             },
             "rejected": s.rejected,
             "rejected_reasons": list(s.rejected_reasons),
@@ -1108,6 +1109,17 @@ class RobotCore:
             **({"gather": self.gather.report()} if self.gather.active else {}),
             **({"meeting": self.meeting.report()} if self.meeting and self.meeting_active else {}),
             **({"moves_refused": s.moves_refused} if self.config.safe_scripts else {}),
+        }
+
+    def _coverage_cells_report(self) -> dict:
+        """``sharing: lean`` (grid coverage): the coverage cells decoded from replies and
+        of them the cells its merges added (what was new); nothing with polygons."""
+        c = self.coverage
+        if not isinstance(c, GridCoverage):
+            return {}
+        return {
+            "coverage_cells_received": c.received_cells,
+            "coverage_cells_added": c.received_cells_added,
         }
 
     def _association_report(self) -> dict:
