@@ -106,30 +106,14 @@ def test_route_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
     assert learned[1][2] == learned[2][1] == learned[2][3] == learned[3][2] == "sight", learned
 
 
-def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
-    """Exploration, coverage exchange and all: the two modes make the same decisions."""
-    world = load_world(WORLDS / "courtyard.yaml")
-    dds = run_dds(world, 1, 30, tmp_path / "dds", {"fusion": "exact"}, progress=False)
-    local = run_in_process_cmd(
-        world, 1, 30, tmp_path / "local", {"fusion": "exact"}, progress=False
-    )
-    assert_clean_run(dds)
-    assert_clean_run(local)
-    a, b = estimates(dds), estimates(local)
-    assert a.keys() == b.keys()
-    for k in a:
-        assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9), k
-    for ra, rb in zip(dds["robots"], local["robots"]):
-        assert ra["coverage"] == rb["coverage"]
-    assert (tmp_path / "dds" / "coverage.png").exists()
-
-
-def test_lean_sharing_same_over_dds_and_in_process(ros_domain, tmp_path):
-    """``sharing: lean`` (grid coverage, coverage views, maps resent less): the views
+@pytest.mark.parametrize("sharing", ["full", "lean"])
+def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path, sharing):
+    """Exploration, coverage exchange and all: the two modes make the same decisions.
+    With ``sharing: lean`` (grid coverage, coverage views, maps resent less) the views
     cross the ROS messages (``Coverage.source_views``, ``GetMap.coverage_views``), so
-    the two modes leave out the same chunks and make the same decisions, byte for byte."""
+    the two modes leave out the same chunks, byte for byte."""
     world = load_world(WORLDS / "courtyard.yaml")
-    overrides = {"fusion": "exact", "sharing": "lean"}
+    overrides = {"fusion": "exact", **({"sharing": "lean"} if sharing == "lean" else {})}
     dds = run_dds(world, 1, 30, tmp_path / "dds", overrides, progress=False)
     local = run_in_process_cmd(world, 1, 30, tmp_path / "local", overrides, progress=False)
     assert_clean_run(dds)
@@ -141,6 +125,7 @@ def test_lean_sharing_same_over_dds_and_in_process(ros_domain, tmp_path):
     for ra, rb in zip(dds["robots"], local["robots"]):
         assert ra["coverage"] == rb["coverage"]
         assert ra["exchanges"]["bytes_received"] == rb["exchanges"]["bytes_received"] > 0
+    assert (tmp_path / "dds" / "coverage.png").exists()
 
 
 def test_the_demo_command_runs_and_says_where_the_report_is(ros_domain, tmp_path):

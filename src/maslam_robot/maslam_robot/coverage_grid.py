@@ -187,6 +187,12 @@ def band_rings(cells: np.ndarray, cell: float) -> list:
     return np.split(out, start[1:-1])
 
 
+def joined_view(*views: int) -> int:
+    """The view of cells made of pieces of these views: the newest, or -1 (not known)
+    when one of them is not known."""
+    return -1 if min(views) < 0 else max(views)
+
+
 def views_by_source(packed: PackedPieces) -> Dict[int, int]:
     """``{source: the newest view of its pieces}`` in packed pieces, -1 for a source one
     of whose polygons has no view known (or for all, when ``source_views`` is not one
@@ -197,8 +203,7 @@ def views_by_source(packed: PackedPieces) -> Dict[int, int]:
         views = [-1] * len(sources)
     out: Dict[int, int] = {}
     for s, v in zip(sources, views):
-        old = out.get(s, v)
-        out[s] = -1 if min(v, old) < 0 else max(v, old)
+        out[s] = joined_view(v, out.get(s, v))
     return out
 
 
@@ -549,8 +554,10 @@ class GridCoverage(ReceivedReplies):
             # view of its chunks.
             half = len(log) // 2
             merged = np.concatenate([g for _, g in log[:half]])
-            views = [self.view_of(g) for _, g in log[:half]]
-            self._view_of[id(merged)] = (merged, -1 if min(views) < 0 else max(views))
+            self._view_of[id(merged)] = (
+                merged,
+                joined_view(*(self.view_of(g) for _, g in log[:half])),
+            )
             for _, g in log[:half]:
                 self._view_of.pop(id(g), None)
             log[:half] = [(log[half - 1][0], merged)]
@@ -579,8 +586,7 @@ class GridCoverage(ReceivedReplies):
         for s, v in views_by_source(packed).items():
             if s == self.robot_id:
                 continue
-            pending = self._pending_views.get(s, v)
-            self._pending_views[s] = -1 if min(v, pending) < 0 else max(v, pending)
+            self._pending_views[s] = joined_view(v, self._pending_views.get(s, v))
             if v > self._views.get(s, -1):
                 self._views[s] = v
 

@@ -180,7 +180,7 @@ class MapExchange:
         self._coverage_pending: List[Tuple[int, MapReply]] = []
         # sharing lean: the views of this turn's replies with coverage, not merged yet,
         # told in the turn's later requests as held (coverage_grid.py, "Views")
-        self._views_pending: Dict[int, int] = {}
+        self._views_this_turn: Dict[int, int] = {}
         self._coverage_kept: Set[int] = set()  # senders whose last coverage was kept
 
     def have(self) -> dict:
@@ -203,7 +203,7 @@ class MapExchange:
         reply arrived first, and the in-process and DDS modes still agree."""
         robot = self.robot
         others = [other for other in robot.neighbours if other != robot.id]
-        self._views_pending = {}
+        self._views_this_turn = {}
         if robot.config.concurrent_exchange:
             asked = [(other, self._request(other, sightings)) for other in others]
             for (other, _), reply in zip(asked, request_all(peers, asked)):
@@ -268,15 +268,15 @@ class MapExchange:
         if not isinstance(coverage, GridCoverage):
             return {}
         told = coverage.views_held()
-        for s, v in self._views_pending.items():
+        for s, v in self._views_this_turn.items():
             if v > told.get(s, -1):
                 told[s] = v
         return told
 
     def _note_pending_views(self, packed: PackedPieces) -> None:
         for s, v in views_by_source(packed).items():
-            if s != self.robot.id and v > self._views_pending.get(s, -1):
-                self._views_pending[s] = v
+            if s != self.robot.id and v > self._views_this_turn.get(s, -1):
+                self._views_this_turn[s] = v
 
     def _take(self, other: int, reply: Optional[MapReply], sightings: dict) -> None:
         robot, stats = self.robot, self.robot.stats
