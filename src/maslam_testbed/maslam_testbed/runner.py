@@ -13,7 +13,7 @@ import copy
 import numpy as np
 import math
 from dataclasses import dataclass, field
-from typing import Optional, Protocol, Sequence
+from typing import Callable, Optional, Protocol, Sequence, cast
 
 from maslam_robot import entries
 from maslam_robot.association import TENTATIVE_FULL
@@ -33,7 +33,10 @@ from .world import World
 class TurnFunction(Protocol):
     """How the loop hands a robot its turn: a direct call in-process, a TakeTurn service
     call over DDS. Returns the motion command ``(kind, amount)``, or None when the robot
-    did not answer (a missed turn)."""
+    did not answer (a missed turn).
+
+    An :class:`OverlappingTurnFunction` (``play_round(..., overlap=True)``) also gets
+    ``meanwhile``."""
 
     def __call__(
         self,
@@ -42,6 +45,23 @@ class TurnFunction(Protocol):
         detections: Sequence[Detection],
         neighbours: Sequence[int],
         bumped: bool,
+    ) -> Optional[tuple[int, float]]: ...
+
+
+class OverlappingTurnFunction(Protocol):
+    """A :class:`TurnFunction` that also gets ``meanwhile``, a callable without arguments
+    to call once the turn is handed over and before waiting for the answer: the loop's
+    metric work for that turn, which nothing the robot does depends on, done while the
+    robot's own process computes (the DDS testbed)."""
+
+    def __call__(
+        self,
+        rid: int,
+        round_: int,
+        detections: Sequence[Detection],
+        neighbours: Sequence[int],
+        bumped: bool,
+        meanwhile: Callable[[], None],
     ) -> Optional[tuple[int, float]]: ...
 
 
@@ -170,7 +190,17 @@ class TurnLoop:
             and self.coverage.world_fraction() >= self.coverage_stop
         )
 
-    def play_round(self, round_: int, turn_fn: TurnFunction) -> None:
+    def play_round(
+        self,
+        round_: int,
+        turn_fn: TurnFunction | OverlappingTurnFunction,
+        overlap: bool = False,
+    ) -> None:
+        """One round: each robot's turn in id order. With ``overlap`` (the DDS testbed)
+        the true coverage of a turn's view is computed while the robot takes that turn
+        (:class:`TurnFunction`'s ``meanwhile``) instead of before handing it over; it is
+        read only at the round's end, and the truth does not move before the answer, so
+        the run is the same."""
         assert self.sim is not None  # set by __post_init__
         if self.gather is not None:
             self.gather.start_round(round_)
@@ -181,14 +211,27 @@ class TurnLoop:
                 truth = self.detection_truth.setdefault(rid, {})
                 record_truth(truth, round_, detections, self.sim.detection_sources[rid])
             neighbours = self.sim.neighbours(rid)
-            if self.coverage is not None:  # what the sensor truly saw this turn
-                self.coverage.add_view(rid, self.sim.true_visibility(rid))
+            view_done: list = []
+
+            def add_true_view(rid=rid, done=view_done, sim=self.sim):  # what it truly saw
+                if self.coverage is not None and not done:
+                    done.append(True)
+                    self.coverage.add_view(rid, sim.true_visibility(rid))
+
+            if not overlap:
+                add_true_view()
             for d in detections:
                 if int(d.kind) == entries.DETECTED_ROBOT:
                     self.sighting_truth[entries.sighting_id(int(d.id), round_, rid)] = (
                         self.sim.pose(int(d.id))[:2].copy()
                     )
-            command = turn_fn(rid, round_, detections, neighbours, self.bumped.get(rid, False))
+            bumped = self.bumped.get(rid, False)
+            if overlap:
+                overlapping = cast(OverlappingTurnFunction, turn_fn)
+                command = overlapping(rid, round_, detections, neighbours, bumped, add_true_view)
+                add_true_view()  # if the turn function did not (nothing was sent)
+            else:
+                command = cast(TurnFunction, turn_fn)(rid, round_, detections, neighbours, bumped)
             self.bumped[rid] = False
             if command is None:  # robot did not answer its turn
                 self.turn_failures[rid] = self.turn_failures.get(rid, 0) + 1

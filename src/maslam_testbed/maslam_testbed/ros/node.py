@@ -288,8 +288,9 @@ class TestbedNode(Node):
             publisher.get_subscription_count() >= len(infos)
         )
 
-    def _call(self, client, request, timeout):
+    def _call(self, client, request, timeout, meanwhile=None):
         """The reply to ``request`` within ``timeout`` s, else None (withdrawn).
+        ``meanwhile`` (no arguments) runs once the request is sent, before the wait.
 
         rclpy drops an answered request from the client's table only in a done callback
         that it queues on the executor, and ``spin_until_future_complete`` returns before
@@ -297,9 +298,13 @@ class TestbedNode(Node):
         read 1 after every run) and one task per call piled up in the executor. So we
         spin ourselves and drop each request from the table as soon as it is settled."""
         if not client.service_is_ready():
+            if meanwhile is not None:
+                meanwhile()
             return None
         future = client.call_async(request)
         deadline = time.monotonic() + timeout
+        if meanwhile is not None:
+            meanwhile()
         while not future.done():
             left = deadline - time.monotonic()
             if left <= 0.0 or not rclpy.ok(context=self.context):
@@ -332,7 +337,10 @@ class TestbedNode(Node):
             return f"robot {rid} did not answer post_task"
         return "" if resp.accepted else str(resp.reason)
 
-    def turn_fn(self, rid, round_, detections, neighbours, bumped):
+    def turn_fn(self, rid, round_, detections, neighbours, bumped, meanwhile=None):
+        """The TakeTurn call (``play_round(..., overlap=True)``): the detections and
+        neighbours topics (for tools; the robot reads the request) and the loop's
+        ``meanwhile`` go out while the robot computes, not before the call."""
         stamp = self.get_clock().now().to_msg()
         req = TakeTurn.Request()
         req.round = int(round_)
@@ -354,10 +362,17 @@ class TestbedNode(Node):
         nb.header.stamp = stamp
         nb.robot_id, nb.round = int(rid), int(round_)
         nb.robot_ids = [int(r) for r in neighbours]
-        self.pub_detections[rid].publish(d)
-        self.pub_neighbours[rid].publish(nb)
         self.guard.sign_request("TakeTurn", req)
-        resp = self._call(self.turn_clients[rid], req, float(self.params["turn_timeout"]))
+
+        def while_robot_computes():
+            self.pub_detections[rid].publish(d)
+            self.pub_neighbours[rid].publish(nb)
+            if meanwhile is not None:
+                meanwhile()
+
+        resp = self._call(
+            self.turn_clients[rid], req, float(self.params["turn_timeout"]), while_robot_computes
+        )
         resp = self._checked_reply("TakeTurn", rid, req, resp)
         # Not applied: it answered too late (it may have predicted a move it never made).
         # A turn it refused itself (ok false) predicted nothing.
@@ -503,7 +518,7 @@ class TestbedNode(Node):
         progress = Progress(rounds, enabled=bool(self.params["progress"]))
         t0 = time.monotonic()
         for r in range(rounds):
-            self.loop.play_round(r, self.turn_fn)
+            self.loop.play_round(r, self.turn_fn, overlap=True)
             self.publish_truth()
             progress(r + 1, rounds)
             if self.loop.done():
