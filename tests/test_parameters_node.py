@@ -63,6 +63,7 @@ NEW_VALUES = {
     "concurrent_exchange": True,
     "sharing": "lean",
     "peers": "2,3",
+    "executor": "events",
     "handshake_timeout": 0.5,
     "exit_after_report": 30.0,
     "landmark_ids": "hidden",

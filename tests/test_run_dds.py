@@ -11,6 +11,8 @@ import subprocess
 
 import pytest
 
+from maslam_robot.ros.executors import events_executor_class
+
 from conftest import TOP, assert_clean_run, WORLDS
 
 from maslam_testbed.cli import run_in_process_cmd
@@ -106,16 +108,30 @@ def test_route_robots_same_over_dds_and_in_process(ros_domain, tmp_path):
     assert learned[1][2] == learned[2][1] == learned[2][3] == learned[3][2] == "sight", learned
 
 
-@pytest.mark.parametrize("sharing", ["full", "lean"])
-def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path, sharing):
+@pytest.mark.parametrize(
+    "sharing, executor", [("full", "default"), ("lean", "default"), ("lean", "events")]
+)
+def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path, sharing, executor):
     """Exploration, coverage exchange and all: the two modes make the same decisions.
     With ``sharing: lean`` (grid coverage, coverage views, maps resent less) the views
     cross the ROS messages (``Coverage.source_views``, ``GetMap.coverage_views``), so
-    the two modes leave out the same chunks, byte for byte."""
+    the two modes leave out the same chunks, byte for byte. With ``executor: events``
+    every node spins in rclpy's EventsExecutor (one thread; the turn waits for its own
+    replies): the same run."""
+    if executor == "events" and events_executor_class() is None:
+        pytest.skip("this rclpy has no EventsExecutor")
     world = load_world(WORLDS / "courtyard.yaml")
     overrides = {"fusion": "exact", **({"sharing": "lean"} if sharing == "lean" else {})}
-    dds = run_dds(world, 1, 30, tmp_path / "dds", overrides, progress=False)
+    over_dds = {**overrides, **({"executor": executor} if executor != "default" else {})}
+    dds = run_dds(world, 1, 30, tmp_path / "dds", over_dds, progress=False)
     local = run_in_process_cmd(world, 1, 30, tmp_path / "local", overrides, progress=False)
+    spun = {
+        "testbed": "EventsExecutor" if executor == "events" else "SingleThreadedExecutor",
+        "robot1": "EventsExecutor" if executor == "events" else "MultiThreadedExecutor",
+    }
+    for name, kind in spun.items():
+        log = (tmp_path / "dds" / "logs" / f"{name}.log").read_text()
+        assert f"spinning in rclpy's {kind}" in log, (name, log[-2000:])
     assert_clean_run(dds)
     assert_clean_run(local)
     a, b = estimates(dds), estimates(local)

@@ -41,7 +41,9 @@ def play(world, when):
     def turn(rid, round_, detections, neighbours, bumped, meanwhile=None):
         if when in ("before", "twice"):
             meanwhile()
-        command = cores[rid].take_turn(round_, detections, neighbours, peers, previous_bumped=bumped)
+        command = cores[rid].take_turn(
+            round_, detections, neighbours, peers, previous_bumped=bumped
+        )
         if when in ("after", "twice"):
             meanwhile()
         return command

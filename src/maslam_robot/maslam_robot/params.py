@@ -232,6 +232,12 @@ ROBOT_PARAMETERS = {
         "start-up handshake until each has answered ('': none, as single-host runs)",
         rule=_IDENTITY,
     ),
+    "executor": ParameterSpec(
+        "default",
+        "default (rclpy's MultiThreadedExecutor) or events (rclpy's EventsExecutor, where "
+        "rclpy has it: one thread, fewer milliseconds per message; the same run)",
+        rule="read-only: the node spins in it from the start",
+    ),
     "handshake_timeout": ParameterSpec(
         2.0,
         "s, one attempt of the start-up handshake with the peers",

@@ -23,6 +23,8 @@ import subprocess
 import sys
 import time
 
+from maslam_robot.ros.executors import EXECUTORS
+
 from .ros.launcher import TOP, LaunchError
 
 
@@ -223,6 +225,8 @@ def cmd_run(args):
             live=live_options(args),
         )
     else:
+        if args.executor != "default":
+            overrides["executor"] = args.executor
         summary = run_dds_cmd(world, args, out, overrides)
     print(format_table(summary))
     if summary.get("gather") and world.tasks:
@@ -511,6 +515,14 @@ def build_parser():
     )
     r.add_argument(
         "--no-record", action="store_true", help="DDS mode: do not record run.mcap / run.gif"
+    )
+    r.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default="default",
+        help="DDS mode: the executor every node spins in (parameter executor): default "
+        "(rclpy's Python executors) or events (rclpy's EventsExecutor: the same run, "
+        "faster messages; README 'The executors')",
     )
     domain_flag(r)
     from .ros.hosts import add_flags as multihost_flags

@@ -75,6 +75,7 @@ from ..validate import InputError
 from . import qos
 from .parameters import declare_all
 from .tools_msgs import occupancy_grid_msg, tf_message
+from .executors import EXECUTORS, make_executor
 from .conversions import (
     map_to_msg,
     reply_from_msg,
@@ -289,6 +290,11 @@ class SlamRobotNode(Node):
         self.peer_ids = parse_peers(str(params["peers"]), self.robot_id)
         self.handshake_timeout = float(params["handshake_timeout"])
         self.exit_after_report = float(params["exit_after_report"])
+        self.executor_kind = str(params["executor"])  # main() spins the node in it
+        if self.executor_kind not in EXECUTORS:
+            raise ValueError(
+                f"executor: expected one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}"
+            )
         self.reported_at: Optional[float] = None  # monotonic s of the last report answered
         for rid in self.peer_ids:  # discovered while the run starts, not at first contact
             self.peers._client(rid)
@@ -704,7 +710,12 @@ def main(args=None):
     code = 0
     try:
         node = SlamRobotNode()
-        executor = MultiThreadedExecutor(num_threads=4)
+        executor = make_executor(
+            node.executor_kind,
+            lambda: MultiThreadedExecutor(num_threads=4),
+            warn=node.get_logger().warning,
+        )
+        node.get_logger().info(f"spinning in rclpy's {type(executor).__name__}")
         executor.add_node(node)
         while rclpy.ok() and not node.run_is_over():
             executor.spin_once(timeout_sec=1.0)

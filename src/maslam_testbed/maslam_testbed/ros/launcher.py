@@ -221,6 +221,8 @@ def write_params(
                 "progress": bool(progress),
                 "coverage_stop": float(coverage_stop),
                 "await_subscriber": str(await_subscriber),
+                # one knob for every node of the run (``./maslam run --executor``)
+                "executor": str((overrides or {}).get("executor", "default")),
                 **run,
             }
         }

@@ -62,6 +62,7 @@ from maslam_robot.params import LIVE, READ_ONLY, ParameterSpec
 from maslam_robot.ros import qos
 from maslam_robot.ros.node import HANDSHAKE_ROUND
 from maslam_robot.ros.conversions import map_from_msg
+from maslam_robot.ros.executors import make_executor
 from maslam_robot.ros.parameters import declare_all
 from maslam_robot.ros.tools_msgs import occupancy_grid_msg, tf_message
 
@@ -130,6 +131,12 @@ TESTBED_PARAMETERS = {
         READ_ONLY,
         _AT_START,
     ),
+    "executor": ParameterSpec(
+        "default",
+        "default (rclpy's SingleThreadedExecutor) or events (rclpy's EventsExecutor, where "
+        "rclpy has it: fewer milliseconds per call; the same run)",
+        rule=_AT_START,
+    ),
     "run_id": ParameterSpec(
         "", "the run: replies of other runs are refused", rule="read-only: it names the run"
     ),
@@ -197,7 +204,13 @@ class TestbedNode(Node):
             self.get_logger().warning("no key_file: messages are neither signed nor checked")
         # (not ``self.executor``: rclpy's Node property of that name keeps a weak reference)
         self._landmark_markers: Optional[list] = None  # landmark_markers()
-        self.calls = SingleThreadedExecutor(context=self.context)
+        self.calls = make_executor(
+            str(p["executor"]),
+            lambda: SingleThreadedExecutor(context=self.context),
+            self.context,
+            self.get_logger().warning,
+        )
+        self.get_logger().info(f"spinning in rclpy's {type(self.calls).__name__}")
         self.calls.add_node(self)
         assert self.loop.gather is not None
         self.loop.gather.post_fn = self.post_task
