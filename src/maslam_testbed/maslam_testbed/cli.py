@@ -320,6 +320,24 @@ def cmd_bench(args):
         print(f"scale: {', '.join(SCALE_WORLDS)}, {rounds} rounds each", flush=True)
         result["scale"] = run_scale_bench(worlds, rounds=rounds, progress=done)
         text.append(format_scale_table(result["scale"]))
+    if args.section == "dds":  # not in "all": whole runs of 21 processes (see README)
+        from .dds_bench import format_dds_table, run_dds_bench
+        from .ros.launcher import reserved_domain
+
+        world = load(TOP / "config" / "worlds" / "scale20.yaml")
+        rounds = args.rounds or (5 if args.quick else 20)
+        pairs = args.pairs or (1 if args.quick else 3)
+
+        def pair_done(row):
+            times = ", ".join(f"{e} {t:.1f} s" for e, t in row["dds_s"].items())
+            print(f"  pair {row['pair']}: DDS {times}; in-process {row['in_process_s']:.1f} s")
+
+        with reserved_domain(args.domain) as domain:
+            print(f"dds: {world.name}, {rounds} rounds, {pairs} pairs, ROS domain {domain.id}")
+            result["dds"] = run_dds_bench(
+                world, out / "dds", domain.id, rounds, pairs, progress=pair_done
+            )
+        text.append(format_dds_table(result["dds"]))
     if args.section == "gather":  # not in "all": 180 whole runs (see README)
         from .gather_bench import format_gather_table, plot_gather, run_gather_bench
 
@@ -569,16 +587,21 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="fewer sizes and seeds")
     b.add_argument(
         "--section",
-        choices=["filter", "association", "coverage", "scale", "gather", "all"],
+        choices=["filter", "association", "coverage", "scale", "gather", "dds", "all"],
         default="all",
         help="filter: EKF speed and memory; association: JCBB time per turn vs the "
         "update; coverage: collaborative exploration; "
         "scale: turn time, bytes and memory for 5, 10 and 20 robots; gather: the "
-        "gathering strategies over 20 seeds (not in all)",
+        "gathering strategies over 20 seeds (not in all); dds: scale20 lean over DDS "
+        "(both executors) against in-process, time per round (not in all)",
     )
     b.add_argument(
         "--rounds", type=_positive_int, default=0, help="scale: rounds per world (default 40)"
     )
+    b.add_argument(
+        "--pairs", type=_positive_int, default=0, help="dds: alternating pairs (default 3)"
+    )
+    domain_flag(b)
     b.add_argument("--out", default="runs/bench")
     b.set_defaults(func=cmd_bench)
 
