@@ -214,6 +214,11 @@ def cmd_run(args):
     ]
     for n in names:  # a reused folder must not show an earlier run's files as this one's
         (out / n).unlink(missing_ok=True)
+    if args.in_process and args.executor != "default":
+        print(
+            "maslam: note: --executor applies to DDS runs; in-process has no executor",
+            file=sys.stderr,
+        )
     if args.in_process:
         summary = run_in_process_cmd(
             world,
