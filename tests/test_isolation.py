@@ -104,16 +104,25 @@ def test_two_runs_at_once_give_the_summary_of_one_alone(alone, tmp_path):
 def test_two_runs_forced_onto_one_domain_take_nothing_from_each_other(tmp_path, ros_domain):
     procs = [maslam_run(tmp_path / n, "--domain", str(ros_domain)) for n in ("a", "b")]
     results = [finish(p) for p in procs]
+    disturbed = 0
     for name, (code, text) in zip("ab", results):
         s = summary_of(tmp_path / name)
         assert s["domain"] == ros_domain
         h = s["health"]
         print(f"\nrun {name}: exit {code}, {h}")
         # each run's turns reach both runs' robots, and the other run's robot often
-        # answers first: its refusal is refused in turn, the turn counts as failed
-        assert h["status"] != "clean" and code in (EXIT_ROBOT_LOST, EXIT_NOT_CLEAN), text
-        assert h["refused"]["foreign_run"] > 0 and h["refused"]["unauthenticated"] == 0
-        assert "NOT A CLEAN RUN" in text
+        # answers first: its refusal is refused in turn, the turn counts as failed. Not
+        # always both ways: under load one run's robots can lose every race (seen once,
+        # a fresh clone's .ci/run: run a failed all 40 turns, run b none), so the other
+        # run is clean, and then it has refused nothing foreign at its testbed.
+        assert h["refused"]["unauthenticated"] == 0
+        if h["status"] == "clean":
+            assert code == EXIT_OK and h["refused_testbed"]["foreign_run"] == 0, text
+        else:
+            disturbed += 1
+            assert code in (EXIT_ROBOT_LOST, EXIT_NOT_CLEAN), text
+            assert h["refused"]["foreign_run"] + h["refused_testbed"]["foreign_run"] > 0
+            assert "NOT A CLEAN RUN" in text
         for r in s["robots"]:
             # no robot's core saw the other run's turns (a turn the core refuses is named
             # "turn <round>: ..."); its own run's maps may arrive out of step (the other
@@ -121,6 +130,7 @@ def test_two_runs_forced_onto_one_domain_take_nothing_from_each_other(tmp_path, 
             turns = [why for why in r.get("rejected_reasons", []) if why.startswith("turn ")]
             assert turns == [], r
             assert len(r.get("rejected_reasons", [])) == r.get("rejected", 0), r
+    assert disturbed >= 1  # the two runs met: at least one saw the other's messages
 
 
 def run_id_of(out):
