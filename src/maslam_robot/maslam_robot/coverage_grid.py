@@ -193,6 +193,14 @@ def joined_view(*views: int) -> int:
     return -1 if min(views) < 0 else max(views)
 
 
+def raise_views(into: Dict[int, int], views: Dict[int, int], skip: Optional[int] = None) -> None:
+    """Raise ``into[source]`` to ``views[source]`` where that is newer (-1, not known,
+    raises nothing), for every source but ``skip``: the newest view held of each."""
+    for s, v in views.items():
+        if s != skip and v > into.get(s, -1):
+            into[s] = v
+
+
 def views_by_source(packed: PackedPieces) -> Dict[int, int]:
     """``{source: the newest view of its pieces}`` in packed pieces, -1 for a source one
     of whose polygons has no view known (or for all, when ``source_views`` is not one
@@ -583,12 +591,11 @@ class GridCoverage(ReceivedReplies):
         among them, and the chunk their merge makes gets it. A piece without a view (a
         sender that keeps none, or a chunk of one that did not know it) makes that
         chunk's view unknown (always sent on) and raises nothing."""
-        for s, v in views_by_source(packed).items():
-            if s == self.robot_id:
-                continue
+        views = views_by_source(packed)
+        views.pop(self.robot_id, None)
+        for s, v in views.items():
             self._pending_views[s] = joined_view(v, self._pending_views.get(s, v))
-            if v > self._views.get(s, -1):
-                self._views[s] = v
+        raise_views(self._views, views)
 
     def merge_received(
         self, source_id: int, cells_in_own: np.ndarray, version: int, sender_id=None

@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Dict, List, Optional, Protocol, Set, Tuple
 import numpy as np
 
 from . import entries, validate
-from .coverage_grid import GridCoverage, views_by_source
+from .coverage_grid import GridCoverage, raise_views, views_by_source
 from .coverage import PackedPieces
 from .fusion import GaussianMap, fuse
 from .fusion_nocompass import fuse_pair_se2
@@ -268,15 +268,11 @@ class MapExchange:
         if not isinstance(coverage, GridCoverage):
             return {}
         told = coverage.views_held()
-        for s, v in self._views_this_turn.items():
-            if v > told.get(s, -1):
-                told[s] = v
+        raise_views(told, self._views_this_turn)
         return told
 
     def _note_pending_views(self, packed: PackedPieces) -> None:
-        for s, v in views_by_source(packed).items():
-            if s != self.robot.id and v > self._views_this_turn.get(s, -1):
-                self._views_this_turn[s] = v
+        raise_views(self._views_this_turn, views_by_source(packed), skip=self.robot.id)
 
     def _take(self, other: int, reply: Optional[MapReply], sightings: dict) -> None:
         robot, stats = self.robot, self.robot.stats

@@ -75,7 +75,7 @@ from ..validate import InputError
 from . import qos
 from .parameters import declare_all
 from .tools_msgs import occupancy_grid_msg, tf_message
-from .executors import EXECUTORS, make_executor
+from .executors import make_executor
 from .conversions import (
     map_to_msg,
     reply_from_msg,
@@ -291,10 +291,6 @@ class SlamRobotNode(Node):
         self.handshake_timeout = float(params["handshake_timeout"])
         self.exit_after_report = float(params["exit_after_report"])
         self.executor_kind = str(params["executor"])  # main() spins the node in it
-        if self.executor_kind not in EXECUTORS:
-            raise ValueError(
-                f"executor: expected one of {', '.join(EXECUTORS)}, got {self.executor_kind!r}"
-            )
         self.reported_at: Optional[float] = None  # monotonic s of the last report answered
         for rid in self.peer_ids:  # discovered while the run starts, not at first contact
             self.peers._client(rid)

@@ -310,14 +310,12 @@ class TestbedNode(Node):
         running it: the last answered request stayed in the table (``pending_requests``
         read 1 after every run) and one task per call piled up in the executor. So we
         spin ourselves and drop each request from the table as soon as it is settled."""
-        if not client.service_is_ready():
-            if meanwhile is not None:
-                meanwhile()
-            return None
-        future = client.call_async(request)
+        future = client.call_async(request) if client.service_is_ready() else None
         deadline = time.monotonic() + timeout
         if meanwhile is not None:
             meanwhile()
+        if future is None:
+            return None
         while not future.done():
             left = deadline - time.monotonic()
             if left <= 0.0 or not rclpy.ok(context=self.context):
