@@ -29,6 +29,7 @@ from maslam_robot.safety import free_distance, is_move_safe, position_sigma
 from maslam_robot.visibility import (
     CIRCLE_SEGMENTS,
     obstacle_polygons,
+    reaching,
     visibility_polygon,
     visibility_polygons,
 )
@@ -246,6 +247,63 @@ def test_visibility_batch_and_coarse_arcs():
     inside = shapely.contains_xy(coarse, pts[:, 0], pts[:, 1])
     assert np.all(brute_visible((0.0, 0.0), 4.0, obs, pts[inside], grow=0.1))
     assert coarse.area <= visibility_polygon((0.0, 0.0), 4.0, obs, grow=0.1).area + 1e-9
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_reaching_keeps_every_obstacle_within_range_of_some_origin(seed):
+    # Brute force: an obstacle reaches when its capsule comes within the range of one of
+    # the origins (all pairs); ``reaching`` may keep more (it bounds), never fewer.
+    rng = np.random.default_rng(300 + seed)
+    origins = rng.uniform(-3.0, 3.0, (int(rng.integers(1, 12)), 2))
+    obs = random_obstacles(rng, 200, spread=25.0)
+    A, B, r = obstacle_arrays(obs)
+    radii = r + rng.uniform(0.0, 2.0, len(r))
+    near = reaching(origins, 6.0, A, B, radii)
+    pairs = _point_segment_distance(origins[:, None, :], A[None], B[None]) - radii[None]
+    assert np.all(near[pairs.min(axis=0) < 6.0])
+    assert 0 < near.sum() < len(r)  # some far enough to leave out, so the test tests
+    # what it leaves out is farther than the range from every origin
+    assert np.all(pairs[:, ~near] >= 6.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_visibility_is_the_same_with_obstacles_out_of_reach(seed):
+    # Obstacles that reach no sensor disc (some just beyond it) change nothing, to the
+    # bit: the polygons are those computed without them.
+    rng = np.random.default_rng(400 + seed)
+    origins = rng.uniform(-1.0, 1.0, (6, 2))
+    near_obs = random_obstacles(rng, 10, spread=5.0, min_dist=1.2)
+    far_obs = []
+    for k in range(40):  # circles whose near side lies 0.001-3 m beyond every disc
+        u = np.array([math.cos(k), math.sin(k)])
+        rad = float(rng.uniform(0.1, 1.0))
+        gap = 1e-3 if k % 4 == 0 else float(rng.uniform(0.0, 3.0))
+        far_obs.append((u * (4.0 + math.sqrt(2.0) + rad + gap), rad, np.zeros(2)))
+    grow = rng.uniform(0.0, 0.2, (6, 50))
+    grow[:, :10] = 0.0
+    mixed = far_obs[:20] + near_obs + far_obs[20:]
+    order = list(range(10, 30)) + list(range(10)) + list(range(30, 50))
+    got = visibility_polygons(origins, 4.0, mixed, bounds=(-6, -6, 6, 6), grow=grow[:, order])
+    grow_near = np.zeros((6, 10))
+    want = visibility_polygons(origins, 4.0, near_obs, bounds=(-6, -6, 6, 6), grow=grow_near)
+    for g, w in zip(got, want):
+        assert shapely.equals_exact(g, w, tolerance=0.0)
+    # ... and an obstacle that does reach one disc is kept: it hides something
+    reach = [(origins[0] + (3.5, 0.0), 0.3, np.zeros(2))]
+    alone = visibility_polygons(origins, 4.0, far_obs)
+    with_it = visibility_polygons(origins, 4.0, far_obs + reach)
+    assert with_it[0].area < alone[0].area - 0.1
+
+
+def test_seen_area_keeps_a_far_obstacle_whose_uncertainty_reaches():
+    # A post 5.5 m away (sensor range 4) known to 1 m (2 sigma: grown by 2 m) hides
+    # part of the disc; at 0.1 m it hides nothing, and is left out.
+    post = [((5.5, 0.0), 0.3, np.zeros(2))]
+    disc = seen_area((0.0, 0.0), 4.0, [], [])
+    uncertain = seen_area((0.0, 0.0), 4.0, post, [1.0])
+    certain = seen_area((0.0, 0.0), 4.0, post, [0.1])
+    assert uncertain.area < disc.area - 0.1
+    assert shapely.equals_exact(certain, disc, tolerance=0.0)
 
 
 # -------------------------------------------------------------------- coverage

@@ -153,6 +153,9 @@ def test_maps_tied_only_through_ours_and_maps_tied_to_nothing():
     assert entries.origin_id(4) not in got.index()
     assert {entries.origin_id(r) for r in (2, 3)} <= set(got.index())
     assert sorted(inc._chains) == [2, 3, 4]  # three chains of one map each
+    # two fusions (2 and 3 into ours); robot 4, sharing no anchor with what is fused,
+    # is never handed to fuse (which would only find no anchor, in every pass)
+    assert inc.fuse_calls == 2
 
 
 def test_the_cache_is_not_state_a_copy_fuses_the_same_bits():

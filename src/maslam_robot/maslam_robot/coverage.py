@@ -34,7 +34,7 @@ from shapely.geometry.base import BaseGeometry
 
 from .geometry import obstacle_arrays, point_segments_distance
 from .safety import checked_sigmas
-from .visibility import polygonal, visibility_polygons
+from .visibility import polygonal, reaching, visibility_polygons
 
 __all__ = [
     "Coverage",
@@ -472,6 +472,12 @@ def seen_areas(
     origins = np.asarray(origins_in_own, dtype=float).reshape(-1, 2)
     A, B, r = obstacle_arrays(known_obstacles)
     grow = n_sigma * checked_sigmas(obstacle_sigmas, len(r))
+    if len(r) and len(origins):
+        # Only obstacles that may reach a sensor disc, grown in full (the cap below only
+        # shrinks the growth): visibility_polygons would leave out the others anyway.
+        near = reaching(origins, float(sensor_range), A, B, r + grow)
+        if not near.all():
+            A, B, r, grow = A[near], B[near], r[near], grow[near]
     if len(r):
         # Cap the growth so the estimated position stays outside: an obstacle grown
         # over the robot would hide everything, though the robot cannot be inside it.

@@ -582,7 +582,12 @@ def fuse_all(own: GaussianMap, others: list, anchor_kinds=ANCHOR_KINDS):
 def _anchor_entries(M: GaussianMap, anchor_kinds) -> set:
     """``M``'s entries that could tie it to another map, as ``(id, kind)`` pairs: two maps
     share an anchor (:func:`choose_anchor`) when they share such a pair."""
-    return {(e, k) for e, k in zip(M.ids.tolist(), M.kinds.tolist()) if k in anchor_kinds}
+    kinds = np.asarray(M.kinds)
+    if kinds.dtype == np.uint8:  # the kinds of an anchor picked by table, not entry by entry
+        at = np.flatnonzero(_kind_table(tuple(anchor_kinds))[kinds])
+    else:
+        at = np.flatnonzero(np.isin(kinds, list(anchor_kinds)))
+    return set(zip(M.ids[at].tolist(), kinds[at].tolist()))
 
 
 def _join_order(known: set, maps: list, anchors, key=None) -> tuple[list, list]:
@@ -767,13 +772,17 @@ class IncrementalFusion:
         versions = {(int(M.robot_id), int(M.version)) for M in others}
         self._arrival = {k: v for k, v in self._arrival.items() if k in versions}
         F = own
+        F_anchors = _anchor_entries(own, self.anchor_kinds)
         used = []  # the held maps in F
 
         def join(G) -> bool:
-            nonlocal F
+            nonlocal F, F_anchors
+            if F_anchors.isdisjoint(_anchor_entries(G, self.anchor_kinds)):
+                return False  # no common anchor: fuse would find none (and change nothing)
             result = self._fuse(F, G, lazy=self.lazy_covariance)
             if result is not None:
                 F = result[0]
+                F_anchors = _anchor_entries(F, self.anchor_kinds)
                 used.extend(inside[id(G)])
             return result is not None
 

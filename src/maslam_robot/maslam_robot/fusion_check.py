@@ -153,6 +153,9 @@ def residual_nis(d: np.ndarray, factor: np.ndarray) -> tuple[float, int]:
     return float(q @ q), int(factor.shape[1])
 
 
+_PCM_KINDS = np.array([entries.ORIGIN, entries.SIGHTING, entries.UNIQUE_LANDMARK])
+
+
 def _entry_columns_of(positions: list) -> np.ndarray:
     """:func:`entries.entry_columns` of every entry at ``positions``, concatenated."""
     starts = entries.POSE_DIM + entries.POINT_DIM * np.asarray(positions, dtype=np.intp)
@@ -357,9 +360,12 @@ class FusionCheck:
         both an entry that robot measured and one of its positions (else a shift of its
         measurements is a translation of its frame, and its origin would come in off by
         it, untested)."""
+        sources = self._bias_sources(F, M)
+        if not sources:
+            return True
         f_index = F.index()
         common = [e for e in M.ids.tolist() if e in f_index]
-        for _, measured in self._bias_sources(F, M):
+        for _, measured in sources:
             if len({measured[e] for e in common}) < 2:
                 return False
         return True
@@ -412,13 +418,12 @@ class FusionCheck:
 
     def _anchor_graph(self, F, M) -> tuple[list, Optional[np.ndarray]]:
         f_index, m_index = F.index(), M.index()
-        f_kinds = F.kinds.tolist()
+        # M's entries of an anchor kind (a few of its landmarks), in M's order
+        at = np.flatnonzero(np.isin(M.kinds, _PCM_KINDS))
         common = [
             e
-            for e, k in zip(M.ids.tolist(), M.kinds.tolist())
-            if k in (entries.ORIGIN, entries.SIGHTING, entries.UNIQUE_LANDMARK)
-            and e in f_index
-            and f_kinds[f_index[e]] == k
+            for e, k in zip(M.ids[at].tolist(), M.kinds[at].tolist())
+            if e in f_index and int(F.kinds[f_index[e]]) == k
         ]
         if len(common) < 2:
             return common, None

@@ -67,6 +67,7 @@ __all__ = [
     "visibility_polygons",
     "obstacle_polygons",
     "polygonal",
+    "reaching",
 ]
 
 
@@ -155,6 +156,18 @@ _UNIT_CIRCLE = np.stack(
 _UNIT_CIRCLE[-1] = _UNIT_CIRCLE[0]
 
 
+def reaching(origins, sensor_range: float, A, B, radii) -> np.ndarray:
+    """Which capsules ``(A, B, radii)`` may come within ``sensor_range`` of one of the
+    ``origins`` (m, 2): those that do not are farther than ``sensor_range`` from every
+    origin. By the triangle inequality from the origins' centre ``c``, ``|o - q| >=
+    |c - q| - max |o - c|`` for every point ``q``; a micrometre of margin covers the
+    rounding of either side. O(m + n), not the O(m n) of the pairs."""
+    c = origins.mean(axis=0)
+    spread = float(np.max(np.hypot(*(origins - c).T)))
+    d_c = point_segments_distance(c, A, B)
+    return d_c - spread - radii < sensor_range + 1e-6
+
+
 def _discs(origins, sensor_range):
     """Sensor discs: 64-gons inscribed in the circles, one per origin (vectorised)."""
     ring = origins[:, None, :] + sensor_range * _UNIT_CIRCLE[None]
@@ -195,6 +208,12 @@ def visibility_polygons(
         if np.any(g < 0.0):
             raise ValueError("grow must be >= 0")
         r = r0[None, :] + g
+    if m and n:
+        # Pairs only with the obstacles that reach some origin's sensor disc: the others
+        # neither hide anything nor hold an origin (below), so the result is the same.
+        near = reaching(origins, sensor_range, A, B, r.max(axis=0))
+        if not near.all():
+            A, B, r, n = A[near], B[near], r[:, near], int(near.sum())
 
     bounds_box = None
     if bounds is not None:
