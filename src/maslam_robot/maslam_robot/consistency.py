@@ -91,9 +91,7 @@ def anees_series(
     ``fraction_inside`` (float, over the steps with a value; NaN if none).
     """
     steps = max((len(r) for r in per_run), default=0)
-    anees = np.full(steps, np.nan)
-    lo = np.full(steps, np.nan)
-    hi = np.full(steps, np.nan)
+    nees = np.zeros(steps)
     runs = np.zeros(steps, dtype=int)
     dof = np.zeros(steps, dtype=int)
     for k in range(steps):
@@ -103,9 +101,24 @@ def anees_series(
         )
         runs[k] = len(values)
         dof[k] = sum(int(d) for _, d in values)
-        if dof[k] > 0:
-            anees[k] = sum(float(v) for v, _ in values) / dof[k]
-            lo[k], hi[k] = chi2_bounds(1, dof[k], prob)
+        nees[k] = sum(float(v) for v, _ in values)
+    return series_from_sums(nees, dof, runs, prob)
+
+
+def series_from_sums(nees, dof, runs, prob: float = 0.95) -> dict:
+    """:func:`anees_series` from its sums per step: ``nees`` (sum of the runs' NEES),
+    ``dof`` (sum of their dof) and ``runs`` (how many). Pooling disjoint sets of runs
+    adds these, so the pooled series is the one of all the runs at once."""
+    nees = np.asarray(nees, dtype=float)
+    dof = np.asarray(dof, dtype=int)
+    runs = np.asarray(runs, dtype=int)
+    steps = len(dof)
+    anees = np.full(steps, np.nan)
+    lo = np.full(steps, np.nan)
+    hi = np.full(steps, np.nan)
+    for k in np.flatnonzero(dof > 0):
+        anees[k] = nees[k] / dof[k]
+        lo[k], hi[k] = chi2_bounds(1, int(dof[k]), prob)
     valid = dof > 0
     inside = valid & (anees >= lo) & (anees <= hi)
     fraction = (

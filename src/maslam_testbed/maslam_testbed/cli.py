@@ -286,6 +286,22 @@ def cmd_montecarlo(args):
     return 0
 
 
+def cmd_pool(args):
+    from .mc_pool import pool_montecarlo
+    from .montecarlo import read_reference
+
+    try:
+        reference = (
+            None if args.reference is None else (args.reference, read_reference(args.reference))
+        )
+        result = pool_montecarlo(args.results, pathlib.Path(args.out), reference=reference)
+    except ValueError as exc:
+        print(f"maslam pool: {exc}", file=sys.stderr)
+        return 2
+    print(result["text"])
+    return 0
+
+
 def cmd_bench(args):
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -587,6 +603,19 @@ def build_parser():
         "mean landmark RMSE as a ratio to that one's, with its standard error",
     )
     m.set_defaults(func=cmd_montecarlo)
+
+    pl = sub.add_parser(
+        "pool",
+        help="pool Monte Carlo results of disjoint seed sets into the result of all their runs",
+    )
+    pl.add_argument("results", nargs="+", metavar="DIR", help="montecarlo --out directories")
+    pl.add_argument("--out", default="runs/montecarlo_pooled")
+    pl.add_argument(
+        "--reference",
+        metavar="DIR",
+        help="as montecarlo's: each robot's mean landmark RMSE as a ratio to that one's",
+    )
+    pl.set_defaults(func=cmd_pool)
 
     b = sub.add_parser("bench", help="filter speed vs dense references; exploration speed-up")
     b.add_argument("--quick", action="store_true", help="fewer sizes and seeds")
