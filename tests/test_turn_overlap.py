@@ -29,6 +29,7 @@ def play(world, when):
     peers = InProcessPeers(cores)
     loop = TurnLoop(world, 0)
     views = []
+    seen = []  # every robot's detections, as handed to its turn
     assert loop.coverage is not None
     add_view = loop.coverage.add_view
 
@@ -39,6 +40,7 @@ def play(world, when):
     loop.coverage.add_view = counted  # type: ignore[method-assign]
 
     def turn(rid, round_, detections, neighbours, bumped, meanwhile=None):
+        seen.append((round_, rid, list(detections)))
         if when in ("before", "twice"):
             meanwhile()
         command = cores[rid].take_turn(
@@ -53,15 +55,38 @@ def play(world, when):
             loop.play_round(r, lambda *a: turn(*a))
         else:
             loop.play_round(r, turn, overlap=True)
-    return loop, cores, views
+    return loop, cores, views, seen
 
 
-@pytest.mark.parametrize("when", ["before", "after", "twice", "never"])
-def test_overlapped_true_coverage_is_the_plain_loops(when):
-    world = load_world(WORLDS / "courtyard.yaml")
-    plain, plain_cores, plain_views = play(world, None)
-    loop, cores, views = play(world, when)
+@pytest.mark.parametrize(
+    "name, when",
+    [("courtyard.yaml", w) for w in ("before", "after", "twice", "never")]
+    # hidden ids and faults (misses, clutter, sizes: draws that depend on what is seen),
+    # and a robot misidentified at one sighting (a count of turns)
+    + [("courtyard_hidden.yaml", "after"), ("courtyard_misidentified.yaml", "before")]
+    # robots that meet: the next robot's detections drawn again (with faults, and not)
+    + [("courtyard_hidden.yaml:close", "after"), ("relay.yaml", "twice")],
+)
+def test_overlapped_true_coverage_is_the_plain_loops(name, when, tmp_path):
+    if name.endswith(":close"):  # robot 2 starts 3 m from robot 1, in its sensor range
+        text = (WORLDS / name[: -len(":close")]).read_text()
+        assert "start: [34, 6]" in text
+        path = tmp_path / "close.yaml"
+        path.write_text(text.replace("start: [34, 6]", "start: [9, 6]"))
+        world = load_world(path)
+    else:
+        world = load_world(WORLDS / name)
+    plain, plain_cores, plain_views, plain_seen = play(world, None)
+    loop, cores, views, seen = play(world, when)
     robots = [spec.id for spec in world.robots]
+    # the next robot's detections drawn ahead: taken as drawn, or drawn again when the
+    # robot before it moved within its range; either way the plain loop's, bit for bit
+    assert seen == plain_seen
+    assert loop.detection_truth == plain.detection_truth
+    assert loop.sim.prepared_taken > 0
+    assert (loop.sim.prepared_redrawn > 0) == (name.endswith(":close") or name == "relay.yaml")
+    assert loop.sim.prepared_taken + loop.sim.prepared_redrawn == ROUNDS * (len(robots) - 1)
+    assert plain.sim.prepared_taken == plain.sim.prepared_redrawn == 0
     assert views == plain_views  # one view per robot turn, in the same order
     assert len(views) == ROUNDS * len(robots)
     assert plain.coverage is not None and loop.coverage is not None

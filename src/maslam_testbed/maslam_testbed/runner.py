@@ -200,23 +200,34 @@ class TurnLoop:
         the true coverage of a turn's view is computed while the robot takes that turn
         (:class:`TurnFunction`'s ``meanwhile``) instead of before handing it over; it is
         read only at the round's end, and the truth does not move before the answer, so
-        the run is the same."""
+        the run is the same. Then the next robot's detections are drawn too
+        (:meth:`Simulator.prepare_detections`), and taken at its turn as they are, or
+        drawn again from the same state when the robot before it moved within its
+        sensor range (:meth:`Simulator.take_prepared`): the same detections."""
         assert self.sim is not None  # set by __post_init__
         if self.gather is not None:
             self.gather.start_round(round_)
-        for spec in self.world.robots:
+        robots = self.world.robots
+        ahead: list = []  # overlap: the next robot's detections, prepared meanwhile
+        for i, spec in enumerate(robots):
             rid = spec.id
-            detections = self.sim.detections(rid)
+            detections = self.sim.take_prepared(ahead[0]) if ahead else self.sim.detections(rid)
+            ahead = []
+            after = robots[i + 1].id if overlap and i + 1 < len(robots) else None
             if rid in self.sim.detection_sources:  # for the metrics only, never sent
                 truth = self.detection_truth.setdefault(rid, {})
                 record_truth(truth, round_, detections, self.sim.detection_sources[rid])
             neighbours = self.sim.neighbours(rid)
             view_done: list = []
 
-            def add_true_view(rid=rid, done=view_done, sim=self.sim):  # what it truly saw
-                if self.coverage is not None and not done:
-                    done.append(True)
+            def add_true_view(rid=rid, done=view_done, sim=self.sim, after=after, ahead=ahead):
+                if done:  # what it truly saw, once; and the next robot's detections ahead
+                    return
+                done.append(True)
+                if self.coverage is not None:
                     self.coverage.add_view(rid, sim.true_visibility(rid))
+                if after is not None:
+                    ahead.append(sim.prepare_detections(after))
 
             if not overlap:
                 add_true_view()

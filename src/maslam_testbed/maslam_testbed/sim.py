@@ -68,6 +68,19 @@ _MOTION_STREAM = 0
 _SENSING_STREAM = 1
 
 
+@dataclass
+class PreparedDetections:
+    """:meth:`Simulator.prepare_detections`: a robot's detections computed ahead, with
+    what they depend on that may still change (the other robots' positions) and the
+    state their draws started from (to draw them again when one of those moved)."""
+
+    robot_id: int
+    detections: list
+    here: np.ndarray  # the robot's own position then
+    others: dict  # other robot id -> its position then
+    start: tuple  # (sensing state, fault state or None, turn count or None, sources or None)
+
+
 @dataclass(frozen=True)
 class MotionOutcome:
     """What one command did. Amounts in m (move) or rad (turn)."""
@@ -105,6 +118,8 @@ class Simulator:
         self.detection_sources: dict = {}
         self._fault_rng = {}
         self._turns: dict = {}  # detections() calls per robot: its round (misidentify)
+        self.prepared_taken = 0  # take_prepared(): detections taken as prepared ...
+        self.prepared_redrawn = 0  # ... and drawn again (another robot moved in range)
         for spec in world.robots:
             self._poses[spec.id] = spec.start_pose
             self._paths[spec.id] = [spec.start_pose]
@@ -290,6 +305,56 @@ class Simulator:
                     for d in out
                 ]
         return out
+
+    def prepare_detections(self, robot_id: int) -> PreparedDetections:
+        """:meth:`detections` of ``robot_id`` computed now, to be taken later by
+        :meth:`take_prepared` (the DDS testbed computes the next robot's while the robot
+        before it takes its turn)."""
+        self._check_robot(robot_id)
+        fault = self._fault_rng.get(robot_id)
+        start = (
+            self._sensing_rng[robot_id].bit_generator.state,
+            None if fault is None else fault.bit_generator.state,
+            self._turns.get(robot_id),
+            self.detection_sources.get(robot_id),
+        )
+        here = self._poses[robot_id][:2].copy()
+        others = {r: p[:2].copy() for r, p in self._poses.items() if r != robot_id}
+        return PreparedDetections(robot_id, self.detections(robot_id), here, others, start)
+
+    def take_prepared(self, prepared: PreparedDetections) -> list:
+        """What :meth:`detections` gives now, from ``prepared`` when nothing it depends
+        on moved since. Landmarks do not move, every robot draws from its own
+        generators, and a robot is seen only within the sensor range (robots hide
+        nothing): so the detections are the same unless the robot itself moved or another
+        robot moved from or to within that range. Then the generators, the turn count
+        and the sources are put back where :meth:`prepare_detections` found them, and
+        the detections drawn again: the same draws, as if never drawn ahead."""
+        rid = prepared.robot_id
+        here = self._poses[rid][:2]
+        reach = self.world.robot_by_id(rid).sensor.range + 1e-3  # detections(): + 1e-6
+        still = bool(np.array_equal(here, prepared.here)) and all(
+            np.array_equal(self._poses[r][:2], then)
+            or (
+                float(np.hypot(*(then - here))) > reach
+                and float(np.hypot(*(self._poses[r][:2] - here))) > reach
+            )
+            for r, then in prepared.others.items()
+        )
+        if still:
+            self.prepared_taken += 1
+            return prepared.detections
+        sensing, fault, turn, sources = prepared.start
+        self._sensing_rng[rid].bit_generator.state = sensing
+        if fault is not None:
+            self._fault_rng[rid].bit_generator.state = fault
+        for table, value in ((self._turns, turn), (self.detection_sources, sources)):
+            if value is None:
+                table.pop(rid, None)
+            else:
+                table[rid] = value
+        self.prepared_redrawn += 1
+        return self.detections(rid)
 
     def _visible(self, here, point_in_world, sensor_range: float, skip) -> bool:
         if float(np.linalg.norm(point_in_world - here)) > sensor_range:
