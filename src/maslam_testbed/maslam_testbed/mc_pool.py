@@ -39,10 +39,11 @@ from .montecarlo import (
     _finish_association,
     _jsonable,
     _series_stats,
+    add_reference,
     format_result,
     mean_and_se,
     plot_consistency,
-    rmse_ratio,
+    read_consistency,
 )
 
 # final[robot] counters that add over runs
@@ -61,13 +62,7 @@ _ASSOCIATION_RATES = ("precision", "recall", "between_precision", "between_recal
 def read_result(path) -> dict:
     """A Monte Carlo's consistency.json (its directory or the file). ValueError with the
     reason when it is missing, unreadable or not a Monte Carlo's."""
-    path = pathlib.Path(path)
-    if path.is_dir():
-        path = path / "consistency.json"
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: cannot read a consistency.json ({exc})") from None
+    path, data = read_consistency(path)
     need = ("world", "runs", "rounds", "seed", "series", "final", "checks")
     missing = [k for k in need if not isinstance(data, dict) or k not in data]
     if missing:
@@ -229,13 +224,7 @@ def pool_montecarlo(
     pooled = pool_results(results)
     series_all = pooled.pop("_series_all")
     if reference is not None:
-        label, per_robot = reference
-        pooled["reference"] = {"from": str(label), "robots": {}}
-        for key, f in pooled["final"].items():
-            if key in per_robot:
-                pooled["reference"]["robots"][key] = rmse_ratio(
-                    f["landmark_rmse_runs"].values(), per_robot[key]
-                )
+        add_reference(pooled, reference)
     out.mkdir(parents=True, exist_ok=True)
     (out / "consistency.json").write_text(json.dumps(pooled, indent=1))
     if plot:

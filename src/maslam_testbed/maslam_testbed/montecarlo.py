@@ -109,17 +109,35 @@ def rmse_ratio(runs, reference_runs) -> dict:
     }
 
 
-def read_reference(path) -> dict:
-    """Per-robot per-run RMSEs of an earlier Monte Carlo (its directory or its
-    consistency.json): ``{"robot1": [rmse or None, ...], ...}``. ValueError (with the
-    reason) if the file is missing, unreadable or has no per-run errors."""
+def add_reference(result: dict, reference: tuple) -> None:
+    """``result["reference"]``: each robot's mean RMSE as a ratio to the reference's
+    (``(label, per-robot per-run RMSEs)``, :func:`read_reference`)."""
+    label, per_robot = reference
+    result["reference"] = {"from": str(label), "robots": {}}
+    for key, f in result["final"].items():
+        if key in per_robot:
+            result["reference"]["robots"][key] = rmse_ratio(
+                f["landmark_rmse_runs"].values(), per_robot[key]
+            )
+
+
+def read_consistency(path, label: str = "") -> tuple:
+    """``(file, its JSON)``: a Monte Carlo's consistency.json, given its directory or the
+    file. ValueError ``"<label><file>: cannot read ..."`` when missing or unreadable."""
     path = pathlib.Path(path)
     if path.is_dir():
         path = path / "consistency.json"
     try:
-        data = json.loads(path.read_text())
+        return path, json.loads(path.read_text())
     except (OSError, ValueError) as exc:
-        raise ValueError(f"--reference {path}: cannot read a consistency.json ({exc})") from None
+        raise ValueError(f"{label}{path}: cannot read a consistency.json ({exc})") from None
+
+
+def read_reference(path) -> dict:
+    """Per-robot per-run RMSEs of an earlier Monte Carlo (its directory or its
+    consistency.json): ``{"robot1": [rmse or None, ...], ...}``. ValueError (with the
+    reason) if the file is missing, unreadable or has no per-run errors."""
+    path, data = read_consistency(path, "--reference ")
     final = data.get("final") if isinstance(data, dict) else None
     if not isinstance(final, dict) or not final:
         raise ValueError(f"--reference {path}: no per-robot results ('final')")
@@ -392,13 +410,7 @@ def run_montecarlo(
     if hidden:
         _finish_association(result, association)
     if reference is not None:
-        label, per_robot = reference
-        result["reference"] = {"from": str(label), "robots": {}}
-        for key, f in result["final"].items():
-            if key in per_robot:
-                result["reference"]["robots"][key] = rmse_ratio(
-                    f["landmark_rmse_runs"].values(), per_robot[key]
-                )
+        add_reference(result, reference)
     (out / "consistency.json").write_text(json.dumps(result, indent=1))
     if plot:
         plot_consistency(out / "consistency.png", series_all, result)
