@@ -10,7 +10,7 @@ import pytest
 from maslam_testbed import cli
 from maslam_testbed.mc_pool import pool_montecarlo
 from maslam_testbed.montecarlo import run_montecarlo
-from maslam_testbed.world import load_world
+from maslam_testbed.world import load_world, with_oracle_ids
 
 WORLD = "config/worlds/courtyard_hidden.yaml"  # ids hidden: association counts too
 ROUNDS = 22  # enough for the robots to meet: origin and map series
@@ -97,6 +97,7 @@ def test_pooled_reference_ratio(runs, tmp_path):
         ("one", "at least two"),
         ("missing", "cannot read a consistency.json"),
         ("world", "world 'tiny'"),
+        ("oracle", "landmark_ids 'known', but"),
     ],
 )
 def test_pool_refuses_what_is_not_one_experiment(runs, tmp_path, capsys, case, message):
@@ -104,11 +105,15 @@ def test_pool_refuses_what_is_not_one_experiment(runs, tmp_path, capsys, case, m
     if case == "world":  # another world's result
         run_montecarlo(load_world("config/worlds/tiny.yaml"), 1, 3, 9, other, progress=False,
                        plot=False)  # fmt: skip
+    if case == "oracle":  # the same world and name with the oracle's ids, other seeds
+        oracle = with_oracle_ids(load_world(WORLD))
+        run_montecarlo(oracle, 1, ROUNDS, 7, other, progress=False, plot=False)
     args = {
         "overlap": [runs["all"], runs["b"]],
         "one": [runs["a"]],
         "missing": [runs["a"], tmp_path / "nothing"],
         "world": [runs["a"], other],
+        "oracle": [runs["a"], other],
     }[case]
     out = tmp_path / "p"
     assert cli.main(["pool", *map(str, args), "--out", str(out)]) == 2

@@ -20,8 +20,9 @@ stays out for many rounds), so a criterion judged on M = 50 passes or fails by t
 Pooling gives the larger M of several sets, with bounds that tighten as ``1/sqrt(M)``.
 
 Refused, with the reason and nothing written: a result that is not a Monte Carlo's
-consistency.json, results of different worlds, round counts or fusion, and seed sets
-that overlap (a run would count twice).
+consistency.json, results of different worlds, round counts, fusion, ids (hidden, or the
+oracle's: ``--oracle-ids`` keeps the world's name) or overrides, and seed sets that
+overlap (a run would count twice).
 """
 
 from __future__ import annotations
@@ -71,6 +72,15 @@ def read_result(path) -> dict:
     return data
 
 
+def _landmark_ids(r: dict) -> str:
+    """``hidden`` or ``known`` (the oracle's ids: ``--oracle-ids`` keeps the world's name);
+    a result written before it was kept says it by its association counts."""
+    if "landmark_ids" in r:
+        return str(r["landmark_ids"])
+    hidden = any(isinstance(f, dict) and "association" in f for f in r["final"].values())
+    return "hidden" if hidden else "known"
+
+
 def _seeds(r: dict) -> range:
     return range(int(r["seed"]), int(r["seed"]) + int(r["runs"]))
 
@@ -82,11 +92,18 @@ def check_poolable(results: list) -> None:
         raise ValueError("pooling needs at least two Monte Carlo results")
     first = results[0]
     for r in results[1:]:
-        for key in ("world", "rounds", "fusion"):
-            if r.get(key) != first.get(key):
+        for key, value in (
+            ("world", lambda d: d.get("world")),
+            ("rounds", lambda d: d.get("rounds")),
+            ("fusion", lambda d: d.get("fusion")),
+            ("landmark_ids", _landmark_ids),
+            ("overrides", lambda d: d.get("overrides")),
+        ):
+            a, b = value(r), value(first)
+            if a != b and not (key == "overrides" and None in (a, b)):
                 raise ValueError(
-                    f"{r['_path']}: {key} {r.get(key)!r}, but {first['_path']}: "
-                    f"{first.get(key)!r} (only runs of one experiment pool)"
+                    f"{r['_path']}: {key} {a!r}, but {first['_path']}: {b!r} (only runs of "
+                    "one experiment pool)"
                 )
     ordered = sorted(results, key=lambda r: int(r["seed"]))
     last = ordered[0]  # of the sets so far, the one that reaches farthest
@@ -164,6 +181,8 @@ def pool_results(results: list) -> dict:
         "rounds": results[0]["rounds"],
         "seed": int(results[0]["seed"]),
         "fusion": results[0].get("fusion", "exact"),
+        "landmark_ids": _landmark_ids(results[0]),
+        "overrides": next((r["overrides"] for r in results if "overrides" in r), None),
         "wall_s": float(sum(float(r.get("wall_s", 0.0)) for r in results)),
         "pooled_from": [
             {"path": r["_path"], "seed": int(r["seed"]), "runs": int(r["runs"])} for r in results

@@ -358,6 +358,8 @@ def run_montecarlo(
         "rounds": rounds,
         "seed": seed,
         "fusion": (overrides or {}).get("fusion", "exact"),
+        "landmark_ids": world.landmark_ids,  # "known" too with --oracle-ids
+        "overrides": dict(overrides or {}),
         "wall_s": time.monotonic() - t0,
         "checks": checks,
         "series": {},
