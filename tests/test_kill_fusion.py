@@ -499,17 +499,18 @@ def test_incremental_equals_fuse_all(held):
 
 
 def test_incremental_follows_replacements_with_the_documented_costs():
-    """Kept chains: a new own map costs one fuse per component (and fuse_all's retry of
-    the component that never anchors, in a second pass); a replaced held map the steps
-    of its chain from its own on. The result is always fuse_all's."""
+    """Kept chains: a new own map costs one fuse per component that shares an anchor with
+    what is fused (the component that never anchors is not handed to fuse, in no pass);
+    a replaced held map the steps of its chain from its own on. The result is always
+    fuse_all's."""
     maps = world_maps(seed=2)
     later = world_maps(seed=3)  # other snapshots of the same robots
     own = maps[1]
     held = dict((r, maps[r]) for r in HELD if r != 9)
     inc = IncrementalFusion()
     assert inc.fuse_calls == 0
-    # components [2, 3], [4, 5, 7], [6, 8]: own level 3 + 1 retry of [6, 8]
-    own_level = 4
+    # components [2, 3], [4, 5, 7], [6, 8]: two join us; [6, 8] shares no anchor with us
+    own_level = 2
     steps = [
         (None, None, 1 + 2 + 1 + own_level),  # every chain, then our map
         (None, None, own_level),  # the same held maps

@@ -628,7 +628,9 @@ class IncrementalFusion:
     entries are then put in :func:`fuse_all`'s order.
 
     Cost: replacing one held map costs the steps from its own on; a new own map, one
-    fusion per component. ``fuse_calls`` counts :func:`fuse` calls (benchmarks).
+    fusion per component that shares an anchor with it (or with what joined it: a
+    component that shares none is not handed to :func:`fuse`, which would find none).
+    ``fuse_calls`` counts :func:`fuse` calls (benchmarks).
 
     ``stable_order`` (``sharing: lean``): after its frame (still the lowest-numbered
     map), a chain in the order the held maps arrived (the longest held first; robot id
@@ -772,17 +774,21 @@ class IncrementalFusion:
         versions = {(int(M.robot_id), int(M.version)) for M in others}
         self._arrival = {k: v for k, v in self._arrival.items() if k in versions}
         F = own
-        F_anchors = _anchor_entries(own, self.anchor_kinds)
+        own_anchors = _anchor_entries(own, self.anchor_kinds)
+        # What may tie: the anchors of F's maps and of each component's (a superset of
+        # a fusion's own, which may leave outliers out): disjoint, fuse would find none.
+        F_anchors = set(own_anchors)
         used = []  # the held maps in F
 
         def join(G) -> bool:
-            nonlocal F, F_anchors
-            if F_anchors.isdisjoint(_anchor_entries(G, self.anchor_kinds)):
-                return False  # no common anchor: fuse would find none (and change nothing)
+            nonlocal F
+            G_anchors = set().union(*(self._anchors_of(M) for M in inside[id(G)]))
+            if F_anchors.isdisjoint(G_anchors):
+                return False  # no common anchor (and nothing changed)
             result = self._fuse(F, G, lazy=self.lazy_covariance)
             if result is not None:
                 F = result[0]
-                F_anchors = _anchor_entries(F, self.anchor_kinds)
+                F_anchors.update(G_anchors)
                 used.extend(inside[id(G)])
             return result is not None
 
@@ -796,8 +802,7 @@ class IncrementalFusion:
             return self._fused_map_by_map(own, others)
         if F is own:
             return own.copy()
-        known = _anchor_entries(own, self.anchor_kinds)
-        joined, _ = _join_order(known, used, self._anchors_of)
+        joined, _ = _join_order(set(own_anchors), used, self._anchors_of)
         # fuse_all appends each map's new entries in its order, shapes from that map.
         order = own.ids.tolist()
         assert own.shapes is not None  # __post_init__ made it an array
