@@ -78,6 +78,7 @@ NEW_VALUES = {
     "first_estimates": True,
     "move_prediction": "mode",
     "tentative_update": "own",
+    "start_misses": 2,
     "gather_strategy": "managed",
     "gather_release": True,
     "meet_for_frames": True,

@@ -16,7 +16,13 @@
 # until the hit that confirms it (association.py; issue 12, session 11: a false
 # detection paired with a false detection's landmark no longer moves the map; robots 1
 # and 3, over-confident on seeds 50-99 before, pass at M = 50 x 100).
+# start_misses: 2, the landmarks a robot starts in its first turn (seen from its frame's
+# origin, they carry the frame's heading) live through two missed turns before their
+# third hit (association.py; issue 12, session 15: robot 2 on seed 74, whose four were
+# each missed once and whose heading then stayed 1.9 sd off, and every series of seeds
+# 0-99 inside on at least 0.92 of the rounds at M = 50).
 name: courtyard_hidden_no_compass
+start_misses: 2
 move_prediction: mode
 tentative_update: own
 compass: false

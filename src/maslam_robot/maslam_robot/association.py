@@ -81,6 +81,19 @@ detections had never been made; one that is confirmed has lost to the rest of th
 only what its tentative hits would have told it (the hit that confirms it, and every later
 one, update the whole state).
 
+``start_misses`` (a world key and robot parameter; default 0): a tentative landmark started
+in the robot's first turn lives through that many turns without a detection. Without a
+compass the first turn's landmarks are seen from the frame's origin, the one pose known
+exactly: they carry the frame's heading, and once they expire the robot learns it from
+nothing else (the landmarks it starts after its first turn are placed from a pose whose
+heading is already uncertain). With ``tentative_update: own`` (and false detections, and
+misses) they expire at the first miss before their third hit: on
+``courtyard_hidden_no_compass`` seed 74 robot 2's four were each missed once in its next
+two turns, its heading stayed 0.09 rad off (1.9 sd) for the run and its pose's NEES went
+to 3-8 per dof (README, "Landmarks without ids"). The first turn's few landmarks are
+the only ones kept longer, so false detections get no more chances elsewhere (a patience
+for every two-hit landmark, tried, turned other runs over-confident).
+
 A detection left unpaired by JCBB although IC with some landmark is used neither way
 (``unused``): it may be a second look at something mapped, or a false detection next
 to it; creating a landmark for it would risk a duplicate. So is a detection that passes
@@ -472,6 +485,10 @@ class Associator:
     # landmark")
     clutter_rate: float = 0.0
     detection_probability: float = 1.0
+    # turns a tentative landmark started in the robot's first turn may go undetected and
+    # live (module docstring, "Track management"); 0: the first miss, as every other
+    start_misses: int = 0
+    first_round: Optional[int] = None  # the round of the first turn booked
     tracks: dict = field(default_factory=dict)  # entry id -> Track
     next_track: int = 1
     expired: list = field(default_factory=list)  # [(entry id, round)]
@@ -597,6 +614,8 @@ class Associator:
 
     def record(self, decisions, shapes, round_: int) -> None:
         """Book the decisions of one turn (after the EKF update)."""
+        if self.first_round is None:
+            self.first_round = int(round_)
         for d, shape in zip(decisions, shapes):
             if d.how == NEW:
                 self.tracks[d.entry_id] = Track(d.entry_id, round_, 1, size_of(shape))
@@ -628,11 +647,16 @@ class Associator:
         return (0.0, hx * s, hy * s)
 
     def due_to_expire(self, round_: int) -> list:
-        """Tentative tracks not detected in this turn (ids), to drop from the EKF now."""
+        """Tentative tracks not detected in this turn (ids), to drop from the EKF now; one
+        started in the first turn after ``start_misses`` turns without a detection."""
+
+        def allowed(t) -> int:
+            return self.start_misses if t.created == self.first_round else 0
+
         return [
             e
             for e, t in self.tracks.items()
-            if not t.confirmed and max(t.last_hit, t.created) < round_
+            if not t.confirmed and round_ - max(t.last_hit, t.created) > allowed(t)
         ]
 
     def expire(self, entry_ids, round_: int) -> None:

@@ -114,6 +114,7 @@ class RobotConfig:
     detection_probability: float = 1.0
     # hidden ids: what a tentative landmark's detections update (association.py)
     tentative_update: str = TENTATIVE_FULL
+    start_misses: int = 0  # hidden ids: misses a first-turn tentative landmark lives through
     # pairwise-consistent anchors a fusion needs to tie two frames (fusion_check's
     # min_anchors); 0: 1 with known ids (the paper's three ways), 2 with hidden ones
     tie_anchors: int = 0
@@ -296,6 +297,7 @@ class RobotCore:
                 config.size_sigma,
                 clutter_rate=config.clutter_rate,
                 detection_probability=config.detection_probability,
+                start_misses=int(config.start_misses),
             )
             if config.fusion == "exact":
                 self.map_matcher = MapMatcher(self.id, config.gate_probability, config.size_sigma)

@@ -97,6 +97,15 @@ ROBOT_PARAMETERS = {
         "default) or own (the landmark alone, until the hit that confirms it)",
         rule=_START,
     ),
+    "start_misses": ParameterSpec(
+        0,
+        "hidden ids: turns without a detection that a tentative landmark started in the "
+        "robot's first turn lives through (0: it expires at its first miss, as every other)",
+        0,
+        INT_MAX,
+        READ_ONLY,
+        _START,
+    ),
     "move_prediction": ParameterSpec(
         "moments",
         "a move's predicted mean: moments (exact for a Gaussian heading, default) or mode "
@@ -453,6 +462,7 @@ def config_from_params(p: dict) -> RobotConfig:
         first_estimates=bool(v["first_estimates"]),
         move_prediction=str(v["move_prediction"]),
         tentative_update=str(v["tentative_update"]),
+        start_misses=int(v["start_misses"]),
         gather_strategy=str(v["gather_strategy"]),
         gather_release=bool(v["gather_release"]),
         team=tuple(int(r) for r in v["team"] if int(r) > 0),

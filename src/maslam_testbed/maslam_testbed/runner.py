@@ -128,6 +128,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["move_prediction"] = world.move_prediction
     if world.tentative_update != TENTATIVE_FULL:
         p["tentative_update"] = world.tentative_update
+    if world.start_misses:
+        p["start_misses"] = int(world.start_misses)
     if not world.compass or spec.sensor.model != "dxdy_world":
         p["compass"] = bool(world.compass)
         p["sensor_model"] = spec.sensor.model

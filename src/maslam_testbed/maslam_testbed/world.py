@@ -57,6 +57,9 @@ World file schema (every key is checked; unknown keys are errors)::
     tentative_update: full                # optional (hidden only): what a detection paired
                                           # with a tentative landmark updates: full (the
                                           # whole state, default) or own (the landmark alone)
+    start_misses: 0                       # optional (hidden only): turns without a detection
+                                          # a tentative landmark started in a robot's first
+                                          # turn lives through (default 0)
     faults:                               # optional sensor faults (maslam_testbed.faults)
       detection_probability: 0.9          # in (0, 1], default 1
       clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
@@ -260,6 +263,7 @@ class World:
     move_prediction: str = MOVE_MOMENTS  # a move's predicted mean (maslam_robot.models)
     # what a tentative landmark's detections update (maslam_robot.association; hidden ids)
     tentative_update: str = TENTATIVE_FULL
+    start_misses: int = 0  # misses a robot's first-turn tentative landmarks live through
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
@@ -413,6 +417,19 @@ class WorldFileReader:
             self.fail(field, f"must be true or false, got {_type_name(value)} {value!r}")
         return value
 
+    def track_options(self, top: dict, landmark_ids: str) -> tuple:
+        """``(tentative_update, start_misses)``: the tentative landmarks' keys (hidden ids
+        only)."""
+        tentative_update = self.choice(top, "tentative_update", TENTATIVE_UPDATES)
+        if tentative_update != TENTATIVE_FULL and landmark_ids != "hidden":
+            self.fail("tentative_update", "needs landmark_ids: hidden (tentative landmarks)")
+        start_misses = (
+            self.identifier(top["start_misses"], "start_misses") if "start_misses" in top else 0
+        )
+        if start_misses and landmark_ids != "hidden":
+            self.fail("start_misses", "needs landmark_ids: hidden (tentative landmarks)")
+        return tentative_update, start_misses
+
     def choice(self, top: dict, key: str, choices: tuple) -> str:
         """``top[key]``, one of ``choices`` (the first is the default when absent)."""
         value = top.get(key, choices[0])
@@ -439,6 +456,7 @@ class WorldFileReader:
                 "first_estimates",
                 "move_prediction",
                 "tentative_update",
+                "start_misses",
                 "faults",
                 "compass",
                 "tasks",
@@ -484,9 +502,7 @@ class WorldFileReader:
         )
 
         move_prediction = self.choice(top, "move_prediction", MOVE_PREDICTIONS)
-        tentative_update = self.choice(top, "tentative_update", TENTATIVE_UPDATES)
-        if tentative_update != TENTATIVE_FULL and landmark_ids != "hidden":
-            self.fail("tentative_update", "needs landmark_ids: hidden (tentative landmarks)")
+        tentative_update, start_misses = self.track_options(top, landmark_ids)
 
         landmarks = []
         seen: dict[int, int] = {}
@@ -561,6 +577,7 @@ class WorldFileReader:
             first_estimates=first_estimates,
             move_prediction=move_prediction,
             tentative_update=tentative_update,
+            start_misses=start_misses,
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
