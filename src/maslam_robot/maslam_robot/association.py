@@ -84,9 +84,9 @@ one, update the whole state).
 ``start_misses`` (a world key and robot parameter; default 0): a tentative landmark started
 in the robot's first turn lives through that many turns without a detection. Without a
 compass the first turn's landmarks are seen from the frame's origin, the one pose known
-exactly: they carry the frame's heading, and once they expire the robot learns it from
-nothing else (the landmarks it starts after its first turn are placed from a pose whose
-heading is already uncertain). With ``tentative_update: own`` (and false detections, and
+exactly: they carry the frame's heading, and once they expire little else fixes it as
+well (the landmarks it starts after its first turn are placed from a pose whose heading
+is already uncertain). With ``tentative_update: own`` (and false detections, and
 misses) they expire at the first miss before their third hit: on
 ``courtyard_hidden_no_compass`` seed 74 robot 2's four were each missed once in its next
 two turns, its heading stayed 0.09 rad off (1.9 sd) for the run and its pose's NEES went
