@@ -260,11 +260,7 @@ def choose_anchor(F: GaussianMap, M: GaussianMap, allowed=ANCHOR_KINDS, f_index=
     f_index = F.index() if f_index is None else f_index
     best = None
     # only entries of an allowed kind can anchor (a few among the landmarks)
-    kinds = np.asarray(M.kinds)
-    if kinds.dtype == np.uint8:
-        candidates = np.flatnonzero(_kind_table(tuple(allowed))[kinds]).tolist()
-    else:
-        candidates = np.flatnonzero(np.isin(kinds, list(allowed))).tolist()
+    candidates = anchor_positions(M.kinds, allowed).tolist()
     hits = []  # (position in M, position in F, id, kind) of the common anchors
     for j, e, k in zip(candidates, M.ids[candidates].tolist(), M.kinds[candidates].tolist()):
         i = f_index.get(e)
@@ -285,6 +281,15 @@ def choose_anchor(F: GaussianMap, M: GaussianMap, allowed=ANCHOR_KINDS, f_index=
             best = (key, e, k)
     assert best is not None
     return best[1], best[2]
+
+
+def anchor_positions(kinds, allowed=ANCHOR_KINDS) -> np.ndarray:
+    """Positions of the entries whose kind is one of ``allowed``, in order (uint8 kinds,
+    as maps hold them, by table, not entry by entry)."""
+    kinds = np.asarray(kinds)
+    if kinds.dtype == np.uint8:
+        return np.flatnonzero(_kind_table(tuple(allowed))[kinds])
+    return np.flatnonzero(np.isin(kinds, list(allowed)))
 
 
 @functools.lru_cache(maxsize=None)
@@ -582,12 +587,8 @@ def fuse_all(own: GaussianMap, others: list, anchor_kinds=ANCHOR_KINDS):
 def _anchor_entries(M: GaussianMap, anchor_kinds) -> set:
     """``M``'s entries that could tie it to another map, as ``(id, kind)`` pairs: two maps
     share an anchor (:func:`choose_anchor`) when they share such a pair."""
-    kinds = np.asarray(M.kinds)
-    if kinds.dtype == np.uint8:  # the kinds of an anchor picked by table, not entry by entry
-        at = np.flatnonzero(_kind_table(tuple(anchor_kinds))[kinds])
-    else:
-        at = np.flatnonzero(np.isin(kinds, list(anchor_kinds)))
-    return set(zip(M.ids[at].tolist(), kinds[at].tolist()))
+    at = anchor_positions(M.kinds, anchor_kinds)
+    return set(zip(M.ids[at].tolist(), np.asarray(M.kinds)[at].tolist()))
 
 
 def _join_order(known: set, maps: list, anchors, key=None) -> tuple[list, list]:

@@ -119,6 +119,7 @@ from scipy import special
 from scipy.stats import chi2
 
 from . import entries
+from .fusion import anchor_positions
 
 CHECK_PROBABILITY = 1.0 - 1e-9
 PCM_PROBABILITY = 1.0 - 1e-9
@@ -151,9 +152,6 @@ def residual_nis(d: np.ndarray, factor: np.ndarray) -> tuple[float, int]:
     """``(d^T P_dd^+ d, rank)`` from a factor ``P_dd^+ = factor factor^T``."""
     q = factor.T @ d
     return float(q @ q), int(factor.shape[1])
-
-
-_PCM_KINDS = np.array([entries.ORIGIN, entries.SIGHTING, entries.UNIQUE_LANDMARK])
 
 
 def _entry_columns_of(positions: list) -> np.ndarray:
@@ -419,7 +417,7 @@ class FusionCheck:
     def _anchor_graph(self, F, M) -> tuple[list, Optional[np.ndarray]]:
         f_index, m_index = F.index(), M.index()
         # M's entries of an anchor kind (a few of its landmarks), in M's order
-        at = np.flatnonzero(np.isin(M.kinds, _PCM_KINDS))
+        at = anchor_positions(M.kinds)  # origins, sightings, unique landmarks
         common = [
             e
             for e, k in zip(M.ids[at].tolist(), M.kinds[at].tolist())

@@ -27,8 +27,6 @@ overlap (a run would count twice).
 
 from __future__ import annotations
 
-import json
-import math
 import pathlib
 from typing import Optional
 
@@ -37,27 +35,17 @@ import numpy as np
 from maslam_robot.consistency import series_from_sums
 
 from .montecarlo import (
+    ASSOCIATION_RATES,
+    RUN_COUNTERS,
     _finish_association,
-    _jsonable,
     _series_stats,
     add_reference,
     format_result,
-    mean_and_se,
-    plot_consistency,
     read_consistency,
+    rmse_summary,
+    series_json,
+    write_outputs,
 )
-
-# final[robot] counters that add over runs
-_COUNTERS = (
-    "collisions",
-    "rejected",
-    "fusion_refused",
-    "anchors_dropped",
-    "timeouts",
-    "turn_failures",
-)
-# association fields computed from the counts (the rest are counts, and add)
-_ASSOCIATION_RATES = ("precision", "recall", "between_precision", "between_recall")
 
 
 def read_result(path) -> dict:
@@ -146,15 +134,10 @@ def _pooled_final(results: list, robot: str) -> dict:
     rmse_runs: dict = {}
     for f, _ in finals:
         rmse_runs.update(f.get("landmark_rmse_runs", {}))
-    rmse_runs = dict(sorted(rmse_runs.items(), key=lambda kv: int(kv[0])))
-    rmse = [v for v in rmse_runs.values() if v is not None]
-    mean, se = mean_and_se(rmse)
     out = {
-        "mean_landmark_rmse": mean if rmse else None,
-        "landmark_rmse_se": None if math.isnan(se) else se,
-        "landmark_rmse_runs": rmse_runs,
+        **rmse_summary(dict(sorted(rmse_runs.items(), key=lambda kv: int(kv[0])))),
         "mean_pose_error_xy": _weighted([(f["mean_pose_error_xy"], r["runs"]) for f, r in finals]),
-        **{k: int(sum(f.get(k, 0) for f, _ in finals)) for k in _COUNTERS},
+        **{k: int(sum(f.get(k, 0) for f, _ in finals)) for k in RUN_COUNTERS},
     }
     origins: dict = {}
     for b in sorted({b for f, _ in finals for b in f.get("mean_origin_error", {})}, key=int):
@@ -170,9 +153,9 @@ def _pooled_final(results: list, robot: str) -> dict:
     return out
 
 
-def pool_results(results: list) -> dict:
-    """The result of all the runs of ``results`` (checked by :func:`check_poolable`),
-    with its series as arrays (``series_all``, for the plot) beside the JSON ones."""
+def pool_results(results: list) -> tuple[dict, dict]:
+    """``(result, series)``: the result of all the runs of ``results`` (checked by
+    :func:`check_poolable`) and its series as arrays (for the plot)."""
     check_poolable(results)
     results = sorted(results, key=lambda r: int(r["seed"]))
     pooled: dict = {
@@ -213,7 +196,7 @@ def pool_results(results: list) -> dict:
                 "fraction_over_1e-6": _weighted([(p["fraction_over_1e-6"], n) for p, n in parts])
                 or 0.0,
             }
-        pooled["series"][key] = {k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")}
+        pooled["series"][key] = series_json(s)
     robots = sorted({k for r in results for k in r["final"]}, key=lambda k: int(k[5:]))
     association: dict = {}
     for robot in robots:
@@ -224,13 +207,12 @@ def pool_results(results: list) -> dict:
             summed: dict = {}
             for c in counts:
                 for k, v in c.items():
-                    if k not in _ASSOCIATION_RATES and isinstance(v, (int, float)):
+                    if k not in ASSOCIATION_RATES and isinstance(v, (int, float)):
                         summed[k] = summed.get(k, 0) + v
             association[int(robot[5:])] = summed
     if association:
         _finish_association(pooled, association)
-    pooled["_series_all"] = series_all
-    return pooled
+    return pooled, series_all
 
 
 def pool_montecarlo(
@@ -240,25 +222,15 @@ def pool_montecarlo(
     files) into ``out`` (consistency.json, its plot and report). Nothing is written when
     a result is refused (ValueError). ``reference``: as :func:`run_montecarlo`'s."""
     results = [read_result(p) for p in paths]
-    pooled = pool_results(results)
-    series_all = pooled.pop("_series_all")
+    pooled, series_all = pool_results(results)
     if reference is not None:
         add_reference(pooled, reference)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "consistency.json").write_text(json.dumps(pooled, indent=1))
-    if plot:
-        plot_consistency(out / "consistency.png", series_all, pooled)
-    from .report import write_report
-
-    report = write_report(out, kind="montecarlo")
+    wrote = write_outputs(out, pooled, series_all, plot)
     sets = ", ".join(
         f"seeds {p['seed']}-{p['seed'] + p['runs'] - 1}" for p in pooled["pooled_from"]
     )
     pooled["text"] = (
-        f"pooled {len(results)} Monte Carlo results ({sets})\n"
-        + format_result(pooled)
-        + f"\nwrote {out / 'consistency.json'}"
-        + (f", {out / 'consistency.png'}" if plot else "")
-        + f" and {report}"
+        f"pooled {len(results)} Monte Carlo results ({sets})\n" + format_result(pooled) + wrote
     )
     return pooled

@@ -54,6 +54,18 @@ from .runner import run_in_process
 
 
 REQUIRED_INSIDE = 0.9  # a series is consistent when inside the 95 % bounds this often
+# final[robot] counters summed over the runs (0 in a clean run but collisions)
+RUN_COUNTERS = (
+    "collisions",
+    "rejected",
+    "fusion_refused",
+    "anchors_dropped",
+    "timeouts",
+    "turn_failures",
+)
+# final[robot]["association"] fields computed from the summed counts (_finish_association)
+ASSOCIATION_RATES = ("precision", "recall", "between_precision", "between_recall")
+SERIES_FIELDS = ("anees", "lo", "hi", "dof", "runs")  # a series as consistency.json keeps it
 
 
 def _evaluate_fused(core, M, world, rid: int, loop, labels) -> dict:
@@ -378,54 +390,57 @@ def run_montecarlo(
             "max": float(max(outside, default=0.0)),
             "fraction_over_1e-6": float(np.mean(np.array(outside) > 1e-6)) if outside else 0.0,
         }
-        result["series"][key] = {k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")}
+        result["series"][key] = series_json(s)
     for rid in robot_ids:
         s = anees_series(nis_records[rid])
         series_all[f"robot{rid}/nis"] = s
         result["summary"][f"robot{rid}/nis"] = _series_stats(s)
-        result["series"][f"robot{rid}/nis"] = {
-            k: _jsonable(s[k]) for k in ("anees", "lo", "hi", "dof", "runs")
-        }
-        rmse = [e["landmark_rmse"] for e in final_errors[rid] if e["landmark_rmse"] is not None]
-        rmse_mean, rmse_se = mean_and_se(rmse)
+        result["series"][f"robot{rid}/nis"] = series_json(s)
         result["final"][f"robot{rid}"] = {
-            "mean_landmark_rmse": rmse_mean if rmse else None,
-            "landmark_rmse_se": None if math.isnan(rmse_se) else rmse_se,
-            "landmark_rmse_runs": {
-                str(s): e["landmark_rmse"] for s, e in zip(seeds, final_errors[rid])
-            },
+            **rmse_summary({str(s): e["landmark_rmse"] for s, e in zip(seeds, final_errors[rid])}),
             "mean_pose_error_xy": float(np.mean([e["pose_xy"] for e in final_errors[rid]])),
-            "collisions": int(sum(e["collisions"] for e in final_errors[rid])),
-            # clean-run counters, summed over the runs (0 in a run without faults)
-            **{
-                k: int(sum(e[k] for e in final_errors[rid]))
-                for k in (
-                    "rejected",
-                    "fusion_refused",
-                    "anchors_dropped",
-                    "timeouts",
-                    "turn_failures",
-                )
-            },
+            **{k: int(sum(e[k] for e in final_errors[rid])) for k in RUN_COUNTERS},
             "mean_origin_error": _mean_origin_errors(final_errors[rid]),
         }
     if hidden:
         _finish_association(result, association)
     if reference is not None:
         add_reference(result, reference)
+    result["text"] = format_result(result) + write_outputs(out, result, series_all, plot)
+    return result
+
+
+def series_json(series: dict) -> dict:
+    """A series of :func:`anees_series` as consistency.json keeps it."""
+    return {k: _jsonable(series[k]) for k in SERIES_FIELDS}
+
+
+def rmse_summary(rmse_runs: dict) -> dict:
+    """final[robot]'s RMSE fields from the per-run RMSEs ``{seed: rmse or None}``: their
+    mean and its standard error over the runs that have one, and the runs themselves."""
+    rmse = [v for v in rmse_runs.values() if v is not None]
+    mean, se = mean_and_se(rmse)
+    return {
+        "mean_landmark_rmse": mean if rmse else None,
+        "landmark_rmse_se": None if math.isnan(se) else se,
+        "landmark_rmse_runs": rmse_runs,
+    }
+
+
+def write_outputs(out: pathlib.Path, result: dict, series_all: dict, plot: bool) -> str:
+    """consistency.json, consistency.png (``plot``) and report.html of ``result`` in
+    ``out``; the line that says so."""
     (out / "consistency.json").write_text(json.dumps(result, indent=1))
     if plot:
         plot_consistency(out / "consistency.png", series_all, result)
     from .report import write_report
 
     report = write_report(out, kind="montecarlo")
-    result["text"] = (
-        format_result(result)
-        + f"\nwrote {out / 'consistency.json'}"
+    return (
+        f"\nwrote {out / 'consistency.json'}"
         + (f", {out / 'consistency.png'}" if plot else "")
         + f" and {report}"
     )
-    return result
 
 
 def _add_association_counts(association: dict, loop, cores, labels) -> None:
