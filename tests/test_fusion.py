@@ -345,6 +345,28 @@ def test_a_maps_index_is_always_what_a_new_one_would_be():
         M.index()[12345] = 0  # type: ignore[index]
 
 
+@pytest.mark.parametrize("lazy", [False, True])
+def test_a_fused_maps_kept_index_is_what_a_new_one_would_be(lazy):
+    """fuse hands its result the index it extends from F's (F's entries, then M's new
+    ones): equal to one built from the fused ids, and still renewed when they change."""
+    rng = np.random.default_rng(5)
+    pts, kinds = sighting_scene(rng, 12, entries.sighting_id(2, 3, 1))
+    s = entries.sighting_id(2, 3, 1)
+    Ma, _ = make_map(rng, 1, np.zeros(2), [2, 2, 0], {e: pts[e] for e in [1, 2, 3, 4, s]}, kinds)
+    Mb, _ = make_map(
+        rng, 2, np.ones(2), [9, 9, 0], {e: pts[e] for e in [3, 4, 5, 6, 7, 8, s]}, kinds
+    )
+    G, _ = fuse(Ma, Mb, lazy=lazy)
+    assert "_index" in G.__dict__  # kept from the fusion, not built on first use
+
+    def fresh(M):
+        return {int(e): i for i, e in enumerate(np.asarray(M.ids).tolist())}
+
+    assert dict(G.index()) == fresh(G) and len(G.index()) == G.m == Ma.m + 5
+    G.ids[-1] = 12345  # changed in place: indexed anew
+    assert G.index()[12345] == G.m - 1 and dict(G.index()) == fresh(G)
+
+
 def test_choose_anchor_is_the_per_entry_rule():
     """choose_anchor against its rule written entry by entry: among the entries both maps
     hold with one allowed kind, the least (kind priority, trace of both 2 x 2 blocks by

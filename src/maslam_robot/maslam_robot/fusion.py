@@ -107,6 +107,11 @@ class GaussianMap:
             self.__dict__["_index"] = kept  # (a plain dict: copies and pickles of the map)
         return MappingProxyType(kept[2])
 
+    def _keep_index(self, index: dict) -> None:
+        """Keep ``index`` (what :meth:`index` would build: the caller's word) as this map's
+        index, so that a fused map extending another's does not index every entry anew."""
+        self.__dict__["_index"] = (self.ids, self.ids.tobytes(), index)
+
     def __getstate__(self):
         """Copies and pickles without the kept index (a cache: built again when asked)."""
         state = dict(self.__dict__)
@@ -505,6 +510,9 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
     Zs = np.concatenate(Z, axis=1)
     assert M.shapes is not None  # __post_init__ made it an array
     ids = np.concatenate([F.ids, M.ids[new]])
+    # F's index and M's new entries after its own (fused keeps F's entries first, in order)
+    index = dict(f_index)
+    index.update((e, F.m + q) for q, e in enumerate(ids[F.m :].tolist()))
     kinds = np.concatenate([F.kinds, M.kinds[new]])
     shapes = np.concatenate([F.shapes, M.shapes[new]])
     ZS = Zs @ _block_diag(S)
@@ -530,11 +538,13 @@ def _fuse_maps(F: GaussianMap, M: GaussianMap, anchor_kinds, check, lazy):
         lazy_map = LazyCovarianceMap(
             F.robot_id, F.version, U, ids, kinds, shapes, make_P, pose, blocks
         )
+        lazy_map._keep_index(index)
         return lazy_map, c0
     P_U = base_covariance()
     P_U += ZS @ Zs.T
     P_U = _symmetrised(P_U)
     fused = GaussianMap(F.robot_id, F.version, U, P_U, ids, kinds, shapes)
+    fused._keep_index(index)
     return fused, c0
 
 
