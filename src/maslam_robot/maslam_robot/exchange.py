@@ -44,6 +44,8 @@ The ROS adapter (``maslam_robot.ros``) turns these into ``maslam_msgs_py/srv/Get
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Dict, List, Optional, Protocol, Set, Tuple
 
@@ -118,6 +120,33 @@ def request_all(peers: Peers, asked: List[Tuple[int, MapRequest]]) -> List[Optio
     if many is not None:
         return list(many(asked))
     return [peers.request(target, request) for target, request in asked]
+
+
+_ATOMIC = (int, float, bool, str, bytes, type(None), np.generic)
+
+
+def wire_copy(message):
+    """A copy of a request or reply (or any of their fields) that shares no mutable
+    object with it, as a message off the wire shares none with what was sent: what
+    ``copy.deepcopy`` gives (arrays keep their memory layout; a map leaves its kept
+    index behind, as its pickle does), walked field by field instead of object by
+    object, so the in-process peers copy a reply's maps in a few array copies."""
+    if isinstance(message, _ATOMIC):
+        return message
+    if isinstance(message, np.ndarray):
+        return message.copy(order="K")
+    if type(message) is list:
+        return [wire_copy(v) for v in message]
+    if type(message) is tuple:
+        return tuple(wire_copy(v) for v in message)
+    if type(message) is dict and all(isinstance(k, _ATOMIC) for k in message):
+        return {k: wire_copy(v) for k, v in message.items()}
+    if dataclasses.is_dataclass(message) and not isinstance(message, type):
+        out = copy.copy(message)  # its class, its __dict__ (a map's without the index)
+        for name, value in vars(out).items():
+            vars(out)[name] = wire_copy(value)
+        return out
+    return copy.deepcopy(message)
 
 
 @dataclass

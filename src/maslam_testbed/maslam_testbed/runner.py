@@ -9,7 +9,6 @@ come from per-robot streams, so the two modes give the same run for a seed.
 
 from __future__ import annotations
 
-import copy
 import numpy as np
 import math
 from dataclasses import dataclass, field
@@ -18,6 +17,7 @@ from typing import Callable, Optional, Protocol, Sequence, cast
 from maslam_robot import entries
 from maslam_robot.association import TENTATIVE_FULL
 from maslam_robot.core import RobotCore
+from maslam_robot.exchange import wire_copy
 from maslam_robot.models import MOVE_MOMENTS, NONE, Detection
 from maslam_robot.arena_frame import ArenaFrame, quarter_remainder
 from maslam_robot.params import commands_to_params, config_from_params, route_to_params
@@ -263,7 +263,8 @@ class TurnLoop:
 
 
 class InProcessPeers:
-    """Peers called directly; messages are deep-copied as they would be on the wire."""
+    """Peers called directly; messages are copied as they would be on the wire
+    (:func:`maslam_robot.exchange.wire_copy`: nothing shared with the sender)."""
 
     def __init__(self, cores: dict):
         self.cores = cores
@@ -272,7 +273,7 @@ class InProcessPeers:
         core = self.cores.get(target)
         if core is None:
             return None
-        return copy.deepcopy(core.handle_request(copy.deepcopy(request)))
+        return wire_copy(core.handle_request(wire_copy(request)))
 
 
 def make_cores(world, overrides=None) -> dict:
