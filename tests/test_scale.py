@@ -124,6 +124,10 @@ def test_scale_bench_ratios_and_table():
         first, last = [r for r in result["rows"] if r["sharing"] == mode]
         assert first["turn_ratio"]["mean"] == 1.0
         assert last["turn_ratio"]["mean"] == last["turn_ms"]["mean"] / first["turn_ms"]["mean"]
+        cpu = [r["turn_cpu_ms"]["mean"] for r in (first, last)]
+        assert last["turn_cpu_ratio"] == cpu[1] / cpu[0] and first["turn_cpu_ratio"] == 1.0
+        for r in (first, last):  # a thread's CPU time within a turn is within its wall time
+            assert 0.0 < r["turn_cpu_ms"]["mean"] <= r["turn_ms"]["mean"] * 1.001 + 0.05
         assert 0.0 < last["world_coverage"] <= 1.0 and last["coverage_overlap"] >= 0.0
     # cov new: the coverage cells the lean robots added, of those they received (their
     # own counters); polygon coverage (full) keeps no such counts: all of it new

@@ -8,7 +8,9 @@ rounds with exact fusion and no coverage stop. Measured:
 
 - robot turn: wall time of each :meth:`RobotCore.take_turn` (sensing, the exchange with
   its neighbours, their answers included, fusion, coverage, the decision); median,
-  99th percentile and mean over every turn of every robot;
+  99th percentile and mean over every turn of every robot; and the mean in CPU time
+  (``time.thread_time``: the run is one thread, so this leaves out the time the
+  machine's other work holds the core, which the wall time counts);
 - round: wall time of a whole round (the testbed's truth, sensing and coverage
   included), per robot;
 - bytes: map-reply payload (:meth:`MapReply.payload_bytes`) received per round per
@@ -37,7 +39,9 @@ run every world; ratios are to the first world of the same mode.
 
 The ratio of each world's cost per robot turn (mean) to the first world's is printed
 with the targets of issue 14 (20 robots: ratio <= 1.5, median <= 25 ms, p99 <= 100 ms).
-Times are wall clock on a shared machine: compare ratios within one run.
+Times are wall clock on a shared machine: compare ratios within one run. The ratio of
+the mean CPU times beside it says how much of a ratio's change from run to run is the
+load (the targets stay on the wall time).
 """
 
 from __future__ import annotations
@@ -156,13 +160,15 @@ def run_scale_world(world, seed: int = 0, rounds: int = 40, sharing: str = "full
     peers = CountingPeers(cores)
     loop = TurnLoop(world, seed)
     turn_s: list = []
+    turn_cpu_s: list = []  # the same turns in this thread's CPU time (what load adds is not)
     round_s: list = []
 
     def turn_fn(rid, round_, detections, neighbours, bumped):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         command = cores[rid].take_turn(
             round_, detections, neighbours, peers, previous_bumped=bumped
         )
+        turn_cpu_s.append(time.thread_time() - c0)
         turn_s.append(time.perf_counter() - t0)
         return command
 
@@ -191,6 +197,10 @@ def run_scale_world(world, seed: int = 0, rounds: int = 40, sharing: str = "full
             "p99": float(np.percentile(t_ms, 99)),
             "mean": float(np.mean(t_ms)),
             "max": float(np.max(t_ms)),
+        },
+        "turn_cpu_ms": {
+            "median": float(np.median(1e3 * np.array(turn_cpu_s))),
+            "mean": float(np.mean(1e3 * np.array(turn_cpu_s))),
         },
         "round_ms_per_robot": float(1e3 * np.mean(round_s) / n),
         "bytes_per_round_per_robot": float(received / rounds / n),
@@ -238,6 +248,7 @@ def run_scale_bench(
             r["turn_ratio"] = {
                 k: r["turn_ms"][k] / base["turn_ms"][k] for k in ("median", "p99", "mean")
             }
+            r["turn_cpu_ratio"] = r["turn_cpu_ms"]["mean"] / base["turn_cpu_ms"]["mean"]
             r["bytes_ratio"] = r["bytes_per_round_per_robot"] / max(
                 base["bytes_per_round_per_robot"], 1.0
             )
@@ -260,7 +271,8 @@ def format_scale_table(result) -> str:
         f"scale benchmark: in-process, seed {result['seed']}, {result['rounds']} rounds, "
         "exploring robots, exact fusion",
         f"{'sharing':>7} {'robots':>6} {'lmks':>5} {'turn ms: median':>15} {'p99':>7} {'mean':>7} "
-        f"{'ratio':>6} {'round/robot':>11} {'kB/round/robot':>14} {'new':>5} {'entries':>7} "
+        f"{'ratio':>6} {'cpu ms':>6} {'ratio':>6} {'round/robot':>11} {'kB/round/robot':>14} "
+        f"{'new':>5} {'entries':>7} "
         f"{'changed':>7} {'cov':>5} {'cov new':>7} "
         f"{'MB/robot':>8} {'fused n':>7} {'fuse/turn':>9} {'seen':>5} {'twice':>5}",
     ]
@@ -274,6 +286,7 @@ def format_scale_table(result) -> str:
             f"{r['sharing']:>7} {r['robots']:>6} {r['landmarks']:>5} "
             f"{t['median']:>15.1f} {t['p99']:>7.1f} "
             f"{t['mean']:>7.1f} {r['turn_ratio']['mean']:>5.2f}x "
+            f"{r['turn_cpu_ms']['mean']:>6.1f} {r['turn_cpu_ratio']:>5.2f}x "
             f"{r['round_ms_per_robot']:>9.1f}ms {total / 1e3:>14.1f} "
             f"{100 * new:>4.0f}% {100 * rows_new:>6.0f}% "
             f"{100 * r.get('changed_bytes_per_round_per_robot', 0.0) / total:>6.0f}% "
@@ -284,7 +297,9 @@ def format_scale_table(result) -> str:
             + (f"{100 * seen:>4.0f}% {100 * twice:>4.0f}%" if seen is not None else "")
         )
     lines.append(
-        "ratio: mean cost per robot turn / the first world's; new: the part of the bytes "
+        "ratio: mean cost per robot turn / the first world's; cpu ms: the mean turn in "
+        "CPU time (this thread's: without the waits that the machine's load adds to the "
+        "wall time), and its ratio; new: the part of the bytes "
         "the receiver did not hold (maps it held older count whole, coverage by its cov "
         "new); entries: the rows of "
         "entries it did not hold at all; changed: the values of the maps that differ from "
