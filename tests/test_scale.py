@@ -209,3 +209,24 @@ def test_per_source_tool_counts_what_the_robots_count():
         coverage_grid.GridCoverage.decode,
         exchange.MapExchange.receive,
     )
+
+
+def test_the_bench_hands_relay_interval_to_the_lean_robots_only(monkeypatch):
+    from maslam_testbed import scale_bench
+
+    seen = []
+    make = scale_bench.make_cores
+
+    def recording(world, overrides=None):
+        seen.append(dict(overrides or {}))
+        return make(world, overrides)
+
+    monkeypatch.setattr(scale_bench, "make_cores", recording)
+    result = run_scale_bench([small_world(2)], rounds=3, relay_interval=30)
+    assert [o.get("relay_interval") for o in seen] == [None, 30]  # full, then lean
+    assert [o["sharing"] for o in seen] == ["full", "lean"]
+    assert result["relay_interval"] == 30
+    assert "lean with relay_interval 30" in format_scale_table(result)
+    seen.clear()
+    run_scale_bench([small_world(2)], rounds=3)
+    assert all("relay_interval" not in o for o in seen)

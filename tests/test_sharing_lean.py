@@ -100,6 +100,36 @@ def test_a_reply_carries_what_the_mode_says_the_asker_lacks(
         assert [int(M.robot_id) for M in reply.maps] == expected, sharing
 
 
+@pytest.mark.parametrize(
+    "relay_interval, age_3, expected",
+    [
+        (0, 10, [1, 3]),  # 0: resend_interval (10) for the relayed map too
+        (0, 9, [1]),
+        (30, 10, [1]),  # robot 3's relayed map waits for 30 rounds; our own still at 10
+        (30, 30, [1, 3]),
+        (5, 5, [1, 3]),  # shorter than resend_interval: relayed maps go sooner
+        (5, 4, [1]),
+    ],
+)
+def test_relay_interval_times_the_relayed_maps_only(relay_interval, age_3, expected):
+    """lean: a map the responder relays (robot 3's) goes when the asker holds it
+    ``relay_interval`` rounds older (``age_3``); its own map (robot 1's, held by the
+    asker 10 rounds old) at ``resend_interval``."""
+    world = generated(3, 24.0, 16.0, 0, sharing="lean")
+    core = make_cores(
+        world, {"fusion": "exact", "resend_interval": 10, "relay_interval": relay_interval}
+    )[1]
+    core.round = 40
+    core.neighbours = (2, 3)
+    core.exchange.held = {3: HeldMap(map_of(3, 40, 4), 3)}
+    have = {1: (30, 99), 3: (40 - age_3, 4)}
+    reply = core.exchange._answer_maps(MapRequest(2, have=have))
+    assert [int(M.robot_id) for M in reply.maps] == expected
+    # the robot parameter is checked: a negative interval is refused
+    with pytest.raises(ValueError, match="relay_interval"):
+        make_cores(world, {"fusion": "exact", "relay_interval": -1})
+
+
 # ------------------------------------------------------------------ coverage, once a turn
 
 

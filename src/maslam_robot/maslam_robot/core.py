@@ -96,6 +96,9 @@ class RobotConfig:
     fusion: str = "exact"
     sighting_interval: int = 10  # rounds between sightings of the same robot
     resend_interval: int = 10  # rounds before a conditional request gets a refresh
+    # sharing lean: rounds before a relayed map (not the responder's own) is resent to an
+    # asker that holds it older; 0: resend_interval
+    relay_interval: int = 0
     drop_reply_probability: float = 0.0  # fault injection: a received reply is lost
     drop_seed: int = 0  # seed of the drops (with robot_id): deterministic per robot
     gate_probability: float = 0.999
@@ -153,6 +156,8 @@ class RobotConfig:
             raise ValueError(f"fusion must be one of {FUSION_POLICIES}, got {self.fusion!r}")
         if not self.sensor_sigma > 0:
             raise ValueError(f"sensor_sigma must be > 0, got {self.sensor_sigma}")
+        if not self.relay_interval >= 0:
+            raise ValueError(f"relay_interval must be >= 0, got {self.relay_interval}")
         if not 0.0 <= self.drop_reply_probability <= 1.0:
             raise ValueError(
                 f"drop_reply_probability must be in [0, 1], got {self.drop_reply_probability}"

@@ -26,7 +26,8 @@ Sharing modes (robot parameter ``sharing``, world option ``sharing``; issue 14):
   for the asker (:func:`is_new_for`), a hard or sighting request with every map; each
   reply's coverage is merged as it arrives, moved by the fused map of that moment.
 - ``lean`` (for many robots; results differ): a map goes only to an asker that lacks it
-  or holds it at least ``resend_interval`` rounds older (:func:`is_stale_for`; a
+  or holds it at least ``resend_interval`` rounds older (``relay_interval`` for a map the
+  responder relays, not its own, when set: :func:`is_stale_for`; a
   sighting request also gets the responder's own map, which holds the new clone); a
   map that only grew waits for that, unless it holds the sighting that ties a map the
   reply carries to the asker's, and the asker's copy is from before that sighting
@@ -466,12 +467,19 @@ class MapExchange:
         if robot.config.fusion == "exact":
             candidates += [h.map for r, h in sorted(self.held.items()) if r != rid]
         if self.lean:
+            # our own map every resend_interval rounds, the maps we relay every
+            # relay_interval (0: the same): with many robots most held maps are relayed
+            relay = robot.config.relay_interval or robot.config.resend_interval
             maps = [
                 M
                 for M in candidates
                 if M.robot_id != rid
                 and (
-                    is_stale_for(M, request.have, robot.config.resend_interval)
+                    is_stale_for(
+                        M,
+                        request.have,
+                        robot.config.resend_interval if M.robot_id == robot.id else relay,
+                    )
                     or (M.robot_id == robot.id and request.sighting_round >= 0)
                 )
             ]

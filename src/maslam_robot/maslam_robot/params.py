@@ -156,6 +156,15 @@ ROBOT_PARAMETERS = {
         LIVE,
         _NEXT_TURN,
     ),
+    "relay_interval": ParameterSpec(
+        0,
+        "sharing lean: rounds before a relayed map (another robot's, not the responder's "
+        "own) is resent to an asker that holds it older; 0: resend_interval",
+        0,
+        INT_MAX,
+        LIVE,
+        _NEXT_TURN,
+    ),
     "gate_probability": ParameterSpec(
         0.999, "chi-square gate of each detection (2 dof; 1: no gate)", 0.0, 1.0, rule=_START
     ),
@@ -362,6 +371,7 @@ CONFIG_FIELDS = (
     "fusion",
     "sighting_interval",
     "resend_interval",
+    "relay_interval",
     "drop_reply_probability",
 )
 
@@ -441,6 +451,7 @@ def config_from_params(p: dict) -> RobotConfig:
         fusion=str(v["fusion"]),
         sighting_interval=int(v["sighting_interval"]),
         resend_interval=int(v["resend_interval"]),
+        relay_interval=int(v["relay_interval"]),
         gate_probability=float(v["gate_probability"]),
         arena_in_own=tuple(float(a) for a in v["arena"]),
         arena_turn=float(v["arena_turn"]),

@@ -339,7 +339,9 @@ def cmd_bench(args):
             )
 
         print(f"scale: {', '.join(SCALE_WORLDS)}, {rounds} rounds each", flush=True)
-        result["scale"] = run_scale_bench(worlds, rounds=rounds, progress=done)
+        result["scale"] = run_scale_bench(
+            worlds, rounds=rounds, progress=done, relay_interval=args.relay_interval
+        )
         text.append(format_scale_table(result["scale"]))
     if args.section == "dds":  # not in "all": whole runs of 21 processes (see README)
         from .dds_bench import format_dds_table, run_dds_bench
@@ -634,6 +636,13 @@ def build_parser():
     )
     b.add_argument(
         "--pairs", type=_positive_int, default=0, help="dds: alternating pairs (default 3)"
+    )
+    b.add_argument(
+        "--relay-interval",
+        type=_nonneg_int,
+        default=0,
+        help="scale: the lean robots' relay_interval (rounds before a relayed map is "
+        "resent; default 0: resend_interval, as shipped)",
     )
     domain_flag(b)
     b.add_argument("--out", default="runs/bench")

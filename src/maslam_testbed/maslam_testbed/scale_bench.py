@@ -154,9 +154,15 @@ def robot_memory(core) -> int:
     return _nbytes(arrays) + core.coverage.nbytes()
 
 
-def run_scale_world(world, seed: int = 0, rounds: int = 40, sharing: str = "full") -> dict:
-    """One world in one sharing mode: the measurements of the module docstring."""
-    cores = make_cores(world, {"fusion": "exact", "sharing": sharing})
+def run_scale_world(
+    world, seed: int = 0, rounds: int = 40, sharing: str = "full", relay_interval: int = 0
+) -> dict:
+    """One world in one sharing mode: the measurements of the module docstring.
+    ``relay_interval`` (lean only; 0: the robots' default) is the robot parameter."""
+    overrides: dict = {"fusion": "exact", "sharing": sharing}
+    if relay_interval and sharing == "lean":
+        overrides["relay_interval"] = int(relay_interval)
+    cores = make_cores(world, overrides)
     peers = CountingPeers(cores)
     loop = TurnLoop(world, seed)
     turn_s: list = []
@@ -228,7 +234,12 @@ SHARING = ("full", "lean")
 
 
 def run_scale_bench(
-    worlds: list, seed: int = 0, rounds: int = 40, progress=None, sharing=SHARING
+    worlds: list,
+    seed: int = 0,
+    rounds: int = 40,
+    progress=None,
+    sharing=SHARING,
+    relay_interval: int = 0,
 ) -> dict:
     """Every world in every sharing mode, the modes alternating per world (so that the
     machine's load hits both alike); ratios to the first world (the fewest robots) of
@@ -236,7 +247,7 @@ def run_scale_bench(
     rows = []
     for world in worlds:
         for mode in sharing:
-            rows.append(run_scale_world(world, seed, rounds, mode))
+            rows.append(run_scale_world(world, seed, rounds, mode, relay_interval))
             gc.collect()  # the last world's robots, before the next one's peak
             if progress is not None:
                 progress(rows[-1])
@@ -263,13 +274,24 @@ def run_scale_bench(
             t["median"] <= TARGETS["median_ms"]
         )
         targets[f"{head} p99 turn <= {TARGETS['p99_ms']:g} ms"] = t["p99"] <= TARGETS["p99_ms"]
-    return {"seed": seed, "rounds": rounds, "rows": rows, "targets": targets}
+    return {
+        "seed": seed,
+        "rounds": rounds,
+        "relay_interval": int(relay_interval),
+        "rows": rows,
+        "targets": targets,
+    }
 
 
 def format_scale_table(result) -> str:
     lines = [
         f"scale benchmark: in-process, seed {result['seed']}, {result['rounds']} rounds, "
-        "exploring robots, exact fusion",
+        "exploring robots, exact fusion"
+        + (
+            f", lean with relay_interval {result['relay_interval']}"
+            if result.get("relay_interval")
+            else ""
+        ),
         f"{'sharing':>7} {'robots':>6} {'lmks':>5} {'turn ms: median':>15} {'p99':>7} {'mean':>7} "
         f"{'ratio':>6} {'cpu ms':>6} {'ratio':>6} {'round/robot':>11} {'kB/round/robot':>14} "
         f"{'new':>5} {'entries':>7} "
