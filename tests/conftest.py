@@ -69,6 +69,16 @@ def top():
     return TOP
 
 
+def close_start_world(name, tmp_path):
+    """World file ``name`` with robot 2 starting at (9, 6), 3 m from robot 1 and in its
+    sensor range (courtyard's worlds: it starts at (34, 6)), written under ``tmp_path``."""
+    text = (WORLDS / name).read_text()
+    assert "start: [34, 6]" in text
+    path = tmp_path / "close.yaml"
+    path.write_text(text.replace("start: [34, 6]", "start: [9, 6]"))
+    return path
+
+
 def clean_in_process_summary(world, seed, rounds, loop, cores, mode="in-process"):
     """The summary.json of an in-process run (runner.build_summary), checked clean."""
     from maslam_testbed.runner import build_summary, core_result

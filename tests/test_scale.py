@@ -160,44 +160,29 @@ def test_changed_bytes_count_the_values_that_differ_and_the_new_entries_whole():
     assert changed_bytes(perm, held) == changed_bytes(M, held)
 
 
-def test_per_source_tool_counts_what_the_robots_count():
+def test_per_source_tool_counts_what_the_robots_count(monkeypatch):
     """tools/per_source.py's counts against the robots' own counters of the same run, and
     its patches undone afterwards."""
     import importlib.util
 
     from conftest import TOP
     from maslam_robot import coverage_grid, exchange, fusion
+    from maslam_testbed import scale_bench
 
     spec = importlib.util.spec_from_file_location("per_source", TOP / "tools" / "per_source.py")
     assert spec is not None and spec.loader is not None
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)
     kept = (fusion._fuse_maps, coverage_grid.GridCoverage.decode, exchange.MapExchange.receive)
-    world = small_world(3)
     seen = {}
-    real = run_scale_world
+    make = scale_bench.make_cores
 
-    def run_and_keep(w, seed, rounds, sharing):
-        cores_of = {}
-        make = tool.scale_bench.make_cores
+    def keep(*a, **k):  # the run's robots, for their own counters
+        seen["cores"] = make(*a, **k)
+        return seen["cores"]
 
-        def keep(*a, **k):
-            cores_of["cores"] = make(*a, **k)
-            return cores_of["cores"]
-
-        tool.scale_bench.make_cores = keep
-        try:
-            row = real(w, seed, rounds, sharing)
-        finally:
-            tool.scale_bench.make_cores = make
-        seen["cores"] = cores_of["cores"]
-        return row
-
-    tool.scale_bench.run_scale_world = run_and_keep
-    try:
-        c = tool.count_world(world, rounds=10)
-    finally:
-        tool.scale_bench.run_scale_world = real
+    monkeypatch.setattr(scale_bench, "make_cores", keep)
+    c = tool.count_world(small_world(3), rounds=10)
     cores = seen["cores"].values()
     assert c["turns"] == 30
     assert c["answers"] == sum(k.stats.hard + k.stats.conditional for k in cores) > 0

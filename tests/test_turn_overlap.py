@@ -13,7 +13,7 @@ in-process runs.
 import numpy as np
 import pytest
 
-from conftest import WORLDS
+from conftest import WORLDS, close_start_world
 from maslam_testbed.runner import InProcessPeers, TurnLoop, make_cores
 from maslam_testbed.world import load_world
 
@@ -69,11 +69,7 @@ def play(world, when):
 )
 def test_overlapped_true_coverage_is_the_plain_loops(name, when, tmp_path):
     if name.endswith(":close"):  # robot 2 starts 3 m from robot 1, in its sensor range
-        text = (WORLDS / name[: -len(":close")]).read_text()
-        assert "start: [34, 6]" in text
-        path = tmp_path / "close.yaml"
-        path.write_text(text.replace("start: [34, 6]", "start: [9, 6]"))
-        world = load_world(path)
+        world = load_world(close_start_world(name[: -len(":close")], tmp_path))
     else:
         world = load_world(WORLDS / name)
     plain, plain_cores, plain_views, plain_seen = play(world, None)

@@ -10,7 +10,7 @@ import copy
 import numpy as np
 import pytest
 
-from conftest import WORLDS
+from conftest import WORLDS, close_start_world
 from maslam_robot.exchange import MapReply, MapRequest, wire_copy
 from maslam_robot.fusion import GaussianMap
 from maslam_testbed import runner
@@ -52,10 +52,7 @@ def test_every_message_of_a_run_is_copied_as_deepcopy_copies_it(
 ):
     path = WORLDS / world_name
     if world_name == "courtyard_hidden.yaml":  # robot 2 starts 3 m from robot 1: they meet
-        text = path.read_text()
-        assert "start: [34, 6]" in text
-        path = tmp_path / "close.yaml"
-        path.write_text(text.replace("start: [34, 6]", "start: [9, 6]"))
+        path = close_start_world(world_name, tmp_path)
     world = load_world(path)
     seen = {"requests": 0, "replies": 0, "maps": 0, "coverage": 0}
 
