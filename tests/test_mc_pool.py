@@ -120,3 +120,38 @@ def test_pool_refuses_what_is_not_one_experiment(runs, tmp_path, capsys, case, m
     err = capsys.readouterr().err
     assert err.startswith("maslam pool: ") and message in err, err
     assert not out.exists()  # nothing written
+
+
+def _copy_with_overrides(src, dst, overrides):
+    """``src``'s result as if its runs had been given ``overrides`` (a file written before
+    montecarlo kept fusion out of them has ``{"fusion": ...}`` there)."""
+    dst.mkdir()
+    data = _read(src)
+    data["overrides"] = overrides
+    (dst / "consistency.json").write_text(json.dumps(data))
+    return dst
+
+
+def test_a_monte_carlos_fusion_is_kept_once_and_does_not_split_an_experiment(
+    runs, tmp_path, capsys
+):
+    # the CLI hands the runs {"fusion": "exact"}; a script hands them nothing: one experiment
+    out = tmp_path / "cli"
+    argv = ["montecarlo", "--world", "config/worlds/tiny.yaml", "--runs", "1", "--rounds", "3"]
+    assert cli.main([*argv, "--seed", "4", "--out", str(out), "--jobs", "1"]) == 0
+    written = _read(out)
+    assert written["fusion"] == "exact" and written["overrides"] == {}
+    assert _read(runs["a"])["overrides"] == {}
+    # a result written before: fusion inside its overrides too; it pools with one without
+    old = _copy_with_overrides(runs["b"], tmp_path / "old", {"fusion": "exact"})
+    capsys.readouterr()
+    assert cli.main(["pool", str(runs["a"]), str(old), "--out", str(tmp_path / "p")]) == 0
+    pooled = _read(tmp_path / "p")
+    assert pooled["overrides"] == {} and pooled["runs"] == 5
+    # another parameter given to one set's runs is another experiment: refused, nothing written
+    given = {"fusion": "exact", "first_estimates": True}
+    other = _copy_with_overrides(runs["b"], tmp_path / "fe", given)
+    assert cli.main(["pool", str(runs["a"]), str(other), "--out", str(tmp_path / "q")]) == 2
+    err = capsys.readouterr().err
+    assert "overrides {'first_estimates': True}, but" in err and "{}" in err, err
+    assert not (tmp_path / "q").exists()

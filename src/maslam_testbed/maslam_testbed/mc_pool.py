@@ -73,6 +73,14 @@ def _seeds(r: dict) -> range:
     return range(int(r["seed"]), int(r["seed"]) + int(r["runs"]))
 
 
+def _other_overrides(r: dict) -> Optional[dict]:
+    """The parameters a result's runs were given besides ``fusion`` (checked by its own
+    key): results written before montecarlo left it out of ``overrides`` keep it there,
+    so a run given ``{"fusion": "exact"}`` and one given ``{}`` are one experiment."""
+    o = r.get("overrides")
+    return None if o is None else {k: v for k, v in o.items() if k != "fusion"}
+
+
 def check_poolable(results: list) -> None:
     """ValueError unless ``results`` are of one world, round count and fusion, on
     disjoint seeds."""
@@ -85,7 +93,7 @@ def check_poolable(results: list) -> None:
             ("rounds", lambda d: d.get("rounds")),
             ("fusion", lambda d: d.get("fusion")),
             ("landmark_ids", _landmark_ids),
-            ("overrides", lambda d: d.get("overrides")),
+            ("overrides", _other_overrides),
         ):
             a, b = value(r), value(first)
             if a != b and not (key == "overrides" and None in (a, b)):
@@ -165,7 +173,7 @@ def pool_results(results: list) -> tuple[dict, dict]:
         "seed": int(results[0]["seed"]),
         "fusion": results[0].get("fusion", "exact"),
         "landmark_ids": _landmark_ids(results[0]),
-        "overrides": next((r["overrides"] for r in results if "overrides" in r), None),
+        "overrides": next((_other_overrides(r) for r in results if "overrides" in r), None),
         "wall_s": float(sum(float(r.get("wall_s", 0.0)) for r in results)),
         "pooled_from": [
             {"path": r["_path"], "seed": int(r["seed"]), "runs": int(r["runs"])} for r in results

@@ -371,7 +371,8 @@ def run_montecarlo(
         "seed": seed,
         "fusion": (overrides or {}).get("fusion", "exact"),
         "landmark_ids": world.landmark_ids,  # "known" too with --oracle-ids
-        "overrides": dict(overrides or {}),
+        # what else the runs' parameters were given; fusion has its own key above
+        "overrides": {k: v for k, v in (overrides or {}).items() if k != "fusion"},
         "wall_s": time.monotonic() - t0,
         "checks": checks,
         "series": {},
