@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from typing import Any, NamedTuple, Optional
 
 from .core import RobotConfig
@@ -376,6 +377,22 @@ CONFIG_FIELDS = (
 )
 
 
+def check_range(name: str, value) -> None:
+    """ValueError unless a numeric parameter's ``value`` is inside its table range (the
+    range the ROS node's descriptor declares): an in-process run, a YAML file and a live
+    change are refused where the node would refuse them."""
+    spec = ROBOT_PARAMETERS[name]
+    if spec.low is None or spec.high is None or isinstance(spec.default, bool):
+        return
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if not spec.low <= float(value) <= spec.high:
+        high = "inf" if spec.high >= INT_MAX else f"{spec.high:g}"  # int64 max: no bound
+        raise ValueError(
+            f"{name} must be in [{spec.low:g}, {high}] ({spec.meaning}), got {value!r}"
+        )
+
+
 def config_with(config: RobotConfig, changes: dict, turn_taken: bool) -> RobotConfig:
     """``config`` with the parameter ``changes`` ``{name: value}`` applied, checked as
     RobotConfig checks a new one; ValueError (the reason) when a change is not allowed:
@@ -389,6 +406,7 @@ def config_with(config: RobotConfig, changes: dict, turn_taken: bool) -> RobotCo
             raise ValueError(f"{name} is {spec.rule}")
         if spec.change == BEFORE_FIRST_TURN and turn_taken:
             raise ValueError(f"{name} cannot change now: {spec.rule}")
+        check_range(name, value)
         if name in CONFIG_FIELDS:
             fields[name] = value
     return dataclasses.replace(config, **fields) if fields else config
@@ -436,6 +454,8 @@ def route_from_params(flat) -> Optional[tuple]:
 def config_from_params(p: dict) -> RobotConfig:
     """RobotConfig from a parameter dict (missing names take the table's defaults)."""
     v = {name: p.get(name, spec.default) for name, spec in ROBOT_PARAMETERS.items()}
+    for name, value in v.items():
+        check_range(name, value)
     return RobotConfig(
         robot_id=int(v["robot_id"]),
         heading=float(v["heading"]),
