@@ -332,3 +332,57 @@ def test_a_false_detection_does_not_break_a_drifted_robot():
 
     run_in_process(w, 81, 61, on_round=on_round, track_coverage=False)
     assert len(worst) == 61 and max(worst) < chi2.ppf(0.9995, 3)
+
+
+@pytest.mark.parametrize("growth", [0.0, 0.5])
+def test_a_lone_false_detection_does_not_re_acquire_an_old_post_under_a_wide_gate(growth):
+    """courtyard_hidden_no_compass, seed 112: in round 70 robot 2 (pose std 0.36 / 0.83 m)
+    has four false detections; one lies inside the constant-odds bound of an early post,
+    and JCBB pairs it together with a true detection of a landmark started two turns
+    before. With constant odds (``clutter_odds_growth`` 0) that wrong pairing is made and
+    the pose NEES per dof jumps past 50; with odds growing with the pairing's information
+    (0.5) the detection is left unused, no pairing of the run is wrong to round 71, and
+    the pose stays inside the 99.95 % bound (3 dof) in every round."""
+    from maslam_testbed.metrics import nees_parts
+    from maslam_robot.models import wrap_angle
+
+    w = load_world(WORLDS / "courtyard_hidden_no_compass.yaml")
+    nees = []
+
+    def on_round(r, loop, cores):
+        core = cores[2]
+        _, theta = w.frame_of(2)
+        true = loop.sim.pose(2)
+        t = np.r_[w.to_own_frame(2, true[:2])[0], wrap_angle(float(true[2]) - theta)]
+        e = core.ekf.x[:3] - t
+        e[2] = wrap_angle(e[2])
+        nees.append(nees_parts(e, core.ekf.P[:3, :3])[0])
+
+    overrides = {"fusion": "exact", "clutter_odds_growth": growth}
+    loop, cores = run_in_process(w, 112, 72, overrides, on_round=on_round, track_coverage=False)
+    assert cores[2].associator.odds_growth == growth
+    counts, _ = association_metrics(loop.detection_truth[2], cores[2].report()["association"])
+    wrong = counts["pairings"] - counts["correct"]
+    if growth == 0.0:  # the failure as it was: one wrong pairing, the pose far outside
+        assert wrong == 1 and max(nees[70:]) / 3 > 50
+    else:
+        assert wrong == 0 and max(nees) < chi2.ppf(0.9995, 3), (wrong, max(nees))
+
+
+def test_the_odds_growth_world_key_reaches_every_robot_and_bad_values_are_refused():
+    import yaml
+
+    from maslam_testbed.runner import make_cores
+
+    data = yaml.safe_load((WORLDS / "courtyard_hidden.yaml").read_text())
+    assert world_from_dict(copy.deepcopy(data)).clutter_odds_growth == 0.0  # the default
+    world = world_from_dict({**copy.deepcopy(data), "clutter_odds_growth": 0.5})
+    for core in make_cores(world).values():
+        assert core.config.clutter_odds_growth == 0.5 and core.associator.odds_growth == 0.5
+    for value, why in ((-0.1, ">= 0"), ("half", "number"), (float("inf"), "finite")):
+        with pytest.raises(WorldError) as err:
+            world_from_dict({**copy.deepcopy(data), "clutter_odds_growth": value}, "t.yaml")
+        assert err.value.field == "clutter_odds_growth" and why in str(err.value)
+    known = yaml.safe_load((WORLDS / "courtyard.yaml").read_text())
+    with pytest.raises(WorldError, match="needs landmark_ids: hidden"):
+        world_from_dict({**known, "clutter_odds_growth": 0.5}, "t.yaml")
