@@ -378,47 +378,6 @@ def test_clutter_gate_is_the_likelihood_ratio(model):
     assert min(checked.values()) > 50  # both answers were tested
 
 
-@pytest.mark.parametrize("model", [DXDY_ROBOT, RANGE_BEARING])
-def test_growing_odds_are_the_likelihood_ratio_against_odds_times_exp_of_the_information(model):
-    """With ``odds_growth`` g: ``d^2 <= clutter_gate`` exactly where ``p_D N(nu; 0, S)``
-    is at least ``CLUTTER_ODDS exp(g I)`` times the false detections' density, ``I =
-    1/2 ln det(S R^-1)`` (0 where negative); g = 0, or no ``det_R``, is the constant odds
-    to the bit."""
-    from scipy.stats import multivariate_normal
-
-    from maslam_robot.association import CLUTTER_ODDS
-
-    rng = np.random.default_rng(17)
-    checked = {True: 0, False: 0}
-    for _ in range(400):
-        A = rng.normal(size=(2, 2)) * rng.choice([0.01, 0.1, 0.5])
-        S = A @ A.T + 1e-4 * np.eye(2)
-        det_R = float(np.linalg.det(S)) * float(rng.choice([1e-3, 0.1, 0.9, 2.0]))
-        nu = rng.normal(size=2) * np.sqrt(np.diag(S)) * rng.uniform(0.1, 3.0)
-        z = np.array([rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
-        g = float(rng.uniform(0.0, 1.5))
-        a = Associator(1, PROB, 0.05, clutter_rate=float(rng.uniform(0.1, 3.0)),
-                       detection_probability=float(rng.uniform(0.5, 1.0)),
-                       odds_growth=g)  # fmt: skip
-        area_density = a.clutter_rate / float(rng.uniform(20.0, 110.0))
-        density = area_density * (z[0] if model == RANGE_BEARING else 1.0)
-        info = max(0.0, 0.5 * np.log(np.linalg.det(S) / det_R))
-        odds = CLUTTER_ODDS * np.exp(g * info)
-        ratio = a.detection_probability * multivariate_normal.pdf(nu, cov=S) / density
-        det = np.array([np.linalg.det(S)])
-        if ratio > 0 and abs(np.log(ratio / odds)) > 1e-6:  # (a tie: either answer)
-            d2 = float(nu @ np.linalg.solve(S, nu))
-            inside = d2 <= float(a.clutter_gate(det, z, model, area_density, det_R)[0])
-            assert inside == (ratio >= odds)
-            checked[inside] += 1
-        constant = Associator(1, PROB, 0.05, clutter_rate=a.clutter_rate,
-                              detection_probability=a.detection_probability)  # fmt: skip
-        plain = constant.clutter_gate(det, z, model, area_density)
-        assert constant.clutter_gate(det, z, model, area_density, det_R)[0] == plain[0]
-        assert a.clutter_gate(det, z, model, area_density)[0] == plain[0]  # no det_R
-    assert min(checked.values()) > 50  # both answers were tested
-
-
 def test_a_false_detection_in_a_wide_gate_is_not_paired():
     """A robot lost after a long drive (position std over 0.5 m) sees a false detection
     inside the 0.999 gate of its confirmed post: without false detections expected it is

@@ -79,7 +79,6 @@ NEW_VALUES = {
     "move_prediction": "mode",
     "tentative_update": "own",
     "start_misses": 2,
-    "clutter_odds_growth": 0.5,
     "relay_interval": 30,
     "gather_strategy": "managed",
     "gather_release": True,

@@ -138,33 +138,6 @@ in 100 rounds are 8.5 and 12.1. Without false detections (``clutter_rate`` 0) no
 is tested and the association is as before, to the bit. A detection refused this way
 is what any detection outside every gate is: a new tentative landmark, or unused next
 to a confirmed one.
-
-Odds that grow with what a pairing would tell
----------------------------------------------
-A constant ``CLUTTER_ODDS`` weighs a wrong pairing as one cost whatever it does. It does
-not: a pairing whose predicted measurement is as certain as the sensor (``S`` near
-``R``: a landmark seen a turn ago) barely moves the state if wrong, while one made under a
-wide ``S`` (an old landmark re-acquired after a long drift) moves the pose by up to the
-gate's size and shrinks its covariance to the sensor's: wrong, it is a confident error
-the filter keeps. What a pairing tells is its information about the state, for a linear
-Gaussian ``I = 1/2 ln det(S R^-1)`` nats (the mutual information of the measurement and
-the state). With ``odds_growth`` ``g`` (a world key and robot parameter,
-``clutter_odds_growth``; default 0, the constant odds) a pairing must be at least
-``CLUTTER_ODDS exp(g I)`` times likelier than a false detection:
-
-    d^2 <= -2 ln(CLUTTER_ODDS lambda 2 pi sqrt(det S) / p_D) - g ln(det S / det R)
-
-(``I`` taken as 0 where ``det S < det R``, which a correlated ``S`` cannot reach but
-rounding may). What it was made for (``courtyard_hidden_no_compass`` seed 112, robot 2,
-session 17): at round 70, its pose 0.36 / 0.83 m uncertain, four false detections came
-in one turn; one, 5.5 m away, passed the constant-odds bound of an early post (``sqrt(det
-S)`` 0.02-0.03 against the sensor's 0.0005 in range and bearing: ``I`` about 3.8 nats)
-and was paired jointly with a true detection of a landmark started two turns before
-(which, correlated with the pose, could not contradict it): the pose moved 1.1 m the
-wrong way and its NEES per dof went from 1.3 to 234. With ``g = 1/2`` (odds 10 against
-about 70 for that post; a landmark seen the turn before, ``I`` about 1, keeps odds near
-16) the detection is left unused and robot 2's final landmark RMSE is 0.28 m, not 1.31 m.
-Measured over Monte Carlos: the README, "Landmarks without ids".
 """
 
 from __future__ import annotations
@@ -515,9 +488,6 @@ class Associator:
     # turns a tentative landmark started in the robot's first turn may go undetected and
     # live (module docstring, "Track management"); 0: the first miss, as every other
     start_misses: int = 0
-    # the clutter test's odds grow as exp(odds_growth I), I the information a pairing
-    # brings (module docstring, "Odds that grow with what a pairing would tell"); 0: constant
-    odds_growth: float = 0.0
     first_round: Optional[int] = None  # the round of the first turn booked
     tracks: dict = field(default_factory=dict)  # entry id -> Track
     next_track: int = 1
@@ -551,7 +521,6 @@ class Associator:
         ``visible_area``: m^2 the sensor is taken to see this turn, over which the
         false detections spread (the clutter test's density)."""
         density = self.clutter_rate / visible_area  # false detections per m^2
-        det_R = float(np.linalg.det(R))  # the sensor's, against which S is measured
         k = zs.shape[0]
         lo = entries.track_id(self.robot_id, 1)  # this robot's block of ids
         idx = np.flatnonzero((ekf.ids >= lo) & (ekf.ids < lo + entries.TRACK_BLOCK - 1))
@@ -599,7 +568,7 @@ class Associator:
             )
             gate = d2 <= self.threshold2
             if density > 0.0:
-                gate &= d2 <= self.clutter_gate(det, zs[i], model, density, det_R)
+                gate &= d2 <= self.clutter_gate(det, zs[i], model, density)
             for q in np.flatnonzero(gate).tolist():
                 j = int(idx[near[i][q]])
                 track = self.tracks[int(ekf.ids[j])]
@@ -626,21 +595,14 @@ class Associator:
         return out
 
     def clutter_gate(
-        self,
-        det_S: np.ndarray,
-        z: np.ndarray,
-        model: str,
-        area_density: float,
-        det_R: Optional[float] = None,
+        self, det_S: np.ndarray, z: np.ndarray, model: str, area_density: float
     ) -> np.ndarray:
         """The largest ``d^2`` at which a pairing with innovation covariances of
         determinant ``det_S`` is at least ``CLUTTER_ODDS`` times as likely as a false
         detection at ``z``: ``p_D N(nu; 0, S) >= CLUTTER_ODDS lambda(z)`` (module
         docstring, "A false detection or the landmark"), ``lambda`` the false
         detections' density in the sensor's space, ``area_density`` (per m^2) in the
-        plane. With ``odds_growth`` and the sensor's ``det_R``, the odds
-        ``CLUTTER_ODDS exp(odds_growth I)``, ``I = 1/2 ln(det_S / det_R)`` (module
-        docstring, "Odds that grow with what a pairing would tell")."""
+        plane."""
         density = area_density
         if model == RANGE_BEARING:  # uniform in area: r per unit of (range, bearing)
             density *= max(float(z[0]), 0.0)
@@ -648,12 +610,7 @@ class Associator:
             return np.full(np.shape(det_S), np.inf)
         scale = CLUTTER_ODDS * density * 2.0 * math.pi * np.sqrt(np.maximum(det_S, 0.0))
         with np.errstate(divide="ignore"):
-            bound = -2.0 * np.log(scale / self.detection_probability)
-        if self.odds_growth and det_R is not None and det_R > 0.0:
-            with np.errstate(divide="ignore"):
-                info2 = np.log(np.maximum(np.asarray(det_S, dtype=float) / det_R, 1.0))
-            bound = bound - self.odds_growth * info2  # 2 I = ln(det S / det R)
-        return bound
+            return -2.0 * np.log(scale / self.detection_probability)
 
     def record(self, decisions, shapes, round_: int) -> None:
         """Book the decisions of one turn (after the EKF update)."""

@@ -118,9 +118,6 @@ class RobotConfig:
     # hidden ids: what a tentative landmark's detections update (association.py)
     tentative_update: str = TENTATIVE_FULL
     start_misses: int = 0  # hidden ids: misses a first-turn tentative landmark lives through
-    # hidden ids: the clutter test's odds grow with the information a pairing brings
-    # (association.py, "Odds that grow with what a pairing would tell"); 0: constant
-    clutter_odds_growth: float = 0.0
     # pairwise-consistent anchors a fusion needs to tie two frames (fusion_check's
     # min_anchors); 0: 1 with known ids (the paper's three ways), 2 with hidden ones
     tie_anchors: int = 0
@@ -306,7 +303,6 @@ class RobotCore:
                 clutter_rate=config.clutter_rate,
                 detection_probability=config.detection_probability,
                 start_misses=int(config.start_misses),
-                odds_growth=float(config.clutter_odds_growth),
             )
             if config.fusion == "exact":
                 self.map_matcher = MapMatcher(self.id, config.gate_probability, config.size_sigma)

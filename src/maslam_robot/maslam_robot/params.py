@@ -107,15 +107,6 @@ ROBOT_PARAMETERS = {
         READ_ONLY,
         _START,
     ),
-    "clutter_odds_growth": ParameterSpec(
-        0.0,
-        "hidden ids: the false-detection test's odds grow as exp(g I), I = ln det(S R^-1) / 2 "
-        "the information a pairing brings (nats); 0: constant odds",
-        0.0,
-        math.inf,
-        READ_ONLY,
-        _START,
-    ),
     "move_prediction": ParameterSpec(
         "moments",
         "a move's predicted mean: moments (exact for a Gaussian heading, default) or mode "
@@ -503,7 +494,6 @@ def config_from_params(p: dict) -> RobotConfig:
         move_prediction=str(v["move_prediction"]),
         tentative_update=str(v["tentative_update"]),
         start_misses=int(v["start_misses"]),
-        clutter_odds_growth=float(v["clutter_odds_growth"]),
         gather_strategy=str(v["gather_strategy"]),
         gather_release=bool(v["gather_release"]),
         team=tuple(int(r) for r in v["team"] if int(r) > 0),

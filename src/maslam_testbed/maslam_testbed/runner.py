@@ -112,7 +112,12 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
     if world.meet_for_frames:
         p["meet_for_frames"] = True
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults
-        p.update(hidden_id_parameters(world, spec))
+        p["landmark_ids"] = world.landmark_ids
+        p["size_sigma"] = float(world.size_sigma)
+        # the sensor's calibration, as a real robot's configuration would state it
+        if spec.faults.clutter > 0.0:
+            p["clutter_rate"] = float(spec.faults.clutter)
+            p["detection_probability"] = float(spec.faults.detection_probability)
     if world.tie_anchors:  # only worlds that set it (else the robot's default)
         p["tie_anchors"] = int(world.tie_anchors)
     if world.bias_test:
@@ -121,28 +126,15 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["first_estimates"] = True
     if world.move_prediction != MOVE_MOMENTS:
         p["move_prediction"] = world.move_prediction
+    if world.tentative_update != TENTATIVE_FULL:
+        p["tentative_update"] = world.tentative_update
+    if world.start_misses:
+        p["start_misses"] = int(world.start_misses)
     if not world.compass or spec.sensor.model != "dxdy_world":
         p["compass"] = bool(world.compass)
         p["sensor_model"] = spec.sensor.model
         p["sensor_sigma_bearing"] = float(spec.sensor.sigma_bearing)
     p.update(overrides or {})
-    return p
-
-
-def hidden_id_parameters(world, spec) -> dict:
-    """A hidden-id world's association and track parameters of robot ``spec`` (only
-    those it sets: the rest keep the robot's defaults)."""
-    p: dict = {"landmark_ids": world.landmark_ids, "size_sigma": float(world.size_sigma)}
-    # the sensor's calibration, as a real robot's configuration would state it
-    if spec.faults.clutter > 0.0:
-        p["clutter_rate"] = float(spec.faults.clutter)
-        p["detection_probability"] = float(spec.faults.detection_probability)
-    if world.tentative_update != TENTATIVE_FULL:
-        p["tentative_update"] = world.tentative_update
-    if world.start_misses:
-        p["start_misses"] = int(world.start_misses)
-    if world.clutter_odds_growth:
-        p["clutter_odds_growth"] = float(world.clutter_odds_growth)
     return p
 
 

@@ -60,9 +60,6 @@ World file schema (every key is checked; unknown keys are errors)::
     start_misses: 0                       # optional (hidden only): turns without a detection
                                           # a tentative landmark started in a robot's first
                                           # turn lives through (default 0)
-    clutter_odds_growth: 0.0              # optional (hidden only): the false-detection
-                                          # test's odds grow as exp(g I), I the information
-                                          # a pairing brings (association.py; default 0)
     faults:                               # optional sensor faults (maslam_testbed.faults)
       detection_probability: 0.9          # in (0, 1], default 1
       clutter: 1.0                        # false detections per turn, >= 0 (hidden only)
@@ -267,7 +264,6 @@ class World:
     # what a tentative landmark's detections update (maslam_robot.association; hidden ids)
     tentative_update: str = TENTATIVE_FULL
     start_misses: int = 0  # misses a robot's first-turn tentative landmarks live through
-    clutter_odds_growth: float = 0.0  # the clutter test's odds grow with a pairing's information
     compass: bool = True  # False: each robot's frame is its start pose
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
@@ -422,8 +418,8 @@ class WorldFileReader:
         return value
 
     def track_options(self, top: dict, landmark_ids: str) -> tuple:
-        """``(tentative_update, start_misses, clutter_odds_growth)``: the tentative
-        landmarks' and the clutter test's keys (hidden ids only)."""
+        """``(tentative_update, start_misses)``: the tentative landmarks' keys (hidden ids
+        only)."""
         tentative_update = self.choice(top, "tentative_update", TENTATIVE_UPDATES)
         if tentative_update != TENTATIVE_FULL and landmark_ids != "hidden":
             self.fail("tentative_update", "needs landmark_ids: hidden (tentative landmarks)")
@@ -432,14 +428,7 @@ class WorldFileReader:
         )
         if start_misses and landmark_ids != "hidden":
             self.fail("start_misses", "needs landmark_ids: hidden (tentative landmarks)")
-        growth = 0.0
-        if "clutter_odds_growth" in top:
-            growth = self.number(
-                top["clutter_odds_growth"], "clutter_odds_growth", nonnegative=True
-            )
-        if growth and landmark_ids != "hidden":
-            self.fail("clutter_odds_growth", "needs landmark_ids: hidden (the clutter test)")
-        return tentative_update, start_misses, growth
+        return tentative_update, start_misses
 
     def choice(self, top: dict, key: str, choices: tuple) -> str:
         """``top[key]``, one of ``choices`` (the first is the default when absent)."""
@@ -468,7 +457,6 @@ class WorldFileReader:
                 "move_prediction",
                 "tentative_update",
                 "start_misses",
-                "clutter_odds_growth",
                 "faults",
                 "compass",
                 "tasks",
@@ -514,7 +502,7 @@ class WorldFileReader:
         )
 
         move_prediction = self.choice(top, "move_prediction", MOVE_PREDICTIONS)
-        tentative_update, start_misses, clutter_odds_growth = self.track_options(top, landmark_ids)
+        tentative_update, start_misses = self.track_options(top, landmark_ids)
 
         landmarks = []
         seen: dict[int, int] = {}
@@ -590,7 +578,6 @@ class WorldFileReader:
             move_prediction=move_prediction,
             tentative_update=tentative_update,
             start_misses=start_misses,
-            clutter_odds_growth=clutter_odds_growth,
             compass=compass,
             tasks=tasks,
             safe_scripts=safe_scripts,
