@@ -41,6 +41,7 @@ from .montecarlo import (
     _series_stats,
     add_reference,
     format_result,
+    overrides_besides_fusion,
     read_consistency,
     rmse_summary,
     series_json,
@@ -78,7 +79,7 @@ def _other_overrides(r: dict) -> Optional[dict]:
     key): results written before montecarlo left it out of ``overrides`` keep it there,
     so a run given ``{"fusion": "exact"}`` and one given ``{}`` are one experiment."""
     o = r.get("overrides")
-    return None if o is None else {k: v for k, v in o.items() if k != "fusion"}
+    return None if o is None else overrides_besides_fusion(o)
 
 
 def check_poolable(results: list) -> None:

@@ -195,6 +195,13 @@ def _series_stats(series: dict) -> dict:
     }
 
 
+def overrides_besides_fusion(overrides: dict | None) -> dict:
+    """The parameters a Monte Carlo's runs were given besides ``fusion``, which its
+    result keeps under a key of its own (what consistency.json records as ``overrides``,
+    and what :mod:`mc_pool` compares)."""
+    return {k: v for k, v in (overrides or {}).items() if k != "fusion"}
+
+
 def _one_run(world, run_seed: int, rounds: int, overrides: dict | None) -> dict:
     """One seeded in-process run: its NEES series (``per_run``), NIS (``nis``), final
     errors and counters (``final``), association counts (``association``, hidden ids)
@@ -371,8 +378,7 @@ def run_montecarlo(
         "seed": seed,
         "fusion": (overrides or {}).get("fusion", "exact"),
         "landmark_ids": world.landmark_ids,  # "known" too with --oracle-ids
-        # what else the runs' parameters were given; fusion has its own key above
-        "overrides": {k: v for k, v in (overrides or {}).items() if k != "fusion"},
+        "overrides": overrides_besides_fusion(overrides),
         "wall_s": time.monotonic() - t0,
         "checks": checks,
         "series": {},
