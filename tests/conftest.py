@@ -58,10 +58,28 @@ def graph(ros_domain):
     try:
         yield context, add, thread
     finally:
-        executor.shutdown()
+        stop_executor(executor, thread)
         for n in nodes:
             n.destroy_node()
         rclpy.shutdown(context=context)
+
+
+def stop_executor(executor, *threads, timeout=20.0):
+    """Shut ``executor`` down, join its spinning ``threads`` (every thread that spins it),
+    then wait for the callbacks
+    still running in its worker pool (a MultiThreadedExecutor's): rclpy Jazzy's
+    ``Executor.shutdown`` does not wait for them (its wait is skipped by the flag it has
+    just set), and a callback still running when the nodes are destroyed next raises
+    "cannot use Destroyable because destruction was requested" in its thread."""
+    executor.shutdown()
+    for thread in threads:
+        if thread.is_alive():
+            thread.join(timeout=timeout)
+    if any(thread.is_alive() for thread in threads):
+        return  # (still spinning: it could hand the pool a callback after the pool's end)
+    pool = getattr(executor, "_executor", None)  # (MultiThreadedExecutor's ThreadPoolExecutor)
+    if pool is not None:
+        pool.shutdown(wait=True)
 
 
 @pytest.fixture

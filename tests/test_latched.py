@@ -25,7 +25,7 @@ from std_msgs.msg import Float64MultiArray
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
-from conftest import TOP, WORLDS
+from conftest import TOP, WORLDS, stop_executor
 
 from maslam_robot import frames, grid
 from maslam_robot.ros import qos
@@ -71,9 +71,9 @@ class Context:
     def close(self):
         """Destroy every node (its DDS endpoints) before the context: a node left alive
         keeps its latched messages in the domain for the next test that gets it."""
-        self.executor.shutdown()  # (forgets its nodes, destroys none)
-        if self.thread.is_alive():  # its spin returns once woken: no wait set after rcl shutdown
-            self.thread.join(timeout=WAIT)
+        # (forgets its nodes, destroys none; its spin returns once woken; then the
+        # callbacks still running are waited for)
+        stop_executor(self.executor, self.thread, timeout=WAIT)
         for n in self.nodes:
             n.destroy_node()
         rclpy.shutdown(context=self.context)
