@@ -8,6 +8,7 @@ import math
 import pytest
 
 from maslam_robot.params import (
+    BEFORE_FIRST_TURN,
     INT_MAX,
     READ_ONLY,
     ROBOT_PARAMETERS,
@@ -63,9 +64,11 @@ def test_a_live_change_outside_its_range_is_refused_and_changes_nothing():
     assert {"relay_interval", "resend_interval", "sighting_interval"} <= set(live)
     for name in live:
         before = dataclasses.replace(config)
+        # (one fixed from the first turn is changed before it: relay_hops)
+        taken = ROBOT_PARAMETERS[name].change != BEFORE_FIRST_TURN
         for value in _outside(RANGED[name]):
             with pytest.raises(ValueError, match=rf"^{name} must be in \["):
-                config_with(config, {name: value}, turn_taken=True)
+                config_with(config, {name: value}, turn_taken=taken)
         assert config == before, name
     # inside: taken
     assert config_with(config, {"resend_interval": 0}, turn_taken=True).resend_interval == 0

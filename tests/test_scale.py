@@ -3,6 +3,7 @@
 way. No timing is asserted: timings are printed by the benchmark, as ratios."""
 
 import numpy as np
+import pytest
 import yaml
 
 from maslam_robot import entries
@@ -113,15 +114,19 @@ def test_scale_world_counts_agree_with_the_robots_own_counters():
 
 def test_scale_bench_ratios_and_table():
     result = run_scale_bench([small_world(2), small_world(3)], rounds=4)
-    # both sharing modes, alternating per world; ratios to the first world of each mode
-    assert [(r["robots"], r["sharing"]) for r in result["rows"]] == [
+    # three variants, alternating per world; ratios to the first world of each variant
+    assert [(r["robots"], r["variant"]) for r in result["rows"]] == [
         (2, "full"),
         (2, "lean"),
+        (2, "lean-h2"),
         (3, "full"),
         (3, "lean"),
+        (3, "lean-h2"),
     ]
-    for mode in ("full", "lean"):
-        first, last = [r for r in result["rows"] if r["sharing"] == mode]
+    assert [r["sharing"] for r in result["rows"]] == ["full", "lean", "lean"] * 2
+    assert result["interleaved"]
+    for mode in ("full", "lean", "lean-h2"):
+        first, last = [r for r in result["rows"] if r["variant"] == mode]
         assert first["turn_ratio"]["mean"] == 1.0
         assert last["turn_ratio"]["mean"] == last["turn_ms"]["mean"] / first["turn_ms"]["mean"]
         cpu = [r["turn_cpu_ms"]["mean"] for r in (first, last)]
@@ -136,9 +141,40 @@ def test_scale_bench_ratios_and_table():
         assert r["sharing"] == "lean" or r["coverage_new_fraction"] == 1.0
     assert result["rows"][1]["coverage_new_fraction"] < 1.0  # 2 robots, lean: received some
     text = format_scale_table(result)
-    assert len(result["targets"]) == 6
+    assert "interleaved" in text
+    assert len(result["targets"]) == 9
     for name, ok in result["targets"].items():
         assert f"{'PASS' if ok else 'FAIL'}  {name}" in text
+
+
+def test_interleaved_runs_count_what_the_same_runs_alone_count():
+    """Each world of the interleaved benchmark (a process each, a round of each in turn)
+    is the same computation as the world run alone in this process: every count the
+    same (bytes, fused sizes, fusions, memory, coverage), only the times differ."""
+    worlds = [small_world(2), small_world(3)]
+    together = run_scale_bench(worlds, rounds=5, sharing=("lean", "lean-h2"))
+    alone = run_scale_bench(worlds, rounds=5, sharing=("lean", "lean-h2"), interleave=False)
+    assert not alone["interleaved"]
+    timed = ("turn_ms", "turn_cpu_ms", "round_ms_per_robot", "peak_rss_mb", "turn_ratio",
+             "turn_cpu_ratio")  # fmt: skip
+    for a, b in zip(together["rows"], alone["rows"]):
+        assert {k: v for k, v in a.items() if k not in timed} == {
+            k: v for k, v in b.items() if k not in timed
+        }
+    assert [r["variant"] for r in together["rows"]] == ["lean", "lean-h2"] * 2
+
+
+def test_a_failing_interleaved_run_is_named(monkeypatch):
+    from maslam_testbed import scale_bench
+
+    def broken(self):
+        raise RuntimeError("planted")
+
+    monkeypatch.setattr(scale_bench.ScaleRun, "play", broken)
+    with pytest.raises(RuntimeError, match=r"scale2 \(lean\) failed:(.|\n)*planted"):
+        run_scale_bench([small_world(2)], rounds=2, sharing=("lean",))
+    with pytest.raises(ValueError, match="no such scale variant 'lean-h0'"):
+        run_scale_bench([small_world(2)], rounds=2, sharing=("lean-h0",))
 
 
 def test_changed_bytes_count_the_values_that_differ_and_the_new_entries_whole():
@@ -208,8 +244,10 @@ def test_the_bench_hands_relay_interval_to_the_lean_robots_only(monkeypatch):
 
     monkeypatch.setattr(scale_bench, "make_cores", recording)
     result = run_scale_bench([small_world(2)], rounds=3, relay_interval=30)
-    assert [o.get("relay_interval") for o in seen] == [None, 30]  # full, then lean
-    assert [o["sharing"] for o in seen] == ["full", "lean"]
+    # full, then lean, then lean with the two-hop horizon
+    assert [o.get("relay_interval") for o in seen] == [None, 30, 30]
+    assert [o["sharing"] for o in seen] == ["full", "lean", "lean"]
+    assert [o.get("relay_hops") for o in seen] == [None, None, 2]
     assert result["relay_interval"] == 30
     assert "lean with relay_interval 30" in format_scale_table(result)
     seen.clear()

@@ -40,6 +40,14 @@ Sharing modes (robot parameter ``sharing``, world option ``sharing``; issue 14):
   source is out of radio range (relayed) are held back and merged every
   ``resend_interval`` rounds.
 
+  With ``relay_hops`` H > 0 (lean only) a robot's map and coverage reach robots at most
+  H replies away: each robot counts, for every other robot, the fewest hops its map or
+  coverage took to reach it (one more than the responder says in ``MapReply.hops``; 1
+  for the responder's own), and relays a map or a source's coverage only while that
+  count is below H (:meth:`MapExchange.within_hops`). A robot then holds the maps of the
+  robots within H hops of it in the graph of who has talked to whom so far, not the
+  whole team's: its turn costs what its neighbourhood holds (issue 14).
+
 The ROS adapter (``maslam_robot.ros``) turns these into ``maslam_msgs_py/srv/GetMap``.
 """
 
@@ -85,6 +93,9 @@ class MapReply:
     coverage: Optional[PackedPieces] = None  # wire format, responder's frame
     coverage_version: int = -1
     gather: str = ""  # the responder's gathering state (gather_robot.py); "" without a task
+    # relay_hops > 0: {robot: the hops its map and coverage took to reach the responder}
+    # for every robot of the reply (the responder's own: 0); else empty
+    hops: Dict[int, int] = field(default_factory=dict)
 
     def payload_bytes(self) -> int:
         cov = 0
@@ -101,7 +112,8 @@ class MapReply:
                 )
                 + 8
             )
-        return 8 + cov + sum(M.payload_bytes() for M in self.maps)
+        hops = 16 * len(self.hops)
+        return 8 + cov + hops + sum(M.payload_bytes() for M in self.maps)
 
 
 class Peers(Protocol):
@@ -212,6 +224,8 @@ class MapExchange:
         # told in the turn's later requests as held (coverage_grid.py, "Views")
         self._views_this_turn: Dict[int, int] = {}
         self._coverage_kept: Set[int] = set()  # senders whose last coverage was kept
+        # relay_hops > 0: {robot: the fewest hops its map or coverage took to reach us}
+        self.hops: Dict[int, int] = {}
 
     def have(self) -> dict:
         """What we hold, as a request says it: ``{robot: (version, entries)}``."""
@@ -350,6 +364,8 @@ class MapExchange:
             except validate.InputError as exc:
                 robot.reject(f"reply from robot {sender}, map {i}: {exc}")
         per_robot = [int(M.robot_id) for M in checked]
+        if robot.config.relay_hops > 0:
+            self._note_hops(sender, reply, per_robot)
         changed = False  # a held map replaced or the EKF set: the fused map is stale
         for M in checked:
             if per_robot.count(int(M.robot_id)) > 1:
@@ -388,17 +404,43 @@ class MapExchange:
             # as it was, and the coverage below reuses it instead of fusing it again.
             robot.invalidate_fused()
         if reply.coverage is not None:
-            try:
-                validate.coverage(reply.coverage, reply.coverage_version)
-            except validate.InputError as exc:
-                robot.reject(f"reply from robot {sender}: {exc}")
-            else:
-                if self.lean:
-                    self._coverage_pending.append((sender, reply))
-                    if sender in self._coverage_kept:
-                        self._note_pending_views(reply.coverage)
-                else:
-                    self._receive_coverage(sender, reply)
+            self._take_coverage(sender, reply)
+
+    def _take_coverage(self, sender: int, reply: MapReply) -> None:
+        """A reply's coverage, checked: merged now (full) or after the turn's last reply
+        (lean); refused (counted) when unsound."""
+        robot = self.robot
+        assert reply.coverage is not None
+        try:
+            validate.coverage(reply.coverage, reply.coverage_version)
+        except validate.InputError as exc:
+            robot.reject(f"reply from robot {sender}: {exc}")
+            return
+        if robot.config.relay_hops > 0:
+            self._note_hops(sender, reply, reply.coverage.source_ids.tolist())
+        if self.lean:
+            self._coverage_pending.append((sender, reply))
+            if sender in self._coverage_kept:
+                self._note_pending_views(reply.coverage)
+        else:
+            self._receive_coverage(sender, reply)
+
+    def _note_hops(self, sender: int, reply: MapReply, robots: List[int]) -> None:
+        """``relay_hops``: the hops of the robots whose maps or coverage (checked) the reply
+        carries, one more than the responder's (said in ``reply.hops``, checked by
+        :func:`validate.reply_envelope`; not said: 0 for the responder's own, 1 for the
+        rest, the fewest a relay can have taken), kept at the fewest seen."""
+        for r in set(int(r) for r in robots) - {self.robot.id}:
+            hops = int(reply.hops.get(r, 0 if r == sender else 1)) + 1
+            self.hops[r] = min(self.hops.get(r, hops), hops)
+
+    def within_hops(self, robot_id: int) -> bool:
+        """``relay_hops``: may this robot's map or coverage be relayed on (one more hop
+        stays within the limit)? Always, without a limit; our own, always."""
+        limit = self.robot.config.relay_hops
+        if limit <= 0 or robot_id == self.robot.id:
+            return True
+        return self.hops.get(int(robot_id), limit) < limit
 
     def _receive_coverage(self, sender: int, reply: MapReply) -> None:
         """Move the sender's pieces into our frame by its estimated origin; without one
@@ -484,6 +526,8 @@ class MapExchange:
                 )
             ]
             maps = with_anchor_holders(maps, candidates, request.have, rid)
+            if robot.config.relay_hops > 0:
+                maps = [M for M in maps if self.within_hops(int(M.robot_id))]
         elif request.hard or request.sighting_round >= 0:
             maps = [M for M in candidates if M.robot_id != rid]
         else:
@@ -498,9 +542,14 @@ class MapExchange:
             )
         else:
             version, pieces = robot.coverage.pieces_for(rid, int(request.coverage_since))
+        hops: Dict[int, int] = {}
+        if self.lean and robot.config.relay_hops > 0:
+            pieces = [(s, g) for s, g in pieces if self.within_hops(int(s))]
+            said = {int(M.robot_id) for M in maps} | {int(s) for s, _ in pieces}
+            hops = {r: 0 if r == robot.id else self.hops[r] for r in sorted(said)}
         if not maps and not pieces:
             return MapReply(False, "nothing new")
         packed = robot.coverage.serialise(pieces) if pieces else None
-        reply = MapReply(True, "", maps, packed, version)
+        reply = MapReply(True, "", maps, packed, version, hops=hops)
         robot.stats.bytes_sent += reply.payload_bytes()
         return reply

@@ -166,6 +166,18 @@ ROBOT_PARAMETERS = {
         LIVE,
         _NEXT_TURN,
     ),
+    "relay_hops": ParameterSpec(
+        0,
+        "sharing lean: the most robots a map or coverage passes through to reach a "
+        "robot (1: first hand only, 2: also through one robot, ...); 0: no limit",
+        0,
+        INT_MAX,
+        change=BEFORE_FIRST_TURN,
+        rule=(
+            "fixed once the robot has taken its first turn (what it holds and relays "
+            "depends on the hops it counted from the start)"
+        ),
+    ),
     "gate_probability": ParameterSpec(
         0.999, "chi-square gate of each detection (2 dof; 1: no gate)", 0.0, 1.0, rule=_START
     ),
@@ -373,6 +385,7 @@ CONFIG_FIELDS = (
     "sighting_interval",
     "resend_interval",
     "relay_interval",
+    "relay_hops",
     "drop_reply_probability",
 )
 
@@ -472,6 +485,7 @@ def config_from_params(p: dict) -> RobotConfig:
         sighting_interval=int(v["sighting_interval"]),
         resend_interval=int(v["resend_interval"]),
         relay_interval=int(v["relay_interval"]),
+        relay_hops=int(v["relay_hops"]),
         gate_probability=float(v["gate_probability"]),
         arena_in_own=tuple(float(a) for a in v["arena"]),
         arena_turn=float(v["arena_turn"]),

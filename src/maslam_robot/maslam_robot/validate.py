@@ -375,6 +375,12 @@ def reply_envelope(reply) -> list:
     maps = sequence(fields[1], "maps", MAX_MAPS)
     if not answered and (maps or fields[2] is not None):
         raise InputError("an unanswered reply carries maps or coverage")
+    hops = getattr(reply, "hops", {})
+    if not isinstance(hops, dict) or len(hops) > MAX_MAPS:
+        raise InputError(f"hops is not a table of at most {MAX_MAPS} robots")
+    for r, h in hops.items():
+        integer(r, "hops robot id", 1, MAX_ROBOT_ID)
+        integer(h, f"hops of robot {r}", 0, MAX_MAPS)
     return maps
 
 

@@ -334,13 +334,18 @@ def cmd_bench(args):
         def done(row):
             t = row["turn_ms"]
             print(
-                f"  {row['robots']} robots, {row['sharing']}: median turn {t['median']:.1f} ms",
+                f"  {row['robots']} robots, {row.get('variant', row['sharing'])}: "
+                f"median turn {t['median']:.1f} ms",
                 flush=True,
             )
 
         print(f"scale: {', '.join(SCALE_WORLDS)}, {rounds} rounds each", flush=True)
         result["scale"] = run_scale_bench(
-            worlds, rounds=rounds, progress=done, relay_interval=args.relay_interval
+            worlds,
+            rounds=rounds,
+            progress=done,
+            relay_interval=args.relay_interval,
+            interleave=not args.sequential,
         )
         text.append(format_scale_table(result["scale"]))
     if args.section == "dds":  # not in "all": whole runs of 21 processes (see README)
@@ -355,11 +360,18 @@ def cmd_bench(args):
             times = ", ".join(f"{e} {t:.1f} s" for e, t in row["dds_s"].items())
             print(f"  pair {row['pair']}: DDS {times}; in-process {row['in_process_s']:.1f} s")
 
+        overrides = {"fusion": "exact", "sharing": "lean"}
+        if args.relay_hops:
+            overrides["relay_hops"] = args.relay_hops
         with reserved_domain(args.domain) as domain:
-            print(f"dds: {world.name}, {rounds} rounds, {pairs} pairs, ROS domain {domain.id}")
-            result["dds"] = run_dds_bench(
-                world, out / "dds", domain.id, rounds, pairs, progress=pair_done
+            print(
+                f"dds: {world.name}, {rounds} rounds, {pairs} pairs, ROS domain {domain.id}"
+                + (f", relay_hops {args.relay_hops}" if args.relay_hops else "")
             )
+            result["dds"] = run_dds_bench(
+                world, out / "dds", domain.id, rounds, pairs, overrides=overrides,
+                progress=pair_done,
+            )  # fmt: skip
         text.append(format_dds_table(result["dds"]))
     if args.section == "gather":  # not in "all": 180 whole runs (see README)
         from .gather_bench import format_gather_table, plot_gather, run_gather_bench
@@ -643,6 +655,19 @@ def build_parser():
         default=0,
         help="scale: the lean robots' relay_interval (rounds before a relayed map is "
         "resent; default 0: resend_interval, as shipped)",
+    )
+    b.add_argument(
+        "--relay-hops",
+        type=_nonneg_int,
+        default=0,
+        help="dds: the robots' relay_hops (their horizon in hops; default 0: none, as "
+        "shipped; the scale section runs lean-h2 beside lean itself)",
+    )
+    b.add_argument(
+        "--sequential",
+        action="store_true",
+        help="scale: run each world alone, one after another (default: all worlds "
+        "interleaved round by round, so the machine's speed changes hit them alike)",
     )
     domain_flag(b)
     b.add_argument("--out", default="runs/bench")

@@ -109,6 +109,8 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["safe_scripts"] = True
     if world.sharing != "full":
         p["sharing"] = world.sharing
+    if world.relay_hops:
+        p["relay_hops"] = int(world.relay_hops)
     if world.meet_for_frames:
         p["meet_for_frames"] = True
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults

@@ -34,25 +34,33 @@ rounds with exact fusion and no coverage stop. Measured:
 - coverage: the true fraction of the free area seen by some robot at the end, and the
   overlap (the robots' own fractions summed, minus that: area seen twice or more).
 
-Both sharing modes (:mod:`maslam_robot.exchange`: ``full``, the default, and ``lean``)
-run every world; ratios are to the first world of the same mode.
+Three variants run every world: both sharing modes (:mod:`maslam_robot.exchange`:
+``full``, the default, and ``lean``) and ``lean-h2``, lean with a horizon of two hops
+(robot parameter ``relay_hops``: a map or coverage reaches robots at most two replies
+away); ratios are to the first world of the same variant.
 
 The ratio of each world's cost per robot turn (mean) to the first world's is printed
 with the targets of issue 14 (20 robots: ratio <= 1.5, median <= 25 ms, p99 <= 100 ms).
-Times are wall clock on a shared machine: compare ratios within one run. The ratio of
-the mean CPU times beside it says how much of a ratio's change from run to run is the
-load (the targets stay on the wall time).
+Times are wall clock on a shared machine. By default every world and variant runs in a
+process of its own, all of them a round each in turn (:func:`play_interleaved`), so the
+machine's changes of speed fall on every world alike and the ratios compare the same
+minutes; ``interleave=False`` runs them one after another in this process, as before.
+The ratio of the mean CPU times beside it says how much of a ratio's change from run
+to run is the load (the targets stay on the wall time).
 """
 
 from __future__ import annotations
 
 import gc
+import multiprocessing
 import resource
 import time
+import traceback
 
 import numpy as np
 
 from maslam_robot import entries
+from maslam_robot.exchange import SHARING_MODES
 
 from .runner import InProcessPeers, TurnLoop, make_cores
 
@@ -154,83 +162,189 @@ def robot_memory(core) -> int:
     return _nbytes(arrays) + core.coverage.nbytes()
 
 
-def run_scale_world(
-    world, seed: int = 0, rounds: int = 40, sharing: str = "full", relay_interval: int = 0
-) -> dict:
-    """One world in one sharing mode: the measurements of the module docstring.
-    ``relay_interval`` (lean only; 0: the robots' default) is the robot parameter."""
-    overrides: dict = {"fusion": "exact", "sharing": sharing}
-    if relay_interval and sharing == "lean":
-        overrides["relay_interval"] = int(relay_interval)
-    cores = make_cores(world, overrides)
-    peers = CountingPeers(cores)
-    loop = TurnLoop(world, seed)
-    turn_s: list = []
-    turn_cpu_s: list = []  # the same turns in this thread's CPU time (what load adds is not)
-    round_s: list = []
+def parse_variant(variant: str) -> tuple:
+    """``(sharing, relay_hops)`` of a benchmark variant: ``full``, ``lean``, or
+    ``lean-h<N>`` (lean with ``relay_hops`` N, N >= 1); ValueError otherwise."""
+    if variant in SHARING_MODES:
+        return variant, 0
+    head, _, hops = variant.partition("-h")
+    if head == "lean" and hops.isdigit() and int(hops) >= 1:
+        return "lean", int(hops)
+    raise ValueError(f"no such scale variant {variant!r} (full, lean, lean-h<N>)")
 
-    def turn_fn(rid, round_, detections, neighbours, bumped):
+
+class ScaleRun:
+    """One world in one benchmark variant (:func:`parse_variant`), played a round at a
+    time (:meth:`play`), so that the benchmark can interleave worlds; :meth:`row` gives
+    the measurements of the module docstring. ``relay_interval`` and ``relay_hops``
+    (lean only; 0: the robots' default) are the robot parameters; a ``lean-h<N>``
+    variant sets ``relay_hops`` itself."""
+
+    def __init__(
+        self, world, seed: int = 0, rounds: int = 40, variant: str = "full",
+        relay_interval: int = 0, relay_hops: int = 0,
+    ):  # fmt: skip
+        sharing, hops = parse_variant(variant)
+        relay_hops = hops or relay_hops
+        self.variant = variant
+        overrides: dict = {"fusion": "exact", "sharing": sharing}
+        if relay_interval and sharing == "lean":
+            overrides["relay_interval"] = int(relay_interval)
+        if relay_hops and sharing == "lean":
+            overrides["relay_hops"] = int(relay_hops)
+        self.world, self.sharing, self.rounds = world, sharing, rounds
+        self.cores = make_cores(world, overrides)
+        self.peers = CountingPeers(self.cores)
+        self.loop = TurnLoop(world, seed)
+        self.turn_s: list = []
+        # the same turns in this thread's CPU time (what load adds is not)
+        self.turn_cpu_s: list = []
+        self.round_s: list = []
+        self.played = 0
+
+    def _turn(self, rid, round_, detections, neighbours, bumped):
         t0, c0 = time.perf_counter(), time.thread_time()
-        command = cores[rid].take_turn(
-            round_, detections, neighbours, peers, previous_bumped=bumped
+        command = self.cores[rid].take_turn(
+            round_, detections, neighbours, self.peers, previous_bumped=bumped
         )
-        turn_cpu_s.append(time.thread_time() - c0)
-        turn_s.append(time.perf_counter() - t0)
+        self.turn_cpu_s.append(time.thread_time() - c0)
+        self.turn_s.append(time.perf_counter() - t0)
         return command
 
-    for r in range(rounds):
+    def play(self) -> None:
+        """The next round."""
         t0 = time.perf_counter()
-        loop.play_round(r, turn_fn)
-        round_s.append(time.perf_counter() - t0)
-    n = len(world.robots)
-    t_ms = 1e3 * np.array(turn_s)
-    received = sum(c.stats.bytes_received for c in cores.values())
-    cov_new = coverage_new_fraction(cores.values())
-    bytes_new = peers.bytes_new - (1.0 - cov_new) * peers.coverage_bytes
-    memory = [robot_memory(c) for c in cores.values()]
-    fused_dims = [c.fused_map().n for c in cores.values()]
-    row = {
-        "world": world.name,
-        "sharing": sharing,
-        "robots": n,
-        "landmarks": len(world.landmarks),
-        "area_m2": float(
-            (world.bounds[2] - world.bounds[0]) * (world.bounds[3] - world.bounds[1])
-        ),
-        "rounds": rounds,
-        "turn_ms": {
-            "median": float(np.median(t_ms)),
-            "p99": float(np.percentile(t_ms, 99)),
-            "mean": float(np.mean(t_ms)),
-            "max": float(np.max(t_ms)),
-        },
-        "turn_cpu_ms": {
-            "median": float(np.median(1e3 * np.array(turn_cpu_s))),
-            "mean": float(np.mean(1e3 * np.array(turn_cpu_s))),
-        },
-        "round_ms_per_robot": float(1e3 * np.mean(round_s) / n),
-        "bytes_per_round_per_robot": float(received / rounds / n),
-        "new_bytes_per_round_per_robot": float(bytes_new / rounds / n),
-        "coverage_new_fraction": cov_new,
-        "map_bytes_new_fraction": float(peers.map_bytes_new / peers.map_bytes)
-        if peers.map_bytes
-        else 0.0,
-        "new_entry_bytes_per_round_per_robot": float(peers.entry_bytes_new / rounds / n),
-        "changed_bytes_per_round_per_robot": float(peers.changed_bytes / rounds / n),
-        "coverage_bytes_per_round_per_robot": float(peers.coverage_bytes / rounds / n),
-        "memory_per_robot_mb": {"mean": float(np.mean(memory)) / 1e6, "max": max(memory) / 1e6},
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
-        "fused_dim": {"mean": float(np.mean(fused_dims)), "max": int(max(fused_dims))},
-        "fuse_calls_per_turn": float(
-            sum(c.fusion.fuse_calls for c in cores.values()) / len(turn_s)
-        ),
-        "world_coverage": loop.coverage.world_fraction() if loop.coverage is not None else None,
-        "coverage_overlap": loop.coverage.overlap() if loop.coverage is not None else None,
-    }
-    return row
+        self.loop.play_round(self.played, self._turn)
+        self.round_s.append(time.perf_counter() - t0)
+        self.played += 1
+
+    def row(self) -> dict:
+        world, cores, peers, loop = self.world, self.cores, self.peers, self.loop
+        rounds, turn_s = self.played, self.turn_s
+        n = len(world.robots)
+        t_ms = 1e3 * np.array(turn_s)
+        received = sum(c.stats.bytes_received for c in cores.values())
+        cov_new = coverage_new_fraction(cores.values())
+        bytes_new = peers.bytes_new - (1.0 - cov_new) * peers.coverage_bytes
+        memory = [robot_memory(c) for c in cores.values()]
+        fused_dims = [c.fused_map().n for c in cores.values()]
+        return {
+            "world": world.name,
+            "sharing": self.sharing,
+            "variant": self.variant,
+            "robots": n,
+            "landmarks": len(world.landmarks),
+            "area_m2": float(
+                (world.bounds[2] - world.bounds[0]) * (world.bounds[3] - world.bounds[1])
+            ),
+            "rounds": rounds,
+            "turn_ms": {
+                "median": float(np.median(t_ms)),
+                "p99": float(np.percentile(t_ms, 99)),
+                "mean": float(np.mean(t_ms)),
+                "max": float(np.max(t_ms)),
+            },
+            "turn_cpu_ms": {
+                "median": float(np.median(1e3 * np.array(self.turn_cpu_s))),
+                "mean": float(np.mean(1e3 * np.array(self.turn_cpu_s))),
+            },
+            "round_ms_per_robot": float(1e3 * np.mean(self.round_s) / n),
+            "bytes_per_round_per_robot": float(received / rounds / n),
+            "new_bytes_per_round_per_robot": float(bytes_new / rounds / n),
+            "coverage_new_fraction": cov_new,
+            "map_bytes_new_fraction": float(peers.map_bytes_new / peers.map_bytes)
+            if peers.map_bytes
+            else 0.0,
+            "new_entry_bytes_per_round_per_robot": float(peers.entry_bytes_new / rounds / n),
+            "changed_bytes_per_round_per_robot": float(peers.changed_bytes / rounds / n),
+            "coverage_bytes_per_round_per_robot": float(peers.coverage_bytes / rounds / n),
+            "memory_per_robot_mb": {
+                "mean": float(np.mean(memory)) / 1e6,
+                "max": max(memory) / 1e6,
+            },
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
+            "fused_dim": {"mean": float(np.mean(fused_dims)), "max": int(max(fused_dims))},
+            "fuse_calls_per_turn": float(
+                sum(c.fusion.fuse_calls for c in cores.values()) / len(turn_s)
+            ),
+            "world_coverage": loop.coverage.world_fraction()
+            if loop.coverage is not None
+            else None,
+            "coverage_overlap": loop.coverage.overlap() if loop.coverage is not None else None,
+        }
 
 
-SHARING = ("full", "lean")
+def run_scale_world(
+    world, seed: int = 0, rounds: int = 40, sharing: str = "full", relay_interval: int = 0,
+    relay_hops: int = 0,
+) -> dict:  # fmt: skip
+    """One world in one sharing mode, alone: :class:`ScaleRun`'s rounds, then its row."""
+    run = ScaleRun(world, seed, rounds, sharing, relay_interval, relay_hops)
+    for _ in range(rounds):
+        run.play()
+    return run.row()
+
+
+# the benchmark's variants: the two sharing modes, and lean with a horizon of 2 hops
+SHARING = ("full", "lean", "lean-h2")
+
+
+def _play_in_child(run: ScaleRun, conn) -> None:
+    """A child process's loop: a round per ``"play"``, the row on ``"row"``."""
+    try:
+        while conn.recv() == "play":
+            run.play()
+            conn.send(("ok", None))
+        conn.send(("row", run.row()))
+    except BaseException:  # (to the parent, which raises it with the run named)
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
+def play_interleaved(runs: list, rounds: int) -> list:
+    """``rounds`` rounds of every run, interleaved: each run in a process of its own
+    (forked, so it starts as made here), and one round of each in turn, only one process
+    working at a time. Every world's turns are then timed over the same minutes, and
+    each in a heap of its own (in one process the garbage collector would walk every
+    world's objects in every world's turns). The rows, in ``runs``' order."""
+    ctx = multiprocessing.get_context("fork")
+    children = []
+    try:
+        for run in runs:
+            ours, theirs = ctx.Pipe()
+            p = ctx.Process(target=_play_in_child, args=(run, theirs), daemon=True)
+            p.start()
+            theirs.close()
+            children.append((p, ours, run))
+        for _ in range(rounds):
+            for p, conn, run in children:
+                conn.send("play")
+                _expect(conn, "ok", run)
+        rows = []
+        for p, conn, run in children:
+            conn.send("row")
+            rows.append(_expect(conn, "row", run))
+        return rows
+    finally:
+        for p, conn, _ in children:
+            conn.close()
+            p.join(timeout=10)
+            if p.is_alive():
+                p.kill()
+
+
+def _expect(conn, kind: str, run: ScaleRun):
+    try:
+        got, value = conn.recv()
+    except EOFError:
+        raise RuntimeError(
+            f"scale bench: the process of {run.world.name} ({run.sharing}) ended early"
+        ) from None
+    if got == "error":
+        raise RuntimeError(f"scale bench: {run.world.name} ({run.sharing}) failed:\n{value}")
+    assert got == kind, (got, kind)
+    return value
 
 
 def run_scale_bench(
@@ -240,20 +354,40 @@ def run_scale_bench(
     progress=None,
     sharing=SHARING,
     relay_interval: int = 0,
+    interleave: bool = True,
+    relay_hops: int = 0,
 ) -> dict:
-    """Every world in every sharing mode, the modes alternating per world (so that the
-    machine's load hits both alike); ratios to the first world (the fewest robots) of
-    the same mode, targets checked for each mode's last world."""
+    """Every world in every variant (``sharing``: :func:`parse_variant`'s names); ratios
+    to the first world (the fewest robots) of the same variant, targets checked for each
+    variant's last world.
+
+    ``interleave`` (the default): all runs are made at once and played a round each in
+    turn (round 0 of every world and mode, then round 1, ...; :func:`play_interleaved`,
+    a process each), so that every world's turns are timed over the same minutes and
+    the machine's changes of speed, which move single runs minutes apart by a quarter
+    (README, "Scale"), hit every world alike and cancel in the ratios. Each run is the
+    same computation as alone (its own robots, testbed and generators;
+    ``tests/test_scale.py`` compares the counts). Without it, each world and mode runs
+    alone in this process, the modes alternating per world."""
+    specs = [(world, mode) for world in worlds for mode in sharing]
     rows = []
-    for world in worlds:
-        for mode in sharing:
-            rows.append(run_scale_world(world, seed, rounds, mode, relay_interval))
+    if interleave:
+        runs = [ScaleRun(w, seed, rounds, mode, relay_interval, relay_hops) for w, mode in specs]
+        for row in play_interleaved(runs, rounds):
+            rows.append(row)
+            if progress is not None:
+                progress(row)
+        del runs
+        gc.collect()
+    else:
+        for world, mode in specs:
+            rows.append(run_scale_world(world, seed, rounds, mode, relay_interval, relay_hops))
             gc.collect()  # the last world's robots, before the next one's peak
             if progress is not None:
                 progress(rows[-1])
     targets = {}
     for mode in sharing:
-        mine = [r for r in rows if r["sharing"] == mode]
+        mine = [r for r in rows if r["variant"] == mode]
         base = mine[0]
         for r in mine:
             r["turn_ratio"] = {
@@ -277,7 +411,9 @@ def run_scale_bench(
     return {
         "seed": seed,
         "rounds": rounds,
+        "interleaved": bool(interleave),
         "relay_interval": int(relay_interval),
+        "relay_hops": int(relay_hops),
         "rows": rows,
         "targets": targets,
     }
@@ -287,11 +423,13 @@ def format_scale_table(result) -> str:
     lines = [
         f"scale benchmark: in-process, seed {result['seed']}, {result['rounds']} rounds, "
         "exploring robots, exact fusion"
+        + (", worlds interleaved round by round" if result.get("interleaved") else "")
         + (
             f", lean with relay_interval {result['relay_interval']}"
             if result.get("relay_interval")
             else ""
-        ),
+        )
+        + (f", lean with relay_hops {result['relay_hops']}" if result.get("relay_hops") else ""),
         f"{'sharing':>7} {'robots':>6} {'lmks':>5} {'turn ms: median':>15} {'p99':>7} {'mean':>7} "
         f"{'ratio':>6} {'cpu ms':>6} {'ratio':>6} {'round/robot':>11} {'kB/round/robot':>14} "
         f"{'new':>5} {'entries':>7} "
@@ -300,12 +438,13 @@ def format_scale_table(result) -> str:
     ]
     for r in result["rows"]:
         t = r["turn_ms"]
+        variant = r.get("variant", r["sharing"])
         total = max(r["bytes_per_round_per_robot"], 1.0)
         new = r["new_bytes_per_round_per_robot"] / total
         rows_new = r["new_entry_bytes_per_round_per_robot"] / total
         seen, twice = r.get("world_coverage"), r.get("coverage_overlap")
         lines.append(
-            f"{r['sharing']:>7} {r['robots']:>6} {r['landmarks']:>5} "
+            f"{variant:>7} {r['robots']:>6} {r['landmarks']:>5} "
             f"{t['median']:>15.1f} {t['p99']:>7.1f} "
             f"{t['mean']:>7.1f} {r['turn_ratio']['mean']:>5.2f}x "
             f"{r['turn_cpu_ms']['mean']:>6.1f} {r['turn_cpu_ratio']:>5.2f}x "

@@ -16,6 +16,8 @@ World file schema (every key is checked; unknown keys are errors)::
                                           # explorers' safety check (moves_refused)
     sharing: full                         # optional: full (default) or lean (issue 14:
                                           # fewer map resends, coverage merged per turn)
+    relay_hops: 2                         # optional, lean only: a map or coverage reaches
+                                          # robots at most this many replies away
     meet_for_frames: false                # optional, compass: false only: explorers meet
                                           # at the walls' centre for the frames first
     noise:
@@ -268,6 +270,7 @@ class World:
     tasks: tuple = ()  # TaskSpec: gathering tasks posted during the run (none: the paper's)
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
     sharing: str = "full"  # or "lean": the robots' sharing mode (exchange.SHARING_MODES)
+    relay_hops: int = 0  # sharing lean: the robots' horizon in hops (0: none)
     meet_for_frames: bool = False  # no compass: explorers meet for the frames first (issue 11)
 
     def frame_of(self, robot_id: int) -> tuple:
@@ -462,6 +465,7 @@ class WorldFileReader:
                 "tasks",
                 "safe_scripts",
                 "sharing",
+                "relay_hops",
                 "meet_for_frames",
             ),
         )
@@ -470,6 +474,9 @@ class WorldFileReader:
             self.boolean(top["safe_scripts"], "safe_scripts") if "safe_scripts" in top else False
         )
         sharing = self.choice(top, "sharing", SHARING_MODES)
+        relay_hops = self.identifier(top["relay_hops"], "relay_hops") if "relay_hops" in top else 0
+        if relay_hops and sharing != "lean":
+            self.fail("relay_hops", "needs sharing: lean (the horizon of lean's relays)")
         meet_for_frames = (
             self.boolean(top["meet_for_frames"], "meet_for_frames")
             if "meet_for_frames" in top
@@ -582,6 +589,7 @@ class WorldFileReader:
             tasks=tasks,
             safe_scripts=safe_scripts,
             sharing=sharing,
+            relay_hops=relay_hops,
             meet_for_frames=meet_for_frames,
         )
 

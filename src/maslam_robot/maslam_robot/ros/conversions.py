@@ -139,6 +139,9 @@ def reply_to_msg(reply: MapReply, srv_cls, map_cls, stamp=None):
         msg.coverage.coords = to_float64_array(c.coords)
         msg.coverage.source_views = to_int64_array(c.source_views)
     msg.gather = str(reply.gather)
+    hop_robots = sorted(reply.hops)
+    msg.hop_robot_ids = to_int64_array(hop_robots)
+    msg.hop_counts = to_int64_array([reply.hops[r] for r in hop_robots])
     return msg
 
 
@@ -153,6 +156,11 @@ def reply_from_msg(msg) -> MapReply:
     )
     if packed.source_ids.size == 0:
         packed = None
+    hop_robots, hop_counts = from_int64(msg.hop_robot_ids), from_int64(msg.hop_counts)
+    if hop_robots.size != hop_counts.size:
+        raise ValueError("hop_robot_ids and hop_counts lengths differ")
+    if np.unique(hop_robots).size != hop_robots.size:
+        raise ValueError("hop_robot_ids lists a robot twice")
     return MapReply(
         bool(msg.answered),
         str(msg.reason),
@@ -160,4 +168,5 @@ def reply_from_msg(msg) -> MapReply:
         packed,
         int(c.version),
         str(msg.gather),
+        {int(r): int(h) for r, h in zip(hop_robots, hop_counts)},
     )
