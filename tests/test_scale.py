@@ -253,3 +253,29 @@ def test_the_bench_hands_relay_interval_to_the_lean_robots_only(monkeypatch):
     seen.clear()
     run_scale_bench([small_world(2)], rounds=3)
     assert all("relay_interval" not in o for o in seen)
+
+
+def test_the_scale_plot_draws_the_rows_against_the_robots(tmp_path):
+    """The series plotted are the rows' own figures, per variant in the order of the
+    robots, and the PNG is a real image with something drawn in it."""
+    import matplotlib.image
+
+    from maslam_testbed.scale_bench import plot_scale, scale_series
+
+    result = run_scale_bench([small_world(3), small_world(2)], rounds=3)
+    series = scale_series(result)
+    assert list(series) == ["full", "lean", "lean-h2"]
+    for variant, s in series.items():
+        rows = sorted(
+            (r for r in result["rows"] if r["variant"] == variant), key=lambda r: r["robots"]
+        )
+        assert s["robots"] == [2, 3]
+        assert s["kB"] == [r["bytes_per_round_per_robot"] / 1e3 for r in rows]
+        assert s["kB_new"] == [r["new_bytes_per_round_per_robot"] / 1e3 for r in rows]
+        assert s["turn_ms"] == [r["turn_ms"]["mean"] for r in rows]
+        assert s["arrays_mb"] == [r["memory_per_robot_mb"]["mean"] for r in rows]
+    path = tmp_path / "scale.png"
+    plot_scale(result, path)
+    image = matplotlib.image.imread(path)
+    assert image.shape[0] > 300 and image.shape[1] > 1000
+    assert float(image[..., :3].std()) > 0.05  # not a blank canvas

@@ -326,7 +326,7 @@ def cmd_bench(args):
         result["coverage"] = run_coverage_bench(world, seeds=(0,) if args.quick else (0, 1, 2))
         text.append(format_coverage_table(result["coverage"]))
     if args.section in ("scale", "all"):
-        from .scale_bench import SCALE_WORLDS, format_scale_table, run_scale_bench
+        from .scale_bench import SCALE_WORLDS, format_scale_table, plot_scale, run_scale_bench
 
         worlds = [load(TOP / "config" / "worlds" / f"{name}.yaml") for name in SCALE_WORLDS]
         rounds = args.rounds or (15 if args.quick else 40)
@@ -348,6 +348,8 @@ def cmd_bench(args):
             interleave=not args.sequential,
         )
         text.append(format_scale_table(result["scale"]))
+        plot_scale(result["scale"], out / "scale.png")
+        text.append(f"plotted: {out / 'scale.png'} (bytes, turn and memory against robots)")
     if args.section == "dds":  # not in "all": whole runs of 21 processes (see README)
         from .dds_bench import format_dds_table, run_dds_bench
         from .ros.launcher import reserved_domain

@@ -473,3 +473,62 @@ def format_scale_table(result) -> str:
     for name, ok in result["targets"].items():
         lines.append(f"{'PASS' if ok else 'FAIL'}  {name}")
     return "\n".join(lines)
+
+
+def scale_series(result) -> dict:
+    """What :func:`plot_scale` draws, per variant, in the order of the robots: ``robots``,
+    ``kB`` (received per round and robot), ``kB_new`` (of it, what the receiver did not
+    hold), ``turn_ms`` (the mean turn), ``arrays_mb`` (per robot, mean)."""
+    out: dict = {}
+    for r in sorted(result["rows"], key=lambda r: r["robots"]):
+        s = out.setdefault(
+            r.get("variant", r["sharing"]),
+            {"robots": [], "kB": [], "kB_new": [], "turn_ms": [], "arrays_mb": []},
+        )
+        s["robots"].append(r["robots"])
+        s["kB"].append(r["bytes_per_round_per_robot"] / 1e3)
+        s["kB_new"].append(r["new_bytes_per_round_per_robot"] / 1e3)
+        s["turn_ms"].append(r["turn_ms"]["mean"])
+        s["arrays_mb"].append(r["memory_per_robot_mb"]["mean"])
+    return out
+
+
+def plot_scale(result, path) -> None:
+    """Bytes per round and robot, the mean turn and the arrays per robot against the
+    robots, one line per variant (PNG at ``path``). Beside the bytes, a line through each
+    variant's first point that grows with the robots (what "at most linear per robot"
+    allows); beside the turn, 1.5 times each variant's first point (issue 14's target)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = scale_series(result)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    for (variant, s), colour in zip(series.items(), ("C0", "C1", "C2", "C3", "C4")):
+        n = np.array(s["robots"], dtype=float)
+        ax = axes[0]
+        ax.plot(n, s["kB"], "o-", color=colour, label=f"{variant}: received")
+        ax.plot(n, s["kB_new"], "x:", color=colour, label=f"{variant}: new to the receiver")
+        ax.plot(n, s["kB"][0] * n / n[0], "-", color=colour, alpha=0.25, lw=4)
+        axes[1].plot(n, s["turn_ms"], "o-", color=colour, label=variant)
+        axes[1].plot(n, [1.5 * s["turn_ms"][0]] * len(n), "--", color=colour, alpha=0.5)
+        axes[2].plot(n, s["arrays_mb"], "o-", color=colour, label=variant)
+    titles = (
+        "kB per round and robot (wide: linear in the robots)",
+        "mean robot turn, ms (dashed: 1.5 x the fewest robots')",
+        "arrays per robot, MB",
+    )
+    for ax, title in zip(axes, titles):
+        ax.set_xlabel("robots")
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize=7)
+    fig.suptitle(
+        f"scale benchmark: seed {result['seed']}, {result['rounds']} rounds, in-process",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
