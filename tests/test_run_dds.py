@@ -7,6 +7,7 @@ the way `ros2 run <pkg> <exe>` finds it."""
 import json
 import os
 import pathlib
+import re
 import subprocess
 
 import pytest
@@ -132,6 +133,26 @@ def test_exploring_robots_same_over_dds_and_in_process(ros_domain, tmp_path, sha
     for name, kind in spun.items():
         log = (tmp_path / "dds" / "logs" / f"{name}.log").read_text()
         assert f"spinning in rclpy's {kind}" in log, (name, log[-2000:])
+    # each robot logs where its turns went, at its end: 30 turns, the turn's wall time
+    # at least its CPU time and its waits for replies; the robots answered as many
+    # requests as they asked (hard and conditional, in the summary; none timed out)
+    asked = sum(r["exchanges"]["hard"] + r["exchanges"]["conditional"] for r in dds["robots"])
+    answered_all = 0
+    for r in dds["robots"]:
+        log = (tmp_path / "dds" / "logs" / f"robot{r['id']}.log").read_text()
+        m = re.search(
+            r"messaging: (\d+) turns, ([\d.]+) ms a turn \(([\d.]+) ms CPU\), of it "
+            r"([\d.]+) ms waiting for replies \(([\d.]+) waits a turn\); answered (\d+) "
+            r"requests, ([\d.]+) ms CPU each",
+            log,
+        )
+        assert m is not None, log[-2000:]
+        turns, wall, cpu, wait, waits, answered, each = (float(g) for g in m.groups())
+        assert turns == 30 and 0.0 < cpu <= wall + 0.1 and 0.0 < wait <= wall
+        assert 0.0 < waits and each > 0.0
+        answered_all += int(answered)
+    assert sum(r["exchanges"]["timeouts"] for r in dds["robots"]) == 0
+    assert answered_all == asked > 0
     assert_clean_run(dds)
     assert_clean_run(local)
     a, b = estimates(dds), estimates(local)
@@ -159,3 +180,21 @@ def test_the_demo_command_runs_and_says_where_the_report_is(ros_domain, tmp_path
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     assert summary["rounds"] == 3 and len(summary["robots"]) == 3
     assert summary["health"]["status"] == "clean"
+
+
+def test_messaging_times_sum_and_say_it_per_turn():
+    from maslam_robot.ros.node import MessagingTimes
+
+    t = MessagingTimes()
+    assert t.line().startswith("messaging: 0 turns, 0.0 ms a turn")  # (no division by 0)
+    t.add_turn(0.030, 0.020)
+    t.add_turn(0.010, 0.006)
+    t.add_wait(0.004)
+    t.add_wait(0.002)
+    t.add_wait(0.003)
+    t.add_answer(0.001)
+    t.add_answer(0.002)
+    assert t.line() == (
+        "messaging: 2 turns, 20.0 ms a turn (13.0 ms CPU), of it 4.5 ms waiting for "
+        "replies (1.50 waits a turn); answered 2 requests, 1.50 ms CPU each"
+    )

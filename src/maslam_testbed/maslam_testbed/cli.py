@@ -362,13 +362,16 @@ def cmd_bench(args):
             times = ", ".join(f"{e} {t:.1f} s" for e, t in row["dds_s"].items())
             print(f"  pair {row['pair']}: DDS {times}; in-process {row['in_process_s']:.1f} s")
 
-        overrides = {"fusion": "exact", "sharing": "lean"}
+        overrides: dict = {"fusion": "exact", "sharing": "lean"}
         if args.relay_hops:
             overrides["relay_hops"] = args.relay_hops
+        if args.concurrent:
+            overrides["concurrent_exchange"] = True
         with reserved_domain(args.domain) as domain:
             print(
                 f"dds: {world.name}, {rounds} rounds, {pairs} pairs, ROS domain {domain.id}"
                 + (f", relay_hops {args.relay_hops}" if args.relay_hops else "")
+                + (", concurrent_exchange" if args.concurrent else "")
             )
             result["dds"] = run_dds_bench(
                 world, out / "dds", domain.id, rounds, pairs, overrides=overrides,
@@ -664,6 +667,12 @@ def build_parser():
         default=0,
         help="dds: the robots' relay_hops (their horizon in hops; default 0: none, as "
         "shipped; the scale section runs lean-h2 beside lean itself)",
+    )
+    b.add_argument(
+        "--concurrent",
+        action="store_true",
+        help="dds: the robots ask all their neighbours at once (concurrent_exchange, as "
+        "multi-host runs do; default: one after another, the paper's)",
     )
     b.add_argument(
         "--sequential",

@@ -179,6 +179,49 @@ class PeerClients(ReentrantCallbackGroup):
         return False
 
 
+class MessagingTimes:
+    """Where a robot's turns go over DDS, summed over the run and logged when the node
+    ends (README, "Over DDS with the horizon"): the turn (wall time and this thread's
+    CPU time of :meth:`RobotCore.take_turn`, the exchange's requests included), the
+    waits for the neighbours' replies inside it, and the requests this robot answered
+    (their handling's CPU time, message conversion included). Times in s."""
+
+    def __init__(self):
+        self.lock = threading.Lock()  # (turns and answers run in different threads)
+        self.turns = self.waits = self.answers = 0
+        self.turn_wall = self.turn_cpu = self.wait_wall = self.answer_cpu = 0.0
+
+    def add_turn(self, wall: float, cpu: float) -> None:
+        with self.lock:
+            self.turns += 1
+            self.turn_wall += wall
+            self.turn_cpu += cpu
+
+    def add_wait(self, wall: float) -> None:
+        with self.lock:
+            self.waits += 1
+            self.wait_wall += wall
+
+    def add_answer(self, cpu: float) -> None:
+        with self.lock:
+            self.answers += 1
+            self.answer_cpu += cpu
+
+    def line(self) -> str:
+        """One log line, per turn: its mean wall and CPU time, the waits for replies,
+        and the requests answered."""
+        with self.lock:
+            n = max(self.turns, 1)
+            per = 1e3 / n
+            return (
+                f"messaging: {self.turns} turns, {per * self.turn_wall:.1f} ms a turn "
+                f"({per * self.turn_cpu:.1f} ms CPU), of it {per * self.wait_wall:.1f} ms "
+                f"waiting for replies ({self.waits / n:.2f} waits a turn); answered "
+                f"{self.answers} requests, {1e3 * self.answer_cpu / max(self.answers, 1):.2f} "
+                "ms CPU each"
+            )
+
+
 class RosPeers:
     """Reach other robots' ``get_map`` services; a silent peer costs at most ``timeout``.
 
@@ -239,7 +282,9 @@ class RosPeers:
                 self.node.guard.sign_request("GetMap", msg)
                 sent.append((target, client, msg, client.call_async(msg)))
             calls = [call for call in sent if call is not None]
+            waited = time.perf_counter()
             wait_for_replies([(c, f) for _, c, _, f in calls], deadline, self.node.context)
+            self.node.messaging.add_wait(time.perf_counter() - waited)
             replies = []
             for call in sent:
                 if call is None:
@@ -268,6 +313,7 @@ class SlamRobotNode(Node):
         super().__init__("slam_robot", **kwargs)
         params = declare_all(self, ROBOT_PARAMETERS)
         self.core = RobotCore(config_from_params(params))
+        self.messaging = MessagingTimes()
         self.core.on_reject = lambda reason: self.get_logger().warning(f"rejected: {reason}")
         self.robot_id = self.core.id
         self.frame_id = f"robot{self.robot_id}/map"
@@ -386,6 +432,7 @@ class SlamRobotNode(Node):
             response.ok = not silent
             response.message = "ready" if not silent else f"peers {silent} not answering"
             return response
+        wall, cpu = time.perf_counter(), time.thread_time()
         with self.lock:
             try:
                 kind, amount = self.core.take_turn(
@@ -405,6 +452,7 @@ class SlamRobotNode(Node):
                 response.ok = False
                 response.message = repr(exc)
                 return response
+        self.messaging.add_turn(time.perf_counter() - wall, time.thread_time() - cpu)
         response.ok = True
         response.command.kind = int(kind)
         response.command.amount = float(amount)
@@ -418,7 +466,12 @@ class SlamRobotNode(Node):
             r.answered, r.reason = False, reason
 
         sender = f"robot{request.requester_id}"
-        return self._guarded("GetMap", sender, request, response, self._get_map, refuse)
+        cpu = time.thread_time()
+        try:
+            return self._guarded("GetMap", sender, request, response, self._get_map, refuse)
+        finally:
+            if request.sighting_round != PING_ROUND:  # (the start's handshake: not counted)
+                self.messaging.add_answer(time.thread_time() - cpu)
 
     def _get_map(self, request, response):
         if request.sighting_round == PING_ROUND:  # a peer's start-up handshake
@@ -722,6 +775,8 @@ def main(args=None):
         code = 2
     finally:
         if node is not None:
+            if node.messaging.turns:
+                node.get_logger().info(node.messaging.line())
             node.destroy_node()
         rclpy.try_shutdown()
     sys.exit(code)
