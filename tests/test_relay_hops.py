@@ -200,3 +200,15 @@ def test_the_world_option_reaches_every_robot_and_needs_lean():
         with pytest.raises(WorldError) as info:
             world_from_dict({**data, **bad}, "w.yaml")
         assert info.value.field == "relay_hops" and reason in str(info.value)
+
+
+def test_a_refused_map_counts_no_hops():
+    """Two maps of one robot in a reply are refused both (counted): robot 4 gets no count
+    from them; the reply's other map does."""
+    core = make_cores(lean_world(5), {"fusion": "exact", "relay_hops": 3})[1]
+    core.round = 20
+    core.neighbours = (2,)
+    reply = MapReply(True, "", [map_of(2, 19), map_of(4, 18), map_of(4, 19)], hops={2: 0, 4: 1})
+    core.exchange.receive(2, reply)
+    assert core.exchange.hops == {2: 1}
+    assert 4 not in core.held and core.stats.rejected == 2

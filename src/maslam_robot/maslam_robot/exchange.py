@@ -364,8 +364,6 @@ class MapExchange:
             except validate.InputError as exc:
                 robot.reject(f"reply from robot {sender}, map {i}: {exc}")
         per_robot = [int(M.robot_id) for M in checked]
-        if robot.config.relay_hops > 0:
-            self._note_hops(sender, reply, per_robot)
         changed = False  # a held map replaced or the EKF set: the fused map is stale
         for M in checked:
             if per_robot.count(int(M.robot_id)) > 1:
@@ -379,6 +377,8 @@ class MapExchange:
             except validate.InputError as exc:
                 robot.reject(f"reply from robot {sender}: {exc}")
                 continue
+            if robot.config.relay_hops > 0:  # (a map refused above counts no hops)
+                self._note_hops(sender, reply, [int(M.robot_id)])
             if robot.config.fusion == "exact":
                 held = self.held.get(M.robot_id)
                 if (
