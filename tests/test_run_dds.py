@@ -198,3 +198,24 @@ def test_messaging_times_sum_and_say_it_per_turn():
         "messaging: 2 turns, 20.0 ms a turn (13.0 ms CPU), of it 4.5 ms waiting for "
         "replies (1.50 waits a turn); answered 2 requests, 1.50 ms CPU each"
     )
+
+
+def test_relay_hops_cross_dds_and_give_the_in_process_run(ros_domain, tmp_path):
+    """``relay_hops`` over real DDS: the hop counts travel in GetMap's response, and the
+    run is the in-process run to 1e-9, the bytes and the coverage the same; the limit
+    changes what travels (the run without it receives other bytes)."""
+    world = load_world(WORLDS / "relay.yaml")
+    lean = {"fusion": "exact", "sharing": "lean"}
+    over = {**lean, "relay_hops": 1}
+    dds = run_dds(world, 2, 30, tmp_path / "dds", over, progress=False)
+    local = run_in_process_cmd(world, 2, 30, tmp_path / "local", over, progress=False)
+    plain = run_in_process_cmd(world, 2, 30, tmp_path / "plain", lean, progress=False)
+    assert_clean_run(dds)
+    a, b = estimates(dds), estimates(local)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9), k
+    for ra, rb, rp in zip(dds["robots"], local["robots"], plain["robots"]):
+        assert ra["coverage"] == rb["coverage"]
+        assert ra["exchanges"]["bytes_received"] == rb["exchanges"]["bytes_received"] > 0
+        assert ra["exchanges"]["bytes_received"] != rp["exchanges"]["bytes_received"]
