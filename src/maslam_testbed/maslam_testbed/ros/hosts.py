@@ -40,7 +40,7 @@ import yaml
 
 from maslam_robot import auth, dds_timing
 
-from .launcher import TOP, LaunchError, child_env, executable
+from .launcher import TOP, LaunchError, child_env, executable, params_yaml
 
 DISCOVERY = ("localhost", "subnet", "static")
 PROFILE = TOP / "config" / "dds" / "fastdds_multihost.xml"
@@ -155,7 +155,7 @@ def write_host_params(
         params["handshake_timeout"] = float(timeouts.peer_handshake)
         # the robot's host ends with the run, once a lost report could no longer be repaired
         params["exit_after_report"] = float(timeouts.report)
-        text = yaml.safe_dump({f"/robot{spec.id}/slam_robot": {"ros__parameters": params}})
+        text = params_yaml({f"/robot{spec.id}/slam_robot": {"ros__parameters": params}}, False)
         auth.write_private(pdir / f"robot{spec.id}.yaml", text)
     testbed = {
         "world_file": f"params/{world_copy.name}",
@@ -169,7 +169,7 @@ def write_host_params(
         "handshake_timeout": float(timeouts.handshake),
         **run,
     }
-    text = yaml.safe_dump({"/testbed": {"ros__parameters": testbed}}, sort_keys=True)
+    text = params_yaml({"/testbed": {"ros__parameters": testbed}})
     auth.write_private(pdir / "testbed.yaml", text)
     return pdir, reused
 

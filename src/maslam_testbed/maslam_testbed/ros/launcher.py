@@ -175,6 +175,40 @@ def executable(package: str, name: str) -> str:
     return str(path)
 
 
+class _Quoted(str):
+    """A string value of a ROS parameter file, written quoted (:func:`params_yaml`)."""
+
+
+def _represent_quoted(dumper, value):
+    return dumper.represent_scalar("tag:yaml.org,2002:str", str(value), style="'")
+
+
+class _ParamsDumper(yaml.SafeDumper):
+    pass
+
+
+_ParamsDumper.add_representer(_Quoted, _represent_quoted)
+
+
+def _quote_strings(value):
+    if isinstance(value, str):
+        return _Quoted(value)
+    if isinstance(value, dict):
+        return {k: _quote_strings(v) for k, v in value.items()}  # (keys stay plain)
+    if isinstance(value, (list, tuple)):
+        return [_quote_strings(v) for v in value]
+    return value
+
+
+def params_yaml(data: dict, sort_keys: bool = True) -> str:
+    """A ROS 2 parameter file (``--params-file``) of ``data``, every string value quoted.
+    rcl's parser types an unquoted scalar by its look, and PyYAML leaves unquoted the
+    strings that YAML 1.1 reads as strings: a run id such as ``671195538218e5`` (hex) was
+    written bare and read by the nodes as the double 6.71195538218e+16 (the node then
+    refused its ``run_id``, a string parameter)."""
+    return yaml.dump(_quote_strings(data), Dumper=_ParamsDumper, sort_keys=sort_keys)
+
+
 def write_params(
     out: pathlib.Path,
     world,
@@ -210,7 +244,7 @@ def write_params(
         }
         for spec in world.robots
     }
-    auth.write_private(pdir / "robots.yaml", yaml.safe_dump(robots, sort_keys=True))
+    auth.write_private(pdir / "robots.yaml", params_yaml(robots))
     testbed = {
         "/testbed": {
             "ros__parameters": {
@@ -227,7 +261,7 @@ def write_params(
             }
         }
     }
-    auth.write_private(pdir / "testbed.yaml", yaml.safe_dump(testbed, sort_keys=True))
+    auth.write_private(pdir / "testbed.yaml", params_yaml(testbed))
     return pdir
 
 
@@ -274,9 +308,7 @@ class RecorderProcess:
         if robot_ids:
             params["expected_robots"] = [int(r) for r in robot_ids]
         pfile = pathlib.Path(params_dir) / "recorder.yaml"
-        auth.write_private(
-            pfile, yaml.safe_dump({"/recorder": {"ros__parameters": params}}, sort_keys=True)
-        )
+        auth.write_private(pfile, params_yaml({"/recorder": {"ros__parameters": params}}))
         with open(log_path, "w") as log:
             self.proc = subprocess.Popen(
                 [exe, "--ros-args", "--params-file", str(pfile)],
@@ -483,7 +515,8 @@ def start_dds(
     pdir = write_params(out, world, overrides, seed, rounds, progress=False, per_robot=per_robot)
     extra = pdir / "testbed_extra.yaml"
     auth.write_private(
-        extra, yaml.safe_dump({"/testbed": {"ros__parameters": dict(testbed_params or {})}})
+        extra,
+        params_yaml({"/testbed": {"ros__parameters": dict(testbed_params or {})}}, False),
     )
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
