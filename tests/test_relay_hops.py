@@ -212,3 +212,77 @@ def test_a_refused_map_counts_no_hops():
     core.exchange.receive(2, reply)
     assert core.exchange.hops == {2: 1}
     assert 4 not in core.held and core.stats.rejected == 2
+
+
+# ------------------------------------------------------------------ relay_memory
+
+
+def test_a_held_map_too_old_is_forgotten_with_its_count_and_not_relayed():
+    """relay_memory 10 at round 30: robot 3's map (version 25) is kept and relayed, robot
+    4's (version 20: 10 rounds old) is forgotten at the next exchange, its hop count with
+    it, and a responder does not hand it on before that either."""
+    core = make_cores(lean_world(4), {"fusion": "exact", "relay_hops": 3, "relay_memory": 10})[1]
+    core.round = 30
+    core.neighbours = (2,)
+    ex = core.exchange
+    ex.held = {3: HeldMap(map_of(3, 25), 3), 4: HeldMap(map_of(4, 20), 3)}
+    ex.hops = {3: 1, 4: 2}
+    reply = ex._answer_maps(MapRequest(2))
+    assert [int(M.robot_id) for M in reply.maps] == [1, 3]
+    ex.forget_old_maps()
+    assert set(ex.held) == {3} and ex.hops == {3: 1} and ex.forgotten == 1
+    # the fused map is the exact fusion of what is left (our map and robot 3's)
+    fused = core.fused_map()
+    assert entries.origin_id(4) not in fused.index()
+    # without a memory (0) or without the horizon, nothing is forgotten
+    for overrides in ({"relay_hops": 3}, {"relay_memory": 10}):
+        other = make_cores(lean_world(4), {"fusion": "exact", **overrides})[1]
+        other.round = 30
+        other.exchange.held = {4: HeldMap(map_of(4, 20), 3)}
+        other.exchange.forget_old_maps()
+        assert set(other.exchange.held) == {4}, overrides
+
+
+def test_on_a_chain_a_robot_that_left_is_forgotten_by_all():
+    """The chain of six robots, relay_hops 2 and relay_memory 3: robot 6 stops talking
+    (out of everyone's radio) after round 4; three rounds after its last map was made,
+    nobody holds or relays it any more, while the others keep each other's maps."""
+    world = lean_world(6, width=60.0)
+    overrides = {"fusion": "exact", "resend_interval": 1, "relay_hops": 2, "relay_memory": 3}
+    cores = make_cores(world, overrides)
+    ids = sorted(cores)
+    peers = InProcessPeers(cores)
+
+    def play(round_, present):
+        for r in ids:
+            cores[r].round = round_
+            cores[r].neighbours = tuple(s for s in ids if abs(s - r) == 1 and {r, s} <= present)
+        for r in sorted(present):
+            cores[r].exchange.talk(peers, {})
+
+    for round_ in range(1, 5):
+        play(round_, set(ids))
+    assert 6 in cores[4].held and 6 in cores[5].held
+    for round_ in range(5, 12):
+        play(round_, set(ids) - {6})
+    for r in ids[:-1]:
+        assert 6 not in cores[r].held, r
+        near = {j for j in ids[:-1] if 0 < abs(j - r) <= 2}
+        assert set(cores[r].held) == near, r
+
+
+def test_relay_memory_as_a_world_option_needs_the_horizon():
+    from maslam_testbed.world import WorldError
+
+    data = yaml.safe_load(world_yaml(generate_world(WorldSpec(3, 24.0, 16.0, seed=0))))
+    data.update(sharing="lean", relay_hops=2, relay_memory=30)
+    world = world_from_dict(data)
+    configs = [c.config for c in make_cores(world, {"fusion": "exact"}).values()]
+    assert {(c.relay_hops, c.relay_memory) for c in configs} == {(2, 30)}
+    bad = dict(data)
+    del bad["relay_hops"]
+    with pytest.raises(WorldError) as info:
+        world_from_dict(bad, "w.yaml")
+    assert info.value.field == "relay_memory" and "needs relay_hops" in str(info.value)
+    with pytest.raises(ValueError, match="relay_memory"):
+        make_cores(world, {"fusion": "exact", "relay_memory": -1})

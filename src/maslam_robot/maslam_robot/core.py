@@ -102,6 +102,9 @@ class RobotConfig:
     # sharing lean: a robot's map or coverage reaches at most this many robots along a
     # chain of replies (1: only first hand, 2: through one robot, ...); 0: no limit
     relay_hops: int = 0
+    # ... and with it, a held map of another robot older than this many rounds is
+    # forgotten (and never relayed): a robot holds its current neighbourhood; 0: never
+    relay_memory: int = 0
     drop_reply_probability: float = 0.0  # fault injection: a received reply is lost
     drop_seed: int = 0  # seed of the drops (with robot_id): deterministic per robot
     gate_probability: float = 0.999
@@ -163,6 +166,8 @@ class RobotConfig:
             raise ValueError(f"relay_interval must be >= 0, got {self.relay_interval}")
         if not self.relay_hops >= 0:
             raise ValueError(f"relay_hops must be >= 0, got {self.relay_hops}")
+        if not self.relay_memory >= 0:
+            raise ValueError(f"relay_memory must be >= 0, got {self.relay_memory}")
         if not 0.0 <= self.drop_reply_probability <= 1.0:
             raise ValueError(
                 f"drop_reply_probability must be in [0, 1], got {self.drop_reply_probability}"

@@ -226,6 +226,7 @@ class MapExchange:
         self._coverage_kept: Set[int] = set()  # senders whose last coverage was kept
         # relay_hops > 0: {robot: the fewest hops its map or coverage took to reach us}
         self.hops: Dict[int, int] = {}
+        self.forgotten = 0  # relay_memory: held maps dropped for their age
 
     def have(self) -> dict:
         """What we hold, as a request says it: ``{robot: (version, entries)}``."""
@@ -246,6 +247,7 @@ class MapExchange:
         then taken in in the neighbours' order, so the result does not depend on which
         reply arrived first, and the in-process and DDS modes still agree."""
         robot = self.robot
+        self.forget_old_maps()
         others = [other for other in robot.neighbours if other != robot.id]
         self._views_this_turn = {}
         if robot.config.concurrent_exchange:
@@ -434,6 +436,27 @@ class MapExchange:
             hops = int(reply.hops.get(r, 0 if r == sender else 1)) + 1
             self.hops[r] = min(self.hops.get(r, hops), hops)
 
+    def _memory(self) -> int:
+        """``relay_memory`` where it applies (lean, ``relay_hops`` > 0), else 0."""
+        config = self.robot.config
+        return int(config.relay_memory) if self.lean and config.relay_hops > 0 else 0
+
+    def forget_old_maps(self) -> None:
+        """``relay_memory`` M > 0: drop every held map at least M rounds older than this
+        round, with its hop count (counted in ``forgotten``): no newer copy of it came
+        from within the horizon, so its robot is no longer near. The fused map is then
+        the exact fusion of the maps left."""
+        memory = self._memory()
+        if memory <= 0:
+            return
+        old = [r for r, h in self.held.items() if self.robot.round - h.map.version >= memory]
+        for r in old:
+            del self.held[r]
+            self.hops.pop(r, None)
+        if old:
+            self.forgotten += len(old)
+            self.robot.invalidate_fused()
+
     def within_hops(self, robot_id: int) -> bool:
         """``relay_hops``: may this robot's map or coverage be relayed on (one more hop
         stays within the limit)? Always, without a limit; our own, always."""
@@ -528,6 +551,11 @@ class MapExchange:
             maps = with_anchor_holders(maps, candidates, request.have, rid)
             if robot.config.relay_hops > 0:
                 maps = [M for M in maps if self.within_hops(int(M.robot_id))]
+            memory = self._memory()
+            if memory > 0:  # a map we would forget is not handed on either
+                maps = [
+                    M for M in maps if M.robot_id == robot.id or robot.round - M.version < memory
+                ]
         elif request.hard or request.sighting_round >= 0:
             maps = [M for M in candidates if M.robot_id != rid]
         else:

@@ -178,6 +178,15 @@ ROBOT_PARAMETERS = {
             "depends on the hops it counted from the start)"
         ),
     ),
+    "relay_memory": ParameterSpec(
+        0,
+        "sharing lean with relay_hops: rounds after which a held map of another robot is "
+        "forgotten (and no longer relayed) unless a newer one came; 0: never",
+        0,
+        INT_MAX,
+        change=BEFORE_FIRST_TURN,
+        rule="fixed once the robot has taken its first turn (as relay_hops)",
+    ),
     "gate_probability": ParameterSpec(
         0.999, "chi-square gate of each detection (2 dof; 1: no gate)", 0.0, 1.0, rule=_START
     ),
@@ -386,6 +395,7 @@ CONFIG_FIELDS = (
     "resend_interval",
     "relay_interval",
     "relay_hops",
+    "relay_memory",
     "drop_reply_probability",
 )
 
@@ -486,6 +496,7 @@ def config_from_params(p: dict) -> RobotConfig:
         resend_interval=int(v["resend_interval"]),
         relay_interval=int(v["relay_interval"]),
         relay_hops=int(v["relay_hops"]),
+        relay_memory=int(v["relay_memory"]),
         gate_probability=float(v["gate_probability"]),
         arena_in_own=tuple(float(a) for a in v["arena"]),
         arena_turn=float(v["arena_turn"]),

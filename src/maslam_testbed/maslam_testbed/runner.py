@@ -65,6 +65,19 @@ class OverlappingTurnFunction(Protocol):
     ) -> Optional[tuple[int, float]]: ...
 
 
+def _sharing_parameters(world) -> dict:
+    """The exchange's world keys a robot gets: only those a world sets (the paper's
+    worlds keep the defaults)."""
+    p: dict = {}
+    if world.sharing != "full":
+        p["sharing"] = world.sharing
+    if world.relay_hops:
+        p["relay_hops"] = int(world.relay_hops)
+    if world.relay_memory:
+        p["relay_memory"] = int(world.relay_memory)
+    return p
+
+
 def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
     """Parameters of robot ``spec`` in ``world`` (the YAML the node gets, as a dict)."""
     kinds, amounts = commands_to_params(spec.commands)
@@ -107,10 +120,7 @@ def robot_parameters(world, spec, overrides: dict | None = None) -> dict:
         p["route_step"] = float(spec.route_step)
     if world.safe_scripts:
         p["safe_scripts"] = True
-    if world.sharing != "full":
-        p["sharing"] = world.sharing
-    if world.relay_hops:
-        p["relay_hops"] = int(world.relay_hops)
+    p.update(_sharing_parameters(world))
     if world.meet_for_frames:
         p["meet_for_frames"] = True
     if world.landmark_ids != "known":  # the paper's worlds keep the defaults

@@ -18,6 +18,8 @@ World file schema (every key is checked; unknown keys are errors)::
                                           # fewer map resends, coverage merged per turn)
     relay_hops: 2                         # optional, lean only: a map or coverage reaches
                                           # robots at most this many replies away
+    relay_memory: 40                      # optional, with relay_hops: a held map this many
+                                          # rounds old is forgotten (not relayed either)
     meet_for_frames: false                # optional, compass: false only: explorers meet
                                           # at the walls' centre for the frames first
     noise:
@@ -271,6 +273,7 @@ class World:
     safe_scripts: bool = False  # scripted/route moves through the safety check (issue 10)
     sharing: str = "full"  # or "lean": the robots' sharing mode (exchange.SHARING_MODES)
     relay_hops: int = 0  # sharing lean: the robots' horizon in hops (0: none)
+    relay_memory: int = 0  # with relay_hops: rounds after which a held map is forgotten
     meet_for_frames: bool = False  # no compass: explorers meet for the frames first (issue 11)
 
     def frame_of(self, robot_id: int) -> tuple:
@@ -408,6 +411,20 @@ class WorldFileReader:
             self.fail(field, f"must be a list [x, y], got {value!r}")
         return tuple(self.number(v, f"{field}[{i}]") for i, v in enumerate(value))
 
+    def sharing_options(self, top) -> tuple:
+        """``(sharing, relay_hops, relay_memory)``: the exchange's keys, the horizon only
+        with lean sharing and its memory only with the horizon."""
+        sharing = self.choice(top, "sharing", SHARING_MODES)
+        relay_hops = self.identifier(top["relay_hops"], "relay_hops") if "relay_hops" in top else 0
+        if relay_hops and sharing != "lean":
+            self.fail("relay_hops", "needs sharing: lean (the horizon of lean's relays)")
+        relay_memory = (
+            self.identifier(top["relay_memory"], "relay_memory") if "relay_memory" in top else 0
+        )
+        if relay_memory and not relay_hops:
+            self.fail("relay_memory", "needs relay_hops (it forgets what the horizon left)")
+        return sharing, relay_hops, relay_memory
+
     def identifier(self, value, field: str) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(field, f"must be an integer, got {_type_name(value)} {value!r}")
@@ -466,6 +483,7 @@ class WorldFileReader:
                 "safe_scripts",
                 "sharing",
                 "relay_hops",
+                "relay_memory",
                 "meet_for_frames",
             ),
         )
@@ -473,10 +491,7 @@ class WorldFileReader:
         safe_scripts = (
             self.boolean(top["safe_scripts"], "safe_scripts") if "safe_scripts" in top else False
         )
-        sharing = self.choice(top, "sharing", SHARING_MODES)
-        relay_hops = self.identifier(top["relay_hops"], "relay_hops") if "relay_hops" in top else 0
-        if relay_hops and sharing != "lean":
-            self.fail("relay_hops", "needs sharing: lean (the horizon of lean's relays)")
+        sharing, relay_hops, relay_memory = self.sharing_options(top)
         meet_for_frames = (
             self.boolean(top["meet_for_frames"], "meet_for_frames")
             if "meet_for_frames" in top
@@ -590,6 +605,7 @@ class WorldFileReader:
             safe_scripts=safe_scripts,
             sharing=sharing,
             relay_hops=relay_hops,
+            relay_memory=relay_memory,
             meet_for_frames=meet_for_frames,
         )
 
