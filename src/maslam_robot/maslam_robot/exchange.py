@@ -457,6 +457,14 @@ class MapExchange:
             self.forgotten += len(old)
             self.robot.invalidate_fused()
 
+    def relays(self, M: GaussianMap) -> bool:
+        """May a reply carry held map ``M``? Within the horizon (:meth:`within_hops`), and
+        not a map we would forget (:meth:`forget_old_maps`); always, without either."""
+        memory = self._memory()
+        if memory > 0 and M.robot_id != self.robot.id and self.robot.round - M.version >= memory:
+            return False
+        return self.within_hops(int(M.robot_id))
+
     def within_hops(self, robot_id: int) -> bool:
         """``relay_hops``: may this robot's map or coverage be relayed on (one more hop
         stays within the limit)? Always, without a limit; our own, always."""
@@ -549,13 +557,7 @@ class MapExchange:
                 )
             ]
             maps = with_anchor_holders(maps, candidates, request.have, rid)
-            if robot.config.relay_hops > 0:
-                maps = [M for M in maps if self.within_hops(int(M.robot_id))]
-            memory = self._memory()
-            if memory > 0:  # a map we would forget is not handed on either
-                maps = [
-                    M for M in maps if M.robot_id == robot.id or robot.round - M.version < memory
-                ]
+            maps = [M for M in maps if self.relays(M)]
         elif request.hard or request.sighting_round >= 0:
             maps = [M for M in candidates if M.robot_id != rid]
         else:

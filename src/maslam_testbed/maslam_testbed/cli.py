@@ -334,8 +334,7 @@ def cmd_bench(args):
         def done(row):
             t = row["turn_ms"]
             print(
-                f"  {row['robots']} robots, {row.get('variant', row['sharing'])}: "
-                f"median turn {t['median']:.1f} ms",
+                f"  {row['robots']} robots, {row['variant']}: median turn {t['median']:.1f} ms",
                 flush=True,
             )
 
@@ -351,7 +350,7 @@ def cmd_bench(args):
         plot_scale(result["scale"], out / "scale.png")
         text.append(f"plotted: {out / 'scale.png'} (bytes, turn and memory against robots)")
     if args.section == "dds":  # not in "all": whole runs of 21 processes (see README)
-        from .dds_bench import format_dds_table, run_dds_bench
+        from .dds_bench import DDS_OVERRIDES, format_dds_table, run_dds_bench
         from .ros.launcher import reserved_domain
 
         world = load(TOP / "config" / "worlds" / "scale20.yaml")
@@ -362,7 +361,7 @@ def cmd_bench(args):
             times = ", ".join(f"{e} {t:.1f} s" for e, t in row["dds_s"].items())
             print(f"  pair {row['pair']}: DDS {times}; in-process {row['in_process_s']:.1f} s")
 
-        overrides: dict = {"fusion": "exact", "sharing": "lean"}
+        overrides: dict = dict(DDS_OVERRIDES)
         if args.relay_hops:
             overrides["relay_hops"] = args.relay_hops
         if args.concurrent:

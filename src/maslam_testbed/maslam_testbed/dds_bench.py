@@ -20,6 +20,10 @@ from __future__ import annotations
 import pathlib
 from typing import Callable, Optional
 
+# What the runs are given unless told otherwise: lean sharing, as the scale targets are
+# measured.
+DDS_OVERRIDES: dict = {"fusion": "exact", "sharing": "lean"}
+
 # Summary fields that describe the run, not what it computed.
 RUN_FIELDS = ("wall_s", "mode", "run_id", "domain", "pending_requests", "health")
 
@@ -52,7 +56,7 @@ def run_dds_bench(
     from .cli import run_in_process_cmd
     from .ros.launcher import run_dds
 
-    overrides = {"fusion": "exact", "sharing": "lean"} if overrides is None else overrides
+    overrides = dict(DDS_OVERRIDES) if overrides is None else overrides
     if executors is None:
         executors = ("default", "events") if events_executor_class() else ("default",)
     rows = []

@@ -339,10 +339,10 @@ def _expect(conn, kind: str, run: ScaleRun):
         got, value = conn.recv()
     except EOFError:
         raise RuntimeError(
-            f"scale bench: the process of {run.world.name} ({run.sharing}) ended early"
+            f"scale bench: the process of {run.world.name} ({run.variant}) ended early"
         ) from None
     if got == "error":
-        raise RuntimeError(f"scale bench: {run.world.name} ({run.sharing}) failed:\n{value}")
+        raise RuntimeError(f"scale bench: {run.world.name} ({run.variant}) failed:\n{value}")
     assert got == kind, (got, kind)
     return value
 
@@ -438,7 +438,7 @@ def format_scale_table(result) -> str:
     ]
     for r in result["rows"]:
         t = r["turn_ms"]
-        variant = r.get("variant", r["sharing"])
+        variant = r["variant"]
         total = max(r["bytes_per_round_per_robot"], 1.0)
         new = r["new_bytes_per_round_per_robot"] / total
         rows_new = r["new_entry_bytes_per_round_per_robot"] / total
@@ -482,7 +482,7 @@ def scale_series(result) -> dict:
     out: dict = {}
     for r in sorted(result["rows"], key=lambda r: r["robots"]):
         s = out.setdefault(
-            r.get("variant", r["sharing"]),
+            r["variant"],
             {"robots": [], "kB": [], "kB_new": [], "turn_ms": [], "arrays_mb": []},
         )
         s["robots"].append(r["robots"])
