@@ -269,7 +269,8 @@ ROBOT_PARAMETERS = {
     "peers": ParameterSpec(
         "",
         "ids of the run's other robots, comma-separated: their get_map is asked at the "
-        "start-up handshake until each has answered ('': none, as single-host runs)",
+        "start-up handshake until each has answered ('': none; the launcher gives a run on one "
+        "host the robots in radio range of the start, a multi-host run all the others)",
         rule=_IDENTITY,
     ),
     "executor": ParameterSpec(

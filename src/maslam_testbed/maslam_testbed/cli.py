@@ -359,7 +359,8 @@ def cmd_bench(args):
 
         def pair_done(row):
             times = ", ".join(f"{e} {t:.1f} s" for e, t in row["dds_s"].items())
-            print(f"  pair {row['pair']}: DDS {times}; in-process {row['in_process_s']:.1f} s")
+            local = f"{row['in_process_before_s']:.1f} s and {row['in_process_after_s']:.1f} s"
+            print(f"  pair {row['pair']}: in-process {local} around DDS {times}")
 
         overrides: dict = dict(DDS_OVERRIDES)
         if args.relay_hops:

@@ -59,7 +59,7 @@ from maslam_robot.models import (
 from maslam_robot.visibility import visibility_polygon
 
 from . import faults
-from .world import World
+from .world import World, in_radio_range
 
 __all__ = ["Simulator", "MotionOutcome", "Detection", "CONTACT_EPSILON"]
 
@@ -381,13 +381,7 @@ class Simulator:
     def neighbours(self, robot_id: int) -> list:
         """Other robots within radio range (true distance), ascending ids."""
         self._check_robot(robot_id)
-        here = self._poses[robot_id][:2]
-        return [
-            r
-            for r in sorted(self._poses)
-            if r != robot_id
-            and float(np.linalg.norm(self._poses[r][:2] - here)) <= self.world.radio_range
-        ]
+        return in_radio_range(self._poses, robot_id, self.world.radio_range)
 
     def true_visibility(self, robot_id: int, circle_segments: int = 64):
         """Shapely region the robot's sensor covers now (true pose, true obstacles).

@@ -244,6 +244,18 @@ class TaskSpec:
     radius: float
 
 
+def in_radio_range(positions: dict, robot_id: int, radio_range: float) -> list:
+    """The ids of ``positions`` (id -> true (x, y), m) other than ``robot_id`` within
+    ``radio_range`` of it (true distance), ascending: the testbed's neighbour rule."""
+    here = np.asarray(positions[robot_id], dtype=float)[:2]
+    return [
+        r
+        for r in sorted(positions)
+        if r != robot_id
+        and float(np.linalg.norm(np.asarray(positions[r], dtype=float)[:2] - here)) <= radio_range
+    ]
+
+
 @dataclass(frozen=True, eq=False)
 class World:
     """The whole true world. ``robots`` and ``landmarks`` are sorted by id."""
@@ -295,6 +307,12 @@ class World:
         p = np.asarray(points_in_own, dtype=float).reshape(-1, 2)
         c, s = math.cos(angle), math.sin(angle)
         return np.stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]], axis=1) + start
+
+    def start_neighbours(self, robot_id: int) -> list:
+        """The robots within radio range of robot ``robot_id``'s start: its neighbour list
+        in round 0 (:func:`in_radio_range`)."""
+        starts = {spec.id: spec.start for spec in self.robots}
+        return in_radio_range(starts, self.robot_by_id(robot_id).id, self.radio_range)
 
     def landmark_by_id(self, landmark_id: int) -> Landmark:
         for landmark in self.landmarks:

@@ -209,6 +209,21 @@ def params_yaml(data: dict, sort_keys: bool = True) -> str:
     return yaml.dump(_quote_strings(data), Dumper=_ParamsDumper, sort_keys=sort_keys)
 
 
+def start_peers(world, robot_id: int) -> str:
+    """Robot ``robot_id``'s ``peers`` in a run on one host: the robots within radio range
+    of its start, whom it meets in round 0 (:meth:`World.start_neighbours`).
+
+    Its client of a peer's ``get_map`` is then made, and the reply path proven by the
+    start-up handshake, before the first round. Made at first contact instead, in round
+    0, the first reply waited for the middleware to match the new client's reader: the
+    responder's rmw_fastrtps holds a reply up to 100 ms for that (72-86 ms measured),
+    and round 0 of ``scale20`` took 1.4-1.9 s against 0.5-0.9 s for the later rounds
+    (README "First contacts over DDS"). Not every robot: each client of a service
+    receives every reply of it, so clients for all 19 others made every later round
+    slower (a DDS run 16.3 s against 13.1-15.5 s)."""
+    return ",".join(str(r) for r in world.start_neighbours(robot_id))
+
+
 def write_params(
     out: pathlib.Path,
     world,
@@ -239,7 +254,12 @@ def write_params(
             "ros__parameters": robot_parameters(
                 world,
                 spec,
-                {**run, **(overrides or {}), **(per_robot or {}).get(spec.id, {})},
+                {
+                    **run,
+                    "peers": start_peers(world, spec.id),
+                    **(overrides or {}),
+                    **(per_robot or {}).get(spec.id, {}),
+                },
             )
         }
         for spec in world.robots
