@@ -244,7 +244,11 @@ def test_a_robot_with_the_wrong_key_is_lost_and_nobody_takes_its_word(tmp_path, 
     # every reply that came back was refused (one that timed out on a loaded machine
     # never came back to be refused)
     replied = asked - r1["exchanges"]["timeouts"]
-    assert replied > 0 and r1["refused"] == {**NO_REFUSALS, "unauthenticated": replied}
+    # and robot 2, robot 1's start peer, answered its start-up handshake once, refused
+    # once: a refused answer is not asked again (it would only be refused again)
+    assert world.start_neighbours(1) == [2]
+    pinged = 1
+    assert replied > 0 and r1["refused"] == {**NO_REFUSALS, "unauthenticated": replied + pinged}
     assert not r1["lost"] and r1["turn_failures"] == 0 and r1["rejected"] == 0
     assert r1["origins"] == []  # robot 2's origin never learned: nothing of it was taken
 

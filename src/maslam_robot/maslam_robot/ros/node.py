@@ -253,7 +253,12 @@ class RosPeers:
         """The start-up handshake with ``targets``: a signed GetMap of sighting round
         :data:`PING_ROUND` to each at once, which a robot answers without its core; the
         targets that did not answer within ``timeout``. An answer proves the reply path
-        matched too: a service that is only visible may still drop its first replies."""
+        matched too: a service that is only visible may still drop its first replies.
+        An answer refused (another run's, or signed with another key: logged, counted)
+        proves it as well, and asking again would only be refused again, as the
+        testbed's handshake has it: such a peer is not silent (before, a start peer with
+        a wrong key was asked again every attempt until ``startup_timeout``, thousands
+        of refusals)."""
         saved, self.timeout = self.timeout, timeout
         try:
             asked = [
@@ -262,7 +267,7 @@ class RosPeers:
             replies = self.request_all(asked)
         finally:
             self.timeout = saved
-        return [t for t, r in zip(targets, replies) if r is None or r.reason != "ready"]
+        return [t for t, r in zip(targets, replies) if r is None]
 
     def request_all(self, asked) -> list:
         """The replies to ``asked`` ``[(target, request), ...]``, in that order, None for
