@@ -441,15 +441,19 @@ class MapExchange:
         config = self.robot.config
         return int(config.relay_memory) if self.lean and config.relay_hops > 0 else 0
 
+    def _too_old(self, M: GaussianMap) -> bool:
+        """Is ``M`` another robot's map at least ``relay_memory`` rounds older than this
+        round (where the memory applies)?"""
+        memory = self._memory()
+        age = self.robot.round - M.version
+        return memory > 0 and M.robot_id != self.robot.id and age >= memory
+
     def forget_old_maps(self) -> None:
         """``relay_memory`` M > 0: drop every held map at least M rounds older than this
-        round, with its hop count (counted in ``forgotten``): no newer copy of it came
-        from within the horizon, so its robot is no longer near. The fused map is then
-        the exact fusion of the maps left."""
-        memory = self._memory()
-        if memory <= 0:
-            return
-        old = [r for r, h in self.held.items() if self.robot.round - h.map.version >= memory]
+        round (:meth:`_too_old`), with its hop count (counted in ``forgotten``): no newer
+        copy of it came from within the horizon, so its robot is no longer near. The
+        fused map is then the exact fusion of the maps left."""
+        old = [r for r, h in self.held.items() if self._too_old(h.map)]
         for r in old:
             del self.held[r]
             self.hops.pop(r, None)
@@ -460,10 +464,7 @@ class MapExchange:
     def relays(self, M: GaussianMap) -> bool:
         """May a reply carry held map ``M``? Within the horizon (:meth:`within_hops`), and
         not a map we would forget (:meth:`forget_old_maps`); always, without either."""
-        memory = self._memory()
-        if memory > 0 and M.robot_id != self.robot.id and self.robot.round - M.version >= memory:
-            return False
-        return self.within_hops(int(M.robot_id))
+        return not self._too_old(M) and self.within_hops(int(M.robot_id))
 
     def within_hops(self, robot_id: int) -> bool:
         """``relay_hops``: may this robot's map or coverage be relayed on (one more hop

@@ -217,11 +217,12 @@ def start_peers(world, robot_id: int) -> str:
     start-up handshake, before the first round. Made at first contact instead, in round
     0, the first reply waited for the middleware to match the new client's reader: the
     responder's rmw_fastrtps holds a reply until its writer has matched the asking
-    client's reply reader, up to the writer's ``max_blocking_time`` (``__rmw_send_response``;
-    72-86 ms measured), and round 0 of ``scale20`` took 1.4-1.9 s against 0.5-0.9 s for
-    the later rounds (README "First contacts over DDS"). Not every robot: each client of a service
-    receives every reply of it, so clients for all 19 others made every later round
-    slower (a DDS run 16.3 s against 13.1-15.5 s)."""
+    client's reply reader, up to the writer's ``max_blocking_time``
+    (``__rmw_send_response``; 72-86 ms measured), and round 0 of ``scale20`` took
+    1.4-1.9 s against 0.5-0.9 s for the later rounds (README "First contacts over DDS").
+    Not every robot: each client of a service receives every reply of it, so clients
+    for all 19 others made every later round slower (a DDS run 16.3 s against
+    13.1-15.5 s)."""
     return ",".join(str(r) for r in world.start_neighbours(robot_id))
 
 
