@@ -26,6 +26,8 @@ import time
 from maslam_robot.ros.executors import EXECUTORS
 
 from .ros.launcher import TOP, LaunchError
+from .world_settings import FILE_NAME as WORLD_FILE
+from .world_settings import normalised
 
 
 class CommandLineParser(argparse.ArgumentParser):
@@ -62,10 +64,19 @@ def fusion_overrides(args) -> dict:
     return {"fusion": fusion}
 
 
-def load(world_path, oracle_ids: bool = False):
+def load(world_path, oracle_ids: bool = False, settings=(), out=None):
+    """The world file, with ``settings`` (``--set``) applied and checked; with ``out``
+    too, the changed world is written to ``<out>/world.yaml`` and read from there (a DDS
+    testbed reads that file)."""
     from .world import load_world, with_oracle_ids
+    from .world_settings import load_with_settings, write_world
 
-    world = load_world(world_path)
+    if settings:
+        world, data = load_with_settings(world_path, settings)
+        if out is not None:
+            world = load_world(write_world(out, data, world_path, settings))
+    else:
+        world = load_world(world_path)
     return with_oracle_ids(world) if oracle_ids else world
 
 
@@ -192,12 +203,19 @@ def cmd_run(args):
     from .ros import hosts
 
     if hosts.wants_role(args):  # robots on separate hosts: this host's part only
+        if args.settings:  # each host reads the world file itself
+            print(
+                "maslam: error: --set is for runs on one host; with --role or --params-only "
+                "give every host a copy of the world file with the change",
+                file=sys.stderr,
+            )
+            return 2
         return hosts.cmd_role(args)
     if args.oracle_ids and not args.in_process:  # the testbed node reads the file itself
         print("maslam: error: --oracle-ids needs --in-process", file=sys.stderr)
         return 2
-    world = load(args.world, args.oracle_ids)
     out = pathlib.Path(args.out)
+    world = load(args.world, args.oracle_ids, args.settings, out)
     overrides = fusion_overrides(args)
     if args.gather_strategy:
         overrides["gather_strategy"] = args.gather_strategy
@@ -212,8 +230,11 @@ def cmd_run(args):
         "report.html",
         "gather.png",
     ]
-    for n in names:  # a reused folder must not show an earlier run's files as this one's
+    # a reused folder must not show an earlier run's files as this one's (world.yaml: the
+    # world this run ran, when it has --set, just written)
+    for n in names + ([] if args.settings else [WORLD_FILE]):
         (out / n).unlink(missing_ok=True)
+    names.append(WORLD_FILE)
     if args.in_process and args.executor != "default":
         print(
             "maslam: note: --executor applies to DDS runs; in-process has no executor",
@@ -268,7 +289,7 @@ def cmd_montecarlo(args):
         except ValueError as exc:
             print(f"maslam montecarlo: {exc}", file=sys.stderr)
             return 2
-    world = load(args.world, args.oracle_ids)
+    world = load(args.world, args.oracle_ids, args.settings, pathlib.Path(args.out))
     overrides = fusion_overrides(args)
     if getattr(args, "first_estimates", False):
         overrides["first_estimates"] = True
@@ -281,6 +302,7 @@ def cmd_montecarlo(args):
         overrides,
         jobs=args.jobs,
         reference=reference,
+        world_set=normalised(args.settings),
     )
     print(result["text"])
     return 0
@@ -512,6 +534,16 @@ def build_parser():
             help="a world with hidden ids run with the oracle's instead (same misses and "
             "bias, no clutter): the reference of its association",
         )
+        sp.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            dest="settings",
+            metavar="KEY=VALUE",
+            help="change a key of the world file for this run, repeatable: dotted inside a "
+            "mapping (faults.clutter=1), the value read as YAML (relay_hops=2, "
+            "compass=false); the changed world is checked, and written to <out>/world.yaml",
+        )
 
     def domain_flag(sp):
         sp.add_argument(
@@ -732,6 +764,7 @@ def _interrupt(signum, frame):
 
 def main(argv=None):
     from .world import WorldError
+    from .world_settings import SettingError
 
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -743,7 +776,7 @@ def main(argv=None):
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         return args.func(args)
-    except (WorldError, LaunchError) as exc:
+    except (WorldError, SettingError, LaunchError) as exc:
         print(f"maslam: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

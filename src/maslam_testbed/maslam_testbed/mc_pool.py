@@ -21,8 +21,8 @@ Pooling gives the larger M of several sets, with bounds that tighten as ``1/sqrt
 
 Refused, with the reason and nothing written: a result that is not a Monte Carlo's
 consistency.json, results of different worlds, round counts, fusion, ids (hidden, or the
-oracle's: ``--oracle-ids`` keeps the world's name) or overrides, and seed sets that
-overlap (a run would count twice).
+oracle's: ``--oracle-ids`` keeps the world's name), overrides or ``--set`` settings of
+the world, and seed sets that overlap (a run would count twice).
 """
 
 from __future__ import annotations
@@ -95,6 +95,7 @@ def check_poolable(results: list) -> None:
             ("fusion", lambda d: d.get("fusion")),
             ("landmark_ids", _landmark_ids),
             ("overrides", _other_overrides),
+            ("world_set", lambda d: d.get("world_set", [])),
         ):
             a, b = value(r), value(first)
             if a != b and not (key == "overrides" and None in (a, b)):
@@ -175,6 +176,7 @@ def pool_results(results: list) -> tuple[dict, dict]:
         "fusion": results[0].get("fusion", "exact"),
         "landmark_ids": _landmark_ids(results[0]),
         "overrides": next((_other_overrides(r) for r in results if "overrides" in r), None),
+        **({"world_set": results[0]["world_set"]} if results[0].get("world_set") else {}),
         "wall_s": float(sum(float(r.get("wall_s", 0.0)) for r in results)),
         "pooled_from": [
             {"path": r["_path"], "seed": int(r["seed"]), "runs": int(r["runs"])} for r in results

@@ -40,7 +40,7 @@ import math
 import pathlib
 import signal
 import time
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -341,10 +341,13 @@ def run_montecarlo(
     plot: bool = True,
     jobs: int = 1,
     reference: Optional[tuple] = None,
+    world_set: Sequence[str] = (),
 ) -> dict:
     """``reference``: ``(label, per-robot per-run RMSEs)`` of an earlier Monte Carlo
     (:func:`read_reference`): each robot's mean RMSE is compared with it
-    (:func:`rmse_ratio`, ``result["reference"]``)."""
+    (:func:`rmse_ratio`, ``result["reference"]``). ``world_set``: the ``--set`` settings
+    the world was changed by (:func:`maslam_testbed.world_settings.normalised`), kept in
+    the result (``world_set``, only when there are some) for :mod:`mc_pool` to compare."""
     out.mkdir(parents=True, exist_ok=True)
     robot_ids = [spec.id for spec in world.robots]
     # records[name][run] = list over rounds of (nees, dof) or None
@@ -379,6 +382,7 @@ def run_montecarlo(
         "fusion": (overrides or {}).get("fusion", "exact"),
         "landmark_ids": world.landmark_ids,  # "known" too with --oracle-ids
         "overrides": overrides_besides_fusion(overrides),
+        **({"world_set": list(world_set)} if world_set else {}),
         "wall_s": time.monotonic() - t0,
         "checks": checks,
         "series": {},
@@ -502,7 +506,8 @@ def _jsonable(a):
 def format_result(result: dict) -> str:
     lines = [
         f"{result['world']}: {result['runs']} runs x {result['rounds']} rounds, "
-        f"fusion {result['fusion']}, {result['wall_s']:.1f} s",
+        f"fusion {result['fusion']}, {result['wall_s']:.1f} s"
+        + "".join(f", --set {s}" for s in result.get("world_set", ())),
         f"{'series':<24} {'steps':>5} {'inside 95%':>10} {'<= upper':>9} {'mean ANEES':>10}",
     ]
     for key, s in result["summary"].items():

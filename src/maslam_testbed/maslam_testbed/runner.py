@@ -75,6 +75,8 @@ def _sharing_parameters(world) -> dict:
         p["relay_hops"] = int(world.relay_hops)
     if world.relay_memory:
         p["relay_memory"] = int(world.relay_memory)
+    if world.concurrent_exchange:
+        p["concurrent_exchange"] = True
     return p
 
 

@@ -20,6 +20,8 @@ World file schema (every key is checked; unknown keys are errors)::
                                           # robots at most this many replies away
     relay_memory: 40                      # optional, with relay_hops: a held map this many
                                           # rounds old is forgotten (not relayed either)
+    concurrent_exchange: false            # optional: every robot asks all its neighbours
+                                          # at once (the robot parameter; results differ)
     meet_for_frames: false                # optional, compass: false only: explorers meet
                                           # at the walls' centre for the frames first
     noise:
@@ -286,6 +288,7 @@ class World:
     sharing: str = "full"  # or "lean": the robots' sharing mode (exchange.SHARING_MODES)
     relay_hops: int = 0  # sharing lean: the robots' horizon in hops (0: none)
     relay_memory: int = 0  # with relay_hops: rounds after which a held map is forgotten
+    concurrent_exchange: bool = False  # every robot asks all its neighbours at once
     meet_for_frames: bool = False  # no compass: explorers meet for the frames first (issue 11)
 
     def frame_of(self, robot_id: int) -> tuple:
@@ -502,6 +505,7 @@ class WorldFileReader:
                 "sharing",
                 "relay_hops",
                 "relay_memory",
+                "concurrent_exchange",
                 "meet_for_frames",
             ),
         )
@@ -510,6 +514,11 @@ class WorldFileReader:
             self.boolean(top["safe_scripts"], "safe_scripts") if "safe_scripts" in top else False
         )
         sharing, relay_hops, relay_memory = self.sharing_options(top)
+        concurrent_exchange = (
+            self.boolean(top["concurrent_exchange"], "concurrent_exchange")
+            if "concurrent_exchange" in top
+            else False
+        )
         meet_for_frames = (
             self.boolean(top["meet_for_frames"], "meet_for_frames")
             if "meet_for_frames" in top
@@ -624,6 +633,7 @@ class WorldFileReader:
             sharing=sharing,
             relay_hops=relay_hops,
             relay_memory=relay_memory,
+            concurrent_exchange=concurrent_exchange,
             meet_for_frames=meet_for_frames,
         )
 
