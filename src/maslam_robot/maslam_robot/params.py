@@ -255,7 +255,8 @@ ROBOT_PARAMETERS = {
         False,
         "ask every neighbour at once, each request made from what the robot held before "
         "the exchange, replies taken in in the neighbours' order (false: one after "
-        "another, the paper's); multi-host runs set it",
+        "another, the paper's); multi-host runs set it, and the world key "
+        "concurrent_exchange",
         rule=_START,
     ),
     "sharing": ParameterSpec(
