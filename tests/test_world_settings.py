@@ -8,6 +8,7 @@ writes or removes nothing."""
 
 import dataclasses
 import json
+import re
 import subprocess
 
 import numpy as np
@@ -98,12 +99,25 @@ def test_apply_copies_makes_mappings_and_lets_the_later_setting_win():
     assert data["noise"]["motion"]["forward"] == 0.05 and "faults" not in data  # a copy
 
 
-def test_lists_and_scalars_are_not_reached_into():
-    data = yaml.safe_load(TINY.read_text())
-    with pytest.raises(world_settings.SettingError, match="robots is a list"):
-        world_settings.apply(data, ["robots.sensor=1"])
-    with pytest.raises(world_settings.SettingError, match="name is a str"):
-        world_settings.apply(data, ["name.x=1"])
+def test_list_items_are_reached_by_id_and_nothing_else():
+    data = yaml.safe_load((WORLDS / "courtyard.yaml").read_text())
+    out = world_settings.apply(data, ["robots.2.sensor.range=4", "landmarks.3.unique=true"])
+    robot2 = next(r for r in out["robots"] if r["id"] == 2)
+    assert robot2["sensor"] == {"range": 4}
+    assert next(lm for lm in out["landmarks"] if lm["id"] == 3)["unique"] is True
+    # everything else as it was
+    for key in ("robots", "landmarks"):
+        changed = [a != b for a, b in zip(data[key], out[key])]
+        assert sum(changed) == 1 and len(data[key]) == len(out[key])
+    for text, message in [
+        ("robots.sensor=1", "robots is a list: name an item by its id"),
+        ("robots.2=1", "robots is a list: name an item by its id"),
+        ("robots.x.heading=1", "an item of robots is named by its id"),
+        ("robots.9.heading=1", "robots has no id 9 (ids: 1, 2, 3)"),
+        ("name.x=1", "name is a str, not a mapping"),
+    ]:
+        with pytest.raises(world_settings.SettingError, match=re.escape(message)):
+            world_settings.apply(data, [text])
 
 
 @pytest.mark.parametrize(
@@ -126,6 +140,19 @@ def test_lists_and_scalars_are_not_reached_into():
             ["landmark_ids=hidden", "faults.clutter=1", "faults.detection_probability=0.9"],
             "landmark_ids: hidden\nfaults: {clutter: 1, detection_probability: 0.9}\n",
             None,
+        ),
+        (
+            "courtyard_scripted.yaml",
+            ["robots.2.faults.bias=[0.5, 0.0]", "robots.3.sensor.range=4.5"],
+            "",
+            lambda data: [
+                r.update(faults={"bias": [0.5, 0.0]})
+                if r["id"] == 2
+                else r.setdefault("sensor", {}).update(range=4.5)
+                if r["id"] == 3
+                else None
+                for r in data["robots"]
+            ],
         ),
     ],
 )

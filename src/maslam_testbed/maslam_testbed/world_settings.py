@@ -2,10 +2,12 @@
 
 A setting names a key of the world file (:mod:`maslam_testbed.world`'s schema), dotted
 for a key inside a mapping (``faults.clutter=1``, ``noise.sensor.sigma=0.1``); a missing
-mapping on the way is made. ``VALUE`` is read as YAML, as the file would read it (``2``,
-``true``, ``lean``, ``[0.3, 0.0]``, ``{bias: [0.3, 0.0]}``). Settings apply in order, a
-later one to the same key winning. Lists (``robots``, ``landmarks``, ``tasks``) are not
-reached into: a change there is an edit of a copy of the file.
+mapping on the way is made; in a list of items with ids (``robots``, ``landmarks``,
+``tasks``) the next key is an item's id (``robots.2.sensor.range=4``,
+``robots.3.faults.bias=[0.5, 0.0]``, ``landmarks.7.unique=true``): items are changed,
+never added or removed (that is an edit of a copy of the file). ``VALUE`` is read as
+YAML, as the file would read it (``2``, ``true``, ``lean``, ``[0.3, 0.0]``, ``{bias:
+[0.3, 0.0]}``). Settings apply in order, a later one to the same key winning.
 
 The changed world is checked by the loader, whole, as a file is: an error names the file,
 the settings and the field, and nothing has run or been written. A run writes the world
@@ -57,21 +59,52 @@ def apply(data: dict, settings: Sequence[str]) -> dict:
     out = copy.deepcopy(data)
     for text in settings:
         path, value = parse(text)
-        node = out
-        for depth, part in enumerate(path[:-1]):
-            child = node.get(part)
+        node, i = out, 0
+        while i < len(path) - 1:
+            child = node.get(path[i])
             if child is None:
-                child = node[part] = {}
+                child = node[path[i]] = {}
+            if isinstance(child, list):  # robots, landmarks, tasks: the next key is an id
+                if i + 1 >= len(path) - 1:
+                    where = ".".join(path[: i + 1])
+                    raise SettingError(
+                        f"--set {text!r}: {where} is a list: name an item by its id and a "
+                        f"key in it ({where}.<id>.<key>), or edit a copy of the file"
+                    )
+                child = _item_by_id(child, path, i, text)
+                i += 1
             if not isinstance(child, dict):
-                where = ".".join(path[: depth + 1])
-                kind = "a list" if isinstance(child, list) else f"a {type(child).__name__}"
+                where = ".".join(path[: i + 1])
                 raise SettingError(
-                    f"--set {text!r}: {where} is {kind}, not a mapping (edit a copy of "
-                    "the file to change it)"
+                    f"--set {text!r}: {where} is a {type(child).__name__}, not a mapping "
+                    "(edit a copy of the file to change it)"
                 )
-            node = child
+            node, i = child, i + 1
         node[path[-1]] = value
     return out
+
+
+def _item_by_id(items: list, path: tuple, i: int, text: str) -> dict:
+    """The item of the list ``path[i]`` whose ``id`` is ``path[i + 1]``."""
+    where = ".".join(path[: i + 1])
+    ids = [item.get("id") for item in items if isinstance(item, dict) and "id" in item]
+    if len(ids) != len(items):
+        raise SettingError(
+            f"--set {text!r}: {where} is a list without ids (edit a copy of the file)"
+        )
+    try:
+        wanted = int(path[i + 1])
+    except ValueError:
+        raise SettingError(
+            f"--set {text!r}: an item of {where} is named by its id ({where}.{ids[0]}...), "
+            f"got {path[i + 1]!r}"
+        ) from None
+    for item in items:
+        if item.get("id") == wanted:
+            return item
+    raise SettingError(
+        f"--set {text!r}: {where} has no id {wanted} (ids: {', '.join(map(str, ids))})"
+    )
 
 
 def load_with_settings(path, settings: Sequence[str]) -> tuple[World, dict]:
