@@ -371,17 +371,22 @@ def with_oracle_ids(world: World) -> World:
 
 def load_world(path) -> World:
     """Read and validate a world file; raises :class:`WorldError` on any problem."""
+    return world_from_dict(read_world_data(path), str(path))
+
+
+def read_world_data(path):
+    """A world file parsed, not yet validated; :class:`WorldError` when it cannot be read
+    or is not YAML."""
     file = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise WorldError(file, "(root)", f"cannot read file: {exc.strerror or exc}") from None
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         problem = " ".join(str(exc).split())
         raise WorldError(file, "(root)", f"not valid YAML: {problem}") from None
-    return world_from_dict(data, file)
 
 
 def world_from_dict(data, path: str = "<memory>") -> World:

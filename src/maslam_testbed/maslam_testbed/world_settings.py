@@ -24,7 +24,7 @@ from typing import Sequence
 
 import yaml
 
-from .world import World, WorldError, world_from_dict
+from .world import World, read_world_data, world_from_dict
 
 FILE_NAME = "world.yaml"  # what a run with settings writes into its --out folder
 
@@ -110,18 +110,9 @@ def _item_by_id(items: list, path: tuple, i: int, text: str) -> dict:
 def load_with_settings(path, settings: Sequence[str]) -> tuple[World, dict]:
     """The world file at ``path`` with ``settings`` applied and checked, and the changed
     file's data. Raises :class:`SettingError` or :class:`~maslam_testbed.world.WorldError`."""
-    file = str(path)
-    try:
-        text = pathlib.Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise WorldError(file, "(root)", f"cannot read file: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        problem = " ".join(str(exc).split())
-        raise WorldError(file, "(root)", f"not valid YAML: {problem}") from None
+    data = read_world_data(path)
     changed = apply(data, settings)
-    named = f"{file} with --set {' '.join(settings)}"
+    named = f"{path} with --set {' '.join(settings)}"
     return world_from_dict(changed, named), changed
 
 
