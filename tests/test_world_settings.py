@@ -311,3 +311,29 @@ def test_a_monte_carlo_keeps_its_settings_and_pools_only_with_the_same(tmp_path,
     assert cli.main(["pool", str(a), str(b), "--out", str(tmp_path / "p")]) == 0
     pooled = json.loads((tmp_path / "p" / "consistency.json").read_text())
     assert pooled["world_set"] == ["noise.motion.forward=0.1"] and pooled["runs"] == 2
+
+
+def test_a_generated_world_with_settings_is_the_plain_one_changed(tmp_path):
+    """`./maslam world --set`: the file loads as the world generated without settings
+    with the same settings applied (through the loader's path for --set), and its header
+    says how to make it again; a bad setting writes nothing."""
+    gen = ["world", "--robots", "3", "--size", "30x20", "--seed", "2"]
+    settings = ["sharing=lean", "relay_hops=2", "robots.3.faults.bias=[0.5, 0.0]"]
+    plain, changed = tmp_path / "plain.yaml", tmp_path / "changed.yaml"
+    assert cli.main([*gen, "--out", str(plain)]) == 0
+    assert cli.main([*gen, "--out", str(changed)] + [f"--set={s}" for s in settings]) == 0
+    reference, _ = world_settings.load_with_settings(plain, settings)
+    world = load_world(changed)
+    same_world(world, reference)
+    assert world.sharing == "lean" and world.relay_hops == 2
+    assert tuple(world.robot_by_id(3).faults.bias) == (0.5, 0.0)
+    assert tuple(world.robot_by_id(1).faults.bias) == (0.0, 0.0)  # the others as generated
+    first = changed.read_text().splitlines()[0]
+    assert first.endswith(" --seed 2" + "".join(f" --set {s}" for s in settings))
+    bad = tmp_path / "bad.yaml"
+    p = subprocess.run(
+        [MASLAM, *gen, "--out", str(bad), "--set", "relay_hops=2"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 2 and "relay_hops: needs sharing: lean" in p.stderr, p
+    assert not bad.exists()

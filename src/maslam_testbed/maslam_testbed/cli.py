@@ -447,6 +447,7 @@ def cmd_world(args):
     import yaml
 
     from .world import world_from_dict
+    from .world_settings import apply
     from .worldgen import WorldSpec, generate_world, world_yaml
 
     width, height = args.size
@@ -455,10 +456,12 @@ def cmd_world(args):
     except ValueError as exc:
         print(f"maslam: error: {exc}", file=sys.stderr)
         return 2
-    data = generate_world(spec)
+    data = apply(generate_world(spec), args.settings)
     size = f"{width:g}x{height:g}"
+    settings = "".join(f" --set {s}" for s in args.settings)
     header = (
-        f"Generated: ./maslam world --robots {args.robots} --size {size} --seed {args.seed}\n"
+        f"Generated: ./maslam world --robots {args.robots} --size {size} --seed {args.seed}"
+        f"{settings}\n"
         f"{len(data['landmarks'])} landmarks (one per {spec.spacing:g} m cell, jittered, "
         f"{100 * spec.segment_fraction:.0f} % walls), {args.robots} exploring robots along "
         "the bottom edge."
@@ -722,6 +725,15 @@ def build_parser():
     w.add_argument("--seed", type=_nonneg_int, default=0)
     w.add_argument("--name", default="", help="world name (default scale<robots>)")
     w.add_argument("--out", default="", help="world YAML file to write (default: stdout)")
+    w.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="settings",
+        metavar="KEY=VALUE",
+        help="a key of the generated world changed or added, repeatable (as run's --set: "
+        "sharing=lean, relay_hops=2, robots.3.faults.bias=[0.5,0.0])",
+    )
     w.set_defaults(func=cmd_world)
 
     pt = sub.add_parser(

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+import yaml
 
 __all__ = ["WorldSpec", "generate_world", "world_yaml", "parse_size"]
 
@@ -191,12 +192,19 @@ def _flow(value) -> str:
     return str(value)
 
 
+_GENERATED_KEYS = ("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots")
+
+
 def world_yaml(world: dict, header: str = "") -> str:
     """YAML text of a generated world, one landmark and one robot per line."""
     lines = [f"# {line}" if line else "#" for line in header.splitlines()]
     lines.append(f"name: {world['name']}")
     for key in ("bounds", "noise", "radio", "robot_radius"):
         lines.append(f"{key}: {_flow(world[key])}")
+    for key, value in world.items():  # other keys set on it (./maslam world --set), in order
+        if key not in _GENERATED_KEYS:
+            flow = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
+            lines.append(f"{key}: {flow.removesuffix('...').strip()}")
     for key in ("landmarks", "robots"):
         lines.append(f"{key}:" + ("" if world[key] else " []"))
         lines.extend(f"  - {_flow(item)}" for item in world[key])
