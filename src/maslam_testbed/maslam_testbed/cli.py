@@ -523,6 +523,11 @@ def build_parser():
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandLineParser)
     sub.required = True
 
+    def settings_flag(sp, text):  # --set KEY=VALUE (world_settings.py)
+        sp.add_argument(
+            "--set", action="append", default=[], dest="settings", metavar="KEY=VALUE", help=text
+        )
+
     def fusion_flags(sp):
         sp.add_argument(
             "--fusion",
@@ -537,15 +542,12 @@ def build_parser():
             help="a world with hidden ids run with the oracle's instead (same misses and "
             "bias, no clutter): the reference of its association",
         )
-        sp.add_argument(
-            "--set",
-            action="append",
-            default=[],
-            dest="settings",
-            metavar="KEY=VALUE",
-            help="change a key of the world file for this run, repeatable: dotted inside a "
-            "mapping (faults.clutter=1), the value read as YAML (relay_hops=2, "
-            "compass=false); the changed world is checked, and written to <out>/world.yaml",
+        settings_flag(
+            sp,
+            "change a key of the world file for this run, repeatable: dotted inside a "
+            "mapping (faults.clutter=1), an item of a list by its id (robots.2.sensor."
+            "range=4), the value read as YAML (relay_hops=2, compass=false); the changed "
+            "world is checked, and written to <out>/world.yaml",
         )
 
     def domain_flag(sp):
@@ -725,13 +727,9 @@ def build_parser():
     w.add_argument("--seed", type=_nonneg_int, default=0)
     w.add_argument("--name", default="", help="world name (default scale<robots>)")
     w.add_argument("--out", default="", help="world YAML file to write (default: stdout)")
-    w.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        dest="settings",
-        metavar="KEY=VALUE",
-        help="a key of the generated world changed or added, repeatable (as run's --set: "
+    settings_flag(
+        w,
+        "a key of the generated world changed or added, repeatable (as run's --set: "
         "sharing=lean, relay_hops=2, robots.3.faults.bias=[0.5,0.0])",
     )
     w.set_defaults(func=cmd_world)
