@@ -244,7 +244,11 @@ def test_a_run_with_settings_is_the_run_of_the_edited_file(tmp_path, capsys):
     c = tmp_path / "c"
     assert cli.main([*argv, "--world", str(TINY), "--out", str(c)]) in (0, 1)
     assert _summary_numbers(c) != _summary_numbers(a)
-    # a run without settings in a reused folder leaves no world.yaml of the earlier run
+    # the written world runs again, in its own folder too (its file kept), the same run
+    before = _summary_numbers(a)
+    assert cli.main([*argv, "--world", str(a / "world.yaml"), "--out", str(a)]) in (0, 1)
+    assert (a / "world.yaml").exists() and _summary_numbers(a) == before
+    # a run of another world in a reused folder leaves no world.yaml of the earlier run
     assert cli.main([*argv, "--world", str(TINY), "--out", str(a)]) in (0, 1)
     assert not (a / "world.yaml").exists()
 
@@ -311,6 +315,9 @@ def test_a_monte_carlo_keeps_its_settings_and_pools_only_with_the_same(tmp_path,
     assert cli.main(["pool", str(a), str(b), "--out", str(tmp_path / "p")]) == 0
     pooled = json.loads((tmp_path / "p" / "consistency.json").read_text())
     assert pooled["world_set"] == ["noise.motion.forward=0.1"] and pooled["runs"] == 2
+    # a later Monte Carlo of the plain world in one of those folders leaves no world.yaml
+    assert cli.main([*base, "--seed", "3", "--out", str(b)]) == 0
+    assert not (b / "world.yaml").exists()
 
 
 def test_a_generated_world_with_settings_is_the_plain_one_changed(tmp_path):

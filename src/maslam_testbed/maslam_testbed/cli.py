@@ -64,6 +64,16 @@ def fusion_overrides(args) -> dict:
     return {"fusion": fusion}
 
 
+def forget_stale_world_file(out: pathlib.Path, args) -> None:
+    """Remove ``<out>/world.yaml`` left by an earlier run with ``--set``, unless this run
+    wrote it (it has settings) or runs it (``--world <out>/world.yaml``)."""
+    world_file = out / WORLD_FILE
+    if args.settings or not world_file.exists():
+        return
+    if world_file.resolve() != pathlib.Path(args.world).resolve():
+        world_file.unlink()
+
+
 def load(world_path, oracle_ids: bool = False, settings=(), out=None):
     """The world file, with ``settings`` (``--set``) applied and checked; with ``out``
     too, the changed world is written to ``<out>/world.yaml`` and read from there (a DDS
@@ -230,10 +240,9 @@ def cmd_run(args):
         "report.html",
         "gather.png",
     ]
-    # a reused folder must not show an earlier run's files as this one's (world.yaml: the
-    # world this run ran, when it has --set, just written)
-    for n in names + ([] if args.settings else [WORLD_FILE]):
+    for n in names:  # a reused folder must not show an earlier run's files as this one's
         (out / n).unlink(missing_ok=True)
+    forget_stale_world_file(out, args)
     names.append(WORLD_FILE)
     if args.in_process and args.executor != "default":
         print(
@@ -290,6 +299,7 @@ def cmd_montecarlo(args):
             print(f"maslam montecarlo: {exc}", file=sys.stderr)
             return 2
     world = load(args.world, args.oracle_ids, args.settings, pathlib.Path(args.out))
+    forget_stale_world_file(pathlib.Path(args.out), args)
     overrides = fusion_overrides(args)
     if getattr(args, "first_estimates", False):
         overrides["first_estimates"] = True
