@@ -302,6 +302,8 @@ def test_a_monte_carlo_keeps_its_settings_and_pools_only_with_the_same(tmp_path,
         r["_path"] = str(d)
         results.append(r)
     assert results[0]["world_set"] == results[1]["world_set"] == ["noise.motion.forward=0.1"]
+    assert "--set noise.motion.forward=0.1" in (a / "report.html").read_text()
+    assert "--set" not in (c / "report.html").read_text()
     assert "world_set" not in results[2]
     same_world(
         load_world(a / "world.yaml"),

@@ -286,8 +286,9 @@ def montecarlo_report(out: pathlib.Path, consistency: dict) -> str:
     checks = c.get("checks") or {}
     intro = (
         f"<p>{esc(c.get('runs'))} runs x {esc(c.get('rounds'))} rounds from seed "
-        f"{esc(c.get('seed'))}, fusion {esc(c.get('fusion'))}, "
-        f"{esc(format(c.get('wall_s', 0.0), '.1f'))} s. Covariance checks over "
+        f"{esc(c.get('seed'))}, fusion {esc(c.get('fusion'))}"
+        + "".join(f", --set {esc(s)}" for s in c.get("world_set") or ())
+        + f", {esc(format(c.get('wall_s', 0.0), '.1f'))} s. Covariance checks over "
         f"{esc(checks.get('steps'))} robot-steps: non-finite {esc(checks.get('nonfinite'))}, "
         f"asymmetric {esc(checks.get('asymmetric'))}, not PSD {esc(checks.get('not_psd'))}."
         "</p>"
