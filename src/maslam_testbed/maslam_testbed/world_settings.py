@@ -138,7 +138,12 @@ def normalised(settings: Sequence[str]) -> list:
     out = []
     for text in settings:
         path, value = parse(text)
-        # a scalar dumps as "2\n...\n" (YAML's end-of-document marker): left out
-        flow = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
-        out.append(f"{'.'.join(path)}={flow.removesuffix('...').strip()}")
+        out.append(f"{'.'.join(path)}={yaml_flow(value)}")
     return out
+
+
+def yaml_flow(value) -> str:
+    """``value`` as one line of YAML flow style (what a file reads back as ``value``)."""
+    # a scalar dumps as "2\n...\n" (YAML's end-of-document marker): left out
+    flow = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
+    return flow.removesuffix("...").strip()

@@ -33,7 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-import yaml
+
+from .world_settings import yaml_flow
 
 __all__ = ["WorldSpec", "generate_world", "world_yaml", "parse_size"]
 
@@ -203,8 +204,7 @@ def world_yaml(world: dict, header: str = "") -> str:
         lines.append(f"{key}: {_flow(world[key])}")
     for key, value in world.items():  # other keys set on it (./maslam world --set), in order
         if key not in _GENERATED_KEYS:
-            flow = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
-            lines.append(f"{key}: {flow.removesuffix('...').strip()}")
+            lines.append(f"{key}: {yaml_flow(value)}")
     for key in ("landmarks", "robots"):
         lines.append(f"{key}:" + ("" if world[key] else " []"))
         lines.extend(f"  - {_flow(item)}" for item in world[key])
