@@ -1,6 +1,7 @@
 """Bad command lines and bad world files: one line naming the problem, exit status 2,
 no traceback, nothing written. Each case runs the real `./maslam` entry point."""
 
+import re
 import subprocess
 
 import pytest
@@ -101,3 +102,13 @@ def test_not_yaml_and_missing_file(tmp_path):
     assert out.returncode == 2 and "garbage.yaml" in out.stderr and "Traceback" not in out.stderr
     out = maslam("run", "--world", str(tmp_path / "nope.yaml"), "--in-process")
     assert out.returncode == 2 and "nope.yaml" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_maslam_test_runs_only_the_files_it_is_given():
+    """`./maslam test FILE` runs that file's tests, not the suite with them: pytest runs
+    every path it is given, so the suite's folder goes only when no path is named."""
+    out = maslam("test", "tests/test_worldgen.py", "-k", "parse_size", "-n", "0", cwd=TOP)
+    assert out.returncode == 0, out.stdout[-2000:]
+    found = re.search(r"1 passed, (\d+) deselected", out.stdout)
+    assert found, out.stdout[-500:]
+    assert int(found.group(1)) < 50  # that file's other tests, not the suite's 1,400

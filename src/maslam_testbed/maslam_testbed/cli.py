@@ -521,9 +521,19 @@ PARALLEL_TESTS = ["-n", "auto", "--dist", "loadfile"]
 
 
 def cmd_test(args):
-    cmd = [sys.executable, "-m", "pytest", str(TOP / "tests"), "-q", *PARALLEL_TESTS]
-    cmd += list(args.pytest_args)
+    """The suite, or (``./maslam test tests/test_x.py`` or a ``file::test`` node) only the
+    test files and nodes named: pytest runs every path it is given, so the suite's folder
+    is given only when none is named."""
+    named = [a for a in args.pytest_args if not a.startswith("-") and _names_tests(a)]
+    cmd = [sys.executable, "-m", "pytest", *([] if named else [str(TOP / "tests")]), "-q"]
+    cmd += [*PARALLEL_TESTS, *args.pytest_args]
     return subprocess.call(cmd, cwd=TOP)
+
+
+def _names_tests(arg: str) -> bool:
+    """Is this pytest argument a test file, folder or node (``path::name``)?"""
+    path = arg.split("::", 1)[0]
+    return path.endswith(".py") or "::" in arg or (TOP / path).is_dir()
 
 
 def build_parser():
