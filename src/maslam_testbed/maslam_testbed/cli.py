@@ -26,8 +26,6 @@ import time
 from maslam_robot.ros.executors import EXECUTORS
 
 from .ros.launcher import TOP, LaunchError
-from .world_settings import FILE_NAME as WORLD_FILE
-from .world_settings import normalised
 
 
 class CommandLineParser(argparse.ArgumentParser):
@@ -67,7 +65,9 @@ def fusion_overrides(args) -> dict:
 def forget_stale_world_file(out: pathlib.Path, args) -> None:
     """Remove ``<out>/world.yaml`` left by an earlier run with ``--set``, unless this run
     wrote it (it has settings) or runs it (``--world <out>/world.yaml``)."""
-    world_file = out / WORLD_FILE
+    from .world_settings import FILE_NAME
+
+    world_file = out / FILE_NAME
     if args.settings or not world_file.exists():
         return
     if world_file.resolve() != pathlib.Path(args.world).resolve():
@@ -211,6 +211,7 @@ def cmd_run(args):
     from .outputs import exit_status, format_table
 
     from .ros import hosts
+    from .world_settings import FILE_NAME as WORLD_FILE
 
     if hosts.wants_role(args):  # robots on separate hosts: this host's part only
         if args.settings:  # each host reads the world file itself
@@ -290,6 +291,7 @@ def cmd_run(args):
 
 def cmd_montecarlo(args):
     from .montecarlo import read_reference, run_montecarlo
+    from .world_settings import normalised
 
     reference = None
     if args.reference is not None:  # read first: a bad file costs no runs
