@@ -25,6 +25,7 @@ from typing import Sequence
 import yaml
 
 from .world import World, read_world_data, world_from_dict
+from .worldgen import yaml_flow
 
 FILE_NAME = "world.yaml"  # what a run with settings writes into its --out folder
 
@@ -140,10 +141,3 @@ def normalised(settings: Sequence[str]) -> list:
         path, value = parse(text)
         out.append(f"{'.'.join(path)}={yaml_flow(value)}")
     return out
-
-
-def yaml_flow(value) -> str:
-    """``value`` as one line of YAML flow style (what a file reads back as ``value``)."""
-    # a scalar dumps as "2\n...\n" (YAML's end-of-document marker): left out
-    flow = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
-    return flow.removesuffix("...").strip()

@@ -33,8 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-
-from .world_settings import yaml_flow
+import yaml
 
 __all__ = ["WorldSpec", "generate_world", "world_yaml", "parse_size"]
 
@@ -191,6 +190,13 @@ def _flow(value) -> str:
     if isinstance(value, float):
         return repr(value)
     return str(value)
+
+
+def yaml_flow(value) -> str:
+    """``value`` as one line of YAML flow style (what a file reads back as ``value``)."""
+    # a scalar dumps as "2\n...\n" (YAML's end-of-document marker): left out
+    flow = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
+    return flow.removesuffix("...").strip()
 
 
 _GENERATED_KEYS = ("name", "bounds", "noise", "radio", "robot_radius", "landmarks", "robots")
